@@ -1,0 +1,47 @@
+site_name: idapbc
+site_description: Verified IDA-PBC and adaptive IDA-PBC for underactuated mechanical systems
+repo_name: idapbc
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.arithmatex:
+      generic: true
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            show_source: false
+            docstring_style: numpy
+            docstring_options:
+              warn_unknown_params: false
+              warn_missing_types: false
+            show_root_heading: true
+            heading_level: 2
+nav:
+  - Getting started: index.md
+  - Tutorials:
+      - Reproduce the paper: tutorials/reproduce.md
+      - Sweeps: tutorials/sweeps.md
+  - Guides:
+      - Model files: model-files.md
+      - Reliability: reliability.md
+  - Theory:
+      - Adaptive friction (Prop. 1): adaptive-friction.md
+      - Adaptive potential (Props. 2, 3): adaptive-potential.md
+      - Paper notes: paper-notes.md
+  - API reference: api.md
