@@ -51,6 +51,8 @@ def combined_markdown(acro: dict, disk: dict, meta: dict) -> str:
     head = [
         "# Reproduction of Ryalat, Laila, ElMoaqet, \"Adaptive IDA-PBC for underactuated mechanical systems\" "
         "(IJCAS 2021)", "",
+        "Paper: M. Ryalat, D. S. Laila, H. ElMoaqet, Int. J. Control Autom. Syst. 19 (2021), "
+        "[doi:10.1007/s12555-019-1019-z](https://doi.org/10.1007/s12555-019-1019-z).", "",
         "Produced by `idapbc reproduce all`. Every number below comes from the simulations of this run; "
         "every formula used was derived and verified by the library (see the paper notes at the end).", "",
         f"Run: {meta['date_utc']} UTC, wall time {meta['wall_time_s']} s, Python {meta['python']}, "
@@ -65,73 +67,70 @@ def combined_markdown(acro: dict, disk: dict, meta: dict) -> str:
         + "\n\n" + notes + "\n"
 
 
-# --------------------------------------------------------------------------- tiny Markdown -> HTML
+# --------------------------------------------------------------------------- Markdown -> HTML
 
-def _inline(text: str) -> str:
-    text = html.escape(text)
-    text = re.sub(r"`([^`]+)`", r"<code>\1</code>", text)
-    text = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", text)
-    return text
+_STYLE = (
+    "body{font-family:system-ui,sans-serif;max-width:1100px;margin:auto;padding:1em;line-height:1.45}"
+    "table{border-collapse:collapse;margin:0.5em 0;font-size:0.85em;display:block;overflow-x:auto}"
+    "td,th{border:1px solid #bbb;padding:3px 6px;vertical-align:top}th{background:#eee}"
+    "img{max-width:100%;height:auto}code{background:#f4f4f4;overflow-wrap:anywhere}"
+    "pre{overflow-x:auto}nav.toc{background:#f8f8f8;border:1px solid #ddd;padding:0.3em 1em;margin:1em 0}"
+    ".verdict{padding:0 0.3em;border-radius:3px;white-space:nowrap}"
+    ".v-reproduced{background:#d4edda;color:#155724}.v-not-reproduced{background:#f8d7da;color:#721c24}"
+    ".v-partly{background:#fff3cd;color:#856404}.v-other{background:#e2e3e5;color:#383d41}"
+    "a.headerlink{visibility:hidden;text-decoration:none;margin-left:0.3em}"
+    "h1:hover a.headerlink,h2:hover a.headerlink,h3:hover a.headerlink{visibility:visible}"
+)
+
+_MIME = {".png": "image/png", ".svg": "image/svg+xml", ".jpg": "image/jpeg", ".jpeg": "image/jpeg"}
+
+
+def _embed_images(md: str, base_dir: str) -> str:
+    """Replace ``![alt](file)`` by the image as a data URI (a self-contained page)."""
+    def embed(m: re.Match) -> str:
+        alt, rel = m.group(1), m.group(2)
+        path = os.path.join(base_dir, rel)
+        mime = _MIME.get(os.path.splitext(rel)[1].lower())
+        if mime is None or not os.path.exists(path):
+            return f"[missing figure {rel}]"
+        with open(path, "rb") as fh:
+            data = base64.b64encode(fh.read()).decode()
+        return f"![{alt}](data:{mime};base64,{data})"
+
+    return re.sub(r"!\[([^\]]*)\]\(([^)\s]+)\)", embed, md)
+
+
+def _verdict_class(text: str) -> str:
+    t = text.strip().lower()
+    if t.startswith("not reproduced"):
+        return "v-not-reproduced"
+    if t.startswith("reproduced"):
+        return "v-reproduced"
+    if t.startswith("partly"):
+        return "v-partly"
+    return "v-other"
 
 
 def markdown_to_html(md: str, base_dir: str, *, title: str) -> str:
-    """Convert the report's Markdown subset to one HTML page with the figures embedded (base64)."""
-    out = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
-           "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;line-height:1.4}"
-           "table{border-collapse:collapse;margin:0.5em 0;font-size:0.85em}td,th{border:1px solid #bbb;"
-           "padding:3px 6px;vertical-align:top}th{background:#eee}img{max-width:100%}code{background:#f4f4f4}"
-           "</style></head><body>"]
-    lines = md.split("\n")
-    i = 0
-    para: list[str] = []
+    """The report's Markdown as one self-contained HTML page.
 
-    def flush():
-        if para:
-            out.append("<p>" + _inline(" ".join(para)) + "</p>")
-            para.clear()
+    Rendered by Python-Markdown (tables, heading anchors, a contents list); figures are embedded
+    as data URIs; bold verdicts in tables (``**reproduced**``...) are colour-coded.
+    """
+    import markdown
 
-    while i < len(lines):
-        line = lines[i]
-        img = re.fullmatch(r"!\[([^\]]*)\]\(([^)]+)\)", line.strip())
-        if line.startswith("#"):
-            flush()
-            level = len(line) - len(line.lstrip("#"))
-            out.append(f"<h{level}>{_inline(line[level:].strip())}</h{level}>")
-        elif img:
-            flush()
-            path = os.path.join(base_dir, img.group(2))
-            if os.path.exists(path):
-                with open(path, "rb") as fh:
-                    data = base64.b64encode(fh.read()).decode()
-                out.append(f"<p><img alt='{html.escape(img.group(1))}' src='data:image/png;base64,{data}'></p>")
-            else:
-                out.append(f"<p>[missing figure {html.escape(img.group(2))}]</p>")
-        elif line.startswith("|"):
-            flush()
-            rows = []
-            while i < len(lines) and lines[i].startswith("|"):
-                rows.append(lines[i])
-                i += 1
-            cells = [[c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", r.strip()[1:-1])]
-                     for r in rows]
-            body = [r for r in cells[1:] if not all(set(c) <= {"-", ":"} for c in r)]
-            out.append("<table><tr>" + "".join(f"<th>{_inline(c)}</th>" for c in cells[0]) + "</tr>")
-            out += ["<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in body]
-            out.append("</table>")
-            continue
-        elif line.startswith(("- ", "* ")):
-            flush()
-            out.append("<ul>")
-            while i < len(lines) and lines[i].startswith(("- ", "* ")):
-                out.append("<li>" + _inline(lines[i][2:]) + "</li>")
-                i += 1
-            out.append("</ul>")
-            continue
-        elif not line.strip():
-            flush()
-        else:
-            para.append(line)
-        i += 1
-    flush()
-    out.append("</body></html>")
-    return "\n".join(out)
+    conv = markdown.Markdown(extensions=["tables", "toc", "sane_lists"],
+                             extension_configs={"toc": {"permalink": True, "toc_depth": "2-3"}})
+    body = conv.convert(_embed_images(md, base_dir))
+    body = re.sub(r"<td><strong>([^<]+)</strong></td>",
+                  lambda m: f"<td><strong class='verdict {_verdict_class(m.group(1))}'>{m.group(1)}</strong></td>",
+                  body)
+    toc = getattr(conv, "toc", "")
+    # The contents list goes after the title (the first heading).
+    head_end = body.find("</h1>")
+    if toc and head_end >= 0:
+        head_end += len("</h1>")
+        body = body[:head_end] + f"\n<nav class='toc'><strong>Contents</strong>{toc}</nav>\n" + body[head_end:]
+    return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+            f"<meta name='viewport' content='width=device-width, initial-scale=1'>"
+            f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>\n{body}\n</body></html>")
