@@ -1,7 +1,7 @@
 """User model files (issue 6, part 2): loading, equivalence with the zoo, CLI, and safety.
 
 The safety tests feed hostile text to the loader and check that it is refused with a
-:class:`ModelFileError` that names the file, the line and what is wrong, and that nothing
+:class:`ModelFileError` that names the file, the key and what is wrong, and that nothing
 in it was executed.
 """
 
@@ -78,14 +78,6 @@ POTENTIAL_LINE = 'potential = "g*(c4*cos(q1) + c5*cos(q1 + q2))"'
 def toml_string(text: str) -> str:
     """``text`` as a TOML basic string (JSON escapes are valid TOML escapes)."""
     return json.dumps(text, ensure_ascii=True)
-
-
-def line_of(text: str, needle: str) -> int:
-    """1-based line of the first line of ``text`` containing ``needle``."""
-    for number, line in enumerate(text.splitlines(), 1):
-        if needle in line:
-            return number
-    raise AssertionError(f"{needle!r} not in text")
 
 
 def with_potential(expr_text: str) -> str:
@@ -228,7 +220,7 @@ def test_cli_reports_file_errors_in_one_line(tmp_path, capsys):
     assert cli.main(["verify", path]) == 2
     err = capsys.readouterr().err
     assert err.startswith("idapbc: error: ") and path in err and "undeclared name 'x9'" in err
-    assert f"line {line_of(with_potential('g*cos(q1) + x9'), 'x9')}" in err
+    assert f"{path}: [system].potential: " in err and err.count("\n") == 1
 
 
 def test_cli_refuses_file_without_design(tmp_path, capsys):
@@ -245,7 +237,7 @@ def test_import_payload_is_refused_and_not_run(tmp_path):
     payload = f"__import__('os').system('touch {target}')"
     text = with_potential(payload)
     msg = load_error(tmp_path, text)
-    assert f"line {line_of(text, 'potential =')}" in msg and "(system.potential)" in msg
+    assert ": [system].potential: " in msg
     assert "'__import__'" in msg
     assert not target.exists()
 
@@ -291,7 +283,7 @@ def test_hostile_potential_is_refused(tmp_path, expr_text, phrase):
     text = with_potential(expr_text)
     msg = load_error(tmp_path, text)
     assert phrase in msg, msg
-    assert f"line {line_of(text, 'potential =')} (system.potential)" in msg, msg
+    assert ": [system].potential: " in msg and "\n" not in msg, msg
 
 
 def test_undeclared_name_lists_declared_names(tmp_path):
@@ -316,7 +308,7 @@ def test_long_sums_are_not_nesting():
 def test_too_long_expression(tmp_path):
     text = with_potential("+".join(["q1"] * 4000))
     msg = load_error(tmp_path, text)
-    assert "at most 10000" in msg and f"line {line_of(text, 'potential =')}" in msg
+    assert "at most 10000" in msg and ": [system].potential: " in msg
 
 
 def test_too_large_file(tmp_path):
@@ -328,17 +320,17 @@ def test_too_large_file(tmp_path):
         loads_model(text)
 
 
-def test_error_in_second_row_of_multiline_matrix_names_its_line(tmp_path):
+def test_error_in_second_row_of_multiline_matrix_names_its_entry(tmp_path):
     text = SYSTEM_ONLY.replace('["c2 + c3*cos(q2)", "c2"]', '["c2 + c3*cos(q2)", "c2 + zz"]')
     msg = load_error(tmp_path, text)
-    assert f"line {line_of(text, 'c2 + zz')} (system.inertia, row 2 column 2)" in msg
+    assert ": [system].inertia, row 2 column 2: " in msg
 
 
 def test_inline_table_keys_are_located(tmp_path):
     text = SYSTEM_ONLY.replace('[parameters.c5]\nvalue = 2.0\nkind = "positive"\n',
                                '[parameters]\nc5 = { value = 2.0, kind = "positiv" }\n')
     msg = load_error(tmp_path, text)
-    assert f"line {line_of(text, 'c5 = {')} (parameters.c5.kind)" in msg and "positive" in msg
+    assert ": [parameters.c5].kind: " in msg and "positive" in msg
 
 
 # --------------------------------------------------------------------------- schema errors
@@ -347,13 +339,13 @@ def test_unknown_keys_are_errors(tmp_path):
     text = SYSTEM_ONLY.replace("potential =", "potental =")
     msg = load_error(tmp_path, text)
     assert "unknown key 'potental'" in msg and "did you mean 'potential'" in msg
-    assert f"line {line_of(text, 'potental')}" in msg
+    assert ": [system].potental: " in msg
     text = SYSTEM_ONLY + "\n[simulaton]\nt1 = 2.0\n"
     msg = load_error(tmp_path, text)
-    assert "unknown key 'simulaton'" in msg and f"line {line_of(text, '[simulaton]')}" in msg
+    assert "unknown key 'simulaton'" in msg and ": [simulaton]: " in msg
     text = SYSTEM_ONLY.replace('[parameters.g]\nvalue = 9.8\n', '[parameters.g]\nvalue = 9.8\nunits = "m"\n')
     msg = load_error(tmp_path, text)
-    assert "unknown key 'units'" in msg and f"line {line_of(text, 'units =')}" in msg
+    assert "unknown key 'units'" in msg and ": [parameters.g].units: " in msg
 
 
 def test_missing_required_key(tmp_path):
@@ -364,27 +356,27 @@ def test_missing_required_key(tmp_path):
 def test_negative_mass_is_refused(tmp_path):
     text = SYSTEM_ONLY.replace("[parameters.c1]\nvalue = 2.3333", "[parameters.c1]\nvalue = -2.3333")
     msg = load_error(tmp_path, text)
-    assert "must be > 0" in msg and f"line {line_of(text, '-2.3333')} (parameters.c1.value)" in msg
+    assert "must be > 0" in msg and ": [parameters.c1].value: " in msg
 
 
 @pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
 def test_non_finite_value_is_refused(tmp_path, value):
     text = SYSTEM_ONLY.replace("value = 9.8", f"value = {value}")
     msg = load_error(tmp_path, text)
-    assert "not finite" in msg and f"line {line_of(text, f'value = {value}')} (parameters.g.value)" in msg
+    assert "not finite" in msg and ": [parameters.g].value: " in msg
 
 
 def test_non_positive_definite_inertia_is_refused(tmp_path):
     text = SYSTEM_ONLY.replace('[parameters.c2]\nvalue = 5.3333\nkind = "positive"',
                                '[parameters.c2]\nvalue = -5.3333\nkind = "real"')
     msg = load_error(tmp_path, text)
-    assert "not positive definite" in msg and "(system.inertia)" in msg
+    assert "not positive definite" in msg and ": [system].inertia: " in msg
 
 
 def test_non_symmetric_inertia_is_refused(tmp_path):
     text = SYSTEM_ONLY.replace('["c2 + c3*cos(q2)", "c2"]', '["c2", "c2"]')
     msg = load_error(tmp_path, text)
-    assert "not symmetric" in msg and f"line {line_of(text, 'inertia =')} (system.inertia)" in msg
+    assert "not symmetric" in msg and ": [system].inertia: " in msg
 
 
 @pytest.mark.parametrize("old, new, phrase", [
@@ -449,37 +441,31 @@ def _acrobot_text() -> str:
 
 @pytest.mark.parametrize("old, new, phrase, key", [
     ('Md = [["m1", "m2"], ["m2", "m3"]]', 'Md = [["m1", "m2"], ["m2", "m3 + w"]]', "undeclared name 'w'",
-     "design.Md, row 2 column 2"),
+     "[design].Md, row 2 column 2"),
     ('Md = [["m1", "m2"], ["m2", "m3"]]', 'Md = [["m1", "m2", "0"], ["m2", "m3", "0"], ["0", "0", "1"]]',
-     "2x2", "design.Md"),
-    ('Kv = [["kv"]]', 'Kv = [["kv*q1"]]', "Kv must be constant", "design.Kv, row 1 column 1"),
-    ('m1 = "m2*(1 - sqrt(c1/c2))"', 'm1 = "m2*q1"', "derived constants must be constant", "design.derived.m1"),
-    ('homogeneous = "k0*cos(z) + ku*z**2/2"', 'homogeneous = "k0*cos(q1)"', "only through", 
-     "design.potential.homogeneous"),
-    ('solve = true', 'solve = false', "must be true", "design.potential.solve"),
+     "2x2", "[design].Md"),
+    ('Kv = [["kv"]]', 'Kv = [["kv*q1"]]', "Kv must be constant", "[design].Kv, row 1 column 1"),
+    ('m1 = "m2*(1 - sqrt(c1/c2))"', 'm1 = "m2*q1"', "derived constants must be constant", "[design.derived].m1"),
+    ('homogeneous = "k0*cos(z) + ku*z**2/2"', 'homogeneous = "k0*cos(q1)"', "only through",
+     "[design.potential].homogeneous"),
+    ('solve = true', 'solve = false', "must be true", "[design.potential].solve"),
     ('[design.parameters.kv]\nvalue = 12.0', '[design.parameters.kv]\nvalue = -12.0', "must be > 0",
-     "design.parameters.kv.value"),
-    ('[design.parameters.m3]', '[design.parameters.c1]', "already used", "design.parameters.c1"),
-    ('q_e = [0, 0]', 'q_e = [0, 0]\nVd = "q1**2 + q2**2"', "exactly one of", "design"),
+     "[design.parameters.kv].value"),
+    ('[design.parameters.m3]', '[design.parameters.c1]', "already used", "[design.parameters.c1]"),
+    ('q_e = [0, 0]', 'q_e = [0, 0]\nVd = "q1**2 + q2**2"', "exactly one of", "[design]"),
 ])
 def test_design_errors(tmp_path, old, new, phrase, key):
     text = _acrobot_text()
     assert old in text
     text = text.replace(old, new)
     msg = load_error(tmp_path, text, "acrobot.toml")
-    assert phrase in msg and f"({key})" in msg, msg
-    assert re.search(r"acrobot\.toml, line \d+ ", msg), msg
-
-
-def test_design_error_line_numbers(tmp_path):
-    text = _acrobot_text().replace('Kv = [["kv"]]', 'Kv = [["kv*q1"]]')
-    assert f"line {line_of(text, 'Kv =')} (design.Kv" in load_error(tmp_path, text)
+    assert phrase in msg and f"acrobot.toml: {key}: " in msg and "\n" not in msg, msg
 
 
 def test_uncertain_must_be_potential_parameters(tmp_path):
     text = SYSTEM_ONLY + '\n[uncertain]\npotential = ["theta"]\n'
     msg = load_error(tmp_path, text)
-    assert "'theta' is not a parameter" in msg and f"line {line_of(text, 'theta')}" in msg
+    assert "'theta' is not a parameter" in msg and ": [uncertain].potential: " in msg
     text = SYSTEM_ONLY + '\n[uncertain]\npotential = ["c1"]\n'
     assert "does not appear in the potential" in load_error(tmp_path, text)
     text = SYSTEM_ONLY + '\n[uncertain]\npotential = ["c4"]\n'
@@ -520,23 +506,37 @@ def test_declared_objects_are_used_as_given():
 
 
 def test_parse_expression_never_runs_code(monkeypatch):
-    """The parser does not reach eval/exec/compile/__import__, even for hostile text."""
+    """The parser does not reach eval/exec/__import__, and compile only to build a syntax tree
+    (ast.parse's PyCF_ONLY_AST, which produces no code object), even for hostile text."""
+    real_compile = builtins.compile
+    trees = []
+
     def refuse(*args, **kwargs):
         raise AssertionError("code execution attempted")
 
-    for name in ("eval", "exec", "compile"):
-        monkeypatch.setattr(builtins, name, refuse)
-    for text in ["sin(q1)**2 + a*q2/3", "__import__('os')", "eval('1')", "q1.__class__", "(lambda: 1)()"]:
-        try:
+    def tree_only(source, filename, mode, flags=0, *args, **kwargs):
+        if not flags & ast.PyCF_ONLY_AST:
+            raise AssertionError("compile to code attempted")
+        trees.append(source)
+        return real_compile(source, filename, mode, flags, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "eval", refuse)
+    monkeypatch.setattr(builtins, "exec", refuse)
+    monkeypatch.setattr(builtins, "compile", tree_only)
+    assert parse_expression("sin(q1)**2 + a*q2/3", NAMES) == sp.sin(Q1) ** 2 + A * Q2 / 3
+    for text in ["__import__('os')", "eval('1')", "q1.__class__", "(lambda: 1)()", "q1.real", "sin(q1)(q2)"]:
+        with pytest.raises(ModelFileError):
             parse_expression(text, NAMES)
-        except ModelFileError:
-            pass
+    assert trees  # the patched compile was the one in use
 
 
 def test_module_has_no_code_paths_from_text():
-    """No eval/exec/compile/sympify/parse_expr/S(...) calls and no ast import in modelfile.py."""
+    """No eval/exec/compile/sympify/parse_expr/S(...) calls in modelfile.py; its only use of
+    the ast module is ast.parse(..., mode="eval"), which builds a tree and runs nothing."""
     tree = ast.parse(inspect.getsource(modelfile))
-    banned_calls = {"eval", "exec", "compile", "__import__", "sympify", "parse_expr", "S", "lambdify"}
+    banned_calls = {"eval", "exec", "compile", "__import__", "sympify", "parse_expr", "S", "lambdify",
+                    "literal_eval", "import_module"}
+    parses = 0
     for node in ast.walk(tree):
         if isinstance(node, ast.Call):
             func = node.func
@@ -545,9 +545,14 @@ def test_module_has_no_code_paths_from_text():
             if name == "compile" and owner == "re":
                 continue  # regular expressions, compiled from constants
             assert name not in banned_calls, f"modelfile.py calls {name} at line {node.lineno}"
+            if owner == "ast":
+                assert name == "parse" and [(k.arg, getattr(k.value, "value", None)) for k in node.keywords] == [
+                    ("mode", "eval")], f"modelfile.py calls ast.{name} at line {node.lineno}"
+                parses += 1
         if isinstance(node, (ast.Import, ast.ImportFrom)):
             mods = [a.name for a in node.names] + ([node.module] if isinstance(node, ast.ImportFrom) else [])
-            assert not {"ast", "sympy.parsing", "sympy.parsing.sympy_parser"} & set(mods)
+            assert not {"sympy.parsing", "sympy.parsing.sympy_parser", "importlib", "builtins"} & set(mods)
+    assert parses == 1
 
 
 PRINTABLE = st.text(alphabet=st.characters(min_codepoint=32, max_codepoint=126), max_size=60)

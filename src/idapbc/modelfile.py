@@ -4,24 +4,27 @@
 :func:`load_model`.  The schema and a worked example are in ``docs/model-files.md``; the
 Acrobot of the zoo is shipped as ``idapbc/data/acrobot.toml``.
 
-Expressions in a file are *data, not code*.  They are read by the small tokenizer and
-recursive-descent parser of this module, which accepts only numbers, declared names, the
-operators ``+ - * / ** ^``, parentheses and calls of a fixed list of functions, and builds
-SymPy objects directly from the parse tree.  Nothing is ever passed to ``eval``, ``exec``,
+Expressions in a file are *data, not code*.  ``ast.parse(text, mode="eval")`` builds their
+syntax tree (it runs nothing), and a whitelist walk over that tree accepts only numbers,
+declared names, the operators ``+ - * / ** ^``, signs and calls of a fixed list of
+functions, building SymPy objects directly.  Nothing is ever passed to ``eval``, ``exec``,
 ``compile``, ``sympify`` or any other code path that interprets text.  Every error is a
-:class:`~idapbc.errors.ModelFileError` that names the file, the line and the key.
+:class:`~idapbc.errors.ModelFileError` whose one-line message names the file and the key.
 """
 
 from __future__ import annotations
 
+import ast
 import difflib
+import json
 import keyword
 import math
+import os
 import re
+import stat
 import tomllib
 from dataclasses import dataclass
 from fractions import Fraction
-from pathlib import Path
 from typing import Any, Mapping
 
 import sympy as sp
@@ -31,7 +34,7 @@ from .systems.mechanical import MechanicalSystem, _momentum_names
 from .systems.parameters import KINDS, Parameter
 
 __all__ = ["ModelBundle", "load_model", "loads_model", "parse_expression", "FUNCTIONS", "CONSTANTS",
-           "MAX_FILE_BYTES", "MAX_EXPRESSION_CHARS", "MAX_DEPTH"]
+           "MAX_FILE_BYTES", "MAX_EXPRESSION_CHARS", "MAX_DEPTH", "MAX_TERMS", "RESERVED_NAMES"]
 
 # --------------------------------------------------------------------------- limits
 #: Largest model file accepted (bytes).
@@ -48,6 +51,16 @@ MAX_EXPONENT = 1000
 MAX_SIZE = 20_000
 #: Largest decimal exponent of a number literal (``1e300``).
 MAX_LITERAL_EXPONENT = 300
+#: Most digits of a number, in an expression or as a TOML integer.
+MAX_DIGITS = 100
+#: Most operators (+ - * / ** ^) in one expression: Python's parser nests a flat sum one
+#: level per term and gives up near 3000 levels.
+MAX_OPERATORS = 2000
+#: Most terms an expression may expand to, estimated before anything is expanded and
+#: after derived constants are substituted: a sum adds its terms' counts, a product or
+#: quotient multiplies them, an integer power n of k terms gives C(n + k - 1, k - 1).
+#: The bound is what a flat sum of 10 000 characters can hold.
+MAX_TERMS = 5000
 #: Most coordinates a file may declare (the symbolic checks grow fast with n).
 MAX_COORDINATES = 12
 
@@ -61,6 +74,7 @@ FUNCTIONS: dict[str, Any] = {
 CONSTANTS: dict[str, sp.Expr] = {"pi": sp.pi}
 
 _NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+_BARE_KEY_RE = re.compile(r"[A-Za-z0-9_-]+\Z")
 
 
 # --------------------------------------------------------------------------- expressions
@@ -74,18 +88,18 @@ class _ExprError(Exception):
         self.pos = pos
 
 
-# ASCII only: \d and \s would accept other scripts' digits and spaces.
-_TOKEN_RE = re.compile(
-    r"(?P<ws>[ \t\r\n]+)"
-    r"|(?P<num>(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)"
-    r"|(?P<name>[A-Za-z_][A-Za-z0-9_]*)"
-    r"|(?P<op>\*\*|[-+*/^(),])",
-    re.ASCII)
+_NUMBER_RE = re.compile(r"(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z", re.ASCII)
+# The pre-scan before ast.parse: runs starting like a number (checked per literal later),
+# names, and any character outside the language.  ASCII only: \d and \s accept other scripts.
+_SCAN_RE = re.compile(r"[0-9.][0-9A-Za-z_.]*|(?P<name>[A-Za-z_][A-Za-z0-9_]*)|(?P<bad>[^ \t\r\n+\-*/^(),])",
+                      re.ASCII)
+_SPACES = str.maketrans("\t\r\n", "   ")  # newlines are spaces: no line-continuation rules
+_TOO_DEEP = (f"the expression is nested too deeply (more than {MAX_DEPTH} levels of parentheses, function "
+             "calls, signs or powers); simplify it")
 
 _BAD_CHARS = {
     "'": "string literals are not allowed in expressions",
     '"': "string literals are not allowed in expressions",
-    ".": "attribute access ('.') is not allowed",
     "[": "subscripts and lists ('[') are not allowed; write matrices as TOML arrays of expressions",
     "]": "subscripts and lists (']') are not allowed",
     "{": "braces are not allowed in expressions",
@@ -95,36 +109,11 @@ _BAD_CHARS = {
     "=": "'=' is not allowed (no assignments or comparisons)",
     "#": "'#' is not allowed inside an expression",
     "\\": "backslashes are not allowed in expressions",
-    "@": "operator '@' is not allowed; use + - * / ** or ^",
-    "%": "operator '%' is not allowed; use + - * / ** or ^",
-    "&": "operator '&' is not allowed; use + - * / ** or ^",
     "|": "operator '|' is not allowed; use abs(x) for |x|",
-    "~": "operator '~' is not allowed",
     "<": "comparisons are not allowed",
     ">": "comparisons are not allowed",
     "!": "'!' is not allowed (no factorials or comparisons)",
-    "`": "backticks are not allowed",
-    "$": "'$' is not allowed",
-    "?": "'?' is not allowed",
 }
-
-
-def _tokenize(text: str) -> list[tuple[str, str, int]]:
-    tokens, pos = [], 0
-    while pos < len(text):
-        m = _TOKEN_RE.match(text, pos)
-        if m is None:
-            ch = text[pos]
-            reason = _BAD_CHARS.get(ch) or (
-                f"character {ch!r} is not allowed; an expression may only contain numbers, names, "
-                "+ - * / ** ^, parentheses and commas")
-            raise _ExprError(reason, pos)
-        if m.lastgroup == "name":
-            _check_name(m.group(), pos)  # here, so errors come in the order they appear
-        if m.lastgroup != "ws":
-            tokens.append((m.lastgroup, m.group(), pos))
-        pos = m.end()
-    return tokens
 
 
 def _check_name(value: str, pos: int) -> None:
@@ -141,8 +130,8 @@ def _number(token: str, pos: int) -> tuple[sp.Rational, int]:
     mantissa, _, exponent = token.lower().partition("e")
     if exponent and abs(int(exponent)) > MAX_LITERAL_EXPONENT:
         raise _ExprError(f"number {token} is out of range (|exponent| must be <= {MAX_LITERAL_EXPONENT})", pos)
-    if len(mantissa.replace(".", "").lstrip("0")) > 100:
-        raise _ExprError("number literal with more than 100 digits", pos)
+    if len(mantissa.replace(".", "").lstrip("0")) > MAX_DIGITS:
+        raise _ExprError(f"number literal with more than {MAX_DIGITS} digits", pos)
     # Fraction parses a numeric string exactly; it never evaluates anything.
     frac = Fraction(token)
     return sp.Rational(frac.numerator, frac.denominator), _digits(frac.numerator) + _digits(frac.denominator)
@@ -161,196 +150,180 @@ def _bad_value(expr: sp.Expr) -> str | None:
     return None
 
 
-class _Parser:
-    """Recursive-descent parser; each rule returns ``(sympy_expr, size)``.
+class _Builder:
+    """Builds SymPy objects from the syntax tree of ``ast.parse(text, mode="eval")``.
 
-    Grammar (see docs/model-files.md)::
-
-        sum     = product { ("+" | "-") product }
-        product = unary { ("*" | "/") unary }
-        unary   = ("+" | "-") unary | power
-        power   = atom [ ("**" | "^") unary ]
-        atom    = number | name | function "(" sum ")" | "(" sum ")"
+    ``ast.parse`` only builds a tree; nothing is compiled or run.  A pre-scan first refuses
+    every character, keyword and ``_`` name outside the language (docs/model-files.md), and
+    the walk accepts only numbers, names, ``+ - * / **``, signs and calls of
+    :data:`FUNCTIONS`; any other node is refused.  ``^`` is rewritten to ``**`` before
+    parsing, so it has the precedence of ``**``.  Each visit returns ``(expr, size, terms)``:
+    ``size`` bounds the digits of numbers and degrees of powers the expression can create,
+    ``terms`` estimates its number of terms after expansion.
     """
 
     def __init__(self, text: str, names: Mapping[str, sp.Expr], unavailable: Mapping[str, str],
-                 sizes: Mapping[str, int]):
-        self.text = text
-        self.names = names
-        self.unavailable = unavailable
-        self.sizes = sizes
-        self.tokens = _tokenize(text)
-        self.i = 0
-        self.depth = 0
+                 sizes: Mapping[str, tuple[int, int]]):
+        self.names, self.unavailable, self.sizes = names, unavailable, sizes
+        self.carets = [i for i, ch in enumerate(text) if ch == "^"]
+        self.src = text.replace("^", "**").translate(_SPACES)
+        depth, self.parens = 0, []
+        for ch in self.src:  # parentheses open before each offset (they leave no node in the tree)
+            self.parens.append(depth)
+            depth += (ch == "(") - (ch == ")")
 
-    # -- token helpers
-    def peek(self):
-        return self.tokens[self.i] if self.i < len(self.tokens) else None
+    def at(self, node_or_offset) -> int:
+        """Offset in the original text of a node or of an offset in ``self.src``."""
+        p = node_or_offset if isinstance(node_or_offset, int) else node_or_offset.col_offset
+        return p - sum(1 for k, c in enumerate(self.carets) if c + k < p)
 
-    def at_op(self, *ops) -> bool:
-        tok = self.peek()
-        return tok is not None and tok[0] == "op" and tok[1] in ops
-
-    def take(self):
-        tok = self.tokens[self.i]
-        self.i += 1
-        return tok
-
-    def end_pos(self) -> int:
-        return len(self.text)
-
-    def enter(self, pos: int):
-        self.depth += 1
-        if self.depth > MAX_DEPTH:
-            raise _ExprError(f"the expression is nested too deeply (more than {MAX_DEPTH} levels of "
-                             "parentheses, function calls, signs or powers); simplify it", pos)
-
-    def leave(self):
-        self.depth -= 1
-
-    # -- rules
     def parse(self):
-        if not self.tokens:
+        if not self.src.strip():
             raise _ExprError("empty expression; write 0 for zero", 0)
-        expr, size = self.sum()
-        tok = self.peek()
-        if tok is not None:
-            self.unexpected(tok)
-        return expr, size
+        if len(re.findall(r"\*\*|[-+*/]", self.src)) > MAX_OPERATORS:
+            raise _ExprError(f"the expression has more than {MAX_OPERATORS} operators; split it into "
+                             "derived constants or simplify it")
+        for m in _SCAN_RE.finditer(self.src):
+            if m.lastgroup == "bad":
+                ch = m.group()
+                raise _ExprError(_BAD_CHARS.get(ch) or f"character {ch!r} is not allowed; an expression may "
+                                 "only contain numbers, names, + - * / ** ^, parentheses and commas",
+                                 self.at(m.start()))
+            if m.lastgroup == "name":
+                _check_name(m.group(), self.at(m.start()))
+        try:
+            tree = ast.parse(self.src, mode="eval")
+        except SyntaxError as exc:
+            raise self.syntax_error(exc) from None
+        except (RecursionError, MemoryError):
+            raise _ExprError(_TOO_DEEP) from None
+        return self.visit(tree.body, 0)
 
-    def unexpected(self, tok):
-        kind, value, pos = tok
-        if kind == "op" and value == ")":
-            raise _ExprError("unbalanced ')'", pos)
-        if kind == "op" and value == ",":
-            raise _ExprError("unexpected ','; functions take exactly one argument", pos)
-        prev = self.tokens[self.i - 1][1] if self.i > 0 else ""
-        raise _ExprError(f"unexpected {value!r} after {prev!r}; an operator is missing "
-                         f"(write {prev}*{value} for a product)", pos)
+    def syntax_error(self, exc: SyntaxError) -> _ExprError:
+        msg, pos = exc.msg, self.at(max(0, (exc.offset or 1) - 1))
+        if "never closed" in msg:
+            return _ExprError("unbalanced '(': missing ')'", pos)
+        if "unmatched" in msg:
+            return _ExprError("unbalanced ')'", pos)
+        if "decimal literal" in msg:
+            return _ExprError("a number runs into a name: an operator is missing (write 2*q1 for a product)", pos)
+        if "leading zeros" in msg:
+            return _ExprError("a number may not start with 0 (write 7, not 07)", pos)
+        if "nested" in msg:
+            return _ExprError(_TOO_DEEP, pos)
+        return _ExprError(f"not an expression ({msg}): is an operator, an operand or a parenthesis missing?", pos)
 
-    def sum(self):
-        expr, size = self.product()
-        terms, total = [expr], size
-        while self.at_op("+", "-"):
-            _, op, _pos = self.take()
-            term, tsize = self.product()
-            terms.append(term if op == "+" else -term)
-            total += tsize
-        self.check_size(total)
-        # One Add of all terms: adding pairwise would re-flatten a long sum quadratically.
-        return (sp.Add(*terms) if len(terms) > 1 else expr), total
+    def enter(self, depth: int, node) -> int:
+        if depth + 1 + self.parens[node.col_offset] > MAX_DEPTH:
+            raise _ExprError(_TOO_DEEP, self.at(node))
+        return depth + 1
 
-    def product(self):
-        expr, size = self.unary()
-        factors, total = [expr], size
-        while self.at_op("*", "/"):
-            _, op, pos = self.take()
-            factor, fsize = self.unary()
-            if op == "/":
-                if factor == 0:
-                    raise _ExprError("division by zero", pos)
-                factor = sp.Pow(factor, -1)
-            factors.append(factor)
-            total += fsize
-        self.check_size(total)
-        return (sp.Mul(*factors) if len(factors) > 1 else expr), total
-
-    def unary(self):
-        if self.at_op("+", "-"):
-            _, op, pos = self.take()
-            self.enter(pos)
-            expr, size = self.unary()
-            self.leave()
-            return (expr if op == "+" else -expr), size
-        return self.power()
-
-    def power(self):
-        base, bsize = self.atom()
-        if self.at_op("**", "^"):
-            _, _op, pos = self.take()
-            self.enter(pos)
-            exp, esize = self.unary()
-            self.leave()
-            return self.make_pow(base, bsize, exp, esize, pos)
-        return base, bsize
-
-    def make_pow(self, base, bsize, exp, esize, pos):
-        if exp.is_Number:
-            if not exp.is_Rational:
-                raise _ExprError("the exponent is not a finite number", pos)
-            if abs(exp.p) > MAX_EXPONENT or exp.q > MAX_EXPONENT:
-                raise _ExprError(f"exponent {exp} is too large (numerator and denominator must be at most "
-                                 f"{MAX_EXPONENT})", pos)
-            size = bsize * max(1, abs(int(exp.p)))
-            if base == 0 and exp.is_negative:
-                raise _ExprError("division by zero (0 to a negative power)", pos)
-            if base.is_Number and base.is_negative and not exp.is_Integer:
-                raise _ExprError(f"({base})**({exp}) is not real: a negative number to a fractional power",
-                                 pos)
-        else:
-            size = bsize + esize
-        self.check_size(size, pos)
-        return sp.Pow(base, exp), size
-
-    def check_size(self, size: int, pos: int | None = None):
+    def check(self, size: int, terms: int, node) -> None:
         if size > MAX_SIZE:
             raise _ExprError("the expression would create numbers or powers that are too large "
-                             "(nested powers such as (9**999)**999 are refused)", pos)
+                             "(nested powers such as (9**999)**999 are refused)", self.at(node))
+        if terms > MAX_TERMS:
+            est = f"about {terms}" if terms < 10 ** 9 else "over 10^9"
+            raise _ExprError(f"the expression would expand to {est} terms (at most {MAX_TERMS}: powers of "
+                             "sums and products of sums grow fast); lower the power or the number of "
+                             "factors, or simplify it", self.at(node))
 
-    def atom(self):
-        tok = self.peek()
-        if tok is None:
-            raise _ExprError("the expression ends where a number, name or '(' is expected", self.end_pos())
-        kind, value, pos = self.take()
-        if kind == "num":
-            return _number(value, pos)
-        if kind == "name":
-            return self.name(value, pos)
-        if value == "(":
-            self.enter(pos)
-            expr, size = self.sum()
-            self.leave()
-            self.expect_close(pos)
-            return expr, size
-        if value == ")":
-            raise _ExprError("unexpected ')' where a number, name or '(' is expected", pos)
-        raise _ExprError(f"unexpected {value!r} where a number, name or '(' is expected", pos)
+    def visit(self, node, depth: int):
+        if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub, ast.Mult, ast.Div)):
+            return self.chain(node, depth)
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
+            base = self.visit(node.left, depth)
+            return self.power(base, self.visit(node.right, self.enter(depth, node)), node)
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
+            expr, size, terms = self.visit(node.operand, self.enter(depth, node))
+            return (-expr if isinstance(node.op, ast.USub) else expr), size, terms
+        if isinstance(node, ast.Call):
+            return self.call(node, depth)
+        if isinstance(node, (ast.Name, ast.Constant)):
+            if depth + self.parens[node.col_offset] > MAX_DEPTH:
+                raise _ExprError(_TOO_DEEP, self.at(node))
+            return self.name(node) if isinstance(node, ast.Name) else self.number(node)
+        reason = {ast.Attribute: "attribute access ('.') is not allowed",
+                  ast.Tuple: "unexpected ','; an expression is one value, and functions take exactly one "
+                             "argument"}.get(type(node), f"{type(node).__name__} is not allowed in an expression")
+        if isinstance(node, ast.BinOp):
+            reason = "operator '//' is not allowed; use + - * / ** or ^"
+        raise _ExprError(reason, self.at(node))
 
-    def expect_close(self, open_pos: int):
-        tok = self.peek()
-        if tok is None:
-            raise _ExprError("unbalanced '(': missing ')'", open_pos)
-        if tok[1] == ",":
-            raise _ExprError("functions take exactly one argument; unexpected ','", tok[2])
-        if tok[1] != ")":
-            self.unexpected(tok)
-        self.take()
+    def chain(self, node, depth: int):
+        """A flat sum or product, walked without recursion (long sums are no deeper than short ones)."""
+        additive = isinstance(node.op, (ast.Add, ast.Sub))
+        ops = (ast.Add, ast.Sub) if additive else (ast.Mult, ast.Div)
+        parts = []
+        while isinstance(node, ast.BinOp) and isinstance(node.op, ops):
+            parts.append((node.op, node.right))
+            node = node.left
+        parts.append((None, node))
+        exprs, size, terms = [], 0, 0 if additive else 1
+        for op, sub in reversed(parts):
+            expr, s, t = self.visit(sub, depth)
+            if isinstance(op, ast.Sub):
+                expr = -expr
+            elif isinstance(op, ast.Div):
+                if expr == 0:
+                    raise _ExprError("division by zero", self.at(sub))
+                expr = sp.Pow(expr, -1)
+            exprs.append(expr)
+            size, terms = size + s, terms + t if additive else terms * t  # a quotient counts as a product
+            self.check(size, terms, sub)
+        # One Add (Mul) of all terms: adding pairwise would re-flatten a long sum quadratically.
+        return (sp.Add(*exprs) if additive else sp.Mul(*exprs)), size, terms
 
-    def name(self, value: str, pos: int):
-        is_call = self.at_op("(")
-        if value in FUNCTIONS:
-            if not is_call:
-                raise _ExprError(f"the function {value!r} must be called, as {value}(...)", pos)
-            _, _, open_pos = self.take()
-            self.enter(open_pos)
-            if self.at_op(")"):
-                raise _ExprError(f"{value}() needs one argument", open_pos)
-            arg, size = self.sum()
-            self.leave()
-            self.expect_close(open_pos)
-            if value in ("asin", "acos") and arg.is_Number and abs(arg) > 1:
-                raise _ExprError(f"{value}({arg}) is not real: the argument must lie in [-1, 1]", pos)
-            return FUNCTIONS[value](arg), size
-        if is_call:
+    def power(self, base, exp, node):
+        (b, bsize, bterms), (e, esize, eterms) = base, exp
+        if e.is_Number:
+            if not e.is_Rational:
+                raise _ExprError("the exponent is not a finite number", self.at(node.right))
+            if abs(e.p) > MAX_EXPONENT or e.q > MAX_EXPONENT:
+                shown = e if len(str(e)) <= 30 else f"with {_digits(e.p)} digits"
+                raise _ExprError(f"exponent {shown} is too large (numerator and denominator must be at most "
+                                 f"{MAX_EXPONENT})", self.at(node.right))
+            if b == 0 and e.is_negative:
+                raise _ExprError("division by zero (0 to a negative power)", self.at(node))
+            if b.is_Number and b.is_negative and not e.is_Integer:
+                raise _ExprError(f"({b})**({e}) is not real: a negative number to a fractional power",
+                                 self.at(node))
+            size = bsize * max(1, abs(int(e.p)))
+            # An integer power of a sum of k terms expands to C(n + k - 1, k - 1) terms.
+            terms = math.comb(abs(e.p) + bterms - 1, bterms - 1) if e.is_Integer and bterms > 1 else bterms
+        else:
+            size, terms = bsize + esize, bterms + eterms
+        self.check(size, terms, node)
+        return sp.Pow(b, e), size, terms
+
+    def call(self, node, depth: int):
+        func, args = node.func, node.args
+        if not isinstance(func, ast.Name):
+            raise _ExprError("only the listed functions can be called, by name", self.at(node))
+        value, pos = func.id, self.at(func)
+        if value not in FUNCTIONS:
             if value in self.names or value in CONSTANTS or value in self.unavailable:
                 raise _ExprError(f"{value!r} is not a function; write {value}*(...) for a product", pos)
             close = difflib.get_close_matches(value, list(FUNCTIONS), n=1)
             hint = f" (did you mean {close[0]}?)" if close else ""
             raise _ExprError(f"unknown function {value!r}{hint}; allowed functions: {', '.join(FUNCTIONS)}", pos)
+        if not args and not node.keywords:
+            raise _ExprError(f"{value}() needs one argument", pos)
+        if node.keywords or len(args) != 1 or isinstance(args[0], ast.Starred):
+            raise _ExprError(f"{value}(...): functions take exactly one argument", pos)
+        arg, size, _terms = self.visit(args[0], depth)
+        if value in ("asin", "acos") and arg.is_Number and abs(arg) > 1:
+            raise _ExprError(f"{value}({arg}) is not real: the argument must lie in [-1, 1]", pos)
+        return FUNCTIONS[value](arg), size, 1  # every sub-expression was bounded when it was built
+
+    def name(self, node):
+        value, pos = node.id, self.at(node)
+        if value in FUNCTIONS:
+            raise _ExprError(f"the function {value!r} must be called, as {value}(...)", pos)
         if value in self.names:
-            return self.names[value], self.sizes.get(value, 1)
+            return (self.names[value], *self.sizes.get(value, (1, 1)))
         if value in CONSTANTS:
-            return CONSTANTS[value], 1
+            return CONSTANTS[value], 1, 1
         if value in self.unavailable:
             raise _ExprError(f"{value!r} cannot be used here: {self.unavailable[value]}", pos)
         declared = ", ".join(self.names) or "none"
@@ -359,15 +332,22 @@ class _Parser:
         raise _ExprError(f"undeclared name {value!r}{hint}; declared: {declared}; declare parameters "
                          "under [parameters] or [design.parameters]", pos)
 
+    def number(self, node):
+        token, pos = self.src[node.col_offset:node.end_col_offset], self.at(node)
+        if not _NUMBER_RE.match(token):
+            raise _ExprError(f"{token!r} is not a number of the expression language; write decimal numbers "
+                             "such as 2, 0.5 or 1e-3", pos)
+        expr, digits = _number(token, pos)
+        return expr, digits, 1
+
 
 def _parse(text: str, names: Mapping[str, sp.Expr], unavailable: Mapping[str, str] | None = None,
-           sizes: Mapping[str, int] | None = None) -> tuple[sp.Expr, int]:
+           sizes: Mapping[str, tuple[int, int]] | None = None) -> tuple[sp.Expr, int, int]:
     if len(text) > MAX_EXPRESSION_CHARS:
         raise _ExprError(f"the expression is {len(text)} characters long; at most "
                          f"{MAX_EXPRESSION_CHARS} are allowed")
-    parser = _Parser(text, names, unavailable or {}, sizes or {})
     try:
-        expr, size = parser.parse()
+        expr, size, terms = _Builder(text, names, unavailable or {}, sizes or {}).parse()
     except _ExprError:
         raise
     except (ArithmeticError, ValueError, TypeError, RecursionError, MemoryError) as exc:
@@ -376,7 +356,7 @@ def _parse(text: str, names: Mapping[str, sp.Expr], unavailable: Mapping[str, st
     bad = _bad_value(expr)
     if bad:
         raise _ExprError(bad)
-    return expr, size
+    return expr, size, terms
 
 
 def _describe(error: _ExprError, text: str) -> str:
@@ -403,156 +383,6 @@ def parse_expression(text: str, names: Mapping[str, sp.Expr], *,
     except _ExprError as exc:
         raise ModelFileError(f"{where}: {_describe(exc, text)}") from None
 
-
-# --------------------------------------------------------------------------- line numbers
-
-_BARE = r"[A-Za-z0-9_\-]+"
-_QUOTED = r'"(?:[^"\\\n]|\\.)*"|\'[^\'\n]*\''
-_KEY = rf"(?:{_BARE}|{_QUOTED})"
-_DOTTED = rf"{_KEY}(?:[ \t]*\.[ \t]*{_KEY})*"
-_KEY_RE = re.compile(rf"({_DOTTED})[ \t]*=")
-_HEADER_RE = re.compile(rf"\[\[?[ \t]*({_DOTTED})[ \t]*\]\]?")
-_KEY_PART_RE = re.compile(_KEY)
-
-
-def _split_key(dotted: str) -> tuple[str, ...]:
-    parts = []
-    for m in _KEY_PART_RE.finditer(dotted):
-        part = m.group()
-        if part[0] in "\"'":
-            part = part[1:-1]
-        parts.append(part)
-    return tuple(parts)
-
-
-class _Locator:
-    """Line numbers of the keys of a TOML text (``tomllib`` does not report them).
-
-    A small scanner that follows strings, comments, arrays and inline tables well enough to
-    know where each key, dotted key and table header is.  Used for error messages only: if
-    it misses a key, the message simply names the key without a line.
-    """
-
-    def __init__(self, text: str):
-        self.lines = text.splitlines()
-        self.keys: dict[tuple, int] = {}
-        self._scan(text)
-        self._key_lines = sorted(set(self.keys.values()))
-
-    def _record(self, path: tuple, line: int):
-        self.keys.setdefault(path, line)
-
-    def _scan(self, text: str):
-        n, i, line = len(text), 0, 1
-        header: tuple = ()
-        stack: list[tuple | None] = []  # None for arrays, the table's path for inline tables
-        line_start = True
-        expect_key = False  # right after '{' or ',' inside an inline table
-        last_key: tuple = ()
-        while i < n:
-            c = text[i]
-            if c == "\n":
-                line, i, line_start = line + 1, i + 1, True
-                continue
-            if c in " \t\r":
-                i += 1
-                continue
-            if line_start and not stack:
-                line_start = False
-                if c == "[":
-                    m = _HEADER_RE.match(text, i)
-                    if m:
-                        header = _split_key(m.group(1))
-                        self._record(header, line)
-                        i = m.end()
-                        continue
-                m = _KEY_RE.match(text, i)
-                if m:
-                    last_key = header + _split_key(m.group(1))
-                    self._record(last_key, line)
-                    i = m.end()
-                    continue
-            line_start = False
-            if expect_key and stack and stack[-1] is not None:
-                expect_key = False
-                m = _KEY_RE.match(text, i)
-                if m:
-                    last_key = stack[-1] + _split_key(m.group(1))
-                    self._record(last_key, line)
-                    i = m.end()
-                    continue
-            expect_key = False
-            if c == "#":
-                j = text.find("\n", i)
-                i = n if j < 0 else j
-                continue
-            if c in "\"'":
-                i, line = self._skip_string(text, i, line)
-                continue
-            if c == "[":
-                stack.append(None)
-            elif c == "{":
-                stack.append(last_key)
-                expect_key = True
-            elif c in "]}":
-                if stack:
-                    stack.pop()
-            elif c == "," and stack and stack[-1] is not None:
-                expect_key = True
-            i += 1
-
-    @staticmethod
-    def _skip_string(text: str, i: int, line: int) -> tuple[int, int]:
-        q = text[i]
-        if text.startswith(q * 3, i):
-            end = text.find(q * 3, i + 3)
-            while q == '"' and end > 0 and _escaped(text, end):
-                end = text.find(q * 3, end + 1)
-            end = len(text) if end < 0 else end + 3
-            # A closing delimiter may be followed by up to two more quotes (TOML 1.0).
-            while end < len(text) and text[end] == q:
-                end += 1
-            return end, line + text.count("\n", i, end)
-        j = i + 1
-        while j < len(text) and text[j] != "\n":
-            if q == '"' and text[j] == "\\":
-                j += 2
-                continue
-            if text[j] == q:
-                return j + 1, line
-            j += 1
-        return j, line
-
-    def line(self, path: tuple, fragment: str | None = None, occurrence: int = 0) -> int | None:
-        """Line of ``path``; with ``fragment``, the line of its ``occurrence``-th appearance
-        within the key's value (for entries of multi-line arrays)."""
-        probe = tuple(path)
-        while probe and probe not in self.keys:
-            probe = probe[:-1]  # fall back to the enclosing table
-        if not probe:
-            return None
-        start = self.keys[probe]
-        if not fragment or probe != tuple(path):
-            return start
-        later = [k for k in self._key_lines if k > start]
-        stop = later[0] if later else len(self.lines) + 1
-        seen = 0
-        for ln in range(start, stop):
-            text = self.lines[ln - 1]
-            count = text.count(fragment)
-            if seen + count > occurrence:
-                return ln
-            seen += count
-        return start
-
-
-def _escaped(text: str, pos: int) -> bool:
-    k, back = pos - 1, 0
-    while k >= 0 and text[k] == "\\":
-        back, k = back + 1, k - 1
-    return back % 2 == 1
-
-
 # --------------------------------------------------------------------------- schema
 
 _TOP_KEYS = ("version", "system", "parameters", "design", "simulation", "uncertain")
@@ -565,6 +395,11 @@ _SOLVE_KEYS = ("solve", "homogeneous", "variable")
 _SIMULATION_KEYS = ("x0", "t1")
 _UNCERTAIN_KEYS = ("potential",)
 _RESERVED = set(FUNCTIONS) | set(CONSTANTS)
+#: Names the library gives its own symbols (inputs u1.., closed-loop states z1..,
+#: friction parameters, estimates *_hat, matching multipliers lambda_1.., time t); a
+#: declared name equal to one would silently change the closed loop.
+RESERVED_NAMES = ("t", "u1, u2, ...", "z1, z2, ...", "lambda_1, lambda_2, ...", "friction", "friction_*", "*_hat")
+_RESERVED_RE = re.compile(r"t|u[0-9]+|z[0-9]+|lambda_[0-9]+|friction(_.*)?|.*_hat", re.ASCII)
 
 
 @dataclass(frozen=True)
@@ -593,17 +428,28 @@ class ModelBundle:
 
 def load_model(path) -> ModelBundle:
     """Read the TOML model file at ``path``; raise :class:`ModelFileError` if it is malformed."""
-    src = str(path)
-    p = Path(path)
+    if not isinstance(path, (str, os.PathLike)):
+        raise ModelFileError(f"load_model: expected the path of a model file (str or os.PathLike), got "
+                             f"{type(path).__name__}; for TOML text use loads_model")
+    src = os.fspath(path)
+    if isinstance(src, bytes):
+        src = os.fsdecode(src)
     try:
-        size = p.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise ModelFileError(f"{src}: the file is {size} bytes; model files may be at most "
-                                 f"{MAX_FILE_BYTES} bytes ({MAX_FILE_BYTES // 1024} KiB)")
-        with open(p, "rb") as fh:
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then refuses it.
+        fd = os.open(src, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as fh:
+            info = os.fstat(fh.fileno())
+            if not stat.S_ISREG(info.st_mode):
+                kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+                raise ModelFileError(f"{src}: is {kind}; give the path of a .toml model file")
+            if info.st_size > MAX_FILE_BYTES:
+                raise ModelFileError(f"{src}: the file is {info.st_size} bytes; model files may be at most "
+                                     f"{MAX_FILE_BYTES} bytes ({MAX_FILE_BYTES // 1024} KiB)")
             raw = fh.read(MAX_FILE_BYTES + 1)  # never read more than the limit, even if it grew
     except OSError as exc:
         raise ModelFileError(f"{src}: cannot read the model file ({exc.strerror or exc})") from None
+    except ValueError as exc:  # a path with a NUL byte
+        raise ModelFileError(f"{src!r}: not a valid path ({exc})") from None
     return _loads_bytes(raw, src)
 
 
@@ -626,24 +472,61 @@ def _loads_bytes(raw: bytes, source: str) -> ModelBundle:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelFileError(f"{source}: not valid TOML: {exc}") from None
-    return _Loader(source, text, data).load()
+    except RecursionError:
+        raise ModelFileError(f"{source}: not valid TOML here: arrays or inline tables are nested too deeply"
+                             ) from None
+    except Exception as exc:  # noqa: BLE001 - tomllib lets int()'s digit limit through as ValueError
+        where = _long_integer_key(text)
+        if where is not None:
+            raise _Loader(source, where[0]).error(where[1], f"the integer has more than 4300 digits; at most "
+                                                  f"{MAX_DIGITS} are allowed", detail=where[2]) from None
+        raise ModelFileError(f"{source}: cannot read the TOML ({type(exc).__name__}: {str(exc)[:120]})") from None
+    return _Loader(source, data).load()
+
+
+def _long_integer_key(text: str):
+    """``(data, key path, detail)`` of an integer too long for ``int()``, which stops tomllib.
+
+    Long digit runs are replaced by a marker integer and the text is parsed again; the key
+    holding the marker is the one to name.  None if that does not find it.
+    """
+    marker = 10 ** 30 + 7
+    try:
+        data = tomllib.loads(re.sub(r"[0-9_]{4000,}", str(marker), text))
+    except Exception:  # noqa: BLE001 - fall back to the plain message
+        return None
+    stack: list = [((), "", data)]
+    while stack:
+        path, detail, value = stack.pop()
+        if type(value) is int and value == marker:
+            return data, path, detail
+        if isinstance(value, dict):
+            stack.extend((path + (k,), "", v) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((path, f"{detail}, entry {i + 1}", v) for i, v in enumerate(value))
+    return None
 
 
 class _Loader:
-    """Builds a :class:`ModelBundle` from parsed TOML, attributing every error to a line."""
+    """Builds a :class:`ModelBundle` from parsed TOML, attributing every error to its key."""
 
-    def __init__(self, source: str, text: str, data: dict):
+    def __init__(self, source: str, data: dict):
         self.source = source
         self.data = data
-        self.where = _Locator(text)
 
     # -- errors
-    def error(self, path: tuple, message: str, *, fragment: str | None = None, occurrence: int = 0,
-              detail: str = "") -> ModelFileError:
-        line = self.where.line(path, fragment, occurrence)
-        label = ".".join(path) + detail
-        loc = f"{self.source}, line {line}" if line is not None else self.source
-        return ModelFileError(f"{loc} ({label}): {message}")
+    def error(self, path: tuple, message: str, *, detail: str = "") -> ModelFileError:
+        """``source: [table].key, detail: message``: a table path in brackets, as in the file."""
+        value, keys = self.data, [k if _BARE_KEY_RE.match(k) else json.dumps(k) for k in path]
+        for k in path:
+            value = value.get(k) if isinstance(value, dict) else None
+        if not keys:
+            label = "top level"
+        elif isinstance(value, dict) or len(keys) == 1 and value is None:
+            label = f"[{'.'.join(keys)}]"
+        else:
+            label = f"[{'.'.join(keys[:-1])}].{keys[-1]}" if len(keys) > 1 else keys[0]
+        return ModelFileError(f"{self.source}: {label}{detail}: {message}")
 
     def check_keys(self, table: dict, path: tuple, allowed: tuple, required: tuple = ()):
         for key in table:
@@ -684,30 +567,41 @@ class _Loader:
         if name in _RESERVED:
             raise self.error(path, f"{what} name {name!r} is reserved (a function or constant of the "
                              "expression language); choose another name")
+        if _RESERVED_RE.fullmatch(name):
+            raise self.error(path, f"{what} name {name!r} is reserved for the library's own symbols; choose "
+                             f"another name (reserved: {', '.join(RESERVED_NAMES)})")
         if name in taken:
             raise self.error(path, f"{what} name {name!r} is already used by {taken[name]}")
         return name
 
+    def number(self, value, path: tuple, what: str = "a number", detail: str = "") -> int | float:
+        """A TOML number: not a boolean, finite, and with at most MAX_DIGITS digits."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(path, f"must be {what}, got {_toml_type(value)}", detail=detail)
+        if isinstance(value, int) and abs(value) >= 10 ** MAX_DIGITS:
+            raise self.error(path, f"the integer has {_digits(value)} digits; at most {MAX_DIGITS} are allowed",
+                             detail=detail)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise self.error(path, f"the number {value} is not finite; give a finite number", detail=detail)
+        return value
+
     # -- expressions
     def expr(self, value, path: tuple, names: Mapping[str, sp.Expr], *, unavailable=None, sizes=None,
-             occurrence: int = 0, detail: str = "") -> sp.Expr:
-        if isinstance(value, bool):
-            raise self.error(path, "expected an expression (string or number), got a boolean", detail=detail)
+             detail: str = "", measure: bool = False):
+        """The expression ``value``; with ``measure``, also its (size, terms) estimate."""
+        if isinstance(value, str):
+            try:
+                expr, size, terms = _parse(value, names, unavailable, sizes)
+            except _ExprError as exc:
+                raise self.error(path, _describe(exc, value), detail=detail) from None
+            return (expr, (size, terms)) if measure else expr
+        value = self.number(value, path, "an expression (string or number)", detail)
         if isinstance(value, int):
-            return sp.Integer(value)
-        if isinstance(value, float):
-            if not math.isfinite(value):
-                raise self.error(path, f"the number {value} is not finite", detail=detail)
+            expr = sp.Integer(value)
+        else:
             frac = Fraction(repr(value))  # the decimal as written, exactly
-            return sp.Rational(frac.numerator, frac.denominator)
-        if not isinstance(value, str):
-            raise self.error(path, f"expected an expression (string or number), got {_toml_type(value)}",
-                             detail=detail)
-        try:
-            return _parse(value, names, unavailable, sizes)[0]
-        except _ExprError as exc:
-            raise self.error(path, _describe(exc, value), fragment=value, occurrence=occurrence,
-                             detail=detail) from None
+            expr = sp.Rational(frac.numerator, frac.denominator)
+        return (expr, (_digits(expr.p) + _digits(expr.q), 1)) if measure else expr
 
     def matrix(self, value, path: tuple, shape: tuple, names, *, unavailable=None, sizes=None,
                column_ok: bool = False, scalar_ok: bool = False) -> sp.ImmutableMatrix:
@@ -728,27 +622,23 @@ class _Loader:
         for r, row in enumerate(value):
             if len(row) != cols:
                 raise self.error(path, f"must be {want}; row {r + 1} has {len(row)} entries, expected {cols}")
-        seen: dict[str, int] = {}
-        out = []
-        for r, row in enumerate(value):
-            entries = []
-            for c, entry in enumerate(row):
-                occ = seen.get(entry, 0) if isinstance(entry, str) else 0
-                if isinstance(entry, str):
-                    seen[entry] = occ + 1
-                entries.append(self.expr(entry, path, names, unavailable=unavailable, sizes=sizes,
-                                         occurrence=occ, detail=f", row {r + 1} column {c + 1}"))
-            out.append(entries)
-        return sp.ImmutableMatrix(out)
+        return sp.ImmutableMatrix([[self.expr(entry, path, names, unavailable=unavailable, sizes=sizes,
+                                              detail=f", row {r + 1} column {c + 1}")
+                                    for c, entry in enumerate(row)] for r, row in enumerate(value)])
 
-    def constant(self, value, path: tuple, names, subs: dict, *, unavailable=None, detail: str = "") -> float:
-        expr = self.expr(value, path, names, unavailable=unavailable, detail=detail)
+    def constant(self, value, path: tuple, names, subs: dict, *, unavailable=None, detail: str = "",
+                 expr=None) -> float:
+        """The float value of a constant expression at the nominal values ``subs``."""
+        if expr is None:
+            expr = self.expr(value, path, names, unavailable=unavailable, detail=detail)
         try:
-            number = float(sp.N(expr.subs(subs)))
-        except (TypeError, ValueError):
-            raise self.error(path, f"{expr} does not evaluate to a real number", detail=detail) from None
-        if not math.isfinite(number):
-            raise self.error(path, f"{expr} is not finite", detail=detail)
+            number = float(sp.N(expr.xreplace(subs)))
+        except (TypeError, ValueError, ArithmeticError):
+            number = None
+        shown = str(expr) if len(str(expr)) <= 60 else "the expression"
+        if number is None or not math.isfinite(number):
+            raise self.error(path, f"{shown} does not evaluate to a finite real number (a float of at most "
+                             "about 1e308)", detail=detail)
         return number
 
     # -- parameters
@@ -764,6 +654,8 @@ class _Loader:
             value = spec["value"]
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise self.error(ppath + ("value",), f"must be a number, got {_toml_type(value)}")
+            if isinstance(value, int):
+                value = self.number(value, ppath + ("value",))
             kind = self.string(spec, ppath, "kind", "real")
             if kind not in KINDS:
                 raise self.error(ppath + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
@@ -890,7 +782,7 @@ class _Loader:
         names: dict[str, sp.Expr] = {s.name: s for s in system.q}
         names.update({p.name: p.symbol for p in system.parameters})
         names.update({p.name: p.symbol for p in params})
-        sizes: dict[str, int] = {}
+        sizes: dict[str, tuple[int, int]] = {}
         no_momenta = {s.name: "momenta may appear only in design.J2" for s in system.p}
         # Parameters that [system.potential_parameters] removed from the model (g of m2*g*(r1+r2)).
         no_momenta.update({
@@ -898,15 +790,18 @@ class _Loader:
             for k in self.base_parameter_names if k not in system.parameter_names})
         constant_only = {c: "this quantity must be constant" for c in coords}
 
+        subs = {p.symbol: p.value for p in system.parameters}
+        subs.update({p.symbol: p.value for p in params})
         derived = []
         for dname, value in (self.table(des, path, "derived") or {}).items():
             dpath = path + ("derived", dname)
             self.declared_name(dname, dpath, taken, "derived constant")
             const_names = {k: v for k, v in names.items() if k not in coords}
-            expr = self.expr(value, dpath, const_names, sizes=sizes, unavailable={
+            expr, sizes[dname] = self.expr(value, dpath, const_names, sizes=sizes, measure=True, unavailable={
                 **no_momenta, **{c: "derived constants must be constant" for c in coords}})
+            # Its value at the nominal parameters must be a float (9**999 is exact, but not one).
+            self.constant(None, dpath, None, subs, expr=expr)
             names[dname] = expr
-            sizes[dname] = max(1, int(sp.count_ops(expr)))
             taken[dname] = f"the derived constant design.derived.{dname}"
             derived.append((dname, expr))
 
@@ -918,8 +813,6 @@ class _Loader:
         if "J2" in des:
             J2 = self.matrix(des["J2"], path + ("J2",), (n, n), {**names, **{s.name: s for s in system.p}},
                              sizes=sizes)
-        subs = {p.symbol: p.value for p in system.parameters}
-        subs.update({p.symbol: p.value for p in params})
         q_e = None
         if "q_e" in des:
             raw = des["q_e"]
@@ -939,8 +832,7 @@ class _Loader:
 
         printed = []
         for pname, value in (self.table(des, path, "printed") or {}).items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise self.error(path + ("printed", pname), "printed values must be finite numbers")
+            value = self.number(value, path + ("printed", pname), "a finite number (the printed value)")
             printed.append((pname, float(value)))
         name = self.string(des, path, "name", f"IDA-PBC design for {system.name} ({self.source})")
         try:
@@ -996,8 +888,8 @@ class _Loader:
                                      detail=f", entry {i + 1}") for i, v in enumerate(raw))
         t1 = None
         if "t1" in sim:
-            t1 = sim["t1"]
-            if isinstance(t1, bool) or not isinstance(t1, (int, float)) or not math.isfinite(t1) or t1 <= 0:
+            t1 = self.number(sim["t1"], path + ("t1",), "a finite number > 0 (the final time)")
+            if t1 <= 0 or not math.isfinite(float(t1)):
                 raise self.error(path + ("t1",), f"must be a finite number > 0 (the final time), got {t1!r}")
             t1 = float(t1)
         return x0, t1
@@ -1015,10 +907,10 @@ class _Loader:
         for name in names:
             if name not in system.parameter_names:
                 raise self.error(path + ("potential",), f"{name!r} is not a parameter of the system; known: "
-                                 f"{', '.join(system.parameter_names)}", fragment=name)
+                                 f"{', '.join(system.parameter_names)}")
             if name not in in_V:
                 raise self.error(path + ("potential",), f"{name!r} does not appear in the potential V = "
-                                 f"{system.V}", fragment=name)
+                                 f"{system.V}")
         if len(set(names)) != len(names):
             raise self.error(path + ("potential",), "lists a parameter twice")
         return tuple(names)
