@@ -608,3 +608,144 @@ def test_shorthand_forms(tmp_path):
     # g left the model with the term it entered, and a design may not use it.
     bad = disk.replace('Md = [["k1", "k2"], ["k2", "k3"]]', 'Md = [["k1*g", "k2"], ["k2", "k3"]]')
     assert "no longer appears in the model" in load_error(tmp_path, bad)
+
+
+# --------------------------------------------------------------------------- hostile inputs (issue 16)
+
+#: SYSTEM_ONLY with a small design that needs no matching solve; derived constants go in DERIVED.
+DESIGNED = SYSTEM_ONLY + """
+[design]
+Md = [["1", "0"], ["0", "1"]]
+Kv = [["1"]]
+Vd = "q1**2 + q2**2"
+
+[design.derived]
+DERIVED
+"""
+
+
+def with_derived(lines: list[str]) -> str:
+    return DESIGNED.replace("DERIVED", "\n".join(lines))
+
+
+def test_derived_power_chain_is_refused(tmp_path):
+    """(c1/c2)**999 is fine, but a derived constant raising it to 999 again is (c1/c2)**998001:
+    the size of a derived constant travels with its name (it was counted as 1 operation)."""
+    assert loads_model(with_derived(['d1 = "(c1/c2)**999"'])).design is not None
+    msg = load_error(tmp_path, with_derived(['d1 = "(c1/c2)**999"', 'd2 = "d1**999"']))
+    assert ": [design.derived].d2: " in msg and "too large" in msg, msg
+
+
+def test_derived_constant_must_be_a_finite_number(tmp_path):
+    """9**999 is an exact integer but no float: the design's constants would be inf."""
+    msg = load_error(tmp_path, with_derived(['d1 = "9**999"']))
+    assert ": [design.derived].d1: " in msg and "finite" in msg, msg
+    msg = load_error(tmp_path, with_derived(['d1 = "c1*9**999"']))  # numeric only at the nominal values
+    assert ": [design.derived].d1: " in msg and "finite" in msg, msg
+
+
+def test_doubling_derived_constants_are_refused(tmp_path):
+    """Twelve derived constants, each twice the size of the one before, are refused at the
+    first whose estimated expansion exceeds MAX_TERMS; the growth is never built."""
+    lines = ['d1 = "c1 + c2 + c3 + c4 + c5"'] + [f'd{k + 1} = "d{k}*c1 + d{k}*c2"' for k in range(1, 12)]
+    assert loads_model(with_derived(lines[:8])).design is not None  # 5 * 2**7 = 640 terms is fine
+    msg = load_error(tmp_path, with_derived(lines))
+    assert re.search(r": \[design\.derived\]\.d1[01]: the expression would expand to about \d+ terms", msg), msg
+
+
+def test_polynomial_power_and_long_product_in_V_are_refused(tmp_path):
+    """(q1 + q2 + c1 + c2)**40 expands to C(43, 3) = 12341 terms and a product of 14 binomials
+    to 2**14 (refused at the 13th factor): both before SymPy expands anything; a power of a
+    binomial is fine."""
+    assert loads_model(with_potential("(q1 + q2)**100 + g*cos(q1)")).system is not None
+    msg = load_error(tmp_path, with_potential("(q1 + q2 + c1 + c2)**40"))
+    assert ": [system].potential: " in msg and "about 12341 terms" in msg, msg
+    product = "*".join(f"(q{k % 2 + 1} + c{k % 5 + 1})" for k in range(14))
+    msg = load_error(tmp_path, with_potential(product))
+    assert ": [system].potential: " in msg and "terms (at most 5000" in msg, msg
+
+
+HUGE = "1" + "0" * 400
+TOML_BASE = ("version = 1\n" + SYSTEM_ONLY + '\n[simulation]\nx0 = ["pi", 0, 0, 0]\nt1 = 20.0\n')
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("[parameters.g]\nvalue = 9.8", f"[parameters.g]\nvalue = {HUGE}", "[parameters.g].value"),
+    ("[parameters.g]\nvalue = 9.8", "[parameters.g]\nvalue = " + "1" * 5000, "[parameters.g].value"),
+    ('x0 = ["pi", 0, 0, 0]', f'x0 = ["pi", {HUGE}, 0, 0]', "[simulation].x0, entry 2"),
+    ('x0 = ["pi", 0, 0, 0]', 'x0 = ["pi", 0, ' + "7" * 5000 + ", 0]", "[simulation].x0, entry 3"),
+    ("t1 = 20.0", f"t1 = {HUGE}", "[simulation].t1"),
+    ('potential = "g*', f'potential = {HUGE}\n#"g*', "[system].potential"),
+])
+def test_huge_toml_integers_are_refused_with_the_key(tmp_path, old, new, key):
+    text = TOML_BASE.replace(old, new)
+    assert text != TOML_BASE
+    msg = load_error(tmp_path, text)
+    assert f": {key}: " in msg and "digits" in msg and "\n" not in msg, msg
+
+
+def test_huge_printed_constant_is_refused(tmp_path):
+    text = _acrobot_text().replace("m1 = 0.3386", f"m1 = {HUGE}")
+    msg = load_error(tmp_path, text)
+    assert ": [design.printed].m1: " in msg and "digits" in msg, msg
+
+
+@pytest.mark.parametrize("nest", ["[" * 100_000 + "]" * 100_000, "{a=" * 60_000 + "}" * 60_000],
+                         ids=["arrays", "inline-tables"])
+def test_deeply_nested_toml_is_refused(tmp_path, nest):
+    """tomllib recurses once per level; deeper inline tables than these exceed the 256 KiB limit."""
+    msg = load_error(tmp_path, SYSTEM_ONLY + "\n[simulation]\nx0 = " + nest + "\n")
+    assert "nested too deeply" in msg, msg
+
+
+def test_non_regular_files_are_refused_without_blocking(tmp_path):
+    """A FIFO with no writer would block open() forever; it is refused at once (a 5 s alarm
+    turns a block into a failure), as are directories and devices."""
+    import os
+    import signal
+
+    fifo = tmp_path / "model.toml"
+    os.mkfifo(fifo)
+
+    def timeout(*_):
+        raise AssertionError("load_model blocked on a FIFO")
+
+    previous = signal.signal(signal.SIGALRM, timeout)
+    signal.alarm(5)
+    try:
+        with pytest.raises(ModelFileError, match="not a regular file"):
+            load_model(str(fifo))
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    with pytest.raises(ModelFileError, match="is a directory"):
+        load_model(tmp_path)
+    with pytest.raises(ModelFileError, match="not a regular file"):
+        load_model("/dev/null")
+
+
+@pytest.mark.parametrize("name", ["u1", "u2", "friction", "friction_q1", "friction_1", "friction_hat",
+                                  "theta_hat", "t", "z1", "lambda_1"])
+def test_names_of_internal_symbols_are_refused(tmp_path, name):
+    """A parameter named like one of the library's own symbols (inputs u1.., friction, estimates
+    *_hat, closed-loop states z1.., time t) would silently change the closed loop."""
+    text = SYSTEM_ONLY + f"\n[parameters.{name}]\nvalue = 1.0\n"
+    msg = load_error(tmp_path, text)
+    assert f": [parameters.{name}]: " in msg and "reserved" in msg and "friction_*" in msg and "*_hat" in msg, msg
+    # The same spelling as a coordinate is refused too.
+    msg = load_error(tmp_path, SYSTEM_ONLY.replace('coordinates = ["q1", "q2"]', f'coordinates = ["q1", "{name}"]'))
+    assert "reserved" in msg, msg
+
+
+def test_names_near_internal_symbols_are_fine():
+    near = ("u", "tt", "friction2", "hat", "z", "u1x")
+    text = SYSTEM_ONLY.replace('potential = "g*', 'potential = "' + " + ".join(near) + " + g*")
+    text += "".join(f"\n[parameters.{n}]\nvalue = 1.0\n" for n in near)
+    assert set(near) <= set(loads_model(text).system.parameter_names)
+
+
+@pytest.mark.parametrize("arg", [None, 3, b"model.toml", ["model.toml"]])
+def test_load_model_refuses_non_paths(arg):
+    with pytest.raises(ModelFileError, match="expected the path of a model file") as info:
+        load_model(arg)
+    assert "\n" not in str(info.value)

@@ -437,17 +437,20 @@ def load_model(path) -> ModelBundle:
     try:
         # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then refuses it.
         fd = os.open(src, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            os.close(fd)
+            kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+            raise ModelFileError(f"{src}: is {kind}; give the path of a .toml model file")
         with os.fdopen(fd, "rb") as fh:
-            info = os.fstat(fh.fileno())
-            if not stat.S_ISREG(info.st_mode):
-                kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
-                raise ModelFileError(f"{src}: is {kind}; give the path of a .toml model file")
             if info.st_size > MAX_FILE_BYTES:
                 raise ModelFileError(f"{src}: the file is {info.st_size} bytes; model files may be at most "
                                      f"{MAX_FILE_BYTES} bytes ({MAX_FILE_BYTES // 1024} KiB)")
             raw = fh.read(MAX_FILE_BYTES + 1)  # never read more than the limit, even if it grew
     except OSError as exc:
         raise ModelFileError(f"{src}: cannot read the model file ({exc.strerror or exc})") from None
+    except ModelFileError:
+        raise
     except ValueError as exc:  # a path with a NUL byte
         raise ModelFileError(f"{src!r}: not a valid path ({exc})") from None
     return _loads_bytes(raw, src)
