@@ -23,6 +23,7 @@ import os
 import re
 import stat
 import tomllib
+import warnings
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Mapping
@@ -98,21 +99,16 @@ _TOO_DEEP = (f"the expression is nested too deeply (more than {MAX_DEPTH} levels
              "calls, signs or powers); simplify it")
 
 _BAD_CHARS = {
-    "'": "string literals are not allowed in expressions",
-    '"': "string literals are not allowed in expressions",
-    "[": "subscripts and lists ('[') are not allowed; write matrices as TOML arrays of expressions",
-    "]": "subscripts and lists (']') are not allowed",
-    "{": "braces are not allowed in expressions",
-    "}": "braces are not allowed in expressions",
+    **dict.fromkeys("'\"", "string literals are not allowed in expressions"),
+    **dict.fromkeys("[]", "subscripts and lists ('[') are not allowed; write matrices as TOML arrays of expressions"),
+    **dict.fromkeys("{}", "braces are not allowed in expressions"),
+    **dict.fromkeys("<>!", "comparisons and factorials are not allowed"),
     ":": "':' is not allowed (no lambdas, slices or annotations)",
     ";": "';' is not allowed (an expression is not a statement)",
     "=": "'=' is not allowed (no assignments or comparisons)",
     "#": "'#' is not allowed inside an expression",
     "\\": "backslashes are not allowed in expressions",
     "|": "operator '|' is not allowed; use abs(x) for |x|",
-    "<": "comparisons are not allowed",
-    ">": "comparisons are not allowed",
-    "!": "'!' is not allowed (no factorials or comparisons)",
 }
 
 
@@ -166,7 +162,9 @@ class _Builder:
                  sizes: Mapping[str, tuple[int, int]]):
         self.names, self.unavailable, self.sizes = names, unavailable, sizes
         self.carets = [i for i, ch in enumerate(text) if ch == "^"]
-        self.src = text.replace("^", "**").translate(_SPACES)
+        src = text.replace("^", "**").translate(_SPACES)
+        self.src = src.lstrip()  # leading spaces would be an "unexpected indent"
+        self.lead = len(src) - len(self.src)
         depth, self.parens = 0, []
         for ch in self.src:  # parentheses open before each offset (they leave no node in the tree)
             self.parens.append(depth)
@@ -174,7 +172,7 @@ class _Builder:
 
     def at(self, node_or_offset) -> int:
         """Offset in the original text of a node or of an offset in ``self.src``."""
-        p = node_or_offset if isinstance(node_or_offset, int) else node_or_offset.col_offset
+        p = self.lead + (node_or_offset if isinstance(node_or_offset, int) else node_or_offset.col_offset)
         return p - sum(1 for k, c in enumerate(self.carets) if c + k < p)
 
     def parse(self):
@@ -192,7 +190,9 @@ class _Builder:
             if m.lastgroup == "name":
                 _check_name(m.group(), self.at(m.start()))
         try:
-            tree = ast.parse(self.src, mode="eval")
+            with warnings.catch_warnings():  # Python warns on some refused text ("1if"); the error says it all
+                warnings.simplefilter("ignore")
+                tree = ast.parse(self.src, mode="eval")
         except SyntaxError as exc:
             raise self.syntax_error(exc) from None
         except (RecursionError, MemoryError):
@@ -259,7 +259,7 @@ class _Builder:
             parts.append((node.op, node.right))
             node = node.left
         parts.append((None, node))
-        exprs, size, terms = [], 0, 0 if additive else 1
+        exprs, size, terms, numbers = [], 0, 0 if additive else 1, False
         for op, sub in reversed(parts):
             expr, s, t = self.visit(sub, depth)
             if isinstance(op, ast.Sub):
@@ -269,10 +269,13 @@ class _Builder:
                     raise _ExprError("division by zero", self.at(sub))
                 expr = sp.Pow(expr, -1)
             exprs.append(expr)
+            if additive and not expr.free_symbols:  # numbers add up to one term
+                t, numbers = (0 if numbers else 1), True
             size, terms = size + s, terms + t if additive else terms * t  # a quotient counts as a product
             self.check(size, terms, sub)
         # One Add (Mul) of all terms: adding pairwise would re-flatten a long sum quadratically.
-        return (sp.Add(*exprs) if additive else sp.Mul(*exprs)), size, terms
+        expr = sp.Add(*exprs) if additive else sp.Mul(*exprs)
+        return expr, size, terms if expr.free_symbols else 1  # SymPy has already evaluated a number
 
     def power(self, base, exp, node):
         (b, bsize, bterms), (e, esize, eterms) = base, exp
@@ -291,6 +294,7 @@ class _Builder:
             size = bsize * max(1, abs(int(e.p)))
             # An integer power of a sum of k terms expands to C(n + k - 1, k - 1) terms.
             terms = math.comb(abs(e.p) + bterms - 1, bterms - 1) if e.is_Integer and bterms > 1 else bterms
+            terms = terms if b.free_symbols else 1
         else:
             size, terms = bsize + esize, bterms + eterms
         self.check(size, terms, node)
@@ -476,8 +480,8 @@ def _loads_bytes(raw: bytes, source: str) -> ModelBundle:
     except tomllib.TOMLDecodeError as exc:
         raise ModelFileError(f"{source}: not valid TOML: {exc}") from None
     except RecursionError:
-        raise ModelFileError(f"{source}: not valid TOML here: arrays or inline tables are nested too deeply"
-                             ) from None
+        raise ModelFileError(f"{source}: cannot read the TOML: arrays or inline tables are nested "
+                             "too deeply for the reader; flatten them") from None
     except Exception as exc:  # noqa: BLE001 - tomllib lets int()'s digit limit through as ValueError
         where = _long_integer_key(text)
         if where is not None:
