@@ -286,6 +286,40 @@ def test_hostile_potential_is_refused(tmp_path, expr_text, phrase):
     assert ": [system].potential: " in msg and "\n" not in msg, msg
 
 
+@pytest.mark.parametrize("text, phrase", [
+    ("0x1f*q1", "not a number of the expression language"),
+    ("1_000*q1", "not a number of the expression language"),
+    ("1j*q1", "not a number of the expression language"),
+    ("07*q1", "may not start with 0"),
+    ("q1 // 2", "'//' is not allowed"),
+    ("q1, q2", "unexpected ','"),
+    ("sin(q1)(q2)", "only the listed functions can be called"),
+    ("sin(*q1)", "exactly one argument"),
+    ("sin(**q1)", "exactly one argument"),
+    ("q1 q2", "not an expression"),
+    ("1if q1 else 2", "Python keyword"),
+    ("1if 1else 2", "IfExp is not allowed"),  # keywords glued to numbers pass the pre-scan, not the walk
+    ("1or q1", "BoolOp is not allowed"),
+    ("1in q1", "Compare is not allowed"),
+    ("...", "not a number"),
+    ("1" * 5000, "more than 100 digits"),
+    ("+".join(["q1"] * 2002), "more than 2000 operators"),
+], ids=lambda v: v[:12] if isinstance(v, str) else None)
+def test_python_syntax_outside_the_language_is_refused(text, phrase):
+    """Python's parser reads more than the language (other literals, //, tuples, starred and
+    keyword arguments); the walk refuses all of it, with no warning printed."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a SyntaxWarning leaking to the user would fail here
+        with pytest.raises(ModelFileError, match=re.escape(phrase)):
+            parse_expression(text, NAMES)
+
+
+def test_whitespace_and_newlines_anywhere():
+    assert parse_expression("  q1\n  + 2 *\n\tq2 ", NAMES) == Q1 + 2 * Q2
+
+
 def test_undeclared_name_lists_declared_names(tmp_path):
     msg = load_error(tmp_path, with_potential("g*cos(q1) + x9"))
     assert "declared: q1, q2, g, c1, c2, c3, c4, c5" in msg

@@ -207,6 +207,8 @@ class _Builder:
             return _ExprError("unbalanced ')'", pos)
         if "decimal literal" in msg:
             return _ExprError("a number runs into a name: an operator is missing (write 2*q1 for a product)", pos)
+        if "Exceeds the limit" in msg:
+            return _ExprError(f"number literal with more than {MAX_DIGITS} digits", pos)
         if "leading zeros" in msg:
             return _ExprError("a number may not start with 0 (write 7, not 07)", pos)
         if "nested" in msg:
