@@ -161,10 +161,11 @@ class _Builder:
     def __init__(self, text: str, names: Mapping[str, sp.Expr], unavailable: Mapping[str, str],
                  sizes: Mapping[str, tuple[int, int]]):
         self.names, self.unavailable, self.sizes = names, unavailable, sizes
-        self.carets = [i for i, ch in enumerate(text) if ch == "^"]
         src = text.replace("^", "**").translate(_SPACES)
         self.src = src.lstrip()  # leading spaces would be an "unexpected indent"
-        self.lead = len(src) - len(self.src)
+        # Offset in ``text`` of each offset in ``self.src`` (each '^' became two characters).
+        self.orig = [i for i, ch in enumerate(text) for _ in range(2 if ch == "^" else 1)] + [len(text)]
+        self.orig = self.orig[len(src) - len(self.src):]
         depth, self.parens = 0, []
         for ch in self.src:  # parentheses open before each offset (they leave no node in the tree)
             self.parens.append(depth)
@@ -172,8 +173,8 @@ class _Builder:
 
     def at(self, node_or_offset) -> int:
         """Offset in the original text of a node or of an offset in ``self.src``."""
-        p = self.lead + (node_or_offset if isinstance(node_or_offset, int) else node_or_offset.col_offset)
-        return p - sum(1 for k, c in enumerate(self.carets) if c + k < p)
+        p = node_or_offset if isinstance(node_or_offset, int) else node_or_offset.col_offset
+        return self.orig[min(p, len(self.orig) - 1)]
 
     def parse(self):
         if not self.src.strip():
