@@ -1,7 +1,7 @@
 """User model files (issue 6, part 2): loading, equivalence with the zoo, CLI, and safety.
 
 The safety tests feed hostile text to the loader and check that it is refused with a
-:class:`ModelFileError` that names the file, the line and what is wrong, and that nothing
+:class:`ModelFileError` that names the file, the key and what is wrong, and that nothing
 in it was executed.
 """
 
@@ -78,14 +78,6 @@ POTENTIAL_LINE = 'potential = "g*(c4*cos(q1) + c5*cos(q1 + q2))"'
 def toml_string(text: str) -> str:
     """``text`` as a TOML basic string (JSON escapes are valid TOML escapes)."""
     return json.dumps(text, ensure_ascii=True)
-
-
-def line_of(text: str, needle: str) -> int:
-    """1-based line of the first line of ``text`` containing ``needle``."""
-    for number, line in enumerate(text.splitlines(), 1):
-        if needle in line:
-            return number
-    raise AssertionError(f"{needle!r} not in text")
 
 
 def with_potential(expr_text: str) -> str:
@@ -228,7 +220,7 @@ def test_cli_reports_file_errors_in_one_line(tmp_path, capsys):
     assert cli.main(["verify", path]) == 2
     err = capsys.readouterr().err
     assert err.startswith("idapbc: error: ") and path in err and "undeclared name 'x9'" in err
-    assert f"line {line_of(with_potential('g*cos(q1) + x9'), 'x9')}" in err
+    assert f"{path}: [system].potential: " in err and err.count("\n") == 1
 
 
 def test_cli_refuses_file_without_design(tmp_path, capsys):
@@ -245,7 +237,7 @@ def test_import_payload_is_refused_and_not_run(tmp_path):
     payload = f"__import__('os').system('touch {target}')"
     text = with_potential(payload)
     msg = load_error(tmp_path, text)
-    assert f"line {line_of(text, 'potential =')}" in msg and "(system.potential)" in msg
+    assert ": [system].potential: " in msg
     assert "'__import__'" in msg
     assert not target.exists()
 
@@ -291,7 +283,41 @@ def test_hostile_potential_is_refused(tmp_path, expr_text, phrase):
     text = with_potential(expr_text)
     msg = load_error(tmp_path, text)
     assert phrase in msg, msg
-    assert f"line {line_of(text, 'potential =')} (system.potential)" in msg, msg
+    assert ": [system].potential: " in msg and "\n" not in msg, msg
+
+
+@pytest.mark.parametrize("text, phrase", [
+    ("0x1f*q1", "not a number of the expression language"),
+    ("1_000*q1", "not a number of the expression language"),
+    ("1j*q1", "not a number of the expression language"),
+    ("07*q1", "may not start with 0"),
+    ("q1 // 2", "'//' is not allowed"),
+    ("q1, q2", "unexpected ','"),
+    ("sin(q1)(q2)", "only the listed functions can be called"),
+    ("sin(*q1)", "exactly one argument"),
+    ("sin(**q1)", "exactly one argument"),
+    ("q1 q2", "not an expression"),
+    ("1if q1 else 2", "Python keyword"),
+    ("1if 1else 2", "IfExp is not allowed"),  # keywords glued to numbers pass the pre-scan, not the walk
+    ("1or q1", "BoolOp is not allowed"),
+    ("1in q1", "Compare is not allowed"),
+    ("...", "not a number"),
+    ("1" * 5000, "more than 100 digits"),
+    ("+".join(["q1"] * 2002), "more than 2000 operators"),
+], ids=lambda v: v[:12] if isinstance(v, str) else None)
+def test_python_syntax_outside_the_language_is_refused(text, phrase):
+    """Python's parser reads more than the language (other literals, //, tuples, starred and
+    keyword arguments); the walk refuses all of it, with no warning printed."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a SyntaxWarning leaking to the user would fail here
+        with pytest.raises(ModelFileError, match=re.escape(phrase)):
+            parse_expression(text, NAMES)
+
+
+def test_whitespace_and_newlines_anywhere():
+    assert parse_expression("  q1\n  + 2 *\n\tq2 ", NAMES) == Q1 + 2 * Q2
 
 
 def test_undeclared_name_lists_declared_names(tmp_path):
@@ -316,7 +342,7 @@ def test_long_sums_are_not_nesting():
 def test_too_long_expression(tmp_path):
     text = with_potential("+".join(["q1"] * 4000))
     msg = load_error(tmp_path, text)
-    assert "at most 10000" in msg and f"line {line_of(text, 'potential =')}" in msg
+    assert "at most 10000" in msg and ": [system].potential: " in msg
 
 
 def test_too_large_file(tmp_path):
@@ -328,17 +354,17 @@ def test_too_large_file(tmp_path):
         loads_model(text)
 
 
-def test_error_in_second_row_of_multiline_matrix_names_its_line(tmp_path):
+def test_error_in_second_row_of_multiline_matrix_names_its_entry(tmp_path):
     text = SYSTEM_ONLY.replace('["c2 + c3*cos(q2)", "c2"]', '["c2 + c3*cos(q2)", "c2 + zz"]')
     msg = load_error(tmp_path, text)
-    assert f"line {line_of(text, 'c2 + zz')} (system.inertia, row 2 column 2)" in msg
+    assert ": [system].inertia, row 2 column 2: " in msg
 
 
 def test_inline_table_keys_are_located(tmp_path):
     text = SYSTEM_ONLY.replace('[parameters.c5]\nvalue = 2.0\nkind = "positive"\n',
                                '[parameters]\nc5 = { value = 2.0, kind = "positiv" }\n')
     msg = load_error(tmp_path, text)
-    assert f"line {line_of(text, 'c5 = {')} (parameters.c5.kind)" in msg and "positive" in msg
+    assert ": [parameters.c5].kind: " in msg and "positive" in msg
 
 
 # --------------------------------------------------------------------------- schema errors
@@ -347,13 +373,13 @@ def test_unknown_keys_are_errors(tmp_path):
     text = SYSTEM_ONLY.replace("potential =", "potental =")
     msg = load_error(tmp_path, text)
     assert "unknown key 'potental'" in msg and "did you mean 'potential'" in msg
-    assert f"line {line_of(text, 'potental')}" in msg
+    assert ": [system].potental: " in msg
     text = SYSTEM_ONLY + "\n[simulaton]\nt1 = 2.0\n"
     msg = load_error(tmp_path, text)
-    assert "unknown key 'simulaton'" in msg and f"line {line_of(text, '[simulaton]')}" in msg
+    assert "unknown key 'simulaton'" in msg and ": [simulaton]: " in msg
     text = SYSTEM_ONLY.replace('[parameters.g]\nvalue = 9.8\n', '[parameters.g]\nvalue = 9.8\nunits = "m"\n')
     msg = load_error(tmp_path, text)
-    assert "unknown key 'units'" in msg and f"line {line_of(text, 'units =')}" in msg
+    assert "unknown key 'units'" in msg and ": [parameters.g].units: " in msg
 
 
 def test_missing_required_key(tmp_path):
@@ -364,27 +390,27 @@ def test_missing_required_key(tmp_path):
 def test_negative_mass_is_refused(tmp_path):
     text = SYSTEM_ONLY.replace("[parameters.c1]\nvalue = 2.3333", "[parameters.c1]\nvalue = -2.3333")
     msg = load_error(tmp_path, text)
-    assert "must be > 0" in msg and f"line {line_of(text, '-2.3333')} (parameters.c1.value)" in msg
+    assert "must be > 0" in msg and ": [parameters.c1].value: " in msg
 
 
 @pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
 def test_non_finite_value_is_refused(tmp_path, value):
     text = SYSTEM_ONLY.replace("value = 9.8", f"value = {value}")
     msg = load_error(tmp_path, text)
-    assert "not finite" in msg and f"line {line_of(text, f'value = {value}')} (parameters.g.value)" in msg
+    assert "not finite" in msg and ": [parameters.g].value: " in msg
 
 
 def test_non_positive_definite_inertia_is_refused(tmp_path):
     text = SYSTEM_ONLY.replace('[parameters.c2]\nvalue = 5.3333\nkind = "positive"',
                                '[parameters.c2]\nvalue = -5.3333\nkind = "real"')
     msg = load_error(tmp_path, text)
-    assert "not positive definite" in msg and "(system.inertia)" in msg
+    assert "not positive definite" in msg and ": [system].inertia: " in msg
 
 
 def test_non_symmetric_inertia_is_refused(tmp_path):
     text = SYSTEM_ONLY.replace('["c2 + c3*cos(q2)", "c2"]', '["c2", "c2"]')
     msg = load_error(tmp_path, text)
-    assert "not symmetric" in msg and f"line {line_of(text, 'inertia =')} (system.inertia)" in msg
+    assert "not symmetric" in msg and ": [system].inertia: " in msg
 
 
 @pytest.mark.parametrize("old, new, phrase", [
@@ -449,37 +475,31 @@ def _acrobot_text() -> str:
 
 @pytest.mark.parametrize("old, new, phrase, key", [
     ('Md = [["m1", "m2"], ["m2", "m3"]]', 'Md = [["m1", "m2"], ["m2", "m3 + w"]]', "undeclared name 'w'",
-     "design.Md, row 2 column 2"),
+     "[design].Md, row 2 column 2"),
     ('Md = [["m1", "m2"], ["m2", "m3"]]', 'Md = [["m1", "m2", "0"], ["m2", "m3", "0"], ["0", "0", "1"]]',
-     "2x2", "design.Md"),
-    ('Kv = [["kv"]]', 'Kv = [["kv*q1"]]', "Kv must be constant", "design.Kv, row 1 column 1"),
-    ('m1 = "m2*(1 - sqrt(c1/c2))"', 'm1 = "m2*q1"', "derived constants must be constant", "design.derived.m1"),
-    ('homogeneous = "k0*cos(z) + ku*z**2/2"', 'homogeneous = "k0*cos(q1)"', "only through", 
-     "design.potential.homogeneous"),
-    ('solve = true', 'solve = false', "must be true", "design.potential.solve"),
+     "2x2", "[design].Md"),
+    ('Kv = [["kv"]]', 'Kv = [["kv*q1"]]', "Kv must be constant", "[design].Kv, row 1 column 1"),
+    ('m1 = "m2*(1 - sqrt(c1/c2))"', 'm1 = "m2*q1"', "derived constants must be constant", "[design.derived].m1"),
+    ('homogeneous = "k0*cos(z) + ku*z**2/2"', 'homogeneous = "k0*cos(q1)"', "only through",
+     "[design.potential].homogeneous"),
+    ('solve = true', 'solve = false', "must be true", "[design.potential].solve"),
     ('[design.parameters.kv]\nvalue = 12.0', '[design.parameters.kv]\nvalue = -12.0', "must be > 0",
-     "design.parameters.kv.value"),
-    ('[design.parameters.m3]', '[design.parameters.c1]', "already used", "design.parameters.c1"),
-    ('q_e = [0, 0]', 'q_e = [0, 0]\nVd = "q1**2 + q2**2"', "exactly one of", "design"),
+     "[design.parameters.kv].value"),
+    ('[design.parameters.m3]', '[design.parameters.c1]', "already used", "[design.parameters.c1]"),
+    ('q_e = [0, 0]', 'q_e = [0, 0]\nVd = "q1**2 + q2**2"', "exactly one of", "[design]"),
 ])
 def test_design_errors(tmp_path, old, new, phrase, key):
     text = _acrobot_text()
     assert old in text
     text = text.replace(old, new)
     msg = load_error(tmp_path, text, "acrobot.toml")
-    assert phrase in msg and f"({key})" in msg, msg
-    assert re.search(r"acrobot\.toml, line \d+ ", msg), msg
-
-
-def test_design_error_line_numbers(tmp_path):
-    text = _acrobot_text().replace('Kv = [["kv"]]', 'Kv = [["kv*q1"]]')
-    assert f"line {line_of(text, 'Kv =')} (design.Kv" in load_error(tmp_path, text)
+    assert phrase in msg and f"acrobot.toml: {key}: " in msg and "\n" not in msg, msg
 
 
 def test_uncertain_must_be_potential_parameters(tmp_path):
     text = SYSTEM_ONLY + '\n[uncertain]\npotential = ["theta"]\n'
     msg = load_error(tmp_path, text)
-    assert "'theta' is not a parameter" in msg and f"line {line_of(text, 'theta')}" in msg
+    assert "'theta' is not a parameter" in msg and ": [uncertain].potential: " in msg
     text = SYSTEM_ONLY + '\n[uncertain]\npotential = ["c1"]\n'
     assert "does not appear in the potential" in load_error(tmp_path, text)
     text = SYSTEM_ONLY + '\n[uncertain]\npotential = ["c4"]\n'
@@ -520,23 +540,37 @@ def test_declared_objects_are_used_as_given():
 
 
 def test_parse_expression_never_runs_code(monkeypatch):
-    """The parser does not reach eval/exec/compile/__import__, even for hostile text."""
+    """The parser does not reach eval/exec/__import__, and compile only to build a syntax tree
+    (ast.parse's PyCF_ONLY_AST, which produces no code object), even for hostile text."""
+    real_compile = builtins.compile
+    trees = []
+
     def refuse(*args, **kwargs):
         raise AssertionError("code execution attempted")
 
-    for name in ("eval", "exec", "compile"):
-        monkeypatch.setattr(builtins, name, refuse)
-    for text in ["sin(q1)**2 + a*q2/3", "__import__('os')", "eval('1')", "q1.__class__", "(lambda: 1)()"]:
-        try:
+    def tree_only(source, filename, mode, flags=0, *args, **kwargs):
+        if not flags & ast.PyCF_ONLY_AST:
+            raise AssertionError("compile to code attempted")
+        trees.append(source)
+        return real_compile(source, filename, mode, flags, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "eval", refuse)
+    monkeypatch.setattr(builtins, "exec", refuse)
+    monkeypatch.setattr(builtins, "compile", tree_only)
+    assert parse_expression("sin(q1)**2 + a*q2/3", NAMES) == sp.sin(Q1) ** 2 + A * Q2 / 3
+    for text in ["__import__('os')", "eval('1')", "q1.__class__", "(lambda: 1)()", "q1.real", "sin(q1)(q2)"]:
+        with pytest.raises(ModelFileError):
             parse_expression(text, NAMES)
-        except ModelFileError:
-            pass
+    assert trees  # the patched compile was the one in use
 
 
 def test_module_has_no_code_paths_from_text():
-    """No eval/exec/compile/sympify/parse_expr/S(...) calls and no ast import in modelfile.py."""
+    """No eval/exec/compile/sympify/parse_expr/S(...) calls in modelfile.py; its only use of
+    the ast module is ast.parse(..., mode="eval"), which builds a tree and runs nothing."""
     tree = ast.parse(inspect.getsource(modelfile))
-    banned_calls = {"eval", "exec", "compile", "__import__", "sympify", "parse_expr", "S", "lambdify"}
+    banned_calls = {"eval", "exec", "compile", "__import__", "sympify", "parse_expr", "S", "lambdify",
+                    "literal_eval", "import_module"}
+    parses = 0
     for node in ast.walk(tree):
         if isinstance(node, ast.Call):
             func = node.func
@@ -545,9 +579,14 @@ def test_module_has_no_code_paths_from_text():
             if name == "compile" and owner == "re":
                 continue  # regular expressions, compiled from constants
             assert name not in banned_calls, f"modelfile.py calls {name} at line {node.lineno}"
+            if owner == "ast":
+                assert name == "parse" and [(k.arg, getattr(k.value, "value", None)) for k in node.keywords] == [
+                    ("mode", "eval")], f"modelfile.py calls ast.{name} at line {node.lineno}"
+                parses += 1
         if isinstance(node, (ast.Import, ast.ImportFrom)):
             mods = [a.name for a in node.names] + ([node.module] if isinstance(node, ast.ImportFrom) else [])
-            assert not {"ast", "sympy.parsing", "sympy.parsing.sympy_parser"} & set(mods)
+            assert not {"sympy.parsing", "sympy.parsing.sympy_parser", "importlib", "builtins"} & set(mods)
+    assert parses == 1
 
 
 PRINTABLE = st.text(alphabet=st.characters(min_codepoint=32, max_codepoint=126), max_size=60)
@@ -603,3 +642,144 @@ def test_shorthand_forms(tmp_path):
     # g left the model with the term it entered, and a design may not use it.
     bad = disk.replace('Md = [["k1", "k2"], ["k2", "k3"]]', 'Md = [["k1*g", "k2"], ["k2", "k3"]]')
     assert "no longer appears in the model" in load_error(tmp_path, bad)
+
+
+# --------------------------------------------------------------------------- hostile inputs (issue 16)
+
+#: SYSTEM_ONLY with a small design that needs no matching solve; derived constants go in DERIVED.
+DESIGNED = SYSTEM_ONLY + """
+[design]
+Md = [["1", "0"], ["0", "1"]]
+Kv = [["1"]]
+Vd = "q1**2 + q2**2"
+
+[design.derived]
+DERIVED
+"""
+
+
+def with_derived(lines: list[str]) -> str:
+    return DESIGNED.replace("DERIVED", "\n".join(lines))
+
+
+def test_derived_power_chain_is_refused(tmp_path):
+    """(c1/c2)**999 is fine, but a derived constant raising it to 999 again is (c1/c2)**998001:
+    the size of a derived constant travels with its name (it was counted as 1 operation)."""
+    assert loads_model(with_derived(['d1 = "(c1/c2)**999"'])).design is not None
+    msg = load_error(tmp_path, with_derived(['d1 = "(c1/c2)**999"', 'd2 = "d1**999"']))
+    assert ": [design.derived].d2: " in msg and "too large" in msg, msg
+
+
+def test_derived_constant_must_be_a_finite_number(tmp_path):
+    """9**999 is an exact integer but no float: the design's constants would be inf."""
+    msg = load_error(tmp_path, with_derived(['d1 = "9**999"']))
+    assert ": [design.derived].d1: " in msg and "finite" in msg, msg
+    msg = load_error(tmp_path, with_derived(['d1 = "c1*9**999"']))  # numeric only at the nominal values
+    assert ": [design.derived].d1: " in msg and "finite" in msg, msg
+
+
+def test_doubling_derived_constants_are_refused(tmp_path):
+    """Twelve derived constants, each twice the size of the one before, are refused at the
+    first whose estimated expansion exceeds MAX_TERMS; the growth is never built."""
+    lines = ['d1 = "c1 + c2 + c3 + c4 + c5"'] + [f'd{k + 1} = "d{k}*c1 + d{k}*c2"' for k in range(1, 12)]
+    assert loads_model(with_derived(lines[:8])).design is not None  # 5 * 2**7 = 640 terms is fine
+    msg = load_error(tmp_path, with_derived(lines))
+    assert re.search(r": \[design\.derived\]\.d1[01]: the expression would expand to about \d+ terms", msg), msg
+
+
+def test_polynomial_power_and_long_product_in_V_are_refused(tmp_path):
+    """(q1 + q2 + c1 + c2)**40 expands to C(43, 3) = 12341 terms and a product of 14 binomials
+    to 2**14 (refused at the 13th factor): both before SymPy expands anything; a power of a
+    binomial is fine."""
+    assert loads_model(with_potential("(q1 + q2)**100 + g*cos(q1)")).system is not None
+    msg = load_error(tmp_path, with_potential("(q1 + q2 + c1 + c2)**40"))
+    assert ": [system].potential: " in msg and "about 12341 terms" in msg, msg
+    product = "*".join(f"(q{k % 2 + 1} + c{k % 5 + 1})" for k in range(14))
+    msg = load_error(tmp_path, with_potential(product))
+    assert ": [system].potential: " in msg and "terms (at most 5000" in msg, msg
+
+
+HUGE = "1" + "0" * 400
+TOML_BASE = ("version = 1\n" + SYSTEM_ONLY + '\n[simulation]\nx0 = ["pi", 0, 0, 0]\nt1 = 20.0\n')
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("[parameters.g]\nvalue = 9.8", f"[parameters.g]\nvalue = {HUGE}", "[parameters.g].value"),
+    ("[parameters.g]\nvalue = 9.8", "[parameters.g]\nvalue = " + "1" * 5000, "[parameters.g].value"),
+    ('x0 = ["pi", 0, 0, 0]', f'x0 = ["pi", {HUGE}, 0, 0]', "[simulation].x0, entry 2"),
+    ('x0 = ["pi", 0, 0, 0]', 'x0 = ["pi", 0, ' + "7" * 5000 + ", 0]", "[simulation].x0, entry 3"),
+    ("t1 = 20.0", f"t1 = {HUGE}", "[simulation].t1"),
+    ('potential = "g*', f'potential = {HUGE}\n#"g*', "[system].potential"),
+])
+def test_huge_toml_integers_are_refused_with_the_key(tmp_path, old, new, key):
+    text = TOML_BASE.replace(old, new)
+    assert text != TOML_BASE
+    msg = load_error(tmp_path, text)
+    assert f": {key}: " in msg and "digits" in msg and "\n" not in msg, msg
+
+
+def test_huge_printed_constant_is_refused(tmp_path):
+    text = _acrobot_text().replace("m1 = 0.3386", f"m1 = {HUGE}")
+    msg = load_error(tmp_path, text)
+    assert ": [design.printed].m1: " in msg and "digits" in msg, msg
+
+
+@pytest.mark.parametrize("nest", ["[" * 100_000 + "]" * 100_000, "{a=" * 60_000 + "}" * 60_000],
+                         ids=["arrays", "inline-tables"])
+def test_deeply_nested_toml_is_refused(tmp_path, nest):
+    """tomllib recurses once per level; deeper inline tables than these exceed the 256 KiB limit."""
+    msg = load_error(tmp_path, SYSTEM_ONLY + "\n[simulation]\nx0 = " + nest + "\n")
+    assert "nested too deeply" in msg, msg
+
+
+def test_non_regular_files_are_refused_without_blocking(tmp_path):
+    """A FIFO with no writer would block open() forever; it is refused at once (a 5 s alarm
+    turns a block into a failure), as are directories and devices."""
+    import os
+    import signal
+
+    fifo = tmp_path / "model.toml"
+    os.mkfifo(fifo)
+
+    def timeout(*_):
+        raise AssertionError("load_model blocked on a FIFO")
+
+    previous = signal.signal(signal.SIGALRM, timeout)
+    signal.alarm(5)
+    try:
+        with pytest.raises(ModelFileError, match="not a regular file"):
+            load_model(str(fifo))
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    with pytest.raises(ModelFileError, match="is a directory"):
+        load_model(tmp_path)
+    with pytest.raises(ModelFileError, match="not a regular file"):
+        load_model("/dev/null")
+
+
+@pytest.mark.parametrize("name", ["u1", "u2", "friction", "friction_q1", "friction_1", "friction_hat",
+                                  "theta_hat", "t", "z1", "lambda_1"])
+def test_names_of_internal_symbols_are_refused(tmp_path, name):
+    """A parameter named like one of the library's own symbols (inputs u1.., friction, estimates
+    *_hat, closed-loop states z1.., time t) would silently change the closed loop."""
+    text = SYSTEM_ONLY + f"\n[parameters.{name}]\nvalue = 1.0\n"
+    msg = load_error(tmp_path, text)
+    assert f": [parameters.{name}]: " in msg and "reserved" in msg and "friction_*" in msg and "*_hat" in msg, msg
+    # The same spelling as a coordinate is refused too.
+    msg = load_error(tmp_path, SYSTEM_ONLY.replace('coordinates = ["q1", "q2"]', f'coordinates = ["q1", "{name}"]'))
+    assert "reserved" in msg, msg
+
+
+def test_names_near_internal_symbols_are_fine():
+    near = ("u", "tt", "friction2", "hat", "z", "u1x")
+    text = SYSTEM_ONLY.replace('potential = "g*', 'potential = "' + " + ".join(near) + " + g*")
+    text += "".join(f"\n[parameters.{n}]\nvalue = 1.0\n" for n in near)
+    assert set(near) <= set(loads_model(text).system.parameter_names)
+
+
+@pytest.mark.parametrize("arg", [None, 3, b"model.toml", ["model.toml"]])
+def test_load_model_refuses_non_paths(arg):
+    with pytest.raises(ModelFileError, match="expected the path of a model file") as info:
+        load_model(arg)
+    assert "\n" not in str(info.value)
