@@ -1,0 +1,285 @@
+"""Did the controller work?  An outcome verdict for a run, separate from the solver status.
+
+The solver status (:class:`idapbc.simulate.Status`) says only whether the integration
+finished.  :func:`classify` looks at the sampled trajectory and returns one verdict
+(definitions and tolerances: docs/outcomes.md):
+
+* ``converged``: at t1, ``|q - q_e|`` (angles wrapped) <= tol and ``|p|`` <= tol, with
+  ``tol = idapbc.defaults.CONVERGENCE_TOL``, and the storage settled (its change over the
+  final window is at most ``STORAGE_SETTLE_RTOL`` of its change over the run);
+* ``settled_elsewhere``: at rest (``|p|`` <= tol and q moved by <= tol over the final
+  window) at a point other than q_e that is (to first order) a critical point of Vd; the
+  point, its Vd and the kind of critical point (Hessian) are in ``detail``;
+* ``diverging``: the solver stopped on divergence or a non-finite state, or the storage
+  grew by more than ``GROWTH_FACTOR`` times its initial value and is still growing, or the
+  distance of (q, p) from (q_e, 0) grew by more than ``GROWTH_FACTOR`` and is still growing;
+* ``oscillating``: bounded and not at rest, and the error envelope over the last quarter
+  of the run is at least ``OSCILLATION_RATIO`` of that over the third quarter (no decay);
+* ``not_settled``: bounded, not at rest, and still decaying: the horizon is too short.  With
+  the linearisation's eigenvalues, the slowest mode's time constant ``1 / min |Re lambda|``
+  and the horizon it needs to bring the error below tol are given;
+* ``failed``: the solver stopped for another reason (step budget, step size); no verdict.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from . import defaults
+from . import metrics as _metrics
+
+VERDICTS = ("converged", "settled_elsewhere", "diverging", "oscillating", "not_settled", "failed")
+
+#: Fraction of the horizon at the end of the run that must be at rest / settled.
+FINAL_WINDOW = 0.1
+#: Storage settled: |S(t1) - S(t1 - window)| <= this times max|S(0) - S(t1)| (+ 1e-12).
+STORAGE_SETTLE_RTOL = 0.05
+#: Growth by more than this factor (storage or distance) counts as diverging.
+GROWTH_FACTOR = 10.0
+#: Envelope ratio (last quarter / third quarter) at or above which a run is oscillating.
+OSCILLATION_RATIO = 0.9
+#: Eigenvalues with |lambda| below this (relative to the largest) are structural zeros
+#: (a continuum of equilibria, e.g. any estimate at rest) and carry no time constant.
+ZERO_EIG_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """Verdict of one run (see module docstring); ``detail`` holds the evidence."""
+
+    verdict: str
+    final_error: float
+    time_to_converge: float
+    storage_max_increase: float
+    detail: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        def clean(v):
+            if isinstance(v, float) and not math.isfinite(v):
+                return None
+            if isinstance(v, (np.floating, np.integer)):
+                return clean(v.item())
+            if isinstance(v, np.ndarray):
+                return [clean(x) for x in v.tolist()]
+            if isinstance(v, (list, tuple)):
+                return [clean(x) for x in v]
+            if isinstance(v, Mapping):
+                return {str(k): clean(x) for k, x in v.items()}
+            return v
+        return clean({"verdict": self.verdict, "final_error": self.final_error,
+                      "time_to_converge": self.time_to_converge,
+                      "storage_max_increase": self.storage_max_increase, **dict(self.detail)})
+
+    def format(self) -> str:
+        """One line, verdict first."""
+        d = self.detail
+        text = f"{self.verdict}: final |q - q_e| = {self.final_error:.3g}"
+        if self.verdict == "converged":
+            text += f", within tol = {d.get('tol')} from t = {self.time_to_converge:.4g}"
+        elif self.verdict == "settled_elsewhere":
+            q = ", ".join(f"{v:.4f}" for v in d.get("point", []))
+            text += f"; at rest at q = ({q})"
+            if d.get("Vd") is not None:
+                text += (f", Vd - Vd(q_e) = {d['Vd_minus_Vd_qe']:.6g}, a {d.get('critical_kind')} of Vd "
+                         f"(Hessian eigenvalues {', '.join(f'{v:.4g}' for v in d['hessian_eigenvalues'])})")
+        elif self.verdict == "not_settled":
+            if d.get("slowest_time_constant") is not None:
+                text += (f"; slowest mode time constant {d['slowest_time_constant']:.4g} s, horizon needed "
+                         f"about {d.get('horizon_needed'):.4g} s (ran to {d.get('t_end'):.4g} s)")
+            else:
+                text += "; still decaying at the end of the horizon"
+        elif self.verdict == "diverging":
+            text += f"; {d.get('reason', '')}"
+        elif self.verdict == "oscillating":
+            text += f"; error envelope ratio {d.get('envelope_ratio', float('nan')):.3g} (no decay)"
+        elif self.verdict == "failed":
+            text += f"; solver status {d.get('status')}"
+        if self.storage_max_increase > 0:
+            text += f"; storage rose by up to {self.storage_max_increase:.3g}"
+        return text
+
+
+def _status_value(status) -> str:
+    return getattr(status, "value", str(status))
+
+
+def slowest_mode(eigs: Sequence[complex] | None, zero_rtol: float = ZERO_EIG_RTOL) -> dict | None:
+    """Slowest decaying mode of a linearisation: eigenvalue with the smallest |Re| among the
+    non-structural ones (|lambda| > zero_rtol * max |lambda|); None without eigenvalues."""
+    if eigs is None:
+        return None
+    ev = np.asarray(eigs, dtype=complex).ravel()
+    if ev.size == 0:
+        return None
+    scale = max(float(np.abs(ev).max()), 1e-300)
+    keep = ev[np.abs(ev) > zero_rtol * scale]
+    if keep.size == 0:
+        return None
+    k = int(np.argmin(np.abs(keep.real)))
+    lam = keep[k]
+    tau = math.inf if lam.real == 0 else 1.0 / abs(lam.real)
+    return {"eigenvalue": [float(lam.real), float(lam.imag)], "time_constant": tau,
+            "stable": bool(np.all(keep.real < 0)), "max_real_part": float(keep.real.max()),
+            "structural_zeros": int(ev.size - keep.size)}
+
+
+def _critical_info(design, q, vd_values: Mapping[str, float] | None) -> dict:
+    from .design.critical_points import critical_point_at
+
+    info = critical_point_at(design, q, vd_values)
+    return {"Vd": info["Vd"], "Vd_minus_Vd_qe": info["Vd_minus_Vd_qe"], "grad_Vd_norm": info["grad_norm"],
+            "newton_step": info["newton_step"], "hessian_eigenvalues": info["hessian_eigenvalues"],
+            "critical_kind": info["kind"]}
+
+
+def classify(t, x, storage, q_e, angles, *, status="success", design=None, jacobian_eigs=None,
+             tol: float = defaults.CONVERGENCE_TOL, vd_values: Mapping[str, float] | None = None,
+             window: float = FINAL_WINDOW) -> Outcome:
+    """Verdict of one sampled run (module docstring; docs/outcomes.md).
+
+    ``t``: (T,) sample times; ``x``: (T, D) states (q, p, xi...) with n = len(q_e); ``storage``:
+    (T,) the controller's storage (Hd, eq. 4, or H_z); ``status``: the solver status;
+    ``design``: the IDA-PBC design, to locate and classify a rest point on Vd;
+    ``jacobian_eigs``: eigenvalues of the closed loop linearised at its equilibrium, for the
+    slowest time constant of ``not_settled``; ``vd_values``: parameter values for Vd
+    (default nominal).
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    S = np.asarray(storage, dtype=float)
+    q_e = np.asarray(q_e, dtype=float)
+    n = q_e.size
+    st = _status_value(status)
+    if x.ndim != 2 or x.shape[0] != t.size or x.shape[1] < 2 * n or S.shape != t.shape:
+        raise ValueError(f"classify: expected t (T,), x (T, >= {2 * n}) and storage (T,), got "
+                         f"{t.shape}, {x.shape}, {S.shape}")
+    finite = np.all(np.isfinite(x), axis=1) & np.isfinite(S)
+    q, p = x[:, :n], x[:, n:2 * n]
+    with np.errstate(invalid="ignore"):
+        eq = _metrics.coordinate_error(q, q_e, angles)
+        err_q = np.linalg.norm(eq, axis=-1)
+        err_p = np.linalg.norm(p, axis=-1)
+        err = np.maximum(err_q, err_p)
+        rises = S - np.fmin.accumulate(np.where(np.isfinite(S), S, np.inf))
+    max_rise = float(np.nanmax(rises)) if np.any(np.isfinite(rises)) else float("nan")
+    base = {"status": st, "tol": tol, "t_end": float(t[finite][-1]) if finite.any() else float(t[0])}
+    if not finite.any():
+        return Outcome("diverging" if st in ("diverged", "nonfinite") else "failed", float("nan"), float("nan"),
+                       max_rise, {**base, "reason": f"solver {st}: no finite sample"})
+    last = int(np.nonzero(finite)[0][-1])
+    fe = float(err_q[last])
+    base["final_momentum"] = float(err_p[last])
+    if st in ("diverged", "nonfinite"):
+        return Outcome("diverging", fe, float("nan"), max_rise,
+                       {**base, "reason": f"the solver stopped: {st} at t = {t[last]:.6g}"})
+    if st != "success" or not finite.all():
+        return Outcome("failed", fe, float("nan"), max_rise, {**base, "reason": f"solver {st}"})
+
+    T = t.size
+    w0 = int(np.searchsorted(t, t[-1] - window * (t[-1] - t[0])))
+    w0 = min(max(w0, 0), T - 2)
+    ttc = float(_metrics.settling_time(t, err, tol))
+    ds_end = abs(S[-1] - S[w0])
+    ds_run = abs(S[0] - S[-1])
+    settled = ds_end <= STORAGE_SETTLE_RTOL * ds_run + 1e-12 * max(1.0, abs(S[0]))
+    base.update({"storage_initial": float(S[0]), "storage_final": float(S[-1]), "storage_settled": bool(settled)})
+    if err_q[-1] <= tol and err_p[-1] <= tol and settled:
+        return Outcome("converged", fe, ttc, max_rise, base)
+
+    drift = float(np.max(np.linalg.norm(q[w0:] - q[-1], axis=-1)))
+    at_rest = bool(np.max(err_p[w0:]) <= tol and drift <= tol)
+    base.update({"at_rest": at_rest, "final_window_drift": drift})
+    mode = slowest_mode(jacobian_eigs)
+    if mode is not None:
+        base["linearisation"] = mode
+
+    if at_rest and not (err_q[-1] <= tol):
+        info = _critical_info(design, q[-1], vd_values) if design is not None else {}
+        critical = info.get("newton_step", 0.0) <= tol if design is not None else None
+        if design is None or critical:
+            return Outcome("settled_elsewhere", fe, float("nan"), max_rise,
+                           {**base, "point": q[-1].tolist(), "point_wrapped": (q_e + eq[-1]).tolist(),
+                            "critical_point_of_Vd": critical, **info})
+        base.update({"rest_point_check": info})
+
+    # Growth of the storage or of the (unwrapped) distance to (q_e, 0): diverging.
+    dist = np.linalg.norm(np.hstack([q - q_e, p]), axis=-1)
+    half = T // 2
+    s_scale = max(abs(S[0]), 1e-300)
+    s_growth = (S[-1] - S[0]) / s_scale
+    d_growth = dist[-1] / max(dist[0], tol)
+    still_s = S[-1] > S[half]
+    still_d = dist[-1] > dist[half]
+    base.update({"storage_growth": float(s_growth), "distance_growth": float(d_growth)})
+    if (s_growth > GROWTH_FACTOR and still_s) or (d_growth > GROWTH_FACTOR and still_d):
+        why = (f"storage grew from {S[0]:.3g} to {S[-1]:.3g}" if s_growth > GROWTH_FACTOR and still_s else
+               f"distance to (q_e, 0) grew from {dist[0]:.3g} to {dist[-1]:.3g}")
+        return Outcome("diverging", fe, float("nan"), max_rise, {**base, "reason": why + " and is still growing"})
+
+    q3, q4 = int(0.5 * T), int(0.75 * T)
+    env3 = float(np.max(err[q3:q4])) if q4 > q3 else float(err[-1])
+    env4 = float(np.max(err[q4:]))
+    ratio = env4 / env3 if env3 > 0 else float("inf")
+    base["envelope_ratio"] = ratio
+    if mode is not None and mode["stable"] and math.isfinite(mode["time_constant"]):
+        tau = mode["time_constant"]
+        base["slowest_time_constant"] = tau
+        base["horizon_needed"] = float(t[-1] + tau * max(0.0, math.log(max(err[-1], tol) / tol)))
+    if ratio >= OSCILLATION_RATIO and not at_rest:
+        return Outcome("oscillating", fe, float("nan"), max_rise, base)
+    return Outcome("not_settled", fe, float("nan"), max_rise, base)
+
+
+def outcome_for(solution, controller=None, *, plant=None, linearise: bool = True,
+                tol: float = defaults.CONVERGENCE_TOL) -> Outcome:
+    """:func:`classify` for an :class:`idapbc.Solution`; with the controller, Vd classifies a
+    rest point and (``linearise``, when the run neither converged nor diverged) the closed
+    loop's eigenvalues at its equilibrium give the slowest time constant."""
+    design = getattr(controller, "design", None)
+    q_e = design.q_e if design is not None else (0.0,) * solution.q.shape[1]
+    angles = design.system.angles if design is not None else (False,) * solution.q.shape[1]
+    out = classify(solution.t, solution.x, solution.Hd, q_e, angles, status=solution.status, design=design, tol=tol)
+    if linearise and controller is not None and out.verdict in ("not_settled", "oscillating"):
+        from .robustness import linearise as _lin
+        from .systems.plant import Plant
+
+        if plant is None:
+            plant = Plant.of(controller.system, values=solution.plant_values) if solution.plant_values else \
+                Plant.of(controller.system)
+        try:
+            # At the estimate the run ended with: any estimate at rest is an equilibrium.
+            xi_end = solution.xi[-1] if solution.xi.shape[1] else None
+            eigs = _lin(controller, plant, xi_e=xi_end)["eigenvalues"]
+        except Exception:  # the equilibrium may not exist for this plant: no time constant then
+            eigs = None
+        out = classify(solution.t, solution.x, solution.Hd, q_e, angles, status=solution.status, design=design,
+                       tol=tol, jacobian_eigs=eigs)
+    return out
+
+
+def classify_batch(t, y, storage, q_e, angles, *, statuses=None, design=None, jacobian_eigs=None,
+                   tol: float = defaults.CONVERGENCE_TOL) -> dict:
+    """:func:`classify` over a batch: ``y`` (B, T, D), ``storage`` (B, T), ``statuses`` (B,).
+
+    Returns ``{"verdicts": (B,) array of str, "outcomes": [Outcome], "tally": {verdict: count}}``.
+    """
+    y = np.asarray(y, dtype=float)
+    S = np.asarray(storage, dtype=float)
+    B = y.shape[0]
+    statuses = ["success"] * B if statuses is None else list(statuses)
+    outs = [classify(t, y[i], S[i], q_e, angles, status=statuses[i], design=design, jacobian_eigs=jacobian_eigs,
+                     tol=tol) for i in range(B)]
+    verdicts = np.array([o.verdict for o in outs], dtype=object)
+    tally = {v: int(np.sum(verdicts == v)) for v in VERDICTS if np.any(verdicts == v)}
+    return {"verdicts": verdicts, "outcomes": outs, "tally": tally}
+
+
+def outcomes_for_batch(batch, controller=None, *, tol: float = defaults.CONVERGENCE_TOL) -> dict:
+    """:func:`classify_batch` for an :class:`idapbc.BatchSolution`."""
+    design = getattr(controller, "design", None)
+    return classify_batch(batch.t, batch.y, batch.Hd, batch.q_e, batch.angles,
+                          statuses=[s.value for s in batch.status], design=design, tol=tol)
