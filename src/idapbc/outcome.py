@@ -12,7 +12,8 @@ finished.  :func:`classify` looks at the sampled trajectory and returns one verd
   point, its Vd and the kind of critical point (Hessian) are in ``detail``;
 * ``diverging``: the solver stopped on divergence or a non-finite state, or the storage
   grew by more than ``GROWTH_FACTOR`` times its initial value and is still growing, or the
-  distance of (q, p) from (q_e, 0) grew by more than ``GROWTH_FACTOR`` and is still growing;
+  storage rose at some time and the (unwrapped) distance of (q, p) from (q_e, 0) grew by
+  more than ``GROWTH_FACTOR`` and is still growing;
 * ``oscillating``: bounded and not at rest, and the error envelope over the last quarter
   of the run is at least ``OSCILLATION_RATIO`` of that over the third quarter (no decay);
 * ``not_settled``: bounded, not at rest, and still decaying: the horizon is too short.  With
@@ -215,7 +216,10 @@ def classify(t, x, storage, q_e, angles, *, status="success", design=None, jacob
     still_s = S[-1] > S[half]
     still_d = dist[-1] > dist[half]
     base.update({"storage_growth": float(s_growth), "distance_growth": float(d_growth)})
-    if (s_growth > GROWTH_FACTOR and still_s) or (d_growth > GROWTH_FACTOR and still_d):
+    # A storage that never rose keeps the state in a sublevel set: distance growth alone
+    # (drift along a valley of Vd, as Prop. 2 on the disk-on-disk) is not divergence.
+    rose = max_rise > 1e-6 * max(float(np.max(np.abs(S))), 1e-300)
+    if (s_growth > GROWTH_FACTOR and still_s) or (rose and d_growth > GROWTH_FACTOR and still_d):
         why = (f"storage grew from {S[0]:.3g} to {S[-1]:.3g}" if s_growth > GROWTH_FACTOR and still_s else
                f"distance to (q_e, 0) grew from {dist[0]:.3g} to {dist[-1]:.3g}")
         return Outcome("diverging", fe, float("nan"), max_rise, {**base, "reason": why + " and is still growing"})
