@@ -41,12 +41,14 @@ def test_jacobians_agree(disk):
 def test_disk_critical_friction_is_a_hopf_crossing_confirmed_by_simulation(disk, disk_margin):
     r = disk_margin
     crit = r["critical"]
-    assert r["stable_at_lo"] and crit is not None and 0 < crit < 0.01  # friction 0.01 is past it
+    assert r["stable_at_nominal"] and crit is not None and 0 < crit < 0.01  # friction 0.01 is past it
+    assert r["critical_above"] == crit and r["critical_below"] is None
     assert r["crossing"]["kind"].startswith("complex pair")
     assert abs(r["crossing"]["eigenvalue"][0]) < 1e-6 and abs(r["crossing"]["eigenvalue"][1]) > 1e-3
     conf = r["confirm"]
     assert conf["agrees"], conf
-    assert conf["below"]["ratio"] < 1 < conf["above"]["ratio"]
+    assert conf["stable_side"]["ratio"] < 1 < conf["unstable_side"]["ratio"]
+    assert conf["stable_side"]["value"] < crit < conf["unstable_side"]["value"]
     json.dumps(r, allow_nan=False)
     assert plot_eigenvalues(r).axes
 
@@ -77,8 +79,22 @@ def test_acrobot_not_destabilised_by_friction():
     e = zoo.get("acrobot")
     ctrl = make_controller("ida-pbc", e.design())
     r = robustness(ctrl, Plant.of(e.model()), "friction", 0.0, 10.0, points=11, confirm=False)
-    assert r["critical"] is None and r["stable_at_lo"]
+    assert r["critical"] is None and r["stable_at_nominal"]
     assert max(r["scan"]["max_real_part"]) < 0
+
+
+def test_theta_mismatch_on_both_sides_of_nominal(disk):
+    """Mismatch of the uncertain parameter: the crossing nearest the nominal value, from either side."""
+    e, ctrl = disk
+    plant = Plant.of(e.model())
+    th = plant.value("theta")
+    r = robustness(ctrl, plant, "theta", 0.1 * th, 5 * th, points=13, confirm=False)
+    assert r["nominal"] == pytest.approx(th) and r["stable_at_nominal"]
+    crit = r["critical"]
+    assert crit is not None and crit > th
+    ev_b = linearise(ctrl, plant.replace(theta=0.99 * crit), method="sympy")["eigenvalues"]
+    ev_a = linearise(ctrl, plant.replace(theta=1.01 * crit), method="sympy")["eigenvalues"]
+    assert spectral_abscissa(ev_b) < 0 < spectral_abscissa(ev_a)
 
 
 def test_bad_inputs(disk):

@@ -192,67 +192,92 @@ def _confirm(controller, plant, x_e, rate: float, *, amplitude: float, t_max: fl
 
 
 def robustness(design_or_controller, plant_builder, param: str, lo: float, hi: float, *, points: int = 41,
-               method: str = "jax", confirm: bool = True, amplitude: float = 1e-3, t_max: float = 300.0) -> dict:
-    """Critical value of the plant parameter ``param`` in [lo, hi] where the closed loop's
-    equilibrium loses (linear) stability.
+               method: str = "jax", confirm: bool = True, amplitude: float = 1e-3, t_max: float = 300.0,
+               nominal: float | None = None) -> dict:
+    """Critical values of the plant parameter ``param`` in [lo, hi] where the closed loop's
+    equilibrium loses (linear) stability, on each side of ``nominal``.
 
     ``plant_builder``: a function ``value -> Plant``, or a Plant / MechanicalSystem whose
-    ``param`` is replaced.  Scans ``points`` values, bisects the first sign change of the
-    spectral abscissa (largest real part, structural zeros excluded) to ``BISECTION_RTOL``,
-    and (``confirm``) simulates from a perturbed equilibrium on each side.  Returns a dict:
-    ``critical`` (None if stability is not lost in the range), ``scan`` (values, spectral
-    abscissae, eigenvalues), ``crossing`` (the eigenvalue at the critical value), ``confirm``.
+    ``param`` is replaced (then ``nominal`` defaults to its value, clipped to the range;
+    otherwise to ``lo``).  Scans ``points`` values, and from the scan point nearest the nominal
+    value bisects the first sign change of the spectral abscissa (largest real part,
+    structural zeros excluded) above and below it to ``BISECTION_RTOL``; ``confirm`` simulates
+    from a perturbed equilibrium on each side of the critical value nearest the nominal one.
+    Returns a dict: ``critical`` (nearest crossing; None if stability is not lost in the
+    range), ``critical_above`` / ``critical_below``, ``crossing`` (eigenvalue there and its
+    kind), ``scan`` (values, spectral abscissae, eigenvalues), ``confirm``.
     """
+    from .systems.mechanical import MechanicalSystem
+    from .systems.plant import Plant
+
     ctrl = _controller(design_or_controller)
     build = _builder(ctrl, plant_builder, param)
     if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
         raise SimulationInputError(f"range must be finite with hi > lo, got [{lo}, {hi}]")
-    vals = np.linspace(lo, hi, points)
+    if nominal is None:
+        nominal = lo
+        if isinstance(plant_builder, (Plant, MechanicalSystem)):
+            nominal = _plant(ctrl, plant_builder).value(param)
+    nominal = float(min(max(nominal, lo), hi))
+    vals = np.union1d(np.linspace(lo, hi, points), [nominal])
 
     def lin(v):
         return linearise(ctrl, build(v), method=method)
 
     scan = [lin(v) for v in vals]
     absc = np.array([s["max_real_part"] for s in scan])
+    i0 = int(np.argmin(np.abs(vals - nominal)))
     out: dict[str, Any] = {
         "controller": ctrl.key, "system": ctrl.system.name, "param": param, "range": [lo, hi], "method": method,
+        "nominal": nominal, "stable_at_nominal": bool(absc[i0] < 0),
         "scan": {"values": vals.tolist(), "max_real_part": absc.tolist(),
                  "eigenvalues": [[[float(e.real), float(e.imag)] for e in s["eigenvalues"]] for s in scan],
                  "equilibrium_shifted": [bool(s["shifted"]) for s in scan]},
-        "stable_at_lo": bool(absc[0] < 0), "critical": None, "crossing": None, "confirm": None,
+        "critical": None, "critical_above": None, "critical_below": None, "crossing": None, "confirm": None,
     }
-    unstable = np.nonzero(absc > 0)[0]
-    if absc[0] >= 0:
-        out["note"] = f"the closed loop is not asymptotically stable at {param} = {lo} (spectral abscissa {absc[0]:.4g})"
+    if absc[i0] >= 0:
+        out["note"] = (f"the closed loop is not asymptotically stable at {param} = {nominal:.6g} "
+                       f"(spectral abscissa {absc[i0]:.4g})")
         return out
-    if unstable.size == 0:
+
+    def bisect(a: float, b: float) -> float:  # a stable, b unstable
+        while abs(b - a) > BISECTION_RTOL * max(abs(a), abs(b), 1e-300):
+            m = 0.5 * (a + b)
+            if lin(m)["max_real_part"] > 0:
+                b = m
+            else:
+                a = m
+        return 0.5 * (a + b)
+
+    up = [i for i in range(i0 + 1, vals.size) if absc[i] > 0]
+    down = [i for i in range(i0 - 1, -1, -1) if absc[i] > 0]
+    if up:
+        out["critical_above"] = bisect(float(vals[up[0] - 1]), float(vals[up[0]]))
+    if down:
+        out["critical_below"] = bisect(float(vals[down[0] + 1]), float(vals[down[0]]))
+    found = [c for c in (out["critical_above"], out["critical_below"]) if c is not None]
+    if not found:
         out["note"] = (f"stable over the whole range: the largest real part stays below "
                        f"{absc.max():.4g} for {param} in [{lo}, {hi}]")
         return out
-    i = int(unstable[0])
-    a, b = float(vals[i - 1]), float(vals[i])
-    while b - a > BISECTION_RTOL * max(abs(a), abs(b), 1e-300):
-        m = 0.5 * (a + b)
-        if lin(m)["max_real_part"] > 0:
-            b = m
-        else:
-            a = m
-    crit = 0.5 * (a + b)
-    at = lin(crit)
-    ev = at["eigenvalues"]
+    crit = min(found, key=lambda c: abs(c - nominal))
+    ev = lin(crit)["eigenvalues"]
     k = int(np.argmin(np.abs(ev.real)))
     out["critical"] = crit
     out["crossing"] = {"eigenvalue": [float(ev[k].real), float(ev[k].imag)],
                        "kind": "complex pair (Hopf)" if abs(ev[k].imag) > 1e-9 else "real (through zero)"}
     if confirm:
-        below = max(lo, crit - 0.5 * (crit - lo)) if crit > lo else lo
-        above = min(hi, crit + (crit - below))
+        side = 1.0 if crit > nominal else -1.0
+        stable_v = crit - 0.5 * (crit - nominal) if crit != nominal else nominal
+        unstable_v = crit + side * abs(crit - stable_v)
+        unstable_v = min(max(unstable_v, lo), hi)
         res = {}
-        for side, v in (("below", below), ("above", above)):
+        for name, v in (("stable_side", stable_v), ("unstable_side", unstable_v)):
             li = lin(v)
-            res[side] = {"value": v, "max_real_part": li["max_real_part"],
-                         **_confirm(ctrl, build(v), li["x_e"], li["max_real_part"], amplitude=amplitude, t_max=t_max)}
-        res["agrees"] = bool(res["below"]["stable"] and not res["above"]["stable"])
+            res[name] = {"value": v, "max_real_part": li["max_real_part"],
+                         **_confirm(ctrl, build(v), li["x_e"], li["max_real_part"], amplitude=amplitude,
+                                    t_max=t_max)}
+        res["agrees"] = bool(res["stable_side"]["stable"] and not res["unstable_side"]["stable"])
         out["confirm"] = res
     return out
 
