@@ -27,7 +27,6 @@ instead of drawing a set.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -106,11 +105,9 @@ def _certificate(controller, plant) -> tuple[bool, str, str]:
         return False, "joint friction on an unactuated coordinate is unmatched: no storage is certified", ""
     if key == "ida-pbc":
         if np.any(fr != 0):
-            d = controller.design
-            same = False
-            if d.Md_constant and not (d.system.M.free_symbols & set(d.system.q)):
-                same = np.allclose(np.array(d.numeric(d.Md), float), np.array(d.numeric(d.system.M), float))
-            if not same:
+            from .monitor import md_equals_m
+
+            if not md_equals_m(controller.design):
                 return (False, "classical IDA-PBC on a plant with friction: dHd/dt = -p^T Md^-1 Rd Md^-1 p "
                         "- p^T Md^-1 R_f M^-1 p, and the friction term has no sign when Md != M, so the "
                         "sublevel sets of Hd are not invariant (no certificate)", "Hd")
@@ -272,13 +269,3 @@ def plot_basin(est: BasinEstimate, *, empirical: tuple[Sequence, Sequence[str]] 
     ax.set_title(f"{est.controller}: certified set {{{est.storage} < {est.c_star:.4g}}} (green); "
                  "o min, x saddle, ^ max", fontsize=9)
     return fig if fig is not None else ax.figure
-
-
-def summary(est: BasinEstimate) -> dict:
-    """Short JSON-ready summary (no grids)."""
-    d = est.to_dict()
-    return {k: v for k, v in d.items() if k not in ("note",)} | ({"c_star": d["c_star"]} if est.certified else {})
-
-
-def _isfinite(v) -> bool:
-    return v is not None and math.isfinite(v)

@@ -60,17 +60,21 @@ def _claimed_functions(controller):
     return fns
 
 
+def md_equals_m(design) -> bool:
+    """Whether the design's Md equals the plant model's M (both constant): only then is the
+    friction term -p^T Md^-1 R_f M^-1 p of dHd/dt a (negative) square."""
+    s = design.system
+    if not design.Md_constant or (s.M.free_symbols & set(s.q)):
+        return False
+    return bool(np.allclose(np.array(design.numeric(design.Md), float), np.array(design.numeric(s.M), float)))
+
+
 def _notes(controller, plant) -> list[str]:
     notes = []
     fr = np.concatenate([np.atleast_1d(plant.friction), np.atleast_1d(plant.joint_friction)])
     if np.any(fr != 0):
         if controller.key == "ida-pbc":
-            d = controller.design
-            Md = np.array(d.numeric(d.Md).subs({}), dtype=object) if d.Md_constant else None
-            same = False
-            if Md is not None and not (d.system.M.free_symbols & set(d.system.q)):
-                M = np.array(d.numeric(d.system.M), dtype=float)
-                same = np.allclose(np.array(Md, dtype=float), M)
+            same = md_equals_m(controller.design)
             notes.append("classical IDA-PBC on a plant with friction: dHd/dt gains -p^T Md^-1 R_f M^-1 p, "
                          + ("a square since Md = M" if same else
                             "which has no sign when Md != M, so the certificate dHd/dt <= 0 does not hold"))
@@ -80,13 +84,13 @@ def _notes(controller, plant) -> list[str]:
     return notes
 
 
-def monitor(controller, plant, t, x) -> dict[str, Any]:
+def monitor(controller, plant, t, x, *, series: bool = True) -> dict[str, Any]:
     """Certificate monitor along one sampled trajectory (see module docstring).
 
     ``t``: (T,) times; ``x``: (T, D) states (q, p, xi) of a run of ``controller`` on ``plant``.
     Returns a JSON-ready dict; ``certificate_holds`` is False and ``message`` starts with
     "certificate violated" when the storage rose (beyond RISE_RTOL) or the measured dH/dt
-    exceeded the claim.
+    exceeded the claim.  ``series=False`` leaves out the per-sample arrays.
     """
     from .compile import compile_loop
     from .systems.plant import Plant
@@ -148,7 +152,7 @@ def monitor(controller, plant, t, x) -> dict[str, Any]:
         notes.append(f"measured dH/dt differs from the claimed -grad H^T R grad H by up to {mismatch:.3g} "
                      "(relative): the plant is not the model the claim assumes")
     fdm = np.abs(fd - measured)[1:-1]
-    return {
+    out = {
         "controller": controller.key, "equation": pch.equation, "certificate_holds": bool(holds),
         "message": message, "violated_from": t_from, "storage_max_rise": max_rise,
         "storage_max_step_increase": float(np.nanmax(np.diff(S))) if S.size > 1 else 0.0,
@@ -162,12 +166,15 @@ def monitor(controller, plant, t, x) -> dict[str, Any]:
         "series": {"t": t.tolist(), "storage": S.tolist(), "dHdt_measured": measured.tolist(),
                    "dHdt_claimed": claimed.tolist(), "R_sym_min_eigenvalue": eig_min.tolist()},
     }
+    if not series:
+        out.pop("series")
+    return out
 
 
-def monitor_solution(solution, controller, plant=None) -> dict[str, Any]:
+def monitor_solution(solution, controller, plant=None, *, series: bool = True) -> dict[str, Any]:
     """:func:`monitor` for an :class:`idapbc.Solution` (plant rebuilt from its values if not given)."""
     from .systems.plant import Plant
 
     if plant is None:
         plant = Plant.of(controller.system, values=solution.plant_values)
-    return monitor(controller, plant, solution.t, solution.x)
+    return monitor(controller, plant, solution.t, solution.x, series=series)

@@ -304,3 +304,20 @@ def plot_eigenvalues(result: dict, *, ax=None):
     ax.set_title(f"{result['system']} / {result['controller']}: linearisation at the equilibrium")
     ax.grid(True, alpha=0.3)
     return fig if fig is not None else ax.figure
+
+
+def format_robustness(result: dict) -> str:
+    """Human-readable summary of :func:`robustness`, the verdict first."""
+    p, lo, hi = result["param"], *result["range"]
+    head = f"{result['system']} / {result['controller']}, {p} in [{lo:.6g}, {hi:.6g}]"
+    if result.get("critical") is None:
+        return f"no loss of stability: {head}: {result.get('note', '')}"
+    cr = result["crossing"]
+    text = (f"stability lost at {p} = {result['critical']:.6g} (nominal {result['nominal']:.6g}): {head}; "
+            f"{cr['kind']} crossing at {cr['eigenvalue'][0]:.3g} {cr['eigenvalue'][1]:+.4g}i")
+    conf = result.get("confirm")
+    if conf:
+        text += (f"; simulations: deviation ratio {conf['stable_side']['ratio']:.3g} at {conf['stable_side']['value']:.4g}, "
+                 f"{conf['unstable_side']['ratio']:.3g} at {conf['unstable_side']['value']:.4g} "
+                 f"({'agrees' if conf['agrees'] else 'DISAGREES'} with the linearisation)")
+    return text
