@@ -154,7 +154,14 @@ def test_disk_ida_pbc_with_friction_diverges_and_monitor_flags_it():
     assert not mon["certificate_holds"] and mon["message"].startswith("certificate violated from t =")
     assert mon["storage_max_rise"] > 100 * sol.Hd[0]
     assert any("does not hold" in n for n in mon["notes"])
-    # Without friction the same controller is certified and converges... eventually.
+
+
+@pytest.mark.slow
+def test_disk_ida_pbc_without_friction_is_certified_and_converges():
+    from idapbc.monitor import monitor_solution
+
+    e = zoo.get("disk-on-disk")
+    ctrl = make_controller("ida-pbc", e.design())
     plant0 = Plant.of(e.model())
     sol0 = simulate(plant0, ctrl, e.x0, 100.0)
     mon0 = monitor_solution(sol0, ctrl, plant0)
