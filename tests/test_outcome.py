@@ -154,6 +154,12 @@ def test_disk_ida_pbc_with_friction_diverges_and_monitor_flags_it():
     assert not mon["certificate_holds"] and mon["message"].startswith("certificate violated from t =")
     assert mon["storage_max_rise"] > 100 * sol.Hd[0]
     assert any("does not hold" in n for n in mon["notes"])
+    from idapbc.outcome import run_summary
+
+    summ = run_summary(sol, ctrl, plant)
+    json.dumps(summ, allow_nan=False)
+    assert summ["outcome"]["verdict"] == "diverging" and summ["certificate"]["certificate_holds"] is False
+    assert "series" not in summ["certificate"]
 
 
 @pytest.mark.slow

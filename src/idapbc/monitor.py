@@ -168,7 +168,18 @@ def monitor(controller, plant, t, x, *, series: bool = True) -> dict[str, Any]:
     }
     if not series:
         out.pop("series")
-    return out
+    return _clean(out)
+
+
+def _clean(v):
+    """NaN/inf -> None (JSON), recursively."""
+    if isinstance(v, float):
+        return v if np.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return v
 
 
 def monitor_solution(solution, controller, plant=None, *, series: bool = True) -> dict[str, Any]:

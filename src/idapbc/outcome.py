@@ -287,3 +287,19 @@ def outcomes_for_batch(batch, controller=None, *, tol: float = defaults.CONVERGE
     design = getattr(controller, "design", None)
     return classify_batch(batch.t, batch.y, batch.Hd, batch.q_e, batch.angles,
                           statuses=[s.value for s in batch.status], design=design, tol=tol)
+
+
+def run_summary(solution, controller, plant=None, *, tol: float = defaults.CONVERGENCE_TOL) -> dict:
+    """``{"outcome": ..., "certificate": ...}`` for the JSON of one run: the verdict
+    (:func:`outcome_for`) and the certificate monitor without its per-sample series."""
+    from .monitor import monitor_solution
+    from .systems.plant import Plant
+
+    if plant is None:
+        plant = Plant.of(controller.system, values=solution.plant_values)
+    out = outcome_for(solution, controller, plant=plant, tol=tol)
+    try:
+        cert = monitor_solution(solution, controller, plant, series=False)
+    except Exception as exc:  # the monitor needs finite samples and the claim's symbols
+        cert = {"certificate_holds": None, "message": f"monitor unavailable: {exc}"}
+    return {"outcome": out.to_dict(), "certificate": cert}
