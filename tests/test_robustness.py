@@ -105,3 +105,20 @@ def test_bad_inputs(disk):
         robustness(ctrl, Plant.of(e.model()), "friction", 1.0, 0.0)
     with pytest.raises(SimulationInputError, match="method"):
         linearise(ctrl, Plant.of(e.model()), method="bogus")
+
+
+def test_prop1_equilibria_stable_while_the_uncompensated_friction_is_below_critical(disk, disk_margin):
+    """At rest, Prop. 1's loop with estimate r_hat is the classical loop with friction r - r_hat
+    (Psi2 r_hat cancels r_hat of it; r_hat' is quadratic in p): its equilibrium (q_e, 0, r_hat)
+    loses stability exactly where r - r_hat reaches the classical critical friction."""
+    from scipy.optimize import brentq
+
+    e, _ = disk
+    af = make_controller("adaptive-friction", e.design())
+    plant = Plant.of(e.model(), friction=0.01)
+
+    def absc(rhat):
+        return linearise(af, plant, xi_e=[rhat])["max_real_part"]
+
+    edge = brentq(absc, 0.0, 0.01, xtol=1e-10)
+    assert edge == pytest.approx(0.01 - disk_margin["critical"], rel=1e-4)
