@@ -171,3 +171,24 @@ def test_no_certificate_for_classical_with_friction_and_for_prop3(acro):
     assert est1.certified and est1.storage == "H_z"
     # The issue's run (hanging start, r_hat = 0, r = 2) is not in the certified set.
     assert not est1.contains(zoo.get("acrobot").x0, [0.0])
+
+
+@pytest.mark.slow
+def test_prop1_certified_set_with_true_friction_converges(acro, basin):
+    """Prop. 1, H_z with the true friction: a state inside {H_z < c*} (estimate error included) converges."""
+    from idapbc.basin import certified_basin
+
+    design, an = acro
+    _ctrl, est0 = basin
+    af = make_controller("adaptive-friction", design, gamma=20.0)
+    plant = Plant.of(design.system, friction=2.0)
+    est = certified_basin(af, plant, analysis=an)
+    assert est.c_star == pytest.approx(est0.c_star)
+    V, mask = est.Vd_grid, est.mask
+    cand = np.argwhere(mask & (V > 0.7 * est.c_star) & (V < 0.8 * est.c_star))
+    i = cand[len(cand) // 2]
+    x0 = [float(est.axes[0][i[0]]), float(est.axes[1][i[1]]), 0.0, 0.0]
+    assert est.contains(x0, [0.0])  # r_hat(0) = 0, r = 2: the estimate error is in H_z
+    sol = simulate(plant, af, x0, 60.0, xi0=[0.0])
+    assert outcome_for(sol, af, linearise=False).verdict == "converged"
+    assert np.nanmax(np.diff(sol.Hd)) <= 1e-9 * max(1.0, abs(sol.Hd[0]))
