@@ -52,6 +52,8 @@ def test_acrobot_lower_minimum_found_and_warned(acro):
     assert eig[0] == pytest.approx(57.27, abs=0.05) and eig[1] == pytest.approx(665.2, abs=0.5)
     assert near.kind == "minimum"
     assert any("only a local minimum" in w for w in an.warnings)
+    text = an.format()
+    assert "WARNING" in text and "<- q_e" in text
     assert not an.global_minimum_at_target
     d = an.to_dict()
     json.dumps(d, allow_nan=False)
@@ -135,7 +137,8 @@ def test_acrobot_basin_level_is_the_lowest_connecting_saddle(basin, acro):
 def _plot(est):
     from idapbc.basin import plot_basin
 
-    return plot_basin(est)
+    pts = np.array([[0.1, 0.2], [-5.9, 9.6], [3.0, -3.0]])
+    return plot_basin(est, empirical=(pts, ["converged", "settled_elsewhere", "diverging"]))
 
 
 def test_trajectory_inside_certified_set_converges_and_one_at_another_minimum_does_not(basin, acro):
