@@ -287,6 +287,28 @@ class Controller(abc.ABC):
     def numeric_storage(self) -> sp.Expr:
         return self.storage().subs(self.subs())
 
+    def numeric(self, backend: str = "auto"):
+        """The laws as a function of one state: ``u, xi_dot = f(q, p, xi)`` (1-D arrays).
+
+        Compiled from SymPy-generated C (``backend="c"``, the default where a C compiler
+        exists) or a flat Python function of scalar math calls (``"python"``); parameters at
+        the values this controller believes (:meth:`subs`).  ``f.momentum(q, qdot)`` gives
+        ``p = M(q) qdot``.  Use it to run the controller in another simulator.
+        """
+        from ..stepper import numeric_controller
+
+        return numeric_controller(self, backend)
+
+    def discrete(self, dt: float, *, xi0=None, substeps: int = 4, backend: str = "auto"):
+        """A sampled-data stepper of period ``dt`` (zero-order hold): ``u = s.step(q, qdot)``.
+
+        See :class:`idapbc.stepper.DiscreteController`: p = M(q) qdot is formed internally and
+        xi is integrated over each period (RK4, ``substeps`` per period) with (q, p) held.
+        """
+        from ..stepper import DiscreteController
+
+        return DiscreteController(self, dt, xi0=xi0, substeps=substeps, backend=backend)
+
     def describe(self) -> str:
         return f"{self.key} ({self.equations}) on {self.system.name}"
 
