@@ -113,16 +113,13 @@ def _zoh_loop(ctrl, plant_fn, x0, t1, dt, xi0=None):
     n = ctrl.system.n
     st = ctrl.discrete(dt, xi0=xi0)
     x = np.asarray(x0, dtype=float)
-    Minv = ctrl.system.Minv
-    from idapbc.symbolic import numpy_function
-
-    Minv_f = numpy_function([ctrl.system.q], Minv.subs(ctrl.subs()))
+    Minv_f = sp.lambdify([ctrl.system.q], ctrl.system.Minv.subs(ctrl.subs()), "numpy")
     ts, qs = [0.0], [x[:n].copy()]
     steps = int(round(t1 / dt))
     for i in range(steps):
         qdot = Minv_f(x[:n]) @ x[n:]
         u = st.step(x[:n], qdot)
-        sol = solve_ivp(lambda t, y: plant_fn(y, u), (0.0, dt), x, rtol=1e-10, atol=1e-12)
+        sol = solve_ivp(lambda t, y: plant_fn(y, u), (0.0, dt), x, method="DOP853", rtol=1e-9, atol=1e-11)
         x = sol.y[:, -1]
         ts.append((i + 1) * dt)
         qs.append(x[:n].copy())
@@ -131,13 +128,11 @@ def _zoh_loop(ctrl, plant_fn, x0, t1, dt, xi0=None):
 
 @pytest.fixture(scope="module")
 def acrobot_plant_fn():
-    from idapbc.symbolic import numpy_function
-
     ctrl = zoo_controller("acrobot", "ida-pbc")
     s = ctrl.system
-    u = tuple(sp.Symbol(f"u{i + 1}", real=True) for i in range(s.m))
-    field = numpy_function([s.x, u], s.vector_field(u).subs(s.nominal_subs()))
-    return lambda y, uu: field(y, uu).ravel()
+    u = sp.Symbol("u1", real=True)
+    field = sp.lambdify([*s.x, u], list(s.vector_field([u]).subs(s.nominal_subs())), "math", cse=True)
+    return lambda y, uu: np.array(field(*y, uu[0]))
 
 
 @pytest.mark.slow
@@ -158,6 +153,7 @@ def test_discrete_matches_simulate_as_dt_shrinks(acrobot_plant_fn):
     for dt in (0.01, 0.005, 0.0025):
         _, qs, x_end, _ = _zoh_loop(ctrl, acrobot_plant_fn, x0, t_cmp, dt)
         errs.append(float(np.abs(qs[-1] - sol.q[-1]).max()))
+    print("ZOH distance to simulate() at t = 1.5 s for dt = 10, 5, 2.5 ms:", errs)
     assert errs[2] < errs[1] < errs[0], errs
     assert errs[1] / errs[0] < 0.7 and errs[2] / errs[1] < 0.7, errs
     assert errs[2] < 1e-2, errs
