@@ -152,13 +152,13 @@ class DiscreteController:
 
     ``step(q, qdot)`` reads the measured state, converts it to ``p = M(q) qdot``,
     computes ``u = alpha(q, p, xi)``, which the caller holds over the period, and advances
-    the controller state ``xi`` over one period by ``substeps`` RK4 steps of
+    the controller state ``xi`` over one period by ``substeps`` RK4 steps (default one) of
     ``xi' = beta(q, p, xi)`` with (q, p) held at the sample.  ``step_momentum(q, p)`` does
     the same from a measured momentum.  ``reset(xi0)`` restarts; ``xi`` is the state now,
     ``u`` the input held now, ``t`` the time of the next sample.
     """
 
-    def __init__(self, controller, dt: float, *, xi0=None, substeps: int = 4, backend: str = "auto"):
+    def __init__(self, controller, dt: float, *, xi0=None, substeps: int = 1, backend: str = "auto"):
         try:
             dt = float(dt)
         except (TypeError, ValueError):

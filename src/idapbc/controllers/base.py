@@ -299,7 +299,7 @@ class Controller(abc.ABC):
 
         return numeric_controller(self, backend)
 
-    def discrete(self, dt: float, *, xi0=None, substeps: int = 4, backend: str = "auto"):
+    def discrete(self, dt: float, *, xi0=None, substeps: int = 1, backend: str = "auto"):
         """A sampled-data stepper of period ``dt`` (zero-order hold): ``u = s.step(q, qdot)``.
 
         See :class:`idapbc.stepper.DiscreteController`: p = M(q) qdot is formed internally and
