@@ -27,10 +27,11 @@ if hasattr(idapbc, "configure"):
 from idapbc import zoo  # noqa: E402
 from idapbc.codegen import c_compiler  # noqa: E402
 from idapbc.controllers import make_controller  # noqa: E402
+from idapbc.stepper import NumericController  # noqa: E402
 
 
-def best(fn, number, repeat):
-    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
+def best(fn, number, repeat, setup="pass"):
+    return min(timeit.repeat(fn, setup=setup, number=number, repeat=repeat)) / number * 1e6
 
 
 def main(argv=None):
@@ -56,7 +57,12 @@ def main(argv=None):
         for b in backends:
             f = ctrl.numeric(b)
             f(q, p, xi)
-            rows.append((label, f"numeric('{b}')", best(lambda: f(q, p, xi), N, R)))
+            rows.append((label, f"numeric('{b}')" + (" (extension)" if b == "c" else ""),
+                         best(lambda: f(q, p, xi), N, R)))
+            if b == "c":
+                g = NumericController(ctrl, "c")
+                g.bind_ctypes()
+                rows.append((label, "numeric('c') through ctypes", best(lambda: g(q, p, xi), N, R)))
         if name == "ida-pbc":
             d = ctrl.design
             un = d.u_function(backend="numpy")
@@ -67,7 +73,8 @@ def main(argv=None):
         st = ctrl.discrete(0.01)
         qdot = rng.uniform(-1, 1, n)
         st.step(q, qdot)
-        rows.append((label, "discrete(0.01).step(q, qdot)", best(lambda: st.step(q, qdot), N // 4, R)))
+        # reset before each timing: at a held state xi would otherwise grow without bound
+        rows.append((label, "discrete(0.01).step(q, qdot)", best(lambda: st.step(q, qdot), N // 10, R, st.reset)))
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.2f}; Python {platform.python_version()}, NumPy {np.__version__}")
     print("| controller | call | us per call |")

@@ -157,3 +157,44 @@ def test_discrete_matches_simulate_as_dt_shrinks(acrobot_plant_fn):
     assert errs[2] < errs[1] < errs[0], errs
     assert errs[1] / errs[0] < 0.7 and errs[2] / errs[1] < 0.7, errs
     assert errs[2] < 1e-2, errs
+
+
+def test_auto_backend_falls_back_to_python_without_a_compiler(monkeypatch):
+    from idapbc.stepper import NumericController
+
+    monkeypatch.setenv("PATH", "")
+    monkeypatch.delenv("CC", raising=False)
+    assert c_compiler() is None
+    ctrl = zoo_controller("acrobot", "ida-pbc")
+    f = NumericController(ctrl, "auto")
+    assert f.backend == "python"
+    q, p = np.array([0.2, 0.1]), np.array([0.3, -0.4])
+    np.testing.assert_allclose(f(q, p)[0], ctrl.numeric("python")(q, p)[0], rtol=0, atol=0)
+
+
+def test_codegen_refuses_unknown_functions():
+    from idapbc.codegen import CodegenError
+
+    ctrl = zoo_controller("acrobot", "ida-pbc")
+    weird = ctrl.with_laws(u=[sp.Function("blackbox")(ctrl.system.q[0])])
+    with pytest.raises(CodegenError, match="blackbox"):
+        weird.numeric()
+
+
+@pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
+def test_ctypes_binding_equals_extension():
+    from idapbc.stepper import NumericController
+
+    ctrl = zoo_controller("acrobot", "adaptive-friction")
+    ext = ctrl.numeric("c")
+    ct = NumericController(ctrl, "c")
+    ct.bind_ctypes()
+    assert ct.binding == "ctypes"
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q, p, xi = _random_state(ctrl, rng)
+        for a, b in zip(ext(q, p, xi), ct(q, p, xi)):
+            assert np.array_equal(a, b)
+        assert np.array_equal(ext.momentum(q, p), ct.momentum(q, p))
+    with pytest.raises(SimulationInputError, match="p must have 2 entries"):
+        ct(q, p[:1], xi)

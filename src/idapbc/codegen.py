@@ -103,6 +103,13 @@ def law_code(controller) -> LawCode:
     if missing:
         raise CodegenError(f"the {controller.key} laws use {sorted(map(str, missing))}, which have no value "
                            "the controller knows; give them values in the design or system")
+    allowed = (sp.sin, sp.cos, sp.tan, sp.exp, sp.log, sp.Abs, sp.atan, sp.atan2, sp.sinh, sp.cosh, sp.tanh,
+               sp.asin, sp.acos)
+    for e in (exprs_u, exprs_xi, M):
+        odd = {type(f).__name__ for f in e.atoms(sp.Function) if not isinstance(f, allowed)}
+        if odd:
+            raise CodegenError(f"the {controller.key} laws use the function(s) {', '.join(sorted(odd))}, which the "
+                               "code generator does not print; only elementary functions are supported")
     q = tuple(sp.Symbol(f"q[{i}]", real=True) for i in range(n))
     p = tuple(sp.Symbol(f"p[{i}]", real=True) for i in range(n))
     xi = tuple(sp.Symbol(f"xi[{i}]", real=True) for i in range(k))
@@ -297,3 +304,163 @@ def compile_shared(h: str, c: str) -> str:
             raise CodegenError(f"{cc} failed on the generated controller: {res.stderr.strip()[:500]}")
         os.replace(out, lib)  # atomic: a parallel build of the same key is harmless
     return lib
+
+
+# --------------------------------------------------------------------------- CPython extension
+
+_EXT_TEMPLATE = r"""
+/* CPython binding of the generated controller (idapbc); the laws are in controller.c. */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+#include <string.h>
+#include "controller.c"
+
+static PyObject *err_type = NULL;
+
+static int read_vec(PyObject *o, double *dst, Py_ssize_t n, const char *name)
+{
+    if (PyArray_Check(o)) {
+        PyArrayObject *a = (PyArrayObject *)o;
+        if (PyArray_TYPE(a) == NPY_DOUBLE && PyArray_NDIM(a) == 1 && PyArray_IS_C_CONTIGUOUS(a)) {
+            if (PyArray_DIM(a, 0) != n) {
+                PyErr_Format(err_type, "%s must have %zd entries, got %zd", name, n, (Py_ssize_t)PyArray_DIM(a, 0));
+                return -1;
+            }
+            if (n) memcpy(dst, PyArray_DATA(a), (size_t)n * sizeof(double));
+            return 0;
+        }
+    }
+    PyObject *seq = PySequence_Fast(o, "");
+    if (!seq) {
+        PyErr_Clear();
+        PyErr_Format(err_type, "%s must be a 1-D sequence of %zd numbers", name, n);
+        return -1;
+    }
+    Py_ssize_t len = PySequence_Fast_GET_SIZE(seq);
+    if (len != n) {
+        Py_DECREF(seq);
+        PyErr_Format(err_type, "%s must have %zd entries, got %zd", name, n, len);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; ++i) {
+        dst[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        if (dst[i] == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            PyErr_Clear();
+            PyErr_Format(err_type, "%s must contain numbers", name);
+            return -1;
+        }
+    }
+    Py_DECREF(seq);
+    return 0;
+}
+
+static PyObject *new_vec(const double *src, npy_intp n)
+{
+    PyObject *a = PyArray_SimpleNew(1, &n, NPY_DOUBLE);
+    if (a && n) memcpy(PyArray_DATA((PyArrayObject *)a), src, (size_t)n * sizeof(double));
+    return a;
+}
+
+static PyObject *control(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double q[IDAPBC_N], p[IDAPBC_N], xi[IDAPBC_K ? IDAPBC_K : 1], u[IDAPBC_M], xd[IDAPBC_K ? IDAPBC_K : 1];
+    (void)self;
+    if (nargs < 2 || nargs > 3) {
+        PyErr_SetString(err_type, "call as f(q, p, xi)");
+        return NULL;
+    }
+    if (read_vec(args[0], q, IDAPBC_N, "q") || read_vec(args[1], p, IDAPBC_N, "p"))
+        return NULL;
+    if (nargs == 3) {
+        if (read_vec(args[2], xi, IDAPBC_K, "xi")) return NULL;
+    } else if (IDAPBC_K) {
+        PyErr_Format(err_type, "xi must have %d entries, got none", IDAPBC_K);
+        return NULL;
+    }
+    idapbc_control(q, p, xi, u, xd);
+    PyObject *uo = new_vec(u, IDAPBC_M), *xo = new_vec(xd, IDAPBC_K);
+    if (!uo || !xo) { Py_XDECREF(uo); Py_XDECREF(xo); return NULL; }
+    PyObject *out = PyTuple_Pack(2, uo, xo);
+    Py_DECREF(uo); Py_DECREF(xo);
+    return out;
+}
+
+static PyObject *momentum(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double q[IDAPBC_N], v[IDAPBC_N], p[IDAPBC_N];
+    (void)self;
+    if (nargs != 2) { PyErr_SetString(err_type, "call as momentum(q, qdot)"); return NULL; }
+    if (read_vec(args[0], q, IDAPBC_N, "q") || read_vec(args[1], v, IDAPBC_N, "qdot")) return NULL;
+    idapbc_momentum(q, v, p);
+    return new_vec(p, IDAPBC_N);
+}
+
+static PyObject *set_error(PyObject *self, PyObject *cls)
+{
+    (void)self;
+    Py_XDECREF(err_type);
+    Py_INCREF(cls);
+    err_type = cls;
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"control", (PyCFunction)(void (*)(void))control, METH_FASTCALL, "u, xi_dot = control(q, p, xi)"},
+    {"momentum", (PyCFunction)(void (*)(void))momentum, METH_FASTCALL, "p = momentum(q, qdot)"},
+    {"set_error", set_error, METH_O, "exception type for bad input"},
+    {NULL, NULL, 0, NULL}
+};
+
+static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "@NAME@", NULL, -1, methods, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit_@NAME@(void)
+{
+    import_array();
+    err_type = PyExc_ValueError;
+    Py_INCREF(err_type);
+    return PyModule_Create(&moddef);
+}
+"""
+
+
+def compile_extension(h: str, c: str):
+    """Compile the generated controller as a CPython extension (cached like :func:`compile_shared`)
+    and import it; returns the module (functions ``control``, ``momentum``, ``set_error``).
+    Raises :class:`CodegenError` when no compiler or no Python/NumPy headers are available."""
+    import importlib.machinery
+    import importlib.util
+    import sysconfig
+
+    cc = c_compiler()
+    if cc is None:
+        raise CodegenError("no C compiler found (set CC or install cc/gcc); use backend='python'")
+    py_inc = sysconfig.get_paths().get("include", "")
+    if not os.path.exists(os.path.join(py_inc, "Python.h")):
+        raise CodegenError(f"no Python headers (Python.h) in {py_inc}")
+    np_inc = np.get_include()
+    flags = ("-O2", "-fPIC", "-shared", f"-I{py_inc}", f"-I{np_inc}")
+    key = hashlib.sha256("\0".join((h, c, _EXT_TEMPLATE, cc, *flags, np.__version__)).encode()).hexdigest()[:24]
+    name = f"_idapbc_ctrl_{key}"
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    d = cache_dir()
+    path = os.path.join(d, name + suffix)
+    if not os.path.exists(path):
+        os.makedirs(d, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            for fname, text in (("controller.h", h), ("controller.c", c),
+                                ("module.c", _EXT_TEMPLATE.replace("@NAME@", name))):
+                with open(os.path.join(tmp, fname), "w") as f:
+                    f.write(text)
+            out = os.path.join(tmp, "mod" + suffix)
+            res = subprocess.run([cc, *flags, "-o", out, os.path.join(tmp, "module.c"), "-lm"],
+                                 capture_output=True, text=True)
+            if res.returncode != 0:
+                raise CodegenError(f"{cc} failed on the controller extension: {res.stderr.strip()[:500]}")
+            os.replace(out, path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

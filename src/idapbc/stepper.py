@@ -17,7 +17,8 @@ import weakref
 
 import numpy as np
 
-from .codegen import CodegenError, c_compiler, c_source, compile_shared, law_code, python_source
+from .codegen import (CodegenError, c_compiler, c_source, compile_extension, compile_shared, law_code,
+                      python_source)
 from .errors import SimulationInputError
 
 _lock = threading.Lock()
@@ -44,10 +45,17 @@ class NumericController:
         self.backend = backend
         if backend == "c":
             h, c = c_source(code)
-            self.library = compile_shared(h, c)
-            self._bind_c(self.library)
+            self._source = (h, c)
+            try:  # a CPython extension: no ctypes marshalling, ~1 us per call
+                mod = compile_extension(h, c)
+                mod.set_error(SimulationInputError)
+                self.library, self.binding = mod.__file__, "extension"
+                self._control, self._momentum = mod.control, mod.momentum
+            except CodegenError:  # no Python headers: the same C through ctypes
+                self.library, self.binding = compile_shared(h, c), "ctypes"
+                self._bind_c(self.library)
         else:
-            self.library = None
+            self.library, self.binding = None, "python"
             ns: dict = {}
             exec(compile(python_source(code), f"<idapbc {controller.key} laws>", "exec"), ns)  # generated code
             self._bind_python(ns["control"], ns["momentum"])
@@ -121,12 +129,19 @@ class NumericController:
     def __call__(self, q, p, xi=()):
         return self._control(q, p, xi)
 
+    def bind_ctypes(self) -> None:
+        """Call the same generated C through ctypes instead of the extension (for benchmarks)."""
+        if self.backend != "c":
+            raise CodegenError("only the C backend has a ctypes binding")
+        self.library, self.binding = compile_shared(*self._source), "ctypes"
+        self._bind_c(self.library)
+
     def momentum(self, q, qdot) -> np.ndarray:
         """``p = M(q) qdot`` with the model's M at the values the controller believes."""
         return self._momentum(q, qdot)
 
     def __repr__(self):
-        return f"NumericController({self.controller_key}, backend={self.backend!r})"
+        return f"NumericController({self.controller_key}, backend={self.backend!r}, binding={self.binding!r})"
 
 
 def numeric_controller(controller, backend: str = "auto") -> NumericController:
