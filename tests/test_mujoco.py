@@ -109,7 +109,8 @@ def test_cartpole_matches_mujoco_and_open_loop_dynamics():
     for _ in range(500):
         mujoco.mj_step(mm.model, d)
     ref = solve_ivp(lambda t, y: f(y, [tau], params).ravel(), (0, 500 * mm.timestep), x0, rtol=1e-11, atol=1e-12)
-    np.testing.assert_allclose(d.qpos, ref.y[:2, -1], rtol=0, atol=1e-7)
+    print("cart-pole free motion, MuJoCo vs SciPy after 1 s:", np.abs(d.qpos - ref.y[:2, -1]).max())
+    np.testing.assert_allclose(d.qpos, ref.y[:2, -1], rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("xml,what", [
