@@ -20,6 +20,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+import weakref
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -86,8 +87,25 @@ def _describe(controller) -> str:
     return "\n".join(lines)
 
 
+_law_cache: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def law_code(controller) -> LawCode:
-    """Collect the controller's laws and the values of the parameters they use."""
+    """Collect the controller's laws and the values of the parameters they use (cached per
+    controller: controllers are immutable)."""
+    from .controllers.base import Controller
+
+    if isinstance(controller, Controller):
+        hit = _law_cache.get(controller)
+        if hit is not None:
+            return hit
+        out = _law_code(controller)
+        _law_cache[controller] = out
+        return out
+    raise ExpressionTypeError(f"expected a Controller, got {type(controller).__name__}")
+
+
+def _law_code(controller) -> LawCode:
     from .controllers.base import Controller
 
     if not isinstance(controller, Controller):
@@ -281,6 +299,14 @@ _CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 
 
 def compile_shared(h: str, c: str) -> str:
+    try:
+        return _compile_shared(h, c)
+    except OSError as exc:
+        raise CodegenError(f"cannot build the controller library in {cache_dir()} ({exc}); set IDAPBC_CACHE_DIR "
+                           "to a writable folder") from None
+
+
+def _compile_shared(h: str, c: str) -> str:
     """Compile the generated source into a shared library in the cache (keyed by a hash of the
     source and flags); returns its path.  Raises :class:`CodegenError` without a compiler."""
     cc = c_compiler()
@@ -427,6 +453,14 @@ PyMODINIT_FUNC PyInit_@NAME@(void)
 
 
 def compile_extension(h: str, c: str):
+    try:
+        return _compile_extension(h, c)
+    except (OSError, ImportError) as exc:
+        raise CodegenError(f"cannot build or load the controller extension in {cache_dir()} ({exc}); set "
+                           "IDAPBC_CACHE_DIR to a writable folder") from None
+
+
+def _compile_extension(h: str, c: str):
     """Compile the generated controller as a CPython extension (cached like :func:`compile_shared`)
     and import it; returns the module (functions ``control``, ``momentum``, ``set_error``).
     Raises :class:`CodegenError` when no compiler or no Python/NumPy headers are available."""

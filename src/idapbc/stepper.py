@@ -30,8 +30,9 @@ class NumericController:
     """``u, xi_dot = f(q, p, xi)`` for one state (1-D arrays in, new 1-D arrays out).
 
     ``u`` has shape (m,), ``xi_dot`` shape (n_states,); ``xi`` may be omitted for static
-    feedback.  :meth:`momentum` gives ``p = M(q) qdot`` with the model's M.  The C backend
-    reuses internal buffers: use one instance per thread.
+    feedback.  :meth:`momentum` gives ``p = M(q) qdot`` with the model's M.  ``binding`` says
+    how the C is called (``extension`` or ``ctypes``); the ctypes binding reuses internal
+    buffers, so use one instance per thread there.
     """
 
     def __init__(self, controller, backend: str = "auto"):
