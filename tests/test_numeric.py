@@ -135,7 +135,6 @@ def acrobot_plant_fn():
     return lambda y, uu: np.array(field(*y, uu[0]))
 
 
-@pytest.mark.slow
 def test_discrete_converges(acrobot_plant_fn):
     """The sampled loop (dt = 10 ms) reaches upright; the continuous loop is at |x| = 5e-3 by t = 33 s."""
     ctrl = zoo_controller("acrobot", "ida-pbc")
