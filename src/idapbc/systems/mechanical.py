@@ -291,6 +291,28 @@ class MechanicalSystem:
         return MechanicalSystem(self.name, self.q, self.M, V, self.G, tuple(kept), self.angles,
                                 self.description, self.source, tuple(derived), self.coordinate_units)
 
+    def with_values(self, *, source: str | None = None, **values: float) -> "MechanicalSystem":
+        """Copy with new nominal parameter values; units, descriptions and kinds are kept.
+
+        ``source`` documents where the new values come from (default: "user value"); the
+        replaced value and its source are kept in the new source text.  Names are validated
+        (:class:`ParameterError` for unknown names or non-physical values) and the inertia
+        matrix is checked positive definite at the new values (:class:`ModelError`).
+        Parameters recorded in ``derived`` keep their own values.
+        """
+        resolved = self.values(values)
+        new = []
+        for prm in self.parameters:
+            if prm.name in values and resolved[prm.name] != prm.value:
+                origin = f"{source or 'user value'} (replaces {prm.value:g} from {prm.source or 'unspecified'})"
+                prm = Parameter(prm.name, resolved[prm.name], prm.unit, prm.description, origin, prm.kind)
+            new.append(prm)
+        system = MechanicalSystem(self.name, self.q, self.M, self.V, self.G, tuple(new), self.angles,
+                                  self.description, self.source, self.derived, self.coordinate_units)
+        if values:
+            system.check_inertia(samples=32)
+        return system
+
     def describe(self) -> str:
         lines = [f"{self.name}: n={self.n}, m={self.m}", f"  M = {self.M.tolist()}", f"  V = {self.V}",
                  f"  G = {self.G.tolist()}"]

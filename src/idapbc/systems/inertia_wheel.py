@@ -1,0 +1,44 @@
+"""The inertia-wheel pendulum (Ortega, Spong, Gómez-Estern & Blankenstein, IEEE TAC 47(8), 2002).
+
+A pendulum with a rotating wheel at its tip; the motor between pendulum and wheel is the only
+actuator.  q1 is the pendulum angle from the upright (q1 = 0 balanced on top), q2 the wheel
+angle, G = [0, 1]^T (the torque acts on the wheel coordinate).  The inertia matrix is constant,
+
+    M = [[I1, I2], [I2, I2]],   V = m3 (cos q1 - 1),
+
+with I1 the inertia of pendulum plus wheel about the pivot, I2 the wheel inertia and
+m3 = (m_p l_p + m_w l) g the gravity constant (the publication's notation).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import sympy as sp
+
+from .mechanical import MechanicalSystem
+from .parameters import Parameter
+
+# Illustrative values of a laboratory inertia-wheel pendulum, not checked against the
+# publication (its text was not available here): see docs/systems/inertia-wheel.md.
+_SRC = "illustrative laboratory values (docs/systems/inertia-wheel.md)"
+
+
+@lru_cache(maxsize=None)
+def inertia_wheel(**values: float) -> MechanicalSystem:
+    """The inertia-wheel pendulum; ``values`` (I1, I2, m3) override the nominal values."""
+    q1, q2 = sp.symbols("q1 q2", real=True)
+    params = (
+        Parameter("I1", 4.572e-3, "kg m^2", "inertia of pendulum and wheel about the pivot", _SRC, "positive"),
+        Parameter("I2", 2.495e-5, "kg m^2", "inertia of the wheel", _SRC, "positive"),
+        Parameter("m3", 0.3544, "N m", "gravity constant (m_p l_p + m_w l) g", _SRC, "positive"),
+    )
+    I1, I2, m3 = (p.symbol for p in params)
+    M = sp.Matrix([[I1, I2], [I2, I2]])
+    V = m3 * (sp.cos(q1) - 1)
+    system = MechanicalSystem(
+        "inertia-wheel", (q1, q2), M, V, sp.Matrix([0, 1]), params, angles=(True, True),
+        description="inertia-wheel pendulum, wheel actuated; q1 = 0 upright",
+        source="Ortega, Spong, Gómez-Estern, Blankenstein, IEEE TAC 47(8) 2002, §V",
+    )
+    return system.with_values(**values) if values else system
