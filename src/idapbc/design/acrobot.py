@@ -44,8 +44,14 @@ def _design_parameters(m2: float, m3: float, k0: float, ku: float, kv: float) ->
 @lru_cache(maxsize=None)
 def acrobot_design(system: MechanicalSystem | None = None, *, constants: str = "derived",
                    m2: float = 1.0, m3: float = 5.9073, k0: float = -350.0, ku: float = 10.0,
-                   kv: float = 12.0) -> IDAPBCDesign:
+                   kv: float = 12.0, root: str = "paper") -> IDAPBCDesign:
     """IDA-PBC design of §6.1 for the Acrobot.
+
+    ``root`` picks the root of the direction condition: ``"paper"`` (default) is
+    ``m1 = m2 (1 - sqrt(c1/c2))``, the family of the printed m1 = 0.3386; ``"other"`` is
+    ``m1 = m2 (1 + sqrt(c1/c2))``.  The choice is symbolic, so it does not depend on the
+    parameter values; whether the chosen family is feasible (Md > 0, Vd with a minimum) for
+    a given geometry is for :meth:`IDAPBCDesign.verify` and :mod:`idapbc.design.synthesis`.
 
     ``constants="derived"`` (default) uses the m1 and mu fixed by the matching equation;
     ``constants="printed"`` substitutes the printed, rounded m1 = 0.3386 and mu = -0.6019
@@ -54,6 +60,9 @@ def acrobot_design(system: MechanicalSystem | None = None, *, constants: str = "
     system = system or acrobot()
     if constants not in ("derived", "printed"):
         raise ValueError(f"constants must be 'derived' or 'printed', got {constants!r}")
+    if root not in ("paper", "other"):
+        raise DesignError(f"root must be 'paper' (m1 = m2 (1 - sqrt(c1/c2))) or 'other' "
+                          f"(m1 = m2 (1 + sqrt(c1/c2))), got {root!r}")
     params = _design_parameters(m2, m3, k0, ku, kv)
     m2s, m3s, k0s, kus, kvs = (p.symbol for p in params)
     m1 = sp.Symbol("m1", real=True)
@@ -61,9 +70,7 @@ def acrobot_design(system: MechanicalSystem | None = None, *, constants: str = "
     roots = solve_direction_conditions(system, Md_free, [m1])
     sub = system.nominal_subs()
     sub.update({p.symbol: p.value for p in params})
-    # Of the two roots m2 (1 -+ sqrt(c1/c2)), the paper's is the one printed as 0.3386.
-    best = min(roots, key=lambda r: abs(float(r[m1].subs(sub)) - PRINTED["m1"]))
-    m1_expr = best[m1]
+    m1_expr = _pick_root(roots, m1, system, m2s, root)
     Md = Md_free.subs(m1, m1_expr)
     sol = solve_potential_matching(system, Md)
     q1, q2 = system.q
@@ -90,6 +97,21 @@ def acrobot_design(system: MechanicalSystem | None = None, *, constants: str = "
     return IDAPBCDesign(system, Md, Vd, sp.Matrix([[kvs]]), None, (0.0, 0.0), params, tuple(consts),
                         tuple(PRINTED.items()),
                         name=f"Acrobot IDA-PBC (§6.1, {constants} constants)")
+
+
+def _pick_root(roots: list[dict], m1: sp.Symbol, system: MechanicalSystem, m2: sp.Symbol, root: str) -> sp.Expr:
+    """The root ``m2 (1 -+ sqrt(c1/c2))`` named by ``root``, identified symbolically.
+
+    (Before, the root closest to the printed 0.3386 was taken at the nominal values: for other
+    geometries that silently switched family, e.g. to m1 < 0 for dm_control's Acrobot.)
+    """
+    c1, c2 = system.symbol("c1"), system.symbol("c2")
+    target = m2 * (1 - sp.sqrt(c1 / c2)) if root == "paper" else m2 * (1 + sp.sqrt(c1 / c2))
+    for r in roots:
+        if sp.simplify(r[m1] - target) == 0:
+            return r[m1]
+    raise DesignError(f"the direction condition has no root m1 = {target}; its roots are "
+                      f"{[str(r[m1]) for r in roots]}: this is not the §6.1 Acrobot structure")
 
 
 def printed_grad_Vd(design: IDAPBCDesign) -> sp.Matrix:

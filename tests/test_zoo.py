@@ -1,0 +1,232 @@
+"""Zoo systems: parameter values, physical constructors, the inertia-wheel pendulum and the Pendubot."""
+
+import numpy as np
+import pytest
+import sympy as sp
+
+import idapbc
+from idapbc import DesignError, IDAPBCDesign, ModelError, ParameterError, Plant, simulate
+from idapbc.controllers.adaptive_friction import AdaptiveFriction
+from idapbc.controllers.classical import IDAPBC
+from idapbc.design.acrobot import acrobot_design
+from idapbc.design.inertia_wheel import ZOO_INFO as IWP_INFO
+from idapbc.design.inertia_wheel import inertia_wheel_design
+from idapbc.symbolic import simplify_residual
+from idapbc.systems.acrobot import acrobot, acrobot_from_physical, two_link_constants
+from idapbc.systems.inertia_wheel import inertia_wheel
+from idapbc.systems.pendubot import pendubot, pendubot_from_physical
+
+if hasattr(idapbc, "configure"):
+    idapbc.configure()
+
+PHYS = ("m1", "m2", "l1", "lc1", "lc2", "I1", "I2")
+
+
+# ---------------------------------------------------------------- parameter values
+def test_with_values_keeps_units_and_records_sources():
+    s = acrobot()
+    t = s.with_values(c1=1.5, c4=2.0, source="my bench")
+    assert t.values()["c1"] == 1.5 and t.values()["c4"] == 2.0
+    assert t.values()["c2"] == s.values()["c2"]
+    for name in s.parameter_names:
+        assert t.parameter(name).unit == s.parameter(name).unit
+        assert t.parameter(name).description == s.parameter(name).description
+    assert "my bench" in t.parameter("c1").source and "2.3333" in t.parameter("c1").source
+    assert t.parameter("c2").source == s.parameter("c2").source
+    assert t.M == s.M and t.V == s.V  # the model is unchanged; only values are
+    assert acrobot(c1=1.5, c4=2.0).values() == s.with_values(c1=1.5, c4=2.0).values()
+
+
+def test_with_values_rejects_bad_values():
+    with pytest.raises(ParameterError, match="no parameter 'c9'"):
+        acrobot(c9=1.0)
+    with pytest.raises(ParameterError, match="must be > 0"):
+        acrobot().with_values(c2=-1.0)
+    # c3^2 > c1 c2 makes M indefinite at q2 = 0.
+    with pytest.raises(ModelError, match="not positive definite"):
+        acrobot(c1=1.0, c2=2.0)
+    with pytest.raises(ParameterError, match="lc1"):
+        acrobot_from_physical(1, 1, 1, 1.5, 0.5, 0.1, 0.1)
+
+
+def _two_link_lagrangian():
+    """M(q) and V(q) of a two-link planar arm by Lagrange's method (sympy.physics.mechanics).
+
+    q1: link 1 from the upright, q2: link 2 relative to link 1, gravity along -y.
+    """
+    me = pytest.importorskip("sympy.physics.mechanics")
+    q1, q2 = me.dynamicsymbols("q1 q2")
+    u1, u2 = me.dynamicsymbols("q1 q2", 1)
+    m1, m2, l1, lc1, lc2, I1, I2, g = sp.symbols("m1 m2 l1 lc1 lc2 I1 I2 g", positive=True)
+    N = me.ReferenceFrame("N")
+    A = N.orientnew("A", "Axis", [q1, N.z])
+    B = A.orientnew("B", "Axis", [q2, A.z])
+    O = me.Point("O")
+    O.set_vel(N, 0)
+    P1 = O.locatenew("P1", lc1 * A.y)
+    J = O.locatenew("J", l1 * A.y)
+    P2 = J.locatenew("P2", lc2 * B.y)
+    for pt in (P1, J, P2):
+        pt.v2pt_theory(O if pt is not P2 else J, N, A if pt is not P2 else B)
+    link1 = me.RigidBody("link1", P1, A, m1, (me.inertia(A, 0, 0, I1), P1))
+    link2 = me.RigidBody("link2", P2, B, m2, (me.inertia(B, 0, 0, I2), P2))
+    link1.potential_energy = m1 * g * P1.pos_from(O).dot(N.y)
+    link2.potential_energy = m2 * g * P2.pos_from(O).dot(N.y)
+    L = me.Lagrangian(N, link1, link2)
+    lm = me.LagrangesMethod(L, [q1, q2])
+    lm.form_lagranges_equations()
+    x1, x2 = sp.symbols("q1 q2", real=True)
+    to_plain = {q1: x1, q2: x2}
+    M = lm.mass_matrix.subs({u1: 0, u2: 0}).subs(to_plain)
+    # Generalised forces at rest are -grad V: recover V from the potential energies.
+    V = (link1.potential_energy + link2.potential_energy).subs(to_plain)
+    forcing_at_rest = lm.forcing.subs({u1: 0, u2: 0}).subs(to_plain)
+    return (x1, x2), M, V, forcing_at_rest, (m1, m2, l1, lc1, lc2, I1, I2, g)
+
+
+@pytest.mark.parametrize("make", [acrobot, pendubot])
+def test_two_link_constants_match_lagrangian(make):
+    (x1, x2), M_lag, V_lag, f_rest, phys = _two_link_lagrangian()
+    s = make()
+    consts = two_link_constants(*phys[:7])
+    subs = {s.symbol(k): v for k, v in consts.items()} | {s.symbol("g"): phys[7]}
+    ren = dict(zip(s.q, (x1, x2)))
+    M = s.M.subs(subs).xreplace(ren)
+    V = s.V.subs(subs).xreplace(ren)
+    assert all(sp.simplify(e) == 0 for e in M - M_lag)
+    assert sp.simplify(V - V_lag) == 0
+    grad = sp.Matrix([sp.diff(V, x) for x in (x1, x2)])
+    assert all(sp.simplify(e) == 0 for e in f_rest + grad)
+
+
+def test_physical_constructors_give_the_constants(rng):
+    vals = dict(zip(PHYS, rng.uniform(0.2, 2.0, 7)))
+    vals["lc1"] = 0.4 * vals["l1"]
+    expected = two_link_constants(*(vals[k] for k in PHYS))
+    for make in (acrobot_from_physical, pendubot_from_physical):
+        s = make(**vals, g=9.81)
+        got = s.values()
+        for k, v in expected.items():
+            assert got[k] == pytest.approx(v, rel=1e-14)
+        assert "computed from physical parameters" in s.parameter("c1").source
+        assert s.parameter("c1").unit == "kg m^2"
+    assert pendubot().G == sp.Matrix([1, 0]) and acrobot().G == sp.Matrix([0, 1])
+
+
+def _capsule_inertia(mass: float, length: float, radius: float) -> float:
+    """Transverse inertia about the centre of a capsule (cylinder + two hemispheres), uniform density.
+
+    Cylinder m_c (L^2/12 + r^2/4); each hemisphere (mass m_s/2) 2/5 (m_s/2) r^2 about its base
+    diameter, shifted from its centroid (3r/8 from the base) to the capsule centre.
+    """
+    vc, vs = np.pi * radius ** 2 * length, 4.0 / 3.0 * np.pi * radius ** 3
+    mc, ms = mass * vc / (vc + vs), mass * vs / (vc + vs)
+    cyl = mc * (length ** 2 / 12 + radius ** 2 / 4)
+    hemis = ms * (2 * radius ** 2 / 5 + length ** 2 / 4 + 3 * length * radius / 8)
+    return cyl + hemis
+
+
+def test_dm_control_acrobot_constants():
+    # Assumption (dm_control's acrobot.xml was not available here): unit-mass capsules of length 1,
+    # radius 0.05 (upper arm) and 0.049 (lower arm), joints at the link ends.
+    I1, I2 = _capsule_inertia(1.0, 1.0, 0.05), _capsule_inertia(1.0, 1.0, 0.049)
+    s = acrobot_from_physical(1.0, 1.0, 1.0, 0.5, 0.5, I1, I2, g=9.81)
+    v = s.values()
+    assert round(v["c1"], 3) == 1.346 and round(v["c2"], 3) == 0.345
+    assert (v["c3"], v["c4"], v["c5"]) == (0.5, 1.5, 0.5)
+    # With equal radii 0.05 the lower arm would give c2 = 0.346, not the issue's 0.345.
+    assert round(0.25 + _capsule_inertia(1.0, 1.0, 0.05), 3) == 0.346
+
+
+def test_acrobot_root_choice_is_symbolic():
+    d = acrobot_design(acrobot(c1=2.0, c2=4.0))  # c1 < c2, not the paper's geometry
+    c1, c2 = d.system.symbol("c1"), d.system.symbol("c2")
+    m2 = d.parameters[0].symbol
+    assert sp.simplify(d.constant("m1") - m2 * (1 - sp.sqrt(c1 / c2))) == 0
+    report = d.verify()
+    assert report.passed, report.format()
+    other = acrobot_design(acrobot(c1=2.0, c2=4.0), root="other")
+    assert sp.simplify(other.constant("m1") - m2 * (1 + sp.sqrt(c1 / c2))) == 0
+    with pytest.raises(DesignError, match="root must be"):
+        acrobot_design(root="plus")
+
+
+def test_dm_control_acrobot_family_fails_for_the_right_reason():
+    s = acrobot(c1=1.346, c2=0.345, c3=0.5, c4=1.5, c5=0.5, g=9.81)
+    bad_md = acrobot_design(s).verify(symbolic=False)  # m1 = 1 - sqrt(c1/c2) < 0 since c1 > c2
+    assert [c.name for c in bad_md.failures()] == ["Md positive definite"]
+    saddle = acrobot_design(s, root="other", m3=10.0).verify(symbolic=False)
+    assert [c.name for c in saddle.failures()] == ["Vd strict minimum at q_e"]
+
+
+# ---------------------------------------------------------------- inertia-wheel pendulum
+@pytest.fixture(scope="module")
+def iwp():
+    return inertia_wheel_design()
+
+
+def test_inertia_wheel_design_verifies_exactly(iwp):
+    report = iwp.verify()
+    assert report.passed, report.format()
+    for name in ("kinetic-energy matching", "potential-energy matching"):
+        assert report.check(name).symbolic == "0 (exact)"
+
+
+def test_inertia_wheel_constants_against_hand_derivation(iwp):
+    s = iwp.system
+    I1, I2, m3 = (s.symbol(n) for n in ("I1", "I2", "m3"))
+    a1, a2 = iwp.parameters[0].symbol, iwp.parameters[1].symbol
+    assert sp.simplify(iwp.constant("Vd_cos_coefficient") - m3 * (I1 - I2) / (a1 - a2)) == 0
+    assert sp.simplify(iwp.constant("gamma") - I2 * (a1 - a2) / (I2 * a1 - I1 * a2)) == 0
+    # Vd minimum condition: cos coefficient < 0 iff a2 > a1 (I1 > I2).
+    assert iwp.constant_values()["Vd_cos_coefficient"] < 0
+    with pytest.raises(DesignError, match="a2 > a1"):
+        inertia_wheel_design(a1=2.0, a2=1.0, a3=5.0)
+    with pytest.raises(DesignError, match="positive definite"):
+        inertia_wheel_design(a1=1.0, a2=2.0, a3=3.0)
+
+
+def test_inertia_wheel_stabilises_from_zoo_initial_condition(iwp):
+    sol = simulate(iwp.system, IDAPBC(iwp), IWP_INFO["x0"], IWP_INFO["t1"], samples=401)
+    assert sol.success, sol.message
+    q1 = np.angle(np.exp(1j * sol.q[:, 0]))  # the pendulum angle modulo 2 pi
+    assert abs(q1[-1]) < 1e-3 and np.abs(sol.p[-1]).max() < 1e-3
+    # Storage non-increasing (no friction): Hd' = -kv |G^T Md^-1 p|^2.
+    assert np.all(np.diff(sol.Hd) <= 1e-9 * max(1.0, abs(sol.Hd[0])))
+    assert sol.Hd[-1] < 1e-3 * sol.Hd[0]
+
+
+def test_inertia_wheel_accepts_prop1(iwp):
+    ctrl = AdaptiveFriction(iwp)
+    assert ctrl.certify(raise_on_failure=False).passed
+
+
+def test_zoo_info_is_complete():
+    for info in (IWP_INFO,):
+        assert set(info) >= {"name", "title", "x0", "t1", "controllers", "source"}
+        assert len(info["x0"]) == 2 * inertia_wheel().n
+
+
+# ---------------------------------------------------------------- Pendubot
+def test_pendubot_admits_no_constant_md_design():
+    """The Pendubot's M depends on its unactuated q2: with constant Md and J2 = 0 the kinetic-energy
+    matching equation G_perp grad_q(p^T M^-1 p) = 0 cannot hold, whatever Md (docs/systems/pendubot.md)."""
+    s = pendubot()
+    a = sp.symbols("a1 a2 a3", real=True)
+    from idapbc.systems.parameters import Parameter
+
+    params = tuple(Parameter(x.name, v) for x, v in zip(a, (2.0, 0.5, 1.0)))
+    Md = sp.Matrix([[params[0].symbol, params[1].symbol], [params[1].symbol, params[2].symbol]])
+    d = IDAPBCDesign(s, Md, sp.S.Zero, sp.Matrix([[1]]), parameters=params)
+    check = d.verify().check("kinetic-energy matching")
+    assert not check.passed and check.symbolic_zero is False
+    # The residual does not involve Md at all: it is d/dq2 of the open-loop kinetic energy.
+    p = sp.Matrix(s.p)
+    ke_q2 = sp.diff((p.T * s.Minv * p)[0, 0], s.q[1])
+    assert not simplify_residual(ke_q2, s.q).zero
+
+
+def test_plant_of_parameterised_system():
+    s = pendubot(c1=0.04)
+    plant = Plant.of(s, friction=0.1)
+    assert plant.value("c1") == 0.04 and plant.value("friction") == 0.1
