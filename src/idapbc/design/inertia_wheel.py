@@ -39,6 +39,9 @@ ZOO_INFO = {
     "controllers": ("ida-pbc", "adaptive-friction"),
     "source": "Ortega, Spong, Gómez-Estern, Blankenstein, IEEE TAC 47(8) 2002; constants derived in "
               "idapbc.design.inertia_wheel",
+    # x0 is not the publication's (unavailable here).  With Gamma >= 1e-3 Prop. 1 ends in a sustained
+    # rotation from x0 (docs/systems/inertia-wheel.md), hence the small default.
+    "controller_defaults": {"adaptive-friction": {"gamma": 1e-6}},
 }
 
 
