@@ -230,3 +230,62 @@ def test_plant_of_parameterised_system():
     s = pendubot(c1=0.04)
     plant = Plant.of(s, friction=0.1)
     assert plant.value("c1") == 0.04 and plant.value("friction") == 0.1
+
+
+# ---------------------------------------------------------------- constant-Md synthesis
+from idapbc.design.synthesis import diagnose, synthesise  # noqa: E402
+
+DM_CONTROL = dict(c1=1.346, c2=0.345, c3=0.5, c4=1.5, c5=0.5, g=9.81)
+
+
+def test_synthesis_for_an_acrobot_with_c1_below_c2_verifies():
+    d = synthesise(acrobot(c1=2.0, c2=4.0))
+    report = d.verify()
+    assert report.passed, report.format()
+    assert report.check("potential-energy matching").symbolic == "0 (exact)"
+
+
+def test_synthesis_explains_the_dm_control_failure():
+    with pytest.raises(DesignError) as info:
+        synthesise(acrobot(**DM_CONTROL))
+    msg = str(info.value)
+    assert msg.count("Phi(z) is constant along w") == 2  # both roots: no minimum for any Phi
+    assert "(sqrt c2 - sqrt c1)(c4 sqrt c2 - c5 sqrt c1) > 0" in msg
+
+
+def test_acrobot_feasibility_condition_is_derived():
+    s = acrobot()
+    c1, c2, c3, c4, c5, g = (s.symbol(n) for n in ("c1", "c2", "c3", "c4", "c5", "g"))
+    md12 = sp.Symbol("md12", real=True)
+    by_root = {}
+    for d in diagnose(s):
+        key = "paper" if sp.simplify(d.m1 - md12 * (1 - sp.sqrt(c1 / c2))) == 0 else "other"
+        by_root[key] = sp.simplify(d.kappa * sp.sqrt(c2) * md12 / g)
+    assert set(by_root) == {"paper", "other"}
+    expected = (sp.sqrt(c1 * c2) - c3) * (c4 * sp.sqrt(c2) - c5 * sp.sqrt(c1))
+    assert sp.simplify(by_root["paper"] - expected) == 0
+    # Other root: Md > 0 forces md12 > 0 and kappa sqrt(c2) md12 / g is minus a sum of positive terms.
+    terms = sp.Add.make_args(sp.expand(-by_root["other"]))
+    assert all(t.is_positive for t in terms)
+
+
+def test_synthesis_c1_above_c2_can_be_feasible():
+    # (sqrt c2 - sqrt c1)(c4 sqrt c2 - c5 sqrt c1) = (-1)(-1) > 0: feasible although c1 > c2.
+    s = acrobot(c1=4.0, c2=1.0, c3=1.0, c4=1.0, c5=1.0)
+    d = synthesise(s)
+    assert d.verify(symbolic=False).passed
+    sol = simulate(s, IDAPBC(d), [np.pi, 0.0, 0.0, 0.0], 30.0)
+    assert sol.success
+    q = np.angle(np.exp(1j * sol.q[-1]))
+    assert np.abs(q).max() < 1e-2 and np.all(np.diff(sol.Hd) <= 1e-9 * max(1.0, sol.Hd[0]))
+
+
+def test_synthesis_other_systems():
+    from idapbc.design.disk_on_disk import uncertain_disk_on_disk
+
+    assert synthesise(uncertain_disk_on_disk()).verify(symbolic=False).passed  # thin feasible wedge
+    assert synthesise(inertia_wheel()).verify(symbolic=False).passed
+    with pytest.raises(DesignError, match="needs Md\\(q\\)"):
+        synthesise(pendubot())
+    with pytest.raises(DesignError, match="cannot be an equilibrium"):
+        synthesise(acrobot(), q_e=(0.5, 0.0))

@@ -1,0 +1,228 @@
+"""IDA-PBC synthesis with a constant Md for underactuation degree one, with feasibility diagnostics.
+
+Method (the §6.1 route, generalised):
+
+1. Kinetic-energy matching.  With constant Md and J2 = 0 it reads ``G_perp grad_q(p^T M^-1 p) = 0``:
+   M may depend on actuated coordinates only.  Otherwise the method is infeasible (the Pendubot).
+2. Direction conditions.  Md = [[md11, md12], [md12, md22]] (n = 2); md11 is solved so that
+   ``G_perp Md M^-1`` has a constant direction w (:func:`solve_direction_conditions`); when the
+   direction is constant already (constant M), every Md qualifies.
+3. Potential-energy matching.  ``Vd = Vd_p + Phi(z)`` with z the linear form constant along w
+   (:func:`solve_potential_matching`).
+4. Feasibility, for each root: Md > 0 for some values of the free entries, and a strict minimum of
+   Vd at q_e.  Phi(z) is constant along w, so it cannot change the curvature of Vd along w: a
+   minimum needs ``kappa = w^T Hess(Vd_p)(q_e) w = w^T grad f(q_e) > 0`` (f the right-hand side of
+   ``w^T grad Vd = f``), and then ``Phi = k (z - z_e)^2 / 2`` with k large enough gives one.
+   ``grad Vd(q_e) = 0`` is possible only if ``G_perp grad V(q_e) = 0`` (q_e assignable).
+
+The free entries are searched over a small grid of values of both signs (:data:`GRID`), then
+at random (log-uniform magnitudes).  Gains
+(k, kv) are a default, not a tuning: they make Vd have a minimum and inject damping; check the
+closed loop by simulation.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import sympy as sp
+
+from ..errors import DesignError
+from ..symbolic import Matrix, gradient, hessian, simplify_residual
+from ..systems.mechanical import MechanicalSystem
+from ..systems.parameters import Parameter
+from .ida_pbc import IDAPBCDesign
+from .matching import solve_direction_conditions, solve_potential_matching
+
+#: Values tried for each free entry of Md after the direction condition.
+GRID = (1.0, -1.0, 2.0, -2.0, 0.5, -0.5, 5.0, -5.0, 10.0, -10.0, 0.1, -0.1)
+
+_SRC = "idapbc.design.synthesis (constant-Md synthesis)"
+
+
+@dataclass(frozen=True)
+class RootDiagnosis:
+    """Feasibility of one root of the direction conditions.
+
+    ``m1``: the root; ``kappa``: the curvature ``w^T Hess(Vd_p)(q_e) w`` (symbolic, in the free
+    entries); ``feasible``: whether some grid point gives Md > 0 and kappa > 0; ``choice``: the
+    values of the free entries used; ``reason``: why not, in words.
+    """
+
+    m1: sp.Expr
+    direction: tuple
+    kappa: sp.Expr
+    feasible: bool
+    choice: dict
+    reason: str
+
+
+def _ke_check(system: MechanicalSystem) -> None:
+    p = Matrix(system.p)
+    ke = system.G_perp * gradient((p.T * system.Minv * p)[0, 0], system.q)
+    for entry in ke:
+        if not simplify_residual(entry, system.q).zero:
+            deps = sorted(str(q) for q in system.M.free_symbols & set(system.q))
+            raise DesignError(
+                f"constant-Md synthesis is infeasible for {system.name}: the kinetic-energy matching equation "
+                f"G_perp grad_q(p^T M^-1 p) = 0 fails (M depends on {', '.join(deps)}, which the input does not "
+                "actuate); this needs Md(q) (Acosta et al. 2005), not implemented")
+
+
+def _diagnose_root(system, Md, m1_expr, free, q_e, sub) -> tuple[RootDiagnosis, object]:
+    sol = solve_potential_matching(system, Md)
+    at = dict(zip(system.q, q_e))
+    w = sol.direction
+    kappa = sp.simplify(((w.T * gradient(sol.rhs, system.q))[0]).subs(at))
+    kfun = sp.lambdify(free, kappa.subs(sub), "numpy")
+    mfun = sp.lambdify(free, Md.subs(sub), "numpy")
+    seen = {"md": 0, "kappa": 0}
+    best = None
+    for combo in _candidates(len(free)):
+        try:
+            with np.errstate(all="ignore"):
+                Mnum = np.array(mfun(*combo), dtype=float)
+                if not np.all(np.isfinite(Mnum)) or np.linalg.eigvalsh(Mnum).min() <= 0:
+                    continue
+                seen["md"] += 1
+                kv = float(kfun(*combo))
+        except (ZeroDivisionError, OverflowError):
+            continue
+        if not np.isfinite(kv) or kv <= 0:
+            continue
+        seen["kappa"] += 1
+        best = dict(zip(free, (float(c) for c in combo)))
+        break
+    direction = tuple(w)
+    if best is not None:
+        return RootDiagnosis(m1_expr, direction, kappa, True, best, "feasible"), sol
+    if seen["md"] == 0:
+        reason = (f"Md = {Md.tolist()} is not positive definite for any tried value of "
+                  f"{', '.join(map(str, free)) or 'its entries'} (md11 = {m1_expr} = "
+                  f"{_value(m1_expr, free, sub)})")
+    else:
+        reason = (f"wherever Md > 0 the particular part of Vd has curvature kappa = w^T Hess(Vd_p)(q_e) w = "
+                  f"{kappa} <= 0 along the characteristic direction w = {list(direction)}; Phi(z) is constant "
+                  "along w, so no Phi gives Vd a minimum at q_e")
+    return RootDiagnosis(m1_expr, direction, kappa, False, {}, reason), sol
+
+
+def _candidates(k: int, samples: int = 4000, seed: int = 0):
+    """The grid first, then random values sign * 10^U(-3, 3) (feasible sets can be thin wedges,
+    e.g. the disk-on-disk needs md12 < -7.9 md22)."""
+    yield from itertools.product(GRID, repeat=k)
+    rng = np.random.default_rng(seed)
+    for _ in range(samples):
+        yield tuple(rng.choice([-1.0, 1.0], k) * 10.0 ** rng.uniform(-3, 3, k))
+
+
+def _value(expr, free, sub) -> str:
+    e = sp.sympify(expr).subs(sub)
+    if e.free_symbols:
+        return str(sp.N(e, 4))
+    return f"{float(e):.4g}"
+
+
+def _acrobot_hint(system: MechanicalSystem) -> str:
+    """The Acrobot family's feasibility condition in model terms (derived; tests/test_zoo.py).
+
+    For md11 = md12 (1 - sqrt(c1/c2)), ``kappa = g (sqrt(c1 c2) - c3)(c4 sqrt c2 - c5 sqrt c1) /
+    (sqrt(c2) md12)`` and Md > 0 needs ``md12 (sqrt c2 - sqrt c1) > 0``; since c1 c2 > c3^2 (M > 0)
+    the family is feasible iff ``(sqrt c2 - sqrt c1)(c4 sqrt c2 - c5 sqrt c1) > 0``.  For the other
+    root kappa is -g (positive terms) / (sqrt(c2) md12) with md12 > 0: never feasible.
+    """
+    names = set(system.parameter_names)
+    if not ({"c1", "c2", "c3", "c4", "c5"} <= names and system.G == sp.Matrix([0, 1])):
+        return ""
+    v = system.values()
+    r1, r2 = np.sqrt(v["c1"]), np.sqrt(v["c2"])
+    a, b = r2 - r1, v["c4"] * r2 - v["c5"] * r1
+    return (f"; for the Acrobot the constant-Md family needs (sqrt c2 - sqrt c1)(c4 sqrt c2 - c5 sqrt c1) > 0 "
+            f"(with c4/c5 > sqrt(c1/c2), as for most arms, that is c1 < c2); here the factors are {a:.4g} and "
+            f"{b:.4g}")
+
+
+def synthesise(system: MechanicalSystem, *, q_e: Sequence[float] | None = None, method: str = "constant-md",
+               kv: float = 1.0) -> IDAPBCDesign:
+    """Constant-Md IDA-PBC for a system with n = 2, m = 1 (module docstring).
+
+    Returns a design (``design.diagnosis`` is not stored; call :func:`diagnose` for the per-root
+    report).  Raises :class:`DesignError` with the reason for each root when no root is feasible.
+    """
+    design, _ = _synthesise(system, q_e=q_e, method=method, kv=kv)
+    return design
+
+
+def diagnose(system: MechanicalSystem, *, q_e: Sequence[float] | None = None) -> list[RootDiagnosis]:
+    """Feasibility of every root of the direction conditions (never raises for infeasibility)."""
+    return _roots(system, _qe(system, q_e))[0]
+
+
+def _qe(system, q_e):
+    q_e = tuple(float(v) for v in (q_e if q_e is not None else (0.0,) * system.n))
+    if len(q_e) != system.n:
+        raise DesignError(f"q_e must have {system.n} entries, got {len(q_e)}")
+    return q_e
+
+
+def _roots(system, q_e):
+    if system.n != 2 or system.m != 1:
+        raise DesignError(f"constant-Md synthesis handles n = 2, m = 1; {system.name} has n = {system.n}, "
+                          f"m = {system.m}")
+    _ke_check(system)
+    at = dict(zip(system.q, q_e))
+    assign = (system.G_perp * system.grad_V)[0].subs(at).subs(system.nominal_subs())
+    if abs(float(assign)) > 1e-9:
+        raise DesignError(f"q_e = {q_e} cannot be an equilibrium of any IDA-PBC closed loop: G_perp grad V(q_e) = "
+                          f"{float(assign):.4g} != 0 (the unactuated force does not vanish there)")
+    m1, m2, m3 = sp.symbols("md11 md12 md22", real=True)  # names that cannot clash with model parameters
+    Md_free = sp.Matrix([[m1, m2], [m2, m3]])
+    sols = solve_direction_conditions(system, Md_free, [m1])
+    sub = system.nominal_subs()
+    out = []
+    for s in sols:
+        m1_expr = s.get(m1, m1)
+        Md = Md_free.subs(m1, m1_expr)
+        free = sorted(Md.free_symbols & {m1, m2, m3}, key=lambda x: x.name)
+        diag, sol = _diagnose_root(system, Md, m1_expr, free, q_e, sub)
+        out.append((diag, sol, Md, free))
+    return [d for d, *_ in out], out
+
+
+def _synthesise(system, *, q_e, method, kv):
+    if method != "constant-md":
+        raise DesignError(f"method must be 'constant-md' (the only one implemented), got {method!r}")
+    q_e = _qe(system, q_e)
+    diags, full = _roots(system, q_e)
+    feasible = [item for item in full if item[0].feasible]
+    if not feasible:
+        lines = "; ".join(f"root md11 = {d.m1}: {d.reason}" for d in diags)
+        raise DesignError(f"no constant-Md IDA-PBC for {system.name} at q_e = {q_e}: {lines}{_acrobot_hint(system)}")
+    diag, sol, Md, free = feasible[0]
+    params = [Parameter(s.name, v, "1", f"free entry {s.name} of Md", _SRC) for s, v in diag.choice.items()]
+    psub = {sp.Symbol(p.name, real=True): p.symbol for p in params}
+    Md = Md.xreplace(psub)
+    Vd_p = sol.particular.xreplace(psub)
+    z = sol.homogeneous[0]
+    at = dict(zip(system.q, q_e))
+    num = system.nominal_subs() | {p.symbol: p.value for p in params}
+    a = np.array([float(sp.diff(z, q).subs(num)) for q in system.q])
+    z_e = float(z.subs(at).subs(num))
+    g_p = np.array(gradient(Vd_p, system.q).subs(at).subs(num), dtype=float).ravel()
+    H_p = np.array(hessian(Vd_p, system.q).subs(at).subs(num), dtype=float)
+    k1 = -float(a @ g_p) / float(a @ a)  # Phi'(z_e): grad Vd_p(q_e) is parallel to a (q_e assignable)
+    adj = np.array([[H_p[1, 1], -H_p[0, 1]], [-H_p[1, 0], H_p[0, 0]]])
+    k_min = max(0.0, -np.linalg.det(H_p) / float(a @ adj @ a))
+    k = 2.0 * k_min if k_min > 0 else max(abs(np.trace(H_p)), 1e-6)
+    params += [Parameter("k_z", k, "J", "gain of Phi(z) = k_z (z - z_e)^2 / 2 (twice the minimum)", _SRC, "positive"),
+               Parameter("k_lin", k1, "J", "linear term of Phi, from grad Vd(q_e) = 0", _SRC),
+               Parameter("kv", kv, "1", "damping injection gain Kv (default, not tuned)", _SRC, "positive")]
+    ks, k1s, kvs = (p.symbol for p in params[-3:])
+    Vd = Vd_p + k1s * (z - z_e) + ks * (z - z_e) ** 2 / 2
+    consts = (("md11", Md[0, 0]), ("kappa", diag.kappa.xreplace(psub)))
+    design = IDAPBCDesign(system, Md, Vd, sp.Matrix([[kvs]]), None, q_e, tuple(params), consts,
+                          name=f"constant-Md IDA-PBC for {system.name} (synthesised)")
+    return design, diags
