@@ -289,3 +289,60 @@ def test_synthesis_other_systems():
         synthesise(pendubot())
     with pytest.raises(DesignError, match="cannot be an equilibrium"):
         synthesise(acrobot(), q_e=(0.5, 0.0))
+
+
+# ---------------------------------------------------------------- cart-pole, Md(q1) and J2(q, p)
+from idapbc.design.cart_pole import ZOO_INFO as CP_INFO  # noqa: E402
+from idapbc.design.cart_pole import cart_pole_design  # noqa: E402
+from idapbc.systems.cart_pole import cart_pole  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def cp():
+    return cart_pole_design()
+
+
+def test_cart_pole_inertia_is_the_lagrangian():
+    me = pytest.importorskip("sympy.physics.mechanics")
+    th, x = me.dynamicsymbols("q1 q2")
+    mc, m, l, g = sp.symbols("mc m l g", positive=True)
+    N = me.ReferenceFrame("N")
+    cart = me.Point("cart")
+    cart.set_vel(N, x.diff() * N.x)
+    arm = l * (sp.sin(th) * N.x + sp.cos(th) * N.y)  # th = 0 upright, th > 0 leans towards +x
+    bob = cart.locatenew("bob", arm)
+    bob.set_vel(N, x.diff() * N.x + arm.dt(N))
+    P1, P2 = me.Particle("c", cart, mc), me.Particle("b", bob, m)
+    P2.potential_energy = m * g * bob.pos_from(cart).dot(N.y)
+    lm = me.LagrangesMethod(me.Lagrangian(N, P1, P2), [th, x])
+    lm.form_lagranges_equations()
+    s = cart_pole()
+    plain = {th: s.q[0], x: s.q[1]}
+    assert all(sp.simplify(a - b) == 0 for a, b in zip(lm.mass_matrix.subs(plain), s.M))
+    assert sp.simplify(P2.potential_energy.subs(plain) - s.V) == 0
+
+
+def test_cart_pole_design_verifies_with_q_dependent_md_and_j2(cp):
+    assert cp.Md.free_symbols & {cp.system.q[0]} and any(e != 0 for e in cp.J2)
+    assert cp.J2.free_symbols & set(cp.system.p)  # J2 depends on p: the full KE matching is checked
+    report = cp.verify()
+    assert report.passed, report.format()
+    for name in ("kinetic-energy matching", "potential-energy matching"):
+        assert report.check(name).symbolic == "0 (exact)"
+    # Without J2 the kinetic-energy matching fails: J2 is needed, not decoration.
+    no_j2 = IDAPBCDesign(cp.system, cp.Md, cp.Vd, cp.Kv, None, parameters=cp.parameters)
+    assert no_j2.verify(samples=20).check("kinetic-energy matching").symbolic_zero is False
+
+
+def test_adaptive_controllers_refuse_q_dependent_md(cp):
+    with pytest.raises(DesignError, match="constant Md"):
+        AdaptiveFriction(cp)
+
+
+@pytest.mark.slow
+def test_cart_pole_stabilises_from_zoo_initial_condition(cp):
+    sol = simulate(cp.system, IDAPBC(cp), CP_INFO["x0"], CP_INFO["t1"], samples=301)
+    assert sol.success, sol.message
+    assert np.abs(sol.q[-1]).max() < 1e-6 and np.abs(sol.p[-1]).max() < 1e-6
+    assert np.all(np.diff(sol.Hd) <= 1e-9 * max(1.0, sol.Hd[0]))
+    assert np.abs(sol.q[:, 0]).max() < np.pi / 2  # stays where the design is defined

@@ -163,9 +163,16 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, s
         repl[sp.sin(arg)] = s
         repl[sp.cos(arg)] = c
     e = e.xreplace(repl)
+    # Other transcendental functions of q (log in the cart-pole's Vd) become extra generators:
+    # a polynomial that vanishes with them independent vanishes identically.
+    others = {fn: sp.Symbol(f"_F{i}") for i, fn in enumerate(
+        sorted((f for f in e.atoms(sp.Function) if f.free_symbols), key=sp.srepr))}
+    e = e.xreplace(others)
     forward, backward = _positive_sqrt_aux(e)
     for arg, s_, c_ in trig_sub.values():
         backward[s_], backward[c_] = sp.sin(arg), sp.cos(arg)
+    for fn, sym in others.items():
+        backward[sym] = fn.xreplace({v: k for k, v in repl.items()})
     if forward:
         e = e.subs(forward)
     num, den = sp.fraction(sp.together(e))
