@@ -305,11 +305,11 @@ def cp():
 def test_cart_pole_inertia_is_the_lagrangian():
     me = pytest.importorskip("sympy.physics.mechanics")
     th, x = me.dynamicsymbols("q1 q2")
-    mc, m, l, g = sp.symbols("mc m l g", positive=True)
+    mc, m, ell, g = sp.symbols("mc m l g", positive=True)
     N = me.ReferenceFrame("N")
     cart = me.Point("cart")
     cart.set_vel(N, x.diff() * N.x)
-    arm = l * (sp.sin(th) * N.x + sp.cos(th) * N.y)  # th = 0 upright, th > 0 leans towards +x
+    arm = ell * (sp.sin(th) * N.x + sp.cos(th) * N.y)  # th = 0 upright, th > 0 leans towards +x
     bob = cart.locatenew("bob", arm)
     bob.set_vel(N, x.diff() * N.x + arm.dt(N))
     P1, P2 = me.Particle("c", cart, mc), me.Particle("b", bob, m)

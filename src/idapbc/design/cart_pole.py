@@ -68,7 +68,7 @@ def cart_pole_design(system: MechanicalSystem | None = None, *, kappa: float = 0
     """Md(q1), J2(q, p) IDA-PBC of the cart-pole (module docstring)."""
     system = system or cart_pole()
     q1, q2 = system.q
-    m, l, g = (system.symbol(n) for n in ("m", "l", "g"))
+    m, ell, g = (system.symbol(n) for n in ("m", "l", "g"))
     params = (
         Parameter("kappa", kappa, "1", "scale of Md: n2 = kappa cos^2 q1", _SRC, "positive"),
         Parameter("m0", m0, "1", "constant added to md22 (Md > 0)", _SRC, "positive"),
@@ -96,8 +96,8 @@ def cart_pole_design(system: MechanicalSystem | None = None, *, kappa: float = 0
     ptil = Md.inv() * sp.Matrix(system.p)
     j = (alpha.T * ptil)[0]
     J2 = sp.Matrix([[0, j], [-j, 0]])
-    z = q2 + 3 * l * sp.log((1 + s) / c)
-    Vd = 3 * m * g * l ** 2 / (2 * ks * c ** 2) + kps * z ** 2 / 2
+    z = q2 + 3 * ell * sp.log((1 + s) / c)
+    Vd = 3 * m * g * ell ** 2 / (2 * ks * c ** 2) + kps * z ** 2 / 2
     consts = (("n1", n1), ("n2", n2), ("alpha1", alpha[0]), ("alpha2", alpha[1]))
     return CartPoleDesign(system, Md, Vd, sp.Matrix([[kvs]]), J2, (0.0, 0.0), params, consts,
                           name="cart-pole IDA-PBC (Md(q1), J2; Acosta et al. 2005 route)")

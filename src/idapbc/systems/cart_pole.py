@@ -32,9 +32,9 @@ def cart_pole(**values: float) -> MechanicalSystem:
         Parameter("l", 0.5, "m", "pendulum length (pivot to bob)", _SRC, "positive"),
         Parameter("g", 9.81, "m/s^2", "gravitational acceleration", "standard gravity", "positive"),
     )
-    mc, m, l, g = (p.symbol for p in params)
-    M = sp.Matrix([[m * l ** 2, m * l * sp.cos(q1)], [m * l * sp.cos(q1), mc + m]])
-    V = m * g * l * sp.cos(q1)
+    mc, m, ell, g = (p.symbol for p in params)
+    M = sp.Matrix([[m * ell ** 2, m * ell * sp.cos(q1)], [m * ell * sp.cos(q1), mc + m]])
+    V = m * g * ell * sp.cos(q1)
     system = MechanicalSystem(
         "cart-pole", (q1, q2), M, V, sp.Matrix([0, 1]), params, angles=(True, False),
         description="cart-pole, cart force actuated; q1 = 0 pendulum upright",
