@@ -201,12 +201,6 @@ def test_inertia_wheel_accepts_prop1(iwp):
     assert ctrl.certify(raise_on_failure=False).passed
 
 
-def test_zoo_info_is_complete():
-    for info in (IWP_INFO,):
-        assert set(info) >= {"name", "title", "x0", "t1", "controllers", "source"}
-        assert len(info["x0"]) == 2 * inertia_wheel().n
-
-
 # ---------------------------------------------------------------- Pendubot
 def test_pendubot_admits_no_constant_md_design():
     """The Pendubot's M depends on its unactuated q2: with constant Md and J2 = 0 the kinetic-energy
@@ -346,3 +340,46 @@ def test_cart_pole_stabilises_from_zoo_initial_condition(cp):
     assert np.abs(sol.q[-1]).max() < 1e-6 and np.abs(sol.p[-1]).max() < 1e-6
     assert np.all(np.diff(sol.Hd) <= 1e-9 * max(1.0, sol.Hd[0]))
     assert np.abs(sol.q[:, 0]).max() < np.pi / 2  # stays where the design is defined
+
+
+# ---------------------------------------------------------------- ball-and-beam, Md(q1) and J2(q, p)
+from idapbc.design.ball_and_beam import ZOO_INFO as BB_INFO  # noqa: E402
+from idapbc.design.ball_and_beam import ball_and_beam_design  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def bb():
+    return ball_and_beam_design()
+
+
+def test_ball_and_beam_design_verifies_with_q_dependent_md_and_j2(bb):
+    assert bb.Md.free_symbols & {bb.system.q[0]} and bb.J2.free_symbols & set(bb.system.p)
+    report = bb.verify()
+    assert report.passed, report.format()
+    for name in ("kinetic-energy matching", "potential-energy matching"):
+        assert report.check(name).symbolic == "0 (exact)"
+    no_j2 = IDAPBCDesign(bb.system, bb.Md, bb.Vd, bb.Kv, None, parameters=bb.parameters)
+    assert no_j2.verify(samples=20).check("kinetic-energy matching").symbolic_zero is False
+    with pytest.raises(DesignError, match="constant Md"):
+        AdaptiveFriction(bb)
+
+
+@pytest.mark.slow
+def test_ball_and_beam_stabilises_from_zoo_initial_condition(bb):
+    sol = simulate(bb.system, IDAPBC(bb), BB_INFO["x0"], BB_INFO["t1"], samples=301)
+    assert sol.success, sol.message
+    assert np.abs(sol.q[-1]).max() < 1e-6 and np.abs(sol.p[-1]).max() < 1e-6
+    assert np.all(np.diff(sol.Hd) <= 1e-9 * max(1.0, sol.Hd[0]))
+
+
+def test_zoo_info_of_every_design_module():
+    for info, system in ((IWP_INFO, inertia_wheel()), (CP_INFO, cart_pole()), (BB_INFO, bb_system())):
+        assert set(info) >= {"name", "title", "x0", "t1", "controllers", "source"}
+        assert len(info["x0"]) == 2 * system.n and info["t1"] > 0 and "ida-pbc" in info["controllers"]
+        assert info["name"] == system.name
+
+
+def bb_system():
+    from idapbc.systems.ball_and_beam import ball_and_beam
+
+    return ball_and_beam()

@@ -226,3 +226,23 @@ def _synthesise(system, *, q_e, method, kv):
     design = IDAPBCDesign(system, Md, Vd, sp.Matrix([[kvs]]), None, q_e, tuple(params), consts,
                           name=f"constant-Md IDA-PBC for {system.name} (synthesised)")
     return design, diags
+
+
+def j2_from_kinetic_matching(system: MechanicalSystem, Md: sp.MatrixBase) -> tuple[Matrix, Matrix, sp.Expr]:
+    """J2 = [[0, j], [-j, 0]], j = alpha^T Md^-1 p, solving the KE matching for n = 2, G_perp = [1, 0].
+
+    In pt = Md^-1 p the kinetic-energy matching equation is ``pt^T Q pt + 2 (alpha^T pt) pt2 = 0`` with
+    ``Q = Md d(M^-1)/dq1 Md + sum_i (Md M^-1)_1i dMd/dq_i``: alpha = (-Q12, -Q22 / 2), and the
+    remaining condition Q11 = 0 (an ODE for Md, Acosta et al. 2005) is returned for the caller to
+    check.  Returns (J2, alpha, Q11).
+    """
+    if system.n != 2 or system.G_perp != sp.Matrix([[1, 0]]):
+        raise DesignError("j2_from_kinetic_matching handles n = 2 with G_perp = [1, 0] (input on q2)")
+    Md = Matrix(Md)
+    q1 = system.q[0]
+    row = Md * system.Minv
+    Q = Md * sp.diff(system.Minv, q1) * Md + sum((row[0, i] * sp.diff(Md, qi) for i, qi in enumerate(system.q)),
+                                               sp.zeros(2, 2))
+    alpha = Matrix([sp.cancel(-Q[0, 1]), sp.cancel(-Q[1, 1] / 2)])
+    j = (alpha.T * Md.inv() * Matrix(system.p))[0]
+    return Matrix([[0, j], [-j, 0]]), alpha, sp.cancel(Q[0, 0])
