@@ -286,6 +286,7 @@ def test_synthesis_other_systems():
 
 
 # ---------------------------------------------------------------- cart-pole, Md(q1) and J2(q, p)
+from idapbc.design.ball_and_beam import ball_and_beam_design  # noqa: E402
 from idapbc.design.cart_pole import ZOO_INFO as CP_INFO  # noqa: E402
 from idapbc.design.cart_pole import cart_pole_design  # noqa: E402
 from idapbc.systems.cart_pole import cart_pole  # noqa: E402
@@ -333,6 +334,13 @@ def test_adaptive_controllers_refuse_q_dependent_md(cp):
         AdaptiveFriction(cp)
 
 
+@pytest.mark.parametrize("make", [cart_pole_design, "ball-and-beam"])
+def test_md_of_q_closed_loops_certify(make):
+    # The closed loop with u = u_es + u_di is (3) with Md(q) and J2(q, p), at sampled states.
+    design = ball_and_beam_design() if make == "ball-and-beam" else make()
+    assert IDAPBC(design).certify(raise_on_failure=False).passed
+
+
 @pytest.mark.slow
 def test_cart_pole_stabilises_from_zoo_initial_condition(cp):
     sol = simulate(cp.system, IDAPBC(cp), CP_INFO["x0"], CP_INFO["t1"], samples=301)
@@ -344,7 +352,6 @@ def test_cart_pole_stabilises_from_zoo_initial_condition(cp):
 
 # ---------------------------------------------------------------- ball-and-beam, Md(q1) and J2(q, p)
 from idapbc.design.ball_and_beam import ZOO_INFO as BB_INFO  # noqa: E402
-from idapbc.design.ball_and_beam import ball_and_beam_design  # noqa: E402
 
 
 @pytest.fixture(scope="module")
