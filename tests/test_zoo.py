@@ -37,6 +37,16 @@ def test_with_values_keeps_units_and_records_sources():
     assert acrobot(c1=1.5, c4=2.0).values() == s.with_values(c1=1.5, c4=2.0).values()
 
 
+def test_every_zoo_model_takes_values():
+    from idapbc.systems.ball_and_beam import ball_and_beam
+    from idapbc.systems.disk_on_disk import disk_on_disk
+
+    for make, name, value in ((acrobot, "c3", 1.5), (pendubot, "c1", 0.04), (inertia_wheel, "m3", 0.5),
+                              (disk_on_disk, "r2", 0.1), (cart_pole, "mc", 2.0), (ball_and_beam, "L", 0.5)):
+        s = make(**{name: value})
+        assert s.values()[name] == value and s.values() == make().values() | {name: value}
+
+
 def test_with_values_rejects_bad_values():
     with pytest.raises(ParameterError, match="no parameter 'c9'"):
         acrobot(c9=1.0)

@@ -36,8 +36,9 @@ def _parameters():
 
 
 @lru_cache(maxsize=None)
-def disk_on_disk(*, inertia: str = "lagrangian") -> MechanicalSystem:
-    """The disk-on-disk model (eqs. 59-60) with the inertia entry chosen by ``inertia``."""
+def disk_on_disk(*, inertia: str = "lagrangian", **values: float) -> MechanicalSystem:
+    """The disk-on-disk model (eqs. 59-60) with the inertia entry chosen by ``inertia``;
+    ``values`` (m1, m2, r1, r2, g) override the nominal values (``system.with_values``)."""
     if inertia not in ("lagrangian", "printed"):
         raise ValueError(f"inertia must be 'lagrangian' or 'printed', got {inertia!r}")
     q1, q2 = sp.symbols("q1 q2", real=True)
@@ -49,12 +50,13 @@ def disk_on_disk(*, inertia: str = "lagrangian") -> MechanicalSystem:
     M = sp.Matrix([[m11, m12], [m12, m22]])
     V = m2 * g * (r1 + r2) * sp.cos(q2)
     G = sp.Matrix([1, 0])
-    return MechanicalSystem(
+    system = MechanicalSystem(
         "disk-on-disk" if inertia == "lagrangian" else "disk-on-disk-printed-inertia",
         (q1, q2), M, V, G, params, angles=(True, True),
         description="disk-on-disk, lower disk actuated; q = 0 upper disk on top (eqs. 59-60)",
         source="Ryalat, Laila, ElMoaqet (2021) §7.1; Ryu, Ruggiero, Lynch (2013)",
     )
+    return system.with_values(**values) if values else system
 
 
 def disk_on_disk_inertia_from_lagrangian(ring_inertia: bool = True) -> sp.Matrix:
