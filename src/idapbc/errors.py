@@ -67,6 +67,14 @@ class GainError(DesignError):
     """A controller gain breaks a condition of its proposition (Gamma > 0, Psi1 admissible...)."""
 
 
+class OptionError(IDAPBCError, ValueError):
+    """An option of a library call is out of range (``samples=0``, a negative budget...)."""
+
+
+class BudgetError(IDAPBCError, ValueError):
+    """Symbolic work would exceed its size or time budget; the message says which step and what to do."""
+
+
 class SimulationInputError(IDAPBCError, ValueError):
     """Bad arguments to ``simulate`` (non-finite x0, t1 <= t0, samples < 2...)."""
 

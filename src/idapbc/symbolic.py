@@ -21,42 +21,84 @@ Matrix = sp.ImmutableMatrix
 
 # --------------------------------------------------------------------------- conversion
 
+_STRING_HINT = ("pass SymPy expressions (strings are never evaluated); for text input use a model "
+                "file (idapbc.modelfile)")
+
+
+def _leaf(obj: Any, what: str) -> sp.Expr:
+    """One scalar entry as a SymPy expression, without ever parsing text.
+
+    Accepted: SymPy expressions, Python/NumPy integers and real floats, fractions, and objects
+    that convert themselves (``_sympy_``).  ``sympify(strict=True)`` is used so that no string
+    reaches SymPy's parser (which evaluates Python code).
+    """
+    if isinstance(obj, (str, bytes, bytearray)):
+        text = obj if isinstance(obj, str) else repr(obj)
+        short = text if len(text) <= 60 else text[:57] + "..."
+        raise ExpressionTypeError(f"{what}: got the string {short!r}; {_STRING_HINT}")
+    if isinstance(obj, (bool, np.bool_)):
+        raise ExpressionTypeError(f"{what}: got the boolean {obj!r}; pass a number or a SymPy expression")
+    if isinstance(obj, (complex, np.complexfloating)):
+        raise ExpressionTypeError(f"{what}: got the complex number {obj!r}; entries must be real")
+    if isinstance(obj, sp.MatrixBase):
+        raise ExpressionTypeError(f"{what}: a matrix where a scalar entry is expected")
+    if isinstance(obj, (float, np.floating)) and not np.isfinite(obj):
+        raise ExpressionTypeError(f"{what}: got the non-finite number {obj!r}; entries must be finite")
+    if not isinstance(obj, sp.Basic):
+        try:
+            obj = sp.sympify(obj, strict=True)
+        except (sp.SympifyError, TypeError, ValueError):
+            raise ExpressionTypeError(
+                f"{what}: expected a SymPy expression or a number, got {type(obj).__name__}") from None
+    if not isinstance(obj, sp.Expr):
+        raise ExpressionTypeError(f"{what}: expected a SymPy expression, got {type(obj).__name__} {obj}")
+    if obj.has(sp.nan, sp.zoo, sp.oo, -sp.oo):
+        raise ExpressionTypeError(f"{what}: contains nan or infinity ({obj}); entries must be finite")
+    return obj
+
+
 def as_expr(obj: Any, what: str) -> sp.Expr:
     """Convert ``obj`` to a SymPy expression; strings are refused (they would be code)."""
-    if isinstance(obj, str):
-        raise ExpressionTypeError(
-            f"{what}: got the string {obj!r}; pass a SymPy expression (strings are never "
-            "evaluated; use idapbc.modelfile for text input)")
-    if isinstance(obj, sp.Basic):
-        return obj
-    if isinstance(obj, (int, float, np.integer, np.floating)):
-        return sp.sympify(obj)
-    raise ExpressionTypeError(f"{what}: expected a SymPy expression or a number, got {type(obj).__name__}")
+    return _leaf(obj, what)
+
+
+def _nested(obj: Any, what: str, depth: int = 0) -> Any:
+    """Nested lists/tuples/arrays with every leaf converted by :func:`_leaf`."""
+    if depth > 2:
+        raise ExpressionTypeError(f"{what}: nested more than two levels deep; give a matrix as a list of rows")
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "US":
+            raise ExpressionTypeError(f"{what}: got an array of strings; {_STRING_HINT}")
+        obj = obj.tolist()
+    if isinstance(obj, (list, tuple)):
+        return [_nested(o, what, depth + 1) for o in obj]
+    return _leaf(obj, what)
 
 
 def as_matrix(obj: Any, what: str, shape: tuple[int | None, int | None] | None = None) -> Matrix:
     """Convert ``obj`` (Matrix, nested list, number) to an immutable matrix of ``shape``.
 
     ``None`` in ``shape`` accepts any size along that axis.  Column vectors may be given
-    as flat lists.
+    as flat lists.  Every entry must be a SymPy expression or a number: strings, anywhere
+    in the nesting, are refused and never parsed.
     """
-    if isinstance(obj, str):
-        raise ExpressionTypeError(f"{what}: got a string; pass a SymPy Matrix or a nested list")
-    try:
-        if isinstance(obj, sp.MatrixBase):
-            mat = Matrix(obj)
-        elif isinstance(obj, (int, float, sp.Basic)) and not isinstance(obj, sp.MatrixBase):
-            mat = Matrix([[obj]])
-        else:
-            arr = obj.tolist() if isinstance(obj, np.ndarray) else obj
-            if len(arr) > 0 and not isinstance(arr[0], (list, tuple)):
-                arr = [[a] for a in arr]
-            mat = Matrix(arr)
-    except (TypeError, ValueError, sp.SympifyError) as exc:  # pragma: no cover - message path
-        raise ExpressionTypeError(f"{what}: cannot be read as a matrix ({exc})") from None
-    for entry in mat:
-        if isinstance(entry, str):
-            raise ExpressionTypeError(f"{what}: contains a string entry")
+    if isinstance(obj, sp.MatrixBase):
+        mat = Matrix(obj)
+        for entry in mat:
+            _leaf(entry, what)
+    elif isinstance(obj, (list, tuple, np.ndarray)):
+        arr = _nested(obj, what)
+        if len(arr) > 0 and not isinstance(arr[0], list):
+            if any(isinstance(a, list) for a in arr):
+                raise DimensionError(f"{what}: mixes scalars and rows; give a list of rows of equal length")
+            arr = [[a] for a in arr]
+        elif any(not isinstance(a, list) for a in arr):
+            raise DimensionError(f"{what}: mixes scalars and rows; give a list of rows of equal length")
+        if arr and len({len(r) for r in arr}) != 1:
+            raise DimensionError(f"{what}: rows of unequal length {[len(r) for r in arr]}")
+        mat = Matrix(arr) if arr else Matrix.zeros(0, 0)
+    else:
+        mat = Matrix([[_leaf(obj, what)]])
     if shape is not None:
         rows, cols = shape
         if (rows is not None and mat.rows != rows) or (cols is not None and mat.cols != cols):
@@ -67,16 +109,17 @@ def as_matrix(obj: Any, what: str, shape: tuple[int | None, int | None] | None =
 
 def gradient(expr: sp.Expr, syms: Sequence[sp.Symbol]) -> Matrix:
     """Column vector of partial derivatives of ``expr`` with respect to ``syms``."""
+    expr = as_expr(expr, "gradient")
     return Matrix([sp.diff(expr, s) for s in syms])
 
 
 def jacobian(vec: sp.MatrixBase, syms: Sequence[sp.Symbol]) -> Matrix:
     """Jacobian ``d vec / d syms`` (rows: entries of ``vec``)."""
-    return Matrix(sp.Matrix(vec).jacobian(list(syms)))
+    return Matrix(as_matrix(vec, "jacobian").jacobian(list(syms)))
 
 
 def hessian(expr: sp.Expr, syms: Sequence[sp.Symbol]) -> Matrix:
-    return Matrix(sp.hessian(expr, list(syms)))
+    return Matrix(sp.hessian(as_expr(expr, "hessian"), list(syms)))
 
 
 # --------------------------------------------------------------------------- exact zero test
@@ -113,7 +156,7 @@ def _positive_sqrt_aux(expr: sp.Expr) -> tuple[dict, dict]:
         base, exp = power.as_base_exp()
         if isinstance(base, sp.Symbol) and base.is_positive and exp.is_Rational and exp.q == 2:
             if base not in forward:
-                aux = sp.Symbol(f"_sqrt_{base.name}", positive=True)
+                aux = sp.Dummy(f"_sqrt_{base.name}", positive=True)
                 forward[base] = aux ** 2
                 backward[aux] = sp.sqrt(base)
     return forward, backward
@@ -155,7 +198,8 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, s
             continue
         key = sp.srepr(arg)
         if key not in trig_sub:
-            s, c = sp.Symbol(f"_S{len(trig_sub)}"), sp.Symbol(f"_C{len(trig_sub)}")
+            # Dummies: distinct from any user symbol, even one named _S0 (design.matching reads the names).
+            s, c = sp.Dummy(f"_S{len(trig_sub)}"), sp.Dummy(f"_C{len(trig_sub)}")
             trig_sub[key] = (arg, s, c)
             pyth.append(s ** 2 + c ** 2 - 1)
     repl = {}
@@ -169,7 +213,7 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, s
     if forward:
         e = e.subs(forward)
     num, den = sp.fraction(sp.together(e))
-    gens = sorted(num.free_symbols.union(*(q.free_symbols for q in pyth)), key=lambda s: s.name)
+    gens = sorted(num.free_symbols.union(*(q.free_symbols for q in pyth)), key=sp.default_sort_key)
     if not gens:
         return sp.simplify(num), den, backward
     try:
@@ -191,7 +235,7 @@ def simplify_residual(expr: Any, coords: Sequence[sp.Symbol] = ()) -> ZeroTest:
 
     Returns a :class:`ZeroTest`; never raises on non-zero input.
     """
-    expr = sp.sympify(expr)
+    expr = as_expr(expr, "zero test")
     if expr == 0:
         return ZeroTest(True, False, sp.S.Zero)
     e = expr
@@ -238,12 +282,25 @@ def _lambdify(args: Sequence[Sequence[sp.Symbol]], expr: Any, module: str):
     """
     is_matrix = isinstance(expr, sp.MatrixBase)
     shape = tuple(expr.shape) if is_matrix else ()
-    entries = list(Matrix(expr)) if is_matrix else [sp.sympify(expr)]
+    entries = list(Matrix(expr)) if is_matrix else [as_expr(expr, "expression to compile")]
     dummies = [[sp.Dummy() for _ in group] for group in args]
     flat_subs = {s: d for group, dgroup in zip(args, dummies) for s, d in zip(group, dgroup)}
     entries = [e.xreplace(flat_subs) for e in entries]
     fn = sp.lambdify([d for dgroup in dummies for d in dgroup], entries, modules=module, cse=True)
     return fn, shape, bool(entries), [len(group) for group in args]
+
+
+def _real(value) -> np.ndarray:
+    """Float array of ``value``; a non-zero imaginary part (log or sqrt of a negative number)
+    becomes NaN, so that it is caught as a non-finite value instead of silently dropped."""
+    arr = np.asarray(value)
+    if np.iscomplexobj(arr):
+        with np.errstate(all="ignore"):
+            return np.where(np.abs(arr.imag) <= 1e-14 * np.maximum(1.0, np.abs(arr.real)), arr.real, np.nan)
+    try:
+        return np.asarray(arr, dtype=float)
+    except (TypeError, ValueError):
+        raise ExpressionTypeError(f"a compiled expression returned a non-numeric value {value!r}") from None
 
 
 def numpy_function(args: Sequence[Sequence[sp.Symbol]], expr: Any) -> Callable[..., np.ndarray]:
@@ -270,7 +327,7 @@ def numpy_function(args: Sequence[Sequence[sp.Symbol]], expr: Any) -> Callable[.
         bshape = np.broadcast_shapes(*batch) if batch else ()
         if not nonempty:  # empty matrix (e.g. G_perp of a fully actuated system)
             return np.zeros(bshape + shape)
-        out = [np.broadcast_to(np.asarray(o, dtype=float), bshape) for o in out]
+        out = [np.broadcast_to(_real(o), bshape) for o in out]
         stacked = np.stack(out, axis=-1)
         return stacked.reshape(stacked.shape[:-1] + shape) if shape else stacked[..., 0]
 

@@ -291,19 +291,29 @@ class Controller(abc.ABC):
         return f"{self.key} ({self.equations}) on {self.system.name}"
 
 
-def require_valid_design(design, who: str) -> None:
+def require_valid_design(design, who: str, overrides=None) -> None:
     """Refuse to build a controller on a design that fails verification (never a silently
-    wrong controller): raises MatchingError/DesignError naming the failed check."""
+    wrong controller): raises MatchingError/DesignError naming the failed check.
+
+    ``overrides`` are parameter values the controller believes instead of the nominal ones
+    (``IDAPBC(model_values=...)``, ``--believe``); the design is verified at those values too,
+    since a design valid at nominal values can fail at others (issue 13, "no bypass")."""
     if not isinstance(design, IDAPBCDesign):
         raise ExpressionTypeError(f"{who}: design must be an IDAPBCDesign, got {type(design).__name__}")
     design.assert_valid()
+    if overrides:
+        design.assert_valid(overrides=overrides)
 
 
 def check_symmetric_pd(name: str, mat, size: int, *, semidefinite: bool = False) -> np.ndarray:
     """Validate a numeric gain matrix: shape, finite, symmetric, (semi)definite."""
+    if isinstance(mat, (str, bytes)) or (isinstance(mat, np.ndarray) and mat.dtype.kind in "USO"):
+        raise GainError(f"{name} must be a number or a {size}x{size} matrix of numbers, got {mat!r:.60}")
     try:
         arr = np.atleast_2d(np.asarray(mat, dtype=float))
-    except (TypeError, ValueError):
+        if any(isinstance(v, (str, bytes)) for v in np.ravel(np.asarray(mat, dtype=object))):
+            raise TypeError
+    except (TypeError, ValueError, OverflowError):
         raise GainError(f"{name} must be a number or a {size}x{size} matrix, got {mat!r}") from None
     if arr.shape == (1, 1) and size > 1:
         arr = arr[0, 0] * np.eye(size)

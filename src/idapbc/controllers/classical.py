@@ -8,6 +8,7 @@ from typing import Mapping
 import sympy as sp
 
 from ..design.ida_pbc import IDAPBCDesign
+from ..errors import ParameterError
 from ..symbolic import Matrix
 from .base import ClosedLoopPCH, Controller, require_valid_design
 
@@ -28,10 +29,14 @@ class IDAPBC(Controller):
     equations = "eqs. 3-10"
 
     def __post_init__(self):
-        require_valid_design(self.design, "ida-pbc")
-        # Validates names and values: the controller believes these model values.
-        object.__setattr__(self, "model_values", dict(self.model_values or {}))
-        self.design.values(self.model_values)
+        mv = self.model_values
+        if mv is not None and not isinstance(mv, Mapping):
+            raise ParameterError(f"ida-pbc: model_values must be a mapping name -> value (e.g. {{'theta': 0.02}}), "
+                                 f"got {type(mv).__name__} {mv!r:.60}")
+        object.__setattr__(self, "model_values", dict(mv or {}))
+        # The design must hold at the believed values, not only at the nominal ones (this also
+        # validates their names and values).
+        require_valid_design(self.design, "ida-pbc", self.model_values)
 
     def subs(self) -> dict:
         """The values the controller believes (nominal unless ``model_values`` says otherwise)."""

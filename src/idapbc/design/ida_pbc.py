@@ -9,11 +9,53 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
-from ..errors import DesignError, DimensionError, ExpressionTypeError, MatchingError, ParameterError
+from ..errors import (DesignError, DimensionError, ExpressionTypeError, MatchingError, OptionError,
+                      ParameterError)
 from ..symbolic import Matrix, as_expr, as_matrix, gradient, hessian, jax_function, numpy_function
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import resolve_values
+from ..systems.mechanical import MechanicalSystem, _derived_pairs
+from ..systems.parameters import Parameter, check_reserved, resolve_values
 from .verification import Check, VerificationReport, property_check, residual_check
+
+
+def _numbers(values, what: str) -> tuple:
+    """A tuple of finite floats (strings refused, never parsed)."""
+    if isinstance(values, (str, bytes)):
+        raise ExpressionTypeError(f"{what}: got the string {values!r:.60}; give numbers")
+    try:
+        items = list(np.ravel(np.asarray(values, dtype=object)))
+    except TypeError:
+        raise ExpressionTypeError(f"{what}: expected a sequence of numbers, got {type(values).__name__}") from None
+    out = []
+    for v in items:
+        expr = as_expr(v, what)
+        try:
+            x = complex(expr)
+        except (TypeError, ValueError, OverflowError):
+            raise ExpressionTypeError(f"{what}: {expr} is not a number") from None
+        if x.imag != 0 or not np.isfinite(x.real):
+            raise DesignError(f"{what}: {expr} is not a finite real number")
+        out.append(x.real)
+    return tuple(out)
+
+
+def _count(value, what: str, low: int = 1, high: int = 10**7) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not low <= value <= high:
+        raise OptionError(f"{what} must be an integer in [{low}, {high}], got {value!r}")
+    return int(value)
+
+
+def _real_values(mat) -> np.ndarray | None:
+    """Entries of a numeric SymPy matrix as floats, or None if any is not a finite real number."""
+    out = []
+    for e in Matrix(mat):
+        try:
+            z = complex(sp.N(e))
+        except (TypeError, ValueError, OverflowError):
+            return None
+        if abs(z.imag) > 1e-12 * max(1.0, abs(z.real)) or not np.isfinite(z.real):
+            return None
+        out.append(z.real)
+    return np.array(out, dtype=float)
 
 
 @dataclass(frozen=True)
@@ -55,19 +97,31 @@ class IDAPBCDesign:
         object.__setattr__(self, "Kv", as_matrix(self.Kv, "Kv", (m, m)))
         J2 = Matrix.zeros(n, n) if self.J2 is None else as_matrix(self.J2, "J2", (n, n))
         object.__setattr__(self, "J2", J2)
-        q_e = (0.0,) * n if self.q_e is None else tuple(float(v) for v in self.q_e)
+        q_e = (0.0,) * n if self.q_e is None else _numbers(self.q_e, "q_e")
         if len(q_e) != n:
             raise DimensionError(f"q_e must have {n} entries, got {len(q_e)}")
         if not all(np.isfinite(q_e)):
             raise DesignError(f"q_e must be finite, got {q_e}")
         object.__setattr__(self, "q_e", q_e)
-        params = tuple(self.parameters)
-        clash = set(p.name for p in params) & set(sysm.parameter_names)
+        try:
+            params = tuple(self.parameters)
+        except TypeError:
+            raise ExpressionTypeError("parameters must be a sequence of Parameter objects") from None
+        for prm in params:
+            if not isinstance(prm, Parameter):
+                raise ExpressionTypeError(f"design parameters must be Parameter objects, got {prm!r:.80}")
+            check_reserved(prm.name, "design")
+        if len({p.name for p in params}) != len(params):
+            raise ParameterError(f"duplicate design parameter names in {[p.name for p in params]}")
+        clash = set(p.name for p in params) & (set(sysm.parameter_names) | {v.name for v in sysm.x})
         if clash:
             raise ParameterError(f"design parameter names clash with system parameters: {sorted(clash)}")
         object.__setattr__(self, "parameters", params)
-        object.__setattr__(self, "constants", tuple((str(k), sp.sympify(v)) for k, v in self.constants))
-        object.__setattr__(self, "printed", tuple((str(k), float(v)) for k, v in self.printed))
+        object.__setattr__(self, "constants", _derived_pairs(self.constants, "constants"))
+        printed = _derived_pairs(self.printed, "printed")
+        object.__setattr__(self, "printed", tuple((k, _numbers([v], f"printed {k}")[0]) for k, v in printed))
+        if not isinstance(self.name, str):
+            raise ExpressionTypeError(f"the design name must be a string, got {type(self.name).__name__}")
         object.__setattr__(self, "name", self.name or f"IDA-PBC design for {sysm.name}")
         allowed = set(sysm.q) | set(sysm.parameter_symbols) | {p.symbol for p in params}
         for what, expr, extra in (("Md", self.Md, ()), ("Vd", self.Vd, ()), ("Kv", self.Kv, ()),
@@ -209,6 +263,9 @@ class IDAPBCDesign:
         grad Vd(q_e) = 0 and a positive-definite Hessian of Vd at q_e (eq. 5).
         """
         s = self.system
+        samples = _count(samples, "samples")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise OptionError(f"seed must be an integer, got {seed!r}")
         sub = self.subs(overrides)
         X = self.sample_states(samples, seed)
         names = [v.name for v in s.x]
@@ -239,14 +296,31 @@ class IDAPBCDesign:
                                      symbolic=symbolic))
 
         at_qe = dict(zip(s.q, self.q_e))
-        grad_e = np.array(self.grad_Vd.subs(at_qe).subs(sub), dtype=float).ravel()
-        scale = max(1.0, float(np.abs(np.array(self.grad_Vd.subs(sub).subs(
-            dict(zip(s.q, X[0, :s.n]))), dtype=float)).max()))
+        vd_e = _real_values(Matrix([self.Vd]).subs(at_qe).subs(sub))
+        vd_s = numpy_function([s.q], Matrix([self.Vd]).subs(sub))(X[:, :s.n]).reshape(samples)
+        bad = ~np.isfinite(vd_s)
+        real_ok = vd_e is not None and not bad.any()
+        where = "at q_e" if vd_e is None else f"at q = {dict(zip(names, X[int(np.argmax(bad)), :s.n].round(4).tolist()))}"
+        checks.append(property_check(
+            "Vd real and finite", "eq. 4", real_ok,
+            "Vd(q_e) = %s" % (f"{vd_e[0]:.6g}" if vd_e is not None else "not a finite real number")
+            + ("" if real_ok else f"; Vd is complex or not finite {where} (log/sqrt of a negative value?)")))
+        grad_e = _real_values(self.grad_Vd.subs(at_qe).subs(sub))
+        hess = _real_values(hessian(self.Vd, s.q).subs(at_qe).subs(sub))
+        if grad_e is None or hess is None:
+            checks.append(property_check(
+                "Vd twice differentiable at q_e", "eq. 5", False,
+                "grad Vd or its Hessian at q_e is not a finite real number (abs, sign, or a non-smooth "
+                "function at the target?); use a smooth Vd"))
+            return VerificationReport(self.name, tuple(checks))
+        grad_e = grad_e.ravel()
+        scale_v = _real_values(self.grad_Vd.subs(sub).subs(dict(zip(s.q, X[0, :s.n]))))
+        scale = max(1.0, float(np.abs(scale_v).max())) if scale_v is not None else 1.0
         checks.append(property_check(
             "grad Vd(q_e) = 0", "eq. 5", np.abs(grad_e).max() <= 1e-9 * scale,
             f"grad Vd(q_e) = {np.round(grad_e, 12).tolist()}", numeric_worst=float(np.abs(grad_e).max()),
             numeric_scale=scale))
-        hess = np.array(hessian(self.Vd, s.q).subs(at_qe).subs(sub), dtype=float)
+        hess = hess.reshape(s.n, s.n)
         eig = np.linalg.eigvalsh((hess + hess.T) / 2)
         checks.append(property_check(
             "Vd strict minimum at q_e", "eq. 5", bool(eig.min() > 0),
@@ -275,16 +349,26 @@ class IDAPBCDesign:
         """Raise :class:`MatchingError` / :class:`DesignError` if :meth:`verify` fails.
 
         Without keywords the cached numerical report is used (fast); keywords are passed to
-        :meth:`verify` (``symbolic=True`` for the exact check)."""
+        :meth:`verify` (``symbolic=True`` for the exact check; ``overrides`` alone runs the same
+        64-state numerical check at other parameter values).  The message is one line and
+        names every failed check."""
+        if not kw.get("overrides"):
+            kw.pop("overrides", None)
+        if set(kw) == {"overrides"}:  # the controllers' check at believed values: numerical, like the cache
+            kw.update(samples=64, symbolic=False)
         report = self.numeric_report if not kw else self.verify(**kw)
         if not report.passed and any(c.symbolic is None and "matching" in c.name for c in report.failures()):
-            report = self.verify(symbolic=True)  # failure: worth the exact residual for the message
+            # failure: worth the exact residual for the message
+            report = self.verify(**{**kw, "symbolic": True})
+        where = f" at {dict(kw['overrides'])}" if kw.get("overrides") else ""
         for c in report.failures():
             if "matching" in c.name:
                 text = c.symbolic if c.symbolic is None or len(c.symbolic) <= 300 else c.symbolic[:297] + "..."
                 raise MatchingError(
-                    f"{self.name}: the {c.name} equation does not hold; residual {text}; worst sampled "
+                    f"{self.name}: the {c.name} equation does not hold{where}; residual {text}; worst sampled "
                     f"|residual| {c.numeric_worst:.3g} at {c.worst_state}",
                     residual=c.symbolic, worst_state=c.worst_state, worst_value=c.numeric_worst)
-        report.raise_if_failed()
+        if not report.passed:
+            raise DesignError(f"{self.name} fails verification{where}: " + "; ".join(
+                c.line() for c in report.failures()))
         return self

@@ -73,7 +73,7 @@ class VerificationReport:
     def raise_if_failed(self, error: type[DesignError] = DesignError) -> "VerificationReport":
         bad = self.failures()
         if bad:
-            raise error(f"{self.subject} failed verification:\n" + "\n".join("  " + c.line() for c in bad))
+            raise error(f"{self.subject} failed verification: " + "; ".join(c.line() for c in bad))
         return self
 
 

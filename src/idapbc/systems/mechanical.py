@@ -17,7 +17,7 @@ import sympy as sp
 
 from ..errors import DimensionError, ExpressionTypeError, ModelError, ParameterError
 from ..symbolic import Matrix, as_expr, as_matrix, gradient, numpy_function, simplify_residual
-from .parameters import Parameter, resolve_values
+from .parameters import Parameter, check_reserved, resolve_values
 
 
 def _momentum_names(q: Sequence[sp.Symbol]) -> list[str]:
@@ -58,7 +58,12 @@ class MechanicalSystem:
     coordinate_units: tuple = ()
 
     def __post_init__(self):
-        q = tuple(self.q)
+        if not isinstance(self.name, str):
+            raise ExpressionTypeError(f"the system name must be a string, got {type(self.name).__name__}")
+        try:
+            q = tuple(self.q)
+        except TypeError:
+            raise ExpressionTypeError(f"q must be a sequence of SymPy symbols, got {type(self.q).__name__}") from None
         if not q:
             raise DimensionError("a mechanical system needs at least one coordinate")
         for s in q:
@@ -84,6 +89,8 @@ class MechanicalSystem:
         names = [p.name for p in params]
         if len(set(names)) != len(names):
             raise ParameterError(f"duplicate parameter names in {names}")
+        for nm in names:
+            check_reserved(nm, f"system {self.name!r}")
         clash = set(names) & {s.name for s in q} | (set(names) & set(_momentum_names(q)))
         if clash:
             raise ParameterError(f"parameter names clash with coordinate/momentum names: {sorted(clash)}")
@@ -92,7 +99,7 @@ class MechanicalSystem:
         if len(angles) != n:
             raise DimensionError(f"angles must have one flag per coordinate ({n}), got {len(angles)}")
         object.__setattr__(self, "angles", angles)
-        object.__setattr__(self, "derived", tuple((str(k), sp.sympify(v)) for k, v in self.derived))
+        object.__setattr__(self, "derived", _derived_pairs(self.derived, "derived"))
         units = tuple(self.coordinate_units) if self.coordinate_units else tuple(
             "rad" if a else "m" for a in angles)
         object.__setattr__(self, "coordinate_units", units)
@@ -271,6 +278,8 @@ class MechanicalSystem:
         expression at nominal values.  Raises :class:`ParameterError` if a term does not
         occur in V.
         """
+        if not isinstance(terms, Mapping):
+            raise ExpressionTypeError(f"terms must be a mapping name -> SymPy expression, got {type(terms).__name__}")
         V = self.V
         new_params = list(self.parameters)
         nominal = self.nominal_subs()
@@ -297,6 +306,22 @@ class MechanicalSystem:
         for prm in self.parameters:
             lines.append(f"  {prm.name} = {prm.value} [{prm.unit}]  {prm.description} ({prm.source})")
         return "\n".join(lines)
+
+
+def _derived_pairs(pairs, what: str) -> tuple:
+    """``(name, expression)`` pairs, validated without parsing any text."""
+    if isinstance(pairs, Mapping):
+        pairs = tuple(pairs.items())
+    out = []
+    try:
+        items = list(pairs)
+    except TypeError:
+        raise ExpressionTypeError(f"{what} must be (name, expression) pairs, got {type(pairs).__name__}") from None
+    for item in items:
+        if not isinstance(item, (tuple, list)) or len(item) != 2 or not isinstance(item[0], str):
+            raise ExpressionTypeError(f"{what} must be (name, expression) pairs with a string name, got {item!r:.80}")
+        out.append((item[0], as_expr(item[1], f"{what} {item[0]}")))
+    return tuple(out)
 
 
 def _replace_term(V: sp.Expr, term: sp.Expr, theta: sp.Symbol) -> sp.Expr:

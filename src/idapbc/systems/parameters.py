@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
+import numpy as np
 import sympy as sp
 
 from ..errors import ParameterError
@@ -37,6 +39,9 @@ class Parameter:
     kind: str = "real"
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise ParameterError(f"parameter name must be a string, got {type(self.name).__name__} {self.name!r}; "
+                                 "write Parameter(name, value, ...)")
         if not self.name.isidentifier():
             raise ParameterError(f"parameter name {self.name!r} is not a valid identifier")
         if self.kind not in KINDS:
@@ -56,10 +61,28 @@ class Parameter:
         return Parameter(self.name, value, self.unit, self.description, self.source, self.kind)
 
 
+#: Names the library uses for its own symbols and plant values; a model or design parameter may
+#: not take them (a parameter ``friction`` or ``u1`` would silently change the closed loop).
+RESERVED_NAMES = ("t", "u<k>", "z<k>", "friction", "friction_*", "*_hat", "_*")
+_RESERVED = re.compile(r"^(t|u\d+|z\d+|friction|friction_.*|.*_hat|_.*)$")
+
+
+def check_reserved(name: str, owner: str) -> None:
+    """Raise :class:`ParameterError` if ``name`` is one of :data:`RESERVED_NAMES`."""
+    if _RESERVED.match(name):
+        raise ParameterError(
+            f"{owner}: the parameter name {name!r} is reserved (reserved: {', '.join(RESERVED_NAMES)}, "
+            "momenta p<k>/p_<q>); rename it")
+
+
 def check_value(name: str, value, kind: str = "real") -> float:
     """Validate one parameter value: finite, and of the right sign for its kind."""
+    if isinstance(value, (str, bytes, bool, np.bool_)):
+        raise ParameterError(f"parameter {name}: value {value!r} is not a number; give an int or float")
     try:
         value = float(value)
+    except OverflowError:
+        raise ParameterError(f"parameter {name}: value is too large for a float (at most about 1.8e308)") from None
     except (TypeError, ValueError):
         raise ParameterError(f"parameter {name}: value {value!r} is not a number") from None
     if not math.isfinite(value):
@@ -77,6 +100,9 @@ def resolve_values(params: Iterable[Parameter], overrides: Mapping[str, float] |
     params = list(params)
     known = {p.name: p for p in params}
     values = {p.name: p.value for p in params}
+    if overrides is not None and not isinstance(overrides, Mapping):
+        raise ParameterError(f"{owner}: parameter values must be a mapping name -> value, got "
+                             f"{type(overrides).__name__} {overrides!r}")
     for key, val in (overrides or {}).items():
         if key not in known:
             raise ParameterError(
