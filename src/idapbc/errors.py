@@ -75,6 +75,10 @@ class BudgetError(IDAPBCError, ValueError):
     """Symbolic work would exceed its size or time budget; the message says which step and what to do."""
 
 
+class OutputError(IDAPBCError, ValueError):
+    """An output file cannot be written (read-only directory, full disk, a device in the way)."""
+
+
 class SimulationInputError(IDAPBCError, ValueError):
     """Bad arguments to ``simulate`` (non-finite x0, t1 <= t0, samples < 2...)."""
 

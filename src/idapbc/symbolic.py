@@ -219,7 +219,10 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, s
     try:
         poly = _to_poly(num, gens)
     except sp.PolynomialError:
-        poly = sp.Poly(sp.expand(num), *gens)
+        try:
+            poly = sp.Poly(sp.expand(num), *gens)
+        except sp.PolynomialError:  # not polynomial in sin/cos (abs, sign...): no reduction
+            return sp.expand(num), den, backward
     num = poly.as_expr()
     if pyth and num != 0:
         try:

@@ -273,6 +273,7 @@ class IDAPBCDesign:
 
         checks.append(residual_check("Md symmetric", "eq. 3", self.Md, self.Md.T, coords=s.q,
                                      args=[s.q, s.p], samples=X, subs=sub, arg_names=names))
+        checks.append(self._pd_check("M positive definite", "eq. 1", s.M, X[:, :s.n], sub))
         checks.append(self._pd_check("Md positive definite", "eq. 3", self.Md, X[:, :s.n], sub))
         checks.append(residual_check("Kv symmetric", "eq. 10", self.Kv, self.Kv.T, coords=s.q,
                                      args=[s.q, s.p], samples=X, subs=sub, arg_names=names))
@@ -328,17 +329,17 @@ class IDAPBCDesign:
         return VerificationReport(self.name, tuple(checks))
 
     def _pd_check(self, name: str, eq: str, mat: Matrix, qs: np.ndarray, sub: dict) -> Check:
+        """Positive definiteness over the whole coordinate box, not only at the samples ``qs``:
+        proven by bounded leading minors where cheap, else a dense search plus local
+        minimisation (systems.definiteness)."""
+        from ..systems.definiteness import check_definite
+
         s = self.system
-        f = numpy_function([s.q], Matrix(mat).subs(sub))
-        mats = np.asarray(f(qs), dtype=float)
-        sym = (mats + np.swapaxes(mats, -1, -2)) / 2
-        eig = np.linalg.eigvalsh(sym)
-        worst = int(np.argmin(eig.min(axis=1)))
-        ok = bool(np.all(np.isfinite(mats)) and eig[worst].min() > 0)
-        state = {v.name: float(x) for v, x in zip(s.q, qs[worst])}
-        return Check(name, eq, ok, detail=f"smallest eigenvalue {eig[worst].min():.6g}",
-                     numeric_worst=float(eig[worst].min()), numeric_scale=float(np.abs(eig).max()),
-                     worst_state=state)
+        lo, hi = s.coordinate_box()
+        res = check_definite(Matrix(mat).subs(sub), s.q, lo, hi)
+        state = {v.name: res.point.get(v.name, float(x)) for v, x in zip(s.q, qs[0])} if res.point else None
+        return Check(name, eq, res.ok, detail=res.describe(), numeric_worst=res.min_eig,
+                     numeric_scale=res.scale, worst_state=state)
 
     @cached_property
     def numeric_report(self) -> VerificationReport:

@@ -133,21 +133,29 @@ class MechanicalSystem:
             raise ModelError(f"G must have full column rank {self.m}; at nominal values its rank is "
                              f"{np.linalg.matrix_rank(Gnum)}")
 
+    def coordinate_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The coordinate range checks run over: angles in [-pi, pi], other coordinates in [-2, 2]."""
+        hi = np.array([np.pi if a else 2.0 for a in self.angles])
+        return -hi, hi
+
+    def inertia_definiteness(self, values: Mapping[str, float] | None = None, *, seed: int = 0):
+        """:class:`~idapbc.systems.definiteness.Definiteness` of M(q) over :meth:`coordinate_box`."""
+        from .definiteness import check_definite
+
+        lo, hi = self.coordinate_box()
+        return check_definite(self.M.subs(self.nominal_subs(values)), self.q, lo, hi, seed=seed)
+
     def check_inertia(self, *, samples: int = 64, seed: int = 0,
                       values: Mapping[str, float] | None = None) -> None:
-        """Raise :class:`ModelError` unless M(q) is symmetric positive definite at sampled q."""
-        rng = np.random.default_rng(seed)
-        qs = rng.uniform(-np.pi, np.pi, size=(samples, self.n))
-        qs[0] = 0.0
-        Mnum = numpy_function([self.q, self.parameter_symbols], self.M)
-        mats = Mnum(qs, np.broadcast_to(self.parameter_vector(values), (samples, len(self.parameters))))
-        eig = np.linalg.eigvalsh(mats)
-        bad = np.argmin(eig.min(axis=1))
-        if not np.all(np.isfinite(mats)) or eig[bad].min() <= 0:
-            state = dict(zip([s.name for s in self.q], qs[bad].round(4).tolist()))
+        """Raise :class:`ModelError` unless M(q) is symmetric positive definite over the coordinate
+        range: proven through bounded leading minors where cheap, else a dense search with local
+        minimisation of the smallest eigenvalue (``samples`` is kept for compatibility)."""
+        res = self.inertia_definiteness(values, seed=seed)
+        if not res.ok:
+            state = {k: round(v, 4) for k, v in res.point.items()}
             raise ModelError(
-                f"M(q) of {self.name} is not positive definite at q = {state} (smallest eigenvalue "
-                f"{eig[bad].min():.3g}); check the inertia entries and parameter values")
+                f"M(q) of {self.name} is not positive definite (singular or indefinite) at q = {state} "
+                f"(smallest eigenvalue {res.min_eig:.3g}); check the inertia entries and parameter values")
 
     # ------------------------------------------------------------------ basic structure
     @property

@@ -13,7 +13,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import sympy as sp
 
-from ..errors import DimensionError, ParameterError
+from ..errors import DimensionError, ExpressionTypeError, ParameterError
 from ..symbolic import Matrix
 from .mechanical import MechanicalSystem
 from .parameters import Parameter, check_value
@@ -41,6 +41,19 @@ def friction_parameters(system: MechanicalSystem) -> tuple[tuple[Parameter, ...]
     return matched, joint
 
 
+def _floats(value, what: str) -> np.ndarray:
+    """A flat float array of ``value``; strings are refused, not parsed."""
+    if isinstance(value, (str, bytes)):
+        raise ParameterError(f"{what} must be a number or a list of numbers, got the string {value!r:.40}")
+    try:
+        arr = np.atleast_1d(np.asarray(value, dtype=float)).ravel()
+        if any(isinstance(v, (str, bytes)) for v in np.ravel(np.asarray(value, dtype=object))):
+            raise TypeError
+    except (TypeError, ValueError, OverflowError):
+        raise ParameterError(f"{what} must be a number or a list of numbers, got {value!r:.60}") from None
+    return arr
+
+
 @dataclass(frozen=True)
 class Plant:
     """A :class:`MechanicalSystem` with true parameter values and friction (eq. 12-13).
@@ -61,15 +74,24 @@ class Plant:
         gives the diagonal friction of each coordinate (length n).  Friction values can also
         be passed in ``values`` under their names (``friction``, ``friction_q1``...).
         """
+        if not isinstance(system, MechanicalSystem):
+            hint = {"str": "; get one with idapbc.zoo.get(name).model() or idapbc.modelfile.load_model(path)",
+                    "IDAPBCDesign": "; pass design.system"}.get(type(system).__name__, "")
+            shown = f" {system!r:.40}" if isinstance(system, str) else ""
+            raise ExpressionTypeError(f"Plant.of needs a MechanicalSystem, got {type(system).__name__}{shown}{hint}")
+        if values is not None and not isinstance(values, Mapping):
+            raise ParameterError(f"Plant.of: values must be a mapping name -> number, got {type(values).__name__}")
         matched, joint = friction_parameters(system)
         values = dict(values or {})
-        r = np.atleast_1d(np.asarray(friction, dtype=float))
+        r = _floats(friction, "friction")
+        if r.size == 1 and len(matched) > 1:  # one value for every input
+            r = np.repeat(r, len(matched))
         if r.size != len(matched):
             raise DimensionError(f"friction must have {len(matched)} entries (one per input), got {r.size}")
         for prm, val in zip(matched, r):
             values.setdefault(prm.name, float(val))
         if joint_friction is not None:
-            d = np.asarray(joint_friction, dtype=float).ravel()
+            d = _floats(joint_friction, "joint_friction")
             if d.size != len(joint):
                 raise DimensionError(f"joint_friction must have {len(joint)} entries, got {d.size}")
             for prm, val in zip(joint, d):
@@ -148,7 +170,8 @@ class Plant:
 
     @cached_property
     def u_symbols(self) -> tuple[sp.Symbol, ...]:
-        return tuple(sp.Symbol(f"u{i + 1}", real=True) for i in range(self.system.m))
+        # Dummies: never equal to a model symbol, whatever its name.
+        return tuple(sp.Dummy(f"u{i + 1}", real=True) for i in range(self.system.m))
 
     @cached_property
     def field(self) -> Matrix:
