@@ -706,6 +706,8 @@ def _as_rows(name: str, value, width: int, count: int | None) -> np.ndarray:
         arr = np.zeros((count or 1, 0))
     if arr.ndim != 2 or arr.shape[1] != width:
         raise SimulationInputError(f"{name} must have shape (N, {width}) or ({width},), got {arr.shape}")
+    if arr.shape[0] == 0:
+        raise SimulationInputError(f"{name} is empty; give at least one sample (shape (N, {width}), N >= 1)")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[:5].tolist()
         raise SimulationInputError(f"{name} must be finite; non-finite entries at (sample, column) {bad}")

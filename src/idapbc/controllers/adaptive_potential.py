@@ -56,7 +56,12 @@ class AdaptivePotential(Controller):
         k = len(lp.theta)
         object.__setattr__(self, "gamma", check_symmetric_pd("gamma (adaptation gain)", self.gamma, k))
         if self.theta_hat0 is not None:
-            th0 = np.atleast_1d(np.asarray(self.theta_hat0, dtype=float))
+            try:
+                if isinstance(self.theta_hat0, (str, bytes)):
+                    raise TypeError
+                th0 = np.atleast_1d(np.asarray(self.theta_hat0, dtype=float))
+            except (TypeError, ValueError, OverflowError):
+                th0 = np.array([np.nan])
             if th0.size != k or not np.all(np.isfinite(th0)):
                 raise ExpressionTypeError(f"theta_hat0 must be {k} finite numbers, got {self.theta_hat0!r}")
             object.__setattr__(self, "theta_hat0", th0)

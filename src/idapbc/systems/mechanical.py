@@ -69,6 +69,8 @@ class MechanicalSystem:
         for s in q:
             if not isinstance(s, sp.Symbol):
                 raise ExpressionTypeError(f"coordinates must be SymPy symbols, got {s!r}")
+        for s in q:
+            check_reserved(s.name, f"system {self.name!r} (coordinate)")
         if len(set(q)) != len(q):
             raise ModelError(f"coordinates must be distinct, got {q}")
         n = len(q)

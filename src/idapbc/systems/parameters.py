@@ -71,7 +71,7 @@ def check_reserved(name: str, owner: str) -> None:
     """Raise :class:`ParameterError` if ``name`` is one of :data:`RESERVED_NAMES`."""
     if _RESERVED.match(name):
         raise ParameterError(
-            f"{owner}: the parameter name {name!r} is reserved (reserved: {', '.join(RESERVED_NAMES)}, "
+            f"{owner}: the name {name!r} is reserved (reserved: {', '.join(RESERVED_NAMES)}, "
             "momenta p<k>/p_<q>); rename it")
 
 
