@@ -422,3 +422,69 @@ def test_write_into_read_only_directory(tmp_path):
         assert (ro / "a.txt").read_text() == "earlier"
     finally:
         os.chmod(ro, 0o755)
+
+
+def test_psi1_not_psd_in_a_small_region_is_refused():
+    from idapbc.controllers.gains import psi1_matrix
+    from idapbc.errors import GainError
+
+    toy = _toy()  # M = I, fully actuated: M^-1 Psi1 = Psi1 and G_perp Psi1 = 0 trivially
+    with pytest.raises(GainError, match="positive semidefinite") as info:
+        psi1_matrix(toy, psi1=sp.Matrix([[_bump(Q1, Q2), 0], [0, 1]]))
+    assert "q1" in str(info.value)
+    psi1_matrix(toy, psi1=sp.Matrix([[1 + sp.cos(Q1), 0], [0, 1]]))  # PSD (zero at q1 = pi) is admissible
+
+
+def test_certification_refines_the_smallest_eigenvalue_between_samples():
+    from idapbc.controllers.base import refine_min_eigenvalue
+    from idapbc.symbolic import numpy_function
+
+    # A 1x1 "R" in (q1, q2; theta) negative only near q = (0.5, -1.1); start from a sample nearby.
+    fn = numpy_function([(Q1, Q2), ()], sp.Matrix([[_bump(Q1, Q2)]]))
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-np.pi, np.pi, size=(100, 2))
+    X[0] = (0.55, -1.05)
+    vals = np.array([fn(x, np.zeros(0))[0, 0] for x in X])
+    assert vals.min() > 0  # every sample says PSD
+    low, point = refine_min_eigenvalue(fn, X, 2, [0])
+    assert low < -0.4 and np.allclose(point, (0.5, -1.1), atol=1e-3)
+
+
+def test_adaptive_friction_certification_still_passes(acrobot_design):
+    from idapbc.controllers import AdaptiveFriction
+    from idapbc.controllers.gains import damping_matched_psi1_gain
+
+    for ctrl in (AdaptiveFriction(acrobot_design),
+                 AdaptiveFriction(acrobot_design, psi1_gain=damping_matched_psi1_gain(acrobot_design))):
+        report = ctrl.certify(samples=20)
+        assert report.passed and all(c.passed for c in report.checks if c.name.startswith("R block"))
+
+
+# --------------------------------------------------------------------------- 7. symbolic budget
+
+def test_zero_test_over_budget_falls_back_to_a_numeric_certificate():
+    from idapbc import defaults
+    from idapbc.symbolic import simplify_residual
+
+    a = sp.Symbol("a", positive=True)
+    big = sp.Mul(*[sp.sin(Q1) + sp.cos(Q2) + a * k for k in range(1, 8)])
+    ident = big * (sp.sin(Q1) ** 2 + sp.cos(Q1) ** 2) - big  # zero, but only after expansion
+    proven = simplify_residual(ident, (Q1, Q2))
+    assert proven.exact and proven.proven and proven.numeric == 0
+    cert = simplify_residual(ident, (Q1, Q2), max_ops=10)
+    assert cert.zero and not cert.proven and cert.numeric == defaults.ZERO_CERT_POINTS
+    assert "not proven" in cert.describe() and "SYMBOLIC_MAX_OPS" in cert.describe()
+    wrong = simplify_residual(ident + sp.Rational(1, 1000) * a * sp.sin(Q1), (Q1, Q2), max_ops=10)
+    assert not wrong.zero and not wrong.numeric  # a non-zero residual gets no certificate
+    timed = simplify_residual(ident, (Q1, Q2), timeout_s=0.0)
+    assert timed.zero and not timed.proven and "SYMBOLIC_TIMEOUT_S" in timed.describe()
+
+
+def test_verification_report_says_not_proven(monkeypatch, acrobot_design):
+    from idapbc import defaults
+
+    monkeypatch.setattr(defaults, "SYMBOLIC_MAX_OPS", 5)
+    report = acrobot_design.verify(samples=16)
+    assert report.passed
+    check = report.check("potential-energy matching")
+    assert "not proven" in check.symbolic and "random points" in check.symbolic

@@ -37,3 +37,18 @@ SEED = 0
 def solver_dict() -> dict:
     """The default solver settings as a plain dict (for reports and metadata)."""
     return {"solver": SOLVER, "rtol": RTOL, "atol": ATOL, "max_steps": MAX_STEPS, "divergence": DIVERGENCE}
+
+#: Budget of one symbolic zero test (symbolic.simplify_residual).  SymPy cannot be cancelled and
+#: a signal.alarm timeout works only in the main thread, so the budget is enforced without
+#: threads or signals: an expression with more than SYMBOLIC_MAX_OPS operations (sympy.count_ops)
+#: is not expanded at all, and the elapsed time is checked between the steps of the reduction
+#: (each polynomial product, the reduction modulo sin^2 + cos^2 = 1, the final simplify); a
+#: single step runs to its end.  Either way the test falls back to the numeric certificate below,
+#: reported as "not proven".  Override per call (simplify_residual(max_ops=..., timeout_s=...)) or here.
+SYMBOLIC_MAX_OPS = 5_000
+SYMBOLIC_TIMEOUT_S = 10.0
+#: Numeric certificate of a zero test: random points (coordinates in [-pi, pi], positive
+#: symbols in [0.5, 2], other symbols in [-2, 2]), evaluated with 30 significant digits, and the
+#: relative tolerance |residual| <= ZERO_CERT_TOL * max(1, size of its terms).
+ZERO_CERT_POINTS = 24
+ZERO_CERT_TOL = 1e-12

@@ -245,13 +245,23 @@ class Controller(abc.ABC):
             psd = eig.min(axis=1) >= -tol_b
             w = int(np.argmin(eig.min(axis=1)))
             detail = f"smallest eigenvalue {eig[w].min():.4g}"
+            wrow, wval = X[w], float(eig[w].min())
+            Rsym = Matrix(pch.R.subs(sub)).extract(idx, idx)
+            if not conditional and psd.all() and Rsym.free_symbols:
+                # Sampling can miss a small region where R is not PSD: minimise from the worst samples.
+                Rblock = numpy_function(groups, Rsym)
+                low, point = refine_min_eigenvalue(Rblock, X, n_x, np.argsort(eig.min(axis=1))[:2])
+                if low < -tol_b:
+                    psd[w] = False
+                    wrow, wval = point, low
+                    detail = f"smallest eigenvalue {low:.4g} (found by local minimisation between samples)"
             if conditional:
                 detail += (f"; PSD at {100 * psd.mean():.1f}% of samples (state-dependent condition, "
                            "monitored along trajectories)")
             checks.append(Check(f"R block {name} positive semidefinite", pch.equation,
-                                bool(psd.all()) or conditional, numeric_worst=float(eig[w].min()),
+                                bool(psd.all()) or conditional, numeric_worst=wval,
                                 numeric_scale=float(np.abs(block).max()),
-                                worst_state=dict(zip(names, X[w].tolist())), detail=detail))
+                                worst_state=dict(zip(names, np.asarray(wrow).tolist())), detail=detail))
         off = Rf.copy()
         for _, idx, _c in pch.blocks:
             idx = list(idx)
@@ -303,6 +313,29 @@ def require_valid_design(design, who: str, overrides=None) -> None:
     design.assert_valid()
     if overrides:
         design.assert_valid(overrides=overrides)
+
+
+def refine_min_eigenvalue(fn, X: np.ndarray, n_x: int, starts) -> tuple[float, np.ndarray]:
+    """Local minimisation (L-BFGS-B inside the samples' bounding box) of the smallest eigenvalue
+    of the symmetric part of ``fn(x, theta)``, started from the rows ``starts`` of ``X``.
+    Returns the lowest value found and its point."""
+    from scipy.optimize import minimize
+
+    lo, hi = X.min(axis=0), X.max(axis=0)
+
+    def smallest(v):
+        m = np.asarray(fn(v[:n_x], v[n_x:]), dtype=float)
+        if not np.all(np.isfinite(m)):
+            return -1e300
+        return float(np.linalg.eigvalsh((m + m.T) / 2)[0])
+
+    best, point = np.inf, X[int(starts[0])]
+    for j in starts:
+        res = minimize(smallest, X[int(j)], method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                       options={"maxiter": 40})
+        if res.fun < best:
+            best, point = float(res.fun), res.x
+    return best, point
 
 
 def check_symmetric_pd(name: str, mat, size: int, *, semidefinite: bool = False) -> np.ndarray:

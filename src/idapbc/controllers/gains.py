@@ -22,7 +22,8 @@ import numpy as np
 import sympy as sp
 
 from ..errors import GainError
-from ..symbolic import Matrix, as_matrix, numpy_function, simplify_residual
+from ..symbolic import Matrix, as_matrix, simplify_residual
+from ..systems.definiteness import GRID_POINTS, check_definite
 from ..systems.mechanical import MechanicalSystem
 from .base import check_symmetric_pd
 
@@ -48,16 +49,15 @@ def psi1_matrix(system: MechanicalSystem, *, gain=None, psi1=None, subs: dict | 
             raise GainError(
                 "psi1 must satisfy G_perp Psi1 = 0 (Psi1 = G Xi, Remark 4), otherwise the matching condition "
                 f"(31)/(53) fails; G_perp Psi1 has the entry {sp.simplify(entry)}")
-    f = numpy_function([system.q], (system.Minv * P).subs(subs or system.nominal_subs()))
-    rng = np.random.default_rng(seed)
-    qs = rng.uniform(-np.pi, np.pi, size=(samples, system.n))
-    mats = np.asarray(f(qs))
-    eig = np.linalg.eigvalsh((mats + np.swapaxes(mats, -1, -2)) / 2)
-    if eig.min() < -1e-12 * max(1.0, np.abs(mats).max()):
-        w = int(np.argmin(eig.min(axis=1)))
+    # Over the whole coordinate range (dense search + local minimisation), not only at samples.
+    lo, hi = system.coordinate_box()
+    res = check_definite((system.Minv * P).subs(subs or system.nominal_subs()), system.q, lo, hi,
+                         semidefinite=True, tol=1e-12, seed=seed, grid=max(samples, GRID_POINTS))
+    if not res.ok:
+        where = {k: round(v, 3) for k, v in res.point.items()}
         raise GainError(
             "the symmetric part of M^-1 Psi1 must be positive semidefinite (the (1,1) block of (23)/(45) "
-            f"dissipates); at q = {qs[w].round(3).tolist()} its smallest eigenvalue is {eig.min():.4g}. "
+            f"dissipates); at q = {where} its smallest eigenvalue is {res.min_eig:.4g}. "
             "Use psi1_gain=K1 >= 0, i.e. Psi1 = G K1 G^T M^-1")
     return P
 

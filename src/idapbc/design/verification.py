@@ -9,7 +9,7 @@ import numpy as np
 import sympy as sp
 
 from ..errors import DesignError
-from ..symbolic import numpy_function, simplify_residual
+from ..symbolic import as_expr, numpy_function, simplify_residual
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,9 @@ def residual_check(name: str, equation: str, lhs, rhs, *, coords: Sequence[sp.Sy
         tests = [simplify_residual(e, coords) for e in entries]
         sym_zero = all(t.zero for t in tests)
         if sym_zero:
-            sym_text = "0 (exact)" if all(t.exact for t in tests) else tests[0].describe()
+            # The weakest evidence is reported: a numeric certificate says "not proven".
+            weakest = ([t for t in tests if t.numeric] or [t for t in tests if not t.exact] or tests[:1])
+            sym_text = "0 (exact)" if all(t.exact for t in tests) else weakest[0].describe()
         else:
             sym_text = "; ".join(str(t.residual) for t in tests if not t.zero)
     sizes = [len(a) for a in args]
@@ -115,7 +117,7 @@ def residual_check(name: str, equation: str, lhs, rhs, *, coords: Sequence[sp.Sy
 
     def evaluate(expr):
         f = numpy_function(args, sp.Matrix(expr).subs(subs) if isinstance(expr, sp.MatrixBase) else
-                           sp.sympify(expr).subs(subs))
+                           as_expr(expr, name).subs(subs))
         return np.asarray(f(*groups), dtype=float).reshape(samples.shape[0], -1)
 
     L, R = evaluate(lhs), evaluate(rhs)
