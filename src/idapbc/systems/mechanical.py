@@ -16,7 +16,7 @@ import numpy as np
 import sympy as sp
 
 from ..errors import DimensionError, ExpressionTypeError, ModelError, ParameterError
-from ..symbolic import Matrix, as_expr, as_matrix, gradient, numpy_function, simplify_residual
+from ..symbolic import Matrix, as_expr, as_matrix, gradient, simplify_residual
 from .parameters import Parameter, check_reserved, resolve_values
 
 
