@@ -338,6 +338,14 @@ def test_reserved_names_are_refused(name):
         MechanicalSystem("x", (sp.Symbol(name, real=True),), [[1]], 0, [[1]])
 
 
+def test_scalar_friction_applies_to_every_input_of_a_two_input_plant():
+    plant = Plant.of(_toy(), friction=0.3)  # m = 2: the default scalar friction used to be refused
+    assert plant.friction.tolist() == [0.3, 0.3]
+    assert Plant.of(_toy(), friction=[0.1, 0.2]).friction.tolist() == [0.1, 0.2]
+    with pytest.raises(idapbc.DimensionError, match="2 entries"):
+        Plant.of(_toy(), friction=[0.1, 0.2, 0.3])
+
+
 def test_internal_symbols_cannot_collide():
     from idapbc.symbolic import simplify_residual
 
