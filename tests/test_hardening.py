@@ -504,3 +504,31 @@ def test_verification_report_says_not_proven(monkeypatch, acrobot_design):
     assert report.passed
     check = report.check("potential-energy matching")
     assert "not proven" in check.symbolic and "random points" in check.symbolic
+
+
+def _dense(n):
+    q = sp.symbols(f"q1:{n + 1}", real=True)
+    M = sp.Matrix(n, n, lambda i, j: (3 * n if i == j else 0) + sp.cos(q[i] - q[j]) / (1 + abs(i - j)))
+    return MechanicalSystem("dense", q, M, 0, sp.eye(n)[:, :1], angles=(True,) * n)
+
+
+def test_dense_inertia_inverse_is_exact_or_refused_within_budget():
+    from idapbc.errors import BudgetError
+    from idapbc.symbolic import simplify_residual
+
+    s4 = _dense(4)  # trigsimp of det M is skipped above SYMBOLIC_SIMPLIFY_OPS (it took 47 s)
+    prod = s4.M * s4.Minv - sp.eye(4)
+    rng = np.random.default_rng(0)
+    f = sp.lambdify(s4.q, prod)
+    for _ in range(3):
+        assert np.abs(np.array(f(*rng.uniform(-np.pi, np.pi, 4)), dtype=float)).max() < 1e-12
+    assert simplify_residual(prod[0, 1], s4.q).zero
+    with pytest.raises(BudgetError, match="SYMBOLIC_MAX_DENSE_N") as info:
+        _dense(7).Minv
+    assert "\n" not in str(info.value)
+
+
+def test_identically_singular_inertia_is_refused():
+    s = _toy(M=sp.Matrix([[1, sp.cos(Q2)], [sp.cos(Q2), sp.cos(Q2) ** 2]]))
+    with pytest.raises(ModelError, match="identically zero"):
+        s.Minv

@@ -52,3 +52,9 @@ SYMBOLIC_TIMEOUT_S = 10.0
 #: relative tolerance |residual| <= ZERO_CERT_TOL * max(1, size of its terms).
 ZERO_CERT_POINTS = 24
 ZERO_CERT_TOL = 1e-12
+#: trigsimp/factor of det M (for M^-1) only below this many operations: trigsimp of the determinant
+#: of a dense 4x4 trigonometric M took 47 s, the unsimplified determinant is exact and cheap.
+SYMBOLIC_SIMPLIFY_OPS = 150
+#: Largest n for which a q-dependent, dense (more than 2n non-zero off-diagonal entries) M is
+#: inverted symbolically: the adjugate took 0.2 s at n = 4, 1.9 s at n = 5 and 12 s at n = 6.
+SYMBOLIC_MAX_DENSE_N = 6

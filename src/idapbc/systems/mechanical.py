@@ -209,11 +209,37 @@ class MechanicalSystem:
     # ------------------------------------------------------------------ derived quantities
     @cached_property
     def Minv(self) -> Matrix:
-        """M(q)^-1 as adjugate over a simplified determinant."""
-        det = sp.factor(sp.trigsimp(self.M.det()))
-        if det == 0:
-            raise ModelError("M is singular (zero determinant)")
+        """M(q)^-1 as adjugate over the determinant, simplified when that is cheap
+        (:data:`idapbc.defaults.SYMBOLIC_SIMPLIFY_OPS`)."""
+        from .. import defaults
+        from ..errors import BudgetError
+
+        coupled = sum(1 for i in range(self.n) for j in range(self.n) if i != j and self.M[i, j] != 0)
+        if (self.n > defaults.SYMBOLIC_MAX_DENSE_N and coupled > 2 * self.n
+                and self.M.free_symbols & set(self.q)):
+            raise BudgetError(
+                f"M^-1 of {self.name}: inverting a dense {self.n}x{self.n} inertia matrix that depends on q "
+                f"is beyond the symbolic budget (SYMBOLIC_MAX_DENSE_N = {defaults.SYMBOLIC_MAX_DENSE_N}, "
+                f"{coupled} coupling entries); use fewer coordinates or a sparser M, or raise "
+                "idapbc.defaults.SYMBOLIC_MAX_DENSE_N")
+        det = self.M.det(method="berkowitz") if self.n > 3 else self.M.det()
+        if sp.count_ops(det) <= defaults.SYMBOLIC_SIMPLIFY_OPS:
+            det = sp.factor(sp.trigsimp(det))
+        if det == 0 or (self._det_vanishes_numerically(det) and simplify_residual(det, self.q).zero):
+            raise ModelError(f"M of {self.name} is singular: its determinant is identically zero")
         return Matrix(self.M.adjugate() / det)
+
+    def _det_vanishes_numerically(self, det: sp.Expr) -> bool:
+        """Cheap pre-test: det at three random q and nominal values; the exact test runs only if all vanish."""
+        rng = np.random.default_rng(0)
+        f = sp.lambdify(list(self.q), det.subs(self.nominal_subs()), "math")
+        for _ in range(3):
+            try:
+                if abs(f(*rng.uniform(-np.pi, np.pi, self.n))) > 1e-9:
+                    return False
+            except (ValueError, ZeroDivisionError, OverflowError, TypeError):
+                pass
+        return True
 
     @cached_property
     def kinetic(self) -> sp.Expr:
