@@ -30,8 +30,10 @@ def _numbers(values, what: str) -> tuple:
         expr = as_expr(v, what)
         try:
             x = complex(expr)
-        except (TypeError, ValueError, OverflowError):
-            raise ExpressionTypeError(f"{what}: {expr} is not a number") from None
+        except OverflowError:
+            raise DesignError(f"{what}: the value is too large for a float (at most about 1.8e308)") from None
+        except (TypeError, ValueError):
+            raise ExpressionTypeError(f"{what}: {str(expr)[:60]} is not a number") from None
         if x.imag != 0 or not np.isfinite(x.real):
             raise DesignError(f"{what}: {expr} is not a finite real number")
         out.append(x.real)

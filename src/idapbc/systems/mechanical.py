@@ -9,7 +9,7 @@ open-loop vector field with friction) is derived from these and never typed by h
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -141,11 +141,10 @@ class MechanicalSystem:
         return -hi, hi
 
     def inertia_definiteness(self, values: Mapping[str, float] | None = None, *, seed: int = 0):
-        """:class:`~idapbc.systems.definiteness.Definiteness` of M(q) over :meth:`coordinate_box`."""
-        from .definiteness import check_definite
-
-        lo, hi = self.coordinate_box()
-        return check_definite(self.M.subs(self.nominal_subs(values)), self.q, lo, hi, seed=seed)
+        """:class:`~idapbc.systems.definiteness.Definiteness` of M(q) over :meth:`coordinate_box`
+        (cached per system, parameter values and seed)."""
+        vals = self.values(values)
+        return _inertia_definiteness(self, tuple(sorted(vals.items())), seed)
 
     def check_inertia(self, *, samples: int = 64, seed: int = 0,
                       values: Mapping[str, float] | None = None) -> None:
@@ -342,6 +341,14 @@ class MechanicalSystem:
         for prm in self.parameters:
             lines.append(f"  {prm.name} = {prm.value} [{prm.unit}]  {prm.description} ({prm.source})")
         return "\n".join(lines)
+
+
+@lru_cache(maxsize=256)
+def _inertia_definiteness(system: MechanicalSystem, values: tuple, seed: int):
+    from .definiteness import check_definite
+
+    lo, hi = system.coordinate_box()
+    return check_definite(system.M.subs(system.nominal_subs(dict(values))), system.q, lo, hi, seed=seed)
 
 
 def _derived_pairs(pairs, what: str) -> tuple:
