@@ -67,6 +67,18 @@ class GainError(DesignError):
     """A controller gain breaks a condition of its proposition (Gamma > 0, Psi1 admissible...)."""
 
 
+class OptionError(IDAPBCError, ValueError):
+    """An option of a library call is out of range (``samples=0``, a negative budget...)."""
+
+
+class BudgetError(IDAPBCError, ValueError):
+    """Symbolic work would exceed its size or time budget; the message says which step and what to do."""
+
+
+class OutputError(IDAPBCError, ValueError):
+    """An output file cannot be written (read-only directory, full disk, a device in the way)."""
+
+
 class SimulationInputError(IDAPBCError, ValueError):
     """Bad arguments to ``simulate`` (non-finite x0, t1 <= t0, samples < 2...)."""
 

@@ -8,6 +8,7 @@ back to :func:`sympy.simplify` when that fails, which keeps verification fast.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -21,42 +22,84 @@ Matrix = sp.ImmutableMatrix
 
 # --------------------------------------------------------------------------- conversion
 
+_STRING_HINT = ("pass SymPy expressions (strings are never evaluated); for text input use a model "
+                "file (idapbc.modelfile)")
+
+
+def _leaf(obj: Any, what: str) -> sp.Expr:
+    """One scalar entry as a SymPy expression, without ever parsing text.
+
+    Accepted: SymPy expressions, Python/NumPy integers and real floats, fractions, and objects
+    that convert themselves (``_sympy_``).  ``sympify(strict=True)`` is used so that no string
+    reaches SymPy's parser (which evaluates Python code).
+    """
+    if isinstance(obj, (str, bytes, bytearray)):
+        text = obj if isinstance(obj, str) else repr(obj)
+        short = text if len(text) <= 60 else text[:57] + "..."
+        raise ExpressionTypeError(f"{what}: got the string {short!r}; {_STRING_HINT}")
+    if isinstance(obj, (bool, np.bool_)):
+        raise ExpressionTypeError(f"{what}: got the boolean {obj!r}; pass a number or a SymPy expression")
+    if isinstance(obj, (complex, np.complexfloating)):
+        raise ExpressionTypeError(f"{what}: got the complex number {obj!r}; entries must be real")
+    if isinstance(obj, sp.MatrixBase):
+        raise ExpressionTypeError(f"{what}: a matrix where a scalar entry is expected")
+    if isinstance(obj, (float, np.floating)) and not np.isfinite(obj):
+        raise ExpressionTypeError(f"{what}: got the non-finite number {obj!r}; entries must be finite")
+    if not isinstance(obj, sp.Basic):
+        try:
+            obj = sp.sympify(obj, strict=True)
+        except (sp.SympifyError, TypeError, ValueError):
+            raise ExpressionTypeError(
+                f"{what}: expected a SymPy expression or a number, got {type(obj).__name__}") from None
+    if not isinstance(obj, sp.Expr):
+        raise ExpressionTypeError(f"{what}: expected a SymPy expression, got {type(obj).__name__} {obj}")
+    if obj.has(sp.nan, sp.zoo, sp.oo, -sp.oo):
+        raise ExpressionTypeError(f"{what}: contains nan or infinity ({obj}); entries must be finite")
+    return obj
+
+
 def as_expr(obj: Any, what: str) -> sp.Expr:
     """Convert ``obj`` to a SymPy expression; strings are refused (they would be code)."""
-    if isinstance(obj, str):
-        raise ExpressionTypeError(
-            f"{what}: got the string {obj!r}; pass a SymPy expression (strings are never "
-            "evaluated; use idapbc.modelfile for text input)")
-    if isinstance(obj, sp.Basic):
-        return obj
-    if isinstance(obj, (int, float, np.integer, np.floating)):
-        return sp.sympify(obj)
-    raise ExpressionTypeError(f"{what}: expected a SymPy expression or a number, got {type(obj).__name__}")
+    return _leaf(obj, what)
+
+
+def _nested(obj: Any, what: str, depth: int = 0) -> Any:
+    """Nested lists/tuples/arrays with every leaf converted by :func:`_leaf`."""
+    if depth > 2:
+        raise ExpressionTypeError(f"{what}: nested more than two levels deep; give a matrix as a list of rows")
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "US":
+            raise ExpressionTypeError(f"{what}: got an array of strings; {_STRING_HINT}")
+        obj = obj.tolist()
+    if isinstance(obj, (list, tuple)):
+        return [_nested(o, what, depth + 1) for o in obj]
+    return _leaf(obj, what)
 
 
 def as_matrix(obj: Any, what: str, shape: tuple[int | None, int | None] | None = None) -> Matrix:
     """Convert ``obj`` (Matrix, nested list, number) to an immutable matrix of ``shape``.
 
     ``None`` in ``shape`` accepts any size along that axis.  Column vectors may be given
-    as flat lists.
+    as flat lists.  Every entry must be a SymPy expression or a number: strings, anywhere
+    in the nesting, are refused and never parsed.
     """
-    if isinstance(obj, str):
-        raise ExpressionTypeError(f"{what}: got a string; pass a SymPy Matrix or a nested list")
-    try:
-        if isinstance(obj, sp.MatrixBase):
-            mat = Matrix(obj)
-        elif isinstance(obj, (int, float, sp.Basic)) and not isinstance(obj, sp.MatrixBase):
-            mat = Matrix([[obj]])
-        else:
-            arr = obj.tolist() if isinstance(obj, np.ndarray) else obj
-            if len(arr) > 0 and not isinstance(arr[0], (list, tuple)):
-                arr = [[a] for a in arr]
-            mat = Matrix(arr)
-    except (TypeError, ValueError, sp.SympifyError) as exc:  # pragma: no cover - message path
-        raise ExpressionTypeError(f"{what}: cannot be read as a matrix ({exc})") from None
-    for entry in mat:
-        if isinstance(entry, str):
-            raise ExpressionTypeError(f"{what}: contains a string entry")
+    if isinstance(obj, sp.MatrixBase):
+        mat = Matrix(obj)
+        for entry in mat:
+            _leaf(entry, what)
+    elif isinstance(obj, (list, tuple, np.ndarray)):
+        arr = _nested(obj, what)
+        if len(arr) > 0 and not isinstance(arr[0], list):
+            if any(isinstance(a, list) for a in arr):
+                raise DimensionError(f"{what}: mixes scalars and rows; give a list of rows of equal length")
+            arr = [[a] for a in arr]
+        elif any(not isinstance(a, list) for a in arr):
+            raise DimensionError(f"{what}: mixes scalars and rows; give a list of rows of equal length")
+        if arr and len({len(r) for r in arr}) != 1:
+            raise DimensionError(f"{what}: rows of unequal length {[len(r) for r in arr]}")
+        mat = Matrix(arr) if arr else Matrix.zeros(0, 0)
+    else:
+        mat = Matrix([[_leaf(obj, what)]])
     if shape is not None:
         rows, cols = shape
         if (rows is not None and mat.rows != rows) or (cols is not None and mat.cols != cols):
@@ -67,16 +110,17 @@ def as_matrix(obj: Any, what: str, shape: tuple[int | None, int | None] | None =
 
 def gradient(expr: sp.Expr, syms: Sequence[sp.Symbol]) -> Matrix:
     """Column vector of partial derivatives of ``expr`` with respect to ``syms``."""
+    expr = as_expr(expr, "gradient")
     return Matrix([sp.diff(expr, s) for s in syms])
 
 
 def jacobian(vec: sp.MatrixBase, syms: Sequence[sp.Symbol]) -> Matrix:
     """Jacobian ``d vec / d syms`` (rows: entries of ``vec``)."""
-    return Matrix(sp.Matrix(vec).jacobian(list(syms)))
+    return Matrix(as_matrix(vec, "jacobian").jacobian(list(syms)))
 
 
 def hessian(expr: sp.Expr, syms: Sequence[sp.Symbol]) -> Matrix:
-    return Matrix(sp.hessian(expr, list(syms)))
+    return Matrix(sp.hessian(as_expr(expr, "hessian"), list(syms)))
 
 
 # --------------------------------------------------------------------------- exact zero test
@@ -88,14 +132,22 @@ class ZeroTest:
     ``exact`` is True when the residual simplifies to exactly zero; ``rounding`` is True
     when it is zero up to floating-point coefficients below ``1e-12`` relative size
     (models typed with decimal numbers); ``residual`` is the simplified residual.
+    ``numeric`` is set when the symbolic work exceeded its budget and the residual was found
+    zero only at ``numeric`` random points (not proven); ``budget`` says which budget.
     """
 
     exact: bool
     rounding: bool
     residual: sp.Expr
+    numeric: int = 0
+    budget: str = ""
 
     @property
     def zero(self) -> bool:
+        return self.exact or self.rounding or self.numeric > 0
+
+    @property
+    def proven(self) -> bool:
         return self.exact or self.rounding
 
     def describe(self) -> str:
@@ -103,7 +155,64 @@ class ZeroTest:
             return "0 (exact)"
         if self.rounding:
             return "0 up to floating-point rounding of the coefficients"
+        if self.numeric:
+            from . import defaults
+
+            return (f"0 at {self.numeric} random points within {defaults.ZERO_CERT_TOL:g}, not proven "
+                    f"({self.budget})")
         return str(self.residual)
+
+
+class _OverBudget(Exception):
+    """Internal: the symbolic zero test ran out of its budget."""
+
+
+def _check_deadline(deadline: float | None) -> None:
+    if deadline is not None and time.monotonic() > deadline:
+        raise _OverBudget("time")
+
+
+def numeric_zero_certificate(expr: sp.Expr, coords: Sequence[sp.Symbol] = (), *, points: int | None = None,
+                             tol: float | None = None, seed: int = 0) -> tuple[bool, float]:
+    """Evaluate ``expr`` at random points with 30 significant digits.
+
+    Returns (zero within ``tol`` relative to the size of its terms at every point, worst
+    relative value).  Coordinates are drawn in [-pi, pi], positive symbols in [0.5, 2], others
+    in [-2, 2].  Evidence, not proof.
+    """
+    import mpmath
+
+    from . import defaults
+
+    points = defaults.ZERO_CERT_POINTS if points is None else points
+    tol = defaults.ZERO_CERT_TOL if tol is None else tol
+    syms = sorted(expr.free_symbols, key=sp.default_sort_key)
+    coords = set(coords)
+    terms = list(sp.Add.make_args(expr))
+    dummies = [sp.Dummy() for _ in syms]
+    rep = dict(zip(syms, dummies))
+    fn = sp.lambdify(dummies, [t.xreplace(rep) for t in terms], modules="mpmath", cse=False)
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    with mpmath.workdps(30):
+        for _ in range(points):
+            vals = []
+            for s in syms:
+                lo, hi = (-np.pi, np.pi) if s in coords else (0.5, 2.0) if s.is_positive else (-2.0, 2.0)
+                vals.append(mpmath.mpf(float(rng.uniform(lo, hi))))
+            try:
+                parts = [mpmath.mpc(v) for v in fn(*vals)]
+            except (ZeroDivisionError, ValueError, TypeError, OverflowError):
+                return False, float("inf")
+            total = abs(mpmath.fsum(parts))
+            scale = max(1.0, float(max(abs(p) for p in parts)))
+            rel = float(total) / scale
+            if not np.isfinite(rel):
+                return False, float("inf")
+            worst = max(worst, rel)
+            if rel > tol:
+                return False, worst
+    return True, worst
 
 
 def _positive_sqrt_aux(expr: sp.Expr) -> tuple[dict, dict]:
@@ -113,38 +222,54 @@ def _positive_sqrt_aux(expr: sp.Expr) -> tuple[dict, dict]:
         base, exp = power.as_base_exp()
         if isinstance(base, sp.Symbol) and base.is_positive and exp.is_Rational and exp.q == 2:
             if base not in forward:
-                aux = sp.Symbol(f"_sqrt_{base.name}", positive=True)
+                aux = sp.Dummy(f"_sqrt_{base.name}", positive=True)
                 forward[base] = aux ** 2
                 backward[aux] = sp.sqrt(base)
     return forward, backward
 
 
-def _to_poly(expr: sp.Expr, gens: Sequence[sp.Symbol]) -> sp.Poly:
+def _to_poly(expr: sp.Expr, gens: Sequence[sp.Symbol], deadline: float | None = None,
+             max_terms: int | None = None) -> sp.Poly:
     """Polynomial of an (unexpanded) polynomial expression, built with Poly arithmetic.
 
     ``Poly(expr)`` would first ``expand`` the expression tree, which explodes on products
-    of long sums; multiplying Polys is far cheaper.
+    of long sums; multiplying Polys is far cheaper.  The deadline and the term count are
+    checked after every operation (:class:`_OverBudget`).
     """
+    def check(p):
+        _check_deadline(deadline)
+        if max_terms is not None and p.length() > max_terms:
+            raise _OverBudget("size")
+        return p
+
     if expr.is_Add:
         out = None
         for arg in expr.args:
-            term = _to_poly(arg, gens)
-            out = term if out is None else out + term
+            term = _to_poly(arg, gens, deadline, max_terms)
+            out = term if out is None else check(out + term)
         return out
     if expr.is_Mul:
         out = None
         for arg in expr.args:
-            factor = _to_poly(arg, gens)
-            out = factor if out is None else out * factor
+            factor = _to_poly(arg, gens, deadline, max_terms)
+            out = factor if out is None else check(out * factor)
         return out
     if expr.is_Pow and expr.exp.is_Integer and expr.exp >= 0:
-        return _to_poly(expr.base, gens) ** int(expr.exp)
+        base = _to_poly(expr.base, gens, deadline, max_terms)
+        out = base
+        for _ in range(int(expr.exp) - 1):
+            out = check(out * base)
+        return out if int(expr.exp) > 0 else sp.Poly(1, *gens)
     return sp.Poly(expr, *gens)
 
 
-def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, sp.Expr, dict]:
+def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol], deadline: float | None = None,
+                 max_terms: int | None = None) -> tuple[sp.Expr, sp.Expr, dict]:
     """Return (numerator, denominator, back-substitution) of ``expr`` as polynomials in
-    sin/cos symbols, the numerator reduced modulo sin^2 + cos^2 - 1."""
+    sin/cos symbols, the numerator reduced modulo sin^2 + cos^2 - 1.
+
+    With a ``deadline`` (time.monotonic) or ``max_terms``, raises :class:`_OverBudget` between
+    steps once either is exceeded."""
     coords = set(coords)
     e = expr.rewrite(sp.sin, sp.cos) if expr.has(sp.tan) else expr
     e = sp.expand_trig(e)
@@ -155,7 +280,8 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, s
             continue
         key = sp.srepr(arg)
         if key not in trig_sub:
-            s, c = sp.Symbol(f"_S{len(trig_sub)}"), sp.Symbol(f"_C{len(trig_sub)}")
+            # Dummies: distinct from any user symbol, even one named _S0 (design.matching reads the names).
+            s, c = sp.Dummy(f"_S{len(trig_sub)}"), sp.Dummy(f"_C{len(trig_sub)}")
             trig_sub[key] = (arg, s, c)
             pyth.append(s ** 2 + c ** 2 - 1)
     repl = {}
@@ -165,7 +291,7 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, s
     e = e.xreplace(repl)
     # Other transcendental functions of q (log in the cart-pole's Vd) become extra generators:
     # a polynomial that vanishes with them independent vanishes identically.
-    others = {fn: sp.Symbol(f"_F{i}") for i, fn in enumerate(
+    others = {fn: sp.Dummy(f"_F{i}") for i, fn in enumerate(
         sorted((f for f in e.atoms(sp.Function) if f.free_symbols), key=sp.srepr))}
     e = e.xreplace(others)
     forward, backward = _positive_sqrt_aux(e)
@@ -175,13 +301,17 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, s
         backward[sym] = fn.xreplace({v: k for k, v in repl.items()})
     if forward:
         e = e.subs(forward)
+    _check_deadline(deadline)
     num, den = sp.fraction(sp.together(e))
-    gens = sorted(num.free_symbols.union(*(q.free_symbols for q in pyth)), key=lambda s: s.name)
+    _check_deadline(deadline)
+    gens = sorted(num.free_symbols.union(*(q.free_symbols for q in pyth)), key=sp.default_sort_key)
     if not gens:
         return sp.simplify(num), den, backward
     try:
-        poly = _to_poly(num, gens)
+        poly = _to_poly(num, gens, deadline, max_terms)
     except sp.PolynomialError:
+        if (deadline is not None or max_terms is not None) and sp.count_ops(num) > 200:
+            raise _OverBudget("size") from None  # expand would be unbounded
         try:
             poly = sp.Poly(sp.expand(num), *gens)
         except sp.PolynomialError:
@@ -191,15 +321,19 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, s
             roots: dict = {}
             for pw in num.atoms(sp.Pow):
                 if pw.exp.is_Rational and pw.exp.q == 2 and pw.base.free_symbols & qsyms:
-                    roots.setdefault(pw.base, sp.Symbol(f"_R{len(roots)}"))
+                    roots.setdefault(pw.base, sp.Dummy(f"_R{len(roots)}"))
             num = num.replace(lambda x: x.is_Pow and x.base in roots and x.exp.is_Rational and x.exp.q == 2,
                               lambda x: roots[x.base] ** int(x.exp * 2))
             pyth = pyth + [sym ** 2 - base for base, sym in roots.items()]
             for base, sym in roots.items():
                 backward[sym] = sp.sqrt(base.xreplace(backward))
-            gens = sorted(num.free_symbols.union(*(q.free_symbols for q in pyth)), key=lambda s: s.name)
-            poly = sp.Poly(sp.expand(num), *gens)
+            gens = sorted(num.free_symbols.union(*(q.free_symbols for q in pyth)), key=sp.default_sort_key)
+            try:
+                poly = sp.Poly(sp.expand(num), *gens)
+            except sp.PolynomialError:  # not polynomial in sin/cos (abs, sign...): no reduction
+                return sp.expand(num), den, backward
     num = poly.as_expr()
+    _check_deadline(deadline)
     if pyth and num != 0:
         try:
             _, num = sp.reduced(num, pyth, *gens)
@@ -209,16 +343,37 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> tuple[sp.Expr, s
     return num, den, backward
 
 
-def simplify_residual(expr: Any, coords: Sequence[sp.Symbol] = ()) -> ZeroTest:
+def simplify_residual(expr: Any, coords: Sequence[sp.Symbol] = (), *, max_ops: int | None = None,
+                      timeout_s: float | None = None) -> ZeroTest:
     """Decide whether ``expr`` is identically zero (for all coordinates and parameters).
 
-    Returns a :class:`ZeroTest`; never raises on non-zero input.
+    Returns a :class:`ZeroTest`; never raises on non-zero input.  Symbolic work is bounded by
+    ``max_ops`` (operations of the input) and ``timeout_s`` (checked between steps), defaults
+    :data:`idapbc.defaults.SYMBOLIC_MAX_OPS` and :data:`~idapbc.defaults.SYMBOLIC_TIMEOUT_S`;
+    beyond them the answer is the numeric certificate of :func:`numeric_zero_certificate`,
+    flagged as not proven (``ZeroTest.numeric``).
     """
-    expr = sp.sympify(expr)
+    from . import defaults
+
+    max_ops = defaults.SYMBOLIC_MAX_OPS if max_ops is None else max_ops
+    timeout_s = defaults.SYMBOLIC_TIMEOUT_S if timeout_s is None else timeout_s
+    expr = as_expr(expr, "zero test")
     if expr == 0:
         return ZeroTest(True, False, sp.S.Zero)
     e = expr
-    num, den, back = _trig_reduce(e, coords)
+    ops = sp.count_ops(expr)
+    try:
+        if ops > max_ops:
+            raise _OverBudget(f"{ops} operations > SYMBOLIC_MAX_OPS = {max_ops}")
+        num, den, back = _trig_reduce(e, coords, time.monotonic() + timeout_s, 20 * max_ops)
+    except _OverBudget as exc:
+        reason = str(exc)
+        reason = {"time": f"symbolic reduction ran past SYMBOLIC_TIMEOUT_S = {timeout_s:g} s",
+                  "size": f"symbolic reduction grew past {20 * max_ops} terms"}.get(reason, reason)
+        ok, _worst = numeric_zero_certificate(expr, coords)
+        from . import defaults as _d
+
+        return ZeroTest(False, False, sp.S.Zero if ok else expr, _d.ZERO_CERT_POINTS if ok else 0, reason)
     if num == 0:
         return ZeroTest(True, False, sp.S.Zero)
     # Zero up to float rounding: every coefficient tiny compared to the numbers typed in.
@@ -261,12 +416,25 @@ def _lambdify(args: Sequence[Sequence[sp.Symbol]], expr: Any, module: str):
     """
     is_matrix = isinstance(expr, sp.MatrixBase)
     shape = tuple(expr.shape) if is_matrix else ()
-    entries = list(Matrix(expr)) if is_matrix else [sp.sympify(expr)]
+    entries = list(Matrix(expr)) if is_matrix else [as_expr(expr, "expression to compile")]
     dummies = [[sp.Dummy() for _ in group] for group in args]
     flat_subs = {s: d for group, dgroup in zip(args, dummies) for s, d in zip(group, dgroup)}
     entries = [e.xreplace(flat_subs) for e in entries]
     fn = sp.lambdify([d for dgroup in dummies for d in dgroup], entries, modules=module, cse=True)
     return fn, shape, bool(entries), [len(group) for group in args]
+
+
+def _real(value) -> np.ndarray:
+    """Float array of ``value``; a non-zero imaginary part (log or sqrt of a negative number)
+    becomes NaN, so that it is caught as a non-finite value instead of silently dropped."""
+    arr = np.asarray(value)
+    if np.iscomplexobj(arr):
+        with np.errstate(all="ignore"):
+            return np.where(np.abs(arr.imag) <= 1e-14 * np.maximum(1.0, np.abs(arr.real)), arr.real, np.nan)
+    try:
+        return np.asarray(arr, dtype=float)
+    except (TypeError, ValueError):
+        raise ExpressionTypeError(f"a compiled expression returned a non-numeric value {value!r}") from None
 
 
 def numpy_function(args: Sequence[Sequence[sp.Symbol]], expr: Any) -> Callable[..., np.ndarray]:
@@ -293,7 +461,7 @@ def numpy_function(args: Sequence[Sequence[sp.Symbol]], expr: Any) -> Callable[.
         bshape = np.broadcast_shapes(*batch) if batch else ()
         if not nonempty:  # empty matrix (e.g. G_perp of a fully actuated system)
             return np.zeros(bshape + shape)
-        out = [np.broadcast_to(np.asarray(o, dtype=float), bshape) for o in out]
+        out = [np.broadcast_to(_real(o), bshape) for o in out]
         stacked = np.stack(out, axis=-1)
         return stacked.reshape(stacked.shape[:-1] + shape) if shape else stacked[..., 0]
 

@@ -245,13 +245,23 @@ class Controller(abc.ABC):
             psd = eig.min(axis=1) >= -tol_b
             w = int(np.argmin(eig.min(axis=1)))
             detail = f"smallest eigenvalue {eig[w].min():.4g}"
+            wrow, wval = X[w], float(eig[w].min())
+            Rsym = Matrix(pch.R.subs(sub)).extract(idx, idx)
+            if not conditional and psd.all() and Rsym.free_symbols:
+                # Sampling can miss a small region where R is not PSD: minimise from the worst samples.
+                Rblock = numpy_function(groups, Rsym)
+                low, point = refine_min_eigenvalue(Rblock, X, n_x, np.argsort(eig.min(axis=1))[:2])
+                if low < -tol_b:
+                    psd[w] = False
+                    wrow, wval = point, low
+                    detail = f"smallest eigenvalue {low:.4g} (found by local minimisation between samples)"
             if conditional:
                 detail += (f"; PSD at {100 * psd.mean():.1f}% of samples (state-dependent condition, "
                            "monitored along trajectories)")
             checks.append(Check(f"R block {name} positive semidefinite", pch.equation,
-                                bool(psd.all()) or conditional, numeric_worst=float(eig[w].min()),
+                                bool(psd.all()) or conditional, numeric_worst=wval,
                                 numeric_scale=float(np.abs(block).max()),
-                                worst_state=dict(zip(names, X[w].tolist())), detail=detail))
+                                worst_state=dict(zip(names, np.asarray(wrow).tolist())), detail=detail))
         off = Rf.copy()
         for _, idx, _c in pch.blocks:
             idx = list(idx)
@@ -313,19 +323,52 @@ class Controller(abc.ABC):
         return f"{self.key} ({self.equations}) on {self.system.name}"
 
 
-def require_valid_design(design, who: str) -> None:
+def require_valid_design(design, who: str, overrides=None) -> None:
     """Refuse to build a controller on a design that fails verification (never a silently
-    wrong controller): raises MatchingError/DesignError naming the failed check."""
+    wrong controller): raises MatchingError/DesignError naming the failed check.
+
+    ``overrides`` are parameter values the controller believes instead of the nominal ones
+    (``IDAPBC(model_values=...)``, ``--believe``); the design is verified at those values too,
+    since a design valid at nominal values can fail at others (issue 13, "no bypass")."""
     if not isinstance(design, IDAPBCDesign):
         raise ExpressionTypeError(f"{who}: design must be an IDAPBCDesign, got {type(design).__name__}")
     design.assert_valid()
+    if overrides:
+        design.assert_valid(overrides=overrides)
+
+
+def refine_min_eigenvalue(fn, X: np.ndarray, n_x: int, starts) -> tuple[float, np.ndarray]:
+    """Local minimisation (L-BFGS-B inside the samples' bounding box) of the smallest eigenvalue
+    of the symmetric part of ``fn(x, theta)``, started from the rows ``starts`` of ``X``.
+    Returns the lowest value found and its point."""
+    from scipy.optimize import minimize
+
+    lo, hi = X.min(axis=0), X.max(axis=0)
+
+    def smallest(v):
+        m = np.asarray(fn(v[:n_x], v[n_x:]), dtype=float)
+        if not np.all(np.isfinite(m)):
+            return -1e300
+        return float(np.linalg.eigvalsh((m + m.T) / 2)[0])
+
+    best, point = np.inf, X[int(starts[0])]
+    for j in starts:
+        res = minimize(smallest, X[int(j)], method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                       options={"maxiter": 40})
+        if res.fun < best:
+            best, point = float(res.fun), res.x
+    return best, point
 
 
 def check_symmetric_pd(name: str, mat, size: int, *, semidefinite: bool = False) -> np.ndarray:
     """Validate a numeric gain matrix: shape, finite, symmetric, (semi)definite."""
+    if isinstance(mat, (str, bytes)) or (isinstance(mat, np.ndarray) and mat.dtype.kind in "USO"):
+        raise GainError(f"{name} must be a number or a {size}x{size} matrix of numbers, got {mat!r:.60}")
     try:
         arr = np.atleast_2d(np.asarray(mat, dtype=float))
-    except (TypeError, ValueError):
+        if any(isinstance(v, (str, bytes)) for v in np.ravel(np.asarray(mat, dtype=object))):
+            raise TypeError
+    except (TypeError, ValueError, OverflowError):
         raise GainError(f"{name} must be a number or a {size}x{size} matrix, got {mat!r}") from None
     if arr.shape == (1, 1) and size > 1:
         arr = arr[0, 0] * np.eye(size)

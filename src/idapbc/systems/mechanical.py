@@ -9,15 +9,15 @@ open-loop vector field with friction) is derived from these and never typed by h
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Mapping, Sequence
 
 import numpy as np
 import sympy as sp
 
 from ..errors import DimensionError, ExpressionTypeError, ModelError, ParameterError
-from ..symbolic import Matrix, as_expr, as_matrix, gradient, numpy_function, simplify_residual
-from .parameters import Parameter, resolve_values
+from ..symbolic import Matrix, as_expr, as_matrix, gradient, simplify_residual
+from .parameters import Parameter, check_reserved, resolve_values
 
 
 def _momentum_names(q: Sequence[sp.Symbol]) -> list[str]:
@@ -58,12 +58,19 @@ class MechanicalSystem:
     coordinate_units: tuple = ()
 
     def __post_init__(self):
-        q = tuple(self.q)
+        if not isinstance(self.name, str):
+            raise ExpressionTypeError(f"the system name must be a string, got {type(self.name).__name__}")
+        try:
+            q = tuple(self.q)
+        except TypeError:
+            raise ExpressionTypeError(f"q must be a sequence of SymPy symbols, got {type(self.q).__name__}") from None
         if not q:
             raise DimensionError("a mechanical system needs at least one coordinate")
         for s in q:
             if not isinstance(s, sp.Symbol):
                 raise ExpressionTypeError(f"coordinates must be SymPy symbols, got {s!r}")
+        for s in q:
+            check_reserved(s.name, f"system {self.name!r} (coordinate)")
         if len(set(q)) != len(q):
             raise ModelError(f"coordinates must be distinct, got {q}")
         n = len(q)
@@ -84,6 +91,8 @@ class MechanicalSystem:
         names = [p.name for p in params]
         if len(set(names)) != len(names):
             raise ParameterError(f"duplicate parameter names in {names}")
+        for nm in names:
+            check_reserved(nm, f"system {self.name!r}")
         clash = set(names) & {s.name for s in q} | (set(names) & set(_momentum_names(q)))
         if clash:
             raise ParameterError(f"parameter names clash with coordinate/momentum names: {sorted(clash)}")
@@ -92,7 +101,7 @@ class MechanicalSystem:
         if len(angles) != n:
             raise DimensionError(f"angles must have one flag per coordinate ({n}), got {len(angles)}")
         object.__setattr__(self, "angles", angles)
-        object.__setattr__(self, "derived", tuple((str(k), sp.sympify(v)) for k, v in self.derived))
+        object.__setattr__(self, "derived", _derived_pairs(self.derived, "derived"))
         units = tuple(self.coordinate_units) if self.coordinate_units else tuple(
             "rad" if a else "m" for a in angles)
         object.__setattr__(self, "coordinate_units", units)
@@ -126,21 +135,28 @@ class MechanicalSystem:
             raise ModelError(f"G must have full column rank {self.m}; at nominal values its rank is "
                              f"{np.linalg.matrix_rank(Gnum)}")
 
+    def coordinate_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The coordinate range checks run over: angles in [-pi, pi], other coordinates in [-2, 2]."""
+        hi = np.array([np.pi if a else 2.0 for a in self.angles])
+        return -hi, hi
+
+    def inertia_definiteness(self, values: Mapping[str, float] | None = None, *, seed: int = 0):
+        """:class:`~idapbc.systems.definiteness.Definiteness` of M(q) over :meth:`coordinate_box`
+        (cached per system, parameter values and seed)."""
+        vals = self.values(values)
+        return _inertia_definiteness(self, tuple(sorted(vals.items())), seed)
+
     def check_inertia(self, *, samples: int = 64, seed: int = 0,
                       values: Mapping[str, float] | None = None) -> None:
-        """Raise :class:`ModelError` unless M(q) is symmetric positive definite at sampled q."""
-        rng = np.random.default_rng(seed)
-        qs = rng.uniform(-np.pi, np.pi, size=(samples, self.n))
-        qs[0] = 0.0
-        Mnum = numpy_function([self.q, self.parameter_symbols], self.M)
-        mats = Mnum(qs, np.broadcast_to(self.parameter_vector(values), (samples, len(self.parameters))))
-        eig = np.linalg.eigvalsh(mats)
-        bad = np.argmin(eig.min(axis=1))
-        if not np.all(np.isfinite(mats)) or eig[bad].min() <= 0:
-            state = dict(zip([s.name for s in self.q], qs[bad].round(4).tolist()))
+        """Raise :class:`ModelError` unless M(q) is symmetric positive definite over the coordinate
+        range: proven through bounded leading minors where cheap, else a dense search with local
+        minimisation of the smallest eigenvalue (``samples`` is kept for compatibility)."""
+        res = self.inertia_definiteness(values, seed=seed)
+        if not res.ok:
+            state = {k: round(v, 4) for k, v in res.point.items()}
             raise ModelError(
-                f"M(q) of {self.name} is not positive definite at q = {state} (smallest eigenvalue "
-                f"{eig[bad].min():.3g}); check the inertia entries and parameter values")
+                f"M(q) of {self.name} is not positive definite (singular or indefinite) at q = {state} "
+                f"(smallest eigenvalue {res.min_eig:.3g}); check the inertia entries and parameter values")
 
     # ------------------------------------------------------------------ basic structure
     @property
@@ -192,11 +208,37 @@ class MechanicalSystem:
     # ------------------------------------------------------------------ derived quantities
     @cached_property
     def Minv(self) -> Matrix:
-        """M(q)^-1 as adjugate over a simplified determinant."""
-        det = sp.factor(sp.trigsimp(self.M.det()))
-        if det == 0:
-            raise ModelError("M is singular (zero determinant)")
+        """M(q)^-1 as adjugate over the determinant, simplified when that is cheap
+        (:data:`idapbc.defaults.SYMBOLIC_SIMPLIFY_OPS`)."""
+        from .. import defaults
+        from ..errors import BudgetError
+
+        coupled = sum(1 for i in range(self.n) for j in range(self.n) if i != j and self.M[i, j] != 0)
+        if (self.n > defaults.SYMBOLIC_MAX_DENSE_N and coupled > 2 * self.n
+                and self.M.free_symbols & set(self.q)):
+            raise BudgetError(
+                f"M^-1 of {self.name}: inverting a dense {self.n}x{self.n} inertia matrix that depends on q "
+                f"is beyond the symbolic budget (SYMBOLIC_MAX_DENSE_N = {defaults.SYMBOLIC_MAX_DENSE_N}, "
+                f"{coupled} coupling entries); use fewer coordinates or a sparser M, or raise "
+                "idapbc.defaults.SYMBOLIC_MAX_DENSE_N")
+        det = self.M.det(method="berkowitz") if self.n > 3 else self.M.det()
+        if sp.count_ops(det) <= defaults.SYMBOLIC_SIMPLIFY_OPS:
+            det = sp.factor(sp.trigsimp(det))
+        if det == 0 or (self._det_vanishes_numerically(det) and simplify_residual(det, self.q).zero):
+            raise ModelError(f"M of {self.name} is singular: its determinant is identically zero")
         return Matrix(self.M.adjugate() / det)
+
+    def _det_vanishes_numerically(self, det: sp.Expr) -> bool:
+        """Cheap pre-test: det at three random q and nominal values; the exact test runs only if all vanish."""
+        rng = np.random.default_rng(0)
+        f = sp.lambdify(list(self.q), det.subs(self.nominal_subs()), "math")
+        for _ in range(3):
+            try:
+                if abs(f(*rng.uniform(-np.pi, np.pi, self.n))) > 1e-9:
+                    return False
+            except (ValueError, ZeroDivisionError, OverflowError, TypeError):
+                pass
+        return True
 
     @cached_property
     def kinetic(self) -> sp.Expr:
@@ -271,6 +313,8 @@ class MechanicalSystem:
         expression at nominal values.  Raises :class:`ParameterError` if a term does not
         occur in V.
         """
+        if not isinstance(terms, Mapping):
+            raise ExpressionTypeError(f"terms must be a mapping name -> SymPy expression, got {type(terms).__name__}")
         V = self.V
         new_params = list(self.parameters)
         nominal = self.nominal_subs()
@@ -319,6 +363,30 @@ class MechanicalSystem:
         for prm in self.parameters:
             lines.append(f"  {prm.name} = {prm.value} [{prm.unit}]  {prm.description} ({prm.source})")
         return "\n".join(lines)
+
+
+@lru_cache(maxsize=256)
+def _inertia_definiteness(system: MechanicalSystem, values: tuple, seed: int):
+    from .definiteness import check_definite
+
+    lo, hi = system.coordinate_box()
+    return check_definite(system.M.subs(system.nominal_subs(dict(values))), system.q, lo, hi, seed=seed)
+
+
+def _derived_pairs(pairs, what: str) -> tuple:
+    """``(name, expression)`` pairs, validated without parsing any text."""
+    if isinstance(pairs, Mapping):
+        pairs = tuple(pairs.items())
+    out = []
+    try:
+        items = list(pairs)
+    except TypeError:
+        raise ExpressionTypeError(f"{what} must be (name, expression) pairs, got {type(pairs).__name__}") from None
+    for item in items:
+        if not isinstance(item, (tuple, list)) or len(item) != 2 or not isinstance(item[0], str):
+            raise ExpressionTypeError(f"{what} must be (name, expression) pairs with a string name, got {item!r:.80}")
+        out.append((item[0], as_expr(item[1], f"{what} {item[0]}")))
+    return tuple(out)
 
 
 def _replace_term(V: sp.Expr, term: sp.Expr, theta: sp.Symbol) -> sp.Expr:
