@@ -310,24 +310,25 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol], deadline: float | N
     try:
         poly = _to_poly(num, gens, deadline, max_terms)
     except sp.PolynomialError:
-        if (deadline is not None or max_terms is not None) and sp.count_ops(num) > 200:
-            raise _OverBudget("size") from None  # expand would be unbounded
-        try:
-            poly = sp.Poly(sp.expand(num), *gens)
-        except sp.PolynomialError:
-            # Square roots of expressions in q (the ball-and-beam's Md): generators R with the
-            # relation R^2 = base added to the ideal, like s^2 + c^2 = 1.
-            qsyms = set(coords) | {v for _, s_, c_ in trig_sub.values() for v in (s_, c_)}
-            roots: dict = {}
-            for pw in num.atoms(sp.Pow):
-                if pw.exp.is_Rational and pw.exp.q == 2 and pw.base.free_symbols & qsyms:
-                    roots.setdefault(pw.base, sp.Dummy(f"_R{len(roots)}"))
+        # Square roots of expressions in q (the ball-and-beam's Md): generators R with the
+        # relation R^2 = base added to the ideal, like s^2 + c^2 = 1.
+        qsyms = set(coords) | {v for _, s_, c_ in trig_sub.values() for v in (s_, c_)}
+        roots: dict = {}
+        for pw in num.atoms(sp.Pow):
+            if pw.exp.is_Rational and pw.exp.q == 2 and pw.base.free_symbols & qsyms:
+                roots.setdefault(pw.base, sp.Dummy(f"_R{len(roots)}"))
+        if roots:
             num = num.replace(lambda x: x.is_Pow and x.base in roots and x.exp.is_Rational and x.exp.q == 2,
                               lambda x: roots[x.base] ** int(x.exp * 2))
             pyth = pyth + [sym ** 2 - base for base, sym in roots.items()]
             for base, sym in roots.items():
                 backward[sym] = sp.sqrt(base.xreplace(backward))
             gens = sorted(num.free_symbols.union(*(q.free_symbols for q in pyth)), key=sp.default_sort_key)
+        try:
+            poly = _to_poly(num, gens, deadline, max_terms)
+        except sp.PolynomialError:
+            if (deadline is not None or max_terms is not None) and sp.count_ops(num) > 200:
+                raise _OverBudget("size") from None  # expand would be unbounded
             try:
                 poly = sp.Poly(sp.expand(num), *gens)
             except sp.PolynomialError:  # not polynomial in sin/cos (abs, sign...): no reduction

@@ -61,6 +61,12 @@ class CartPoleDesign(IDAPBCDesign):
         X[:, 0] = np.random.default_rng(seed + 1).uniform(-Q1_LIMIT, Q1_LIMIT, count)
         return X
 
+    def coordinate_box(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.system.coordinate_box()
+        lo, hi = lo.copy(), hi.copy()
+        lo[0], hi[0] = -Q1_LIMIT, Q1_LIMIT
+        return lo, hi
+
 
 @lru_cache(maxsize=None)
 def cart_pole_design(system: MechanicalSystem | None = None, *, kappa: float = 0.1, m0: float = 1.0,

@@ -276,7 +276,8 @@ class IDAPBCDesign:
         checks.append(residual_check("Md symmetric", "eq. 3", self.Md, self.Md.T, coords=s.q,
                                      args=[s.q, s.p], samples=X, subs=sub, arg_names=names))
         checks.append(self._pd_check("M positive definite", "eq. 1", s.M, X[:, :s.n], sub))
-        checks.append(self._pd_check("Md positive definite", "eq. 3", self.Md, X[:, :s.n], sub))
+        checks.append(self._pd_check("Md positive definite", "eq. 3", self.Md, X[:, :s.n], sub,
+                                     box=self.coordinate_box()))
         checks.append(residual_check("Kv symmetric", "eq. 10", self.Kv, self.Kv.T, coords=s.q,
                                      args=[s.q, s.p], samples=X, subs=sub, arg_names=names))
         checks.append(self._pd_check("Kv positive definite", "eq. 10", self.Kv, X[:, :s.n], sub))
@@ -330,14 +331,19 @@ class IDAPBCDesign:
             f"Hessian eigenvalues at q_e: {np.array2string(eig, precision=5)}"))
         return VerificationReport(self.name, tuple(checks))
 
-    def _pd_check(self, name: str, eq: str, mat: Matrix, qs: np.ndarray, sub: dict) -> Check:
-        """Positive definiteness over the whole coordinate box, not only at the samples ``qs``:
-        proven by bounded leading minors where cheap, else a dense search plus local
-        minimisation (systems.definiteness)."""
+    def coordinate_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The coordinate range on which the design claims to be valid (Md > 0 is checked there):
+        the system's box, unless a local design (the cart-pole's |q1| < pi/2) narrows it."""
+        return self.system.coordinate_box()
+
+    def _pd_check(self, name: str, eq: str, mat: Matrix, qs: np.ndarray, sub: dict, box=None) -> Check:
+        """Positive definiteness over the whole coordinate box (``box``, default the system's), not
+        only at the samples ``qs``: proven by bounded leading minors where cheap, else a dense
+        search plus local minimisation (systems.definiteness)."""
         from ..systems.definiteness import check_definite
 
         s = self.system
-        lo, hi = s.coordinate_box()
+        lo, hi = s.coordinate_box() if box is None else box
         res = check_definite(Matrix(mat).subs(sub), s.q, lo, hi)
         state = {v.name: res.point.get(v.name, float(x)) for v, x in zip(s.q, qs[0])} if res.point else None
         return Check(name, eq, res.ok, detail=res.describe(), numeric_worst=res.min_eig,
