@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     d = batch.simulate_batch(plant, ctrl, xs, 10.0, divergence=50.0)
     ok = list(d.status) == [Status.SUCCESS, Status.DIVERGED, Status.SUCCESS]
     report["failure_is_data"] = bool(ok)
-    print(f"diverging sample reported on its own: {ok} ({[s.value for s in d.status]})")
+    print(f"diverging sample reported on its own: {ok} ({[s.label for s in d.status]})")
 
     # 3. throughput
     opts = SolverOptions("dopri5").validate()

@@ -205,7 +205,7 @@ def cmd_simulate(args) -> int:
         out["files"] = files
         _print_json(out)
     else:
-        print(f"{sol.system} / {sol.controller}: {sol.status.value} ({sol.message})")
+        print(f"{sol.system} / {sol.controller}: {sol.status.label} ({sol.message})")
         print(f"  final state {dict(zip(sol.columns, np.round(sol.x[-1], 6).tolist()))}")
         print(f"  storage {sol.Hd[0]:.6g} -> {sol.Hd[-1]:.6g}; {sol.steps} steps")
         for f in files:

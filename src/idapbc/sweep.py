@@ -376,7 +376,7 @@ def summarize(results: Mapping[str, np.ndarray], spec: SweepSpec, ctx: SweepCont
     codes = results["codes"]
     N = int(codes.size)
     converged = results["metric_converged"].astype(bool)
-    counts = {s.value: int(np.sum(codes == i)) for i, s in enumerate(_CODES) if np.any(codes == i)}
+    counts = {s.label: int(np.sum(codes == i)) for i, s in enumerate(_CODES) if np.any(codes == i)}
     return {
         "system": spec.system, "controller": spec.controller, "samples": N, "seed": spec.seed, "grid": spec.grid,
         "swept": spec.swept_names, "status_counts": counts,

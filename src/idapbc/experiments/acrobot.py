@@ -92,7 +92,7 @@ def estimate_study(design, *, t1: float, long_t1: float, samples: int, quick: bo
         c = controllers[(g, k1)]
         sol = run_case(Case("s", "", Plant.of(s, friction=R_TRUE), c, x0, long_t1, xi0=[0.0]), samples=samples)
         i_t1 = min(int(np.searchsorted(sol.t, t1)), len(sol.t) - 1)
-        rows.append({"gamma": g, "psi1_gain": k1, "x0_q1": x0[0], "status": sol.status.value,
+        rows.append({"gamma": g, "psi1_gain": k1, "x0_q1": x0[0], "status": sol.status.label,
                      "r_hat_t1": float(sol.xi[i_t1, 0]), "r_hat_final": float(sol.xi[-1, 0]),
                      "r_hat_change_last_half": float(abs(sol.xi[-1, 0] - sol.xi[len(sol.t) // 2, 0])),
                      "final_error": float(case_metrics(sol, design.q_e, s.angles)["final_error"])})
@@ -114,7 +114,7 @@ def stress_unmatched(design, *, t1: float, samples: int) -> list[dict]:
             sol = run_case(Case("u", "", plant, ctrl, X0, t1, xi0=xi0), samples=samples)
             m = case_metrics(sol, design.q_e, s.angles)
             out.append({"controller": label, "friction_q1": d1, "friction_q2_matched": R_TRUE,
-                        "status": sol.status.value, "final_error": m["final_error"], "converged": m["converged"],
+                        "status": sol.status.label, "final_error": m["final_error"], "converged": m["converged"],
                         "storage_nonincreasing": m["storage_nonincreasing"],
                         "final_estimate": m.get("final_estimate", [None])[0]})
     return out

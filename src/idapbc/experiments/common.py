@@ -58,7 +58,7 @@ def case_metrics(sol: Solution, q_e, angles, *, theta_true=None, band_fraction: 
     err = M.error_norm(sol.q, q_e, angles)
     band = band_fraction * max(float(err[0]), 1e-12) if err[0] > 0 else band_fraction
     out = {
-        "status": sol.status.value,
+        "status": sol.status.label,
         "final_error": float(err[-1]),
         "final_momentum": float(np.linalg.norm(sol.p[-1])),
         "final_q": sol.q[-1].tolist(),

@@ -164,7 +164,7 @@ def initial_condition_set(design, plant, ctrls, *, long_t1: float, samples: int,
                 m = case_metrics(sol, design.q_e, design.system.angles,
                                  theta_true=[design.values()["theta"]] if xi0 else None)
                 i20 = int(np.searchsorted(sol.t, 20.0))
-                rows.append({"q1_0": q10, "q2_0": q20, "controller": key, "status": sol.status.value,
+                rows.append({"q1_0": q10, "q2_0": q20, "controller": key, "status": sol.status.label,
                              "q1_deg_at_20s": float(np.degrees(sol.q[i20, 0])),
                              "final_error": m["final_error"], "converged": m["converged"],
                              "settling_time": m["settling_time"],
@@ -184,7 +184,7 @@ def gain_sensitivity(design, plant, *, long_t1: float, samples: int, quick: bool
             m = case_metrics(sol, design.q_e, design.system.angles, theta_true=[design.values()["theta"]])
             mon = psi4_monitor(c, sol)
             rows.append({"psi1_gain": k1, "psi1_gain_over_rule": k1 / rule, "psi2_gain": psi2,
-                         "status": sol.status.value, "final_error": m["final_error"], "converged": m["converged"],
+                         "status": sol.status.label, "final_error": m["final_error"], "converged": m["converged"],
                          "settling_time": m["settling_time"], "final_estimate": m["final_estimate"][0],
                          "Hz_nonincreasing": m["storage_nonincreasing"], "Hz_max_increase": m["storage_max_increase"],
                          "psi4_fraction_negative": mon["fraction_negative"],
@@ -205,7 +205,7 @@ def printed_inertia_variant(*, t1: float, long_t1: float, samples: int) -> dict:
         i20, it1 = int(np.searchsorted(sol.t, 20.0)), int(np.searchsorted(sol.t, t1))
         out[key] = {"q1_deg_at_20s": float(np.degrees(sol.q[i20, 0])), "q1_deg_at_t1": float(np.degrees(sol.q[it1, 0])),
                     "final_error": float(case_metrics(sol, design.q_e, design.system.angles)["final_error"]),
-                    "final_estimate": float(sol.xi[-1, 0]) if sol.xi.shape[1] else None, "status": sol.status.value}
+                    "final_estimate": float(sol.xi[-1, 0]) if sol.xi.shape[1] else None, "status": sol.status.label}
     return out
 
 

@@ -1,0 +1,144 @@
+"""Outcome codes and the result base shared by :class:`~idapbc.Solution` and :class:`~idapbc.BatchSolution`.
+
+:class:`Status` is an ``IntEnum`` (modelled on ``diffrax.RESULTS``): the integer is the code
+stored in batch arrays and sweep chunks, :attr:`Status.label` the string printed in JSON and
+reports (unchanged from the earlier string enum), and every code carries its advice.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .fileio import jsonable
+
+
+#: Implicit solvers for stiff problems (the advice suggests one when another ran out of steps).
+STIFF_SOLVERS = ("kvaerno5",)
+
+
+class Status(enum.IntEnum):
+    """Outcome of one simulation: ``int(status)`` is its code, ``status.label`` its name in JSON."""
+
+    SUCCESS = 0, "success", "integration completed"
+    MAX_STEPS = 1, "max_steps", ("stopped at t = {t:.6g}: the solver reached max_steps = {max_steps}; "
+                                 "increase max_steps, loosen rtol/atol{stiff}")
+    DIVERGED = 2, "diverged", ("stopped at t = {t:.6g}: |{worst}| exceeded {divergence:g}; the closed loop "
+                               "diverges from this initial condition (check gains, friction and the "
+                               "estimate's initial value)")
+    NONFINITE = 3, "nonfinite", ("stopped at t = {t:.6g}: the state or the vector field became NaN/inf "
+                                 "({worst}); the control law is singular there or the closed loop blew up")
+    STEP_SIZE = 4, "step_size_collapse", ("stopped at t = {t:.6g}: the step size collapsed; try "
+                                          "solver='kvaerno5' or looser tolerances")
+    SOLVER_FAILURE = 5, "solver_failure", "stopped at t = {t:.6g}: the solver failed"
+
+    label: str
+    advice_template: str
+
+    def __new__(cls, code: int, label: str, advice: str):
+        obj = int.__new__(cls, code)
+        obj._value_ = code
+        obj.label = label
+        obj.advice_template = advice
+        return obj
+
+    def __str__(self) -> str:
+        return self.label
+
+    def __format__(self, spec: str) -> str:
+        return format(self.label, spec)
+
+    @classmethod
+    def _missing_(cls, value):
+        # Status("success") keeps working for code written against the string enum.
+        for member in cls:
+            if member.label == value:
+                return member
+        return None
+
+    @property
+    def success(self) -> bool:
+        return self is Status.SUCCESS
+
+    def advice(self, t: float, options: Any, worst: str = "") -> str:
+        """The one-line message for a run that ended with this status at time ``t``."""
+        stiff = "" if options.solver in STIFF_SOLVERS else " or a stiff solver (solver='kvaerno5')"
+        return self.advice_template.format(t=t, max_steps=options.max_steps, stiff=stiff, worst=worst,
+                                           divergence=options.divergence)
+
+
+def decode(code, y_end, rhs_end) -> np.ndarray:
+    """Refine raw integration codes: a divergence event with a non-finite end state, or a step
+    budget exhausted at a non-finite field, is :attr:`Status.NONFINITE` (works on one or many runs)."""
+    code = np.array(code, dtype=np.int64, copy=True)
+    bad_end = ~np.all(np.isfinite(y_end), axis=-1)
+    bad_rhs = ~np.all(np.isfinite(rhs_end), axis=-1)
+    code[(code == Status.DIVERGED) & bad_end] = Status.NONFINITE
+    code[(code == Status.MAX_STEPS) & bad_rhs] = Status.NONFINITE
+    return code
+
+
+def worst_component(y_end: np.ndarray, names) -> str:
+    """Name of the largest (or first non-finite) component of an end state, for the advice."""
+    mags = np.where(np.isfinite(y_end), np.abs(y_end), np.inf)
+    return names[int(np.argmax(mags))]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Result:
+    """What single and batched runs share: samples ``t``, states ``y = (q, p, xi)`` (time on
+    axis -2), inputs ``u``, energies ``H`` (eq. 2) and ``Hd`` (the controller's storage), names
+    and the options that ran.  Rows after a failure are NaN."""
+
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    H: np.ndarray
+    Hd: np.ndarray
+    coordinate_names: tuple
+    momentum_names: tuple
+    state_names: tuple
+    system: str
+    controller: str
+    options: Any
+
+    @property
+    def n(self) -> int:
+        return len(self.coordinate_names)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.y[..., :self.n]
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.y[..., self.n:2 * self.n]
+
+    @property
+    def xi(self) -> np.ndarray:
+        return self.y[..., 2 * self.n:]
+
+    @property
+    def x(self) -> np.ndarray:
+        """State samples (q, p, xi), one row per time."""
+        return self.y
+
+    @property
+    def columns(self) -> list[str]:
+        return list(self.coordinate_names + self.momentum_names + self.state_names)
+
+    def _options_dict(self) -> dict:
+        o = self.options
+        return {"solver": o.solver, "rtol": o.rtol, "atol": o.atol, "max_steps": o.max_steps}
+
+    def _common_dict(self) -> dict[str, Any]:
+        return {"system": self.system, "controller": self.controller, "columns": self.columns,
+                "t": self.t, "x": self.y, "u": self.u, "Hd": self.Hd, "H": self.H,
+                "options": self._options_dict()}
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (NaN and inf become ``None``)."""
+        return jsonable(self._common_dict())
