@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+import idapbc._lanes as _lanes
 import idapbc.batch as batch
 import jax
 from idapbc import Plant, zoo
@@ -45,7 +46,7 @@ def main(argv=None) -> int:
     x0[:, 0] = rng.uniform(-1, 1, N)
     params = np.tile(plant.parameter_vector(), (N, 1))
     devs = jax.local_devices()
-    tab = batch._tableau("dopri5")
+    tab = _lanes.tableau("dopri5")
 
     def timed(fn, n):
         jax.block_until_ready(fn())
@@ -59,7 +60,7 @@ def main(argv=None) -> int:
     def lane_rate(fused, P, lanes, ndev, barrier=True, unroll=False, n=N):
         d = devs[:ndev]
         per = -(-n // ndev)
-        run = batch._lane_program(fused.columns, 4, P, tab, opts, min(lanes, per), 201, barrier=barrier)
+        run = _lanes.lane_program(fused.columns, 4, P, tab, opts, min(lanes, per), 201, barrier=barrier)
         if unroll:
             run = _unrolled_program(fused.columns, P, tab, opts, min(lanes, per))
         if ndev > 1:
@@ -89,8 +90,8 @@ def main(argv=None) -> int:
         prog, _ = batch._program(folded, opts, "diffrax", -(-n_small // k) * k, devs[:k], None)
         m = -(-n_small // k) * k
         ys = np.concatenate([x0[:n_small], np.repeat(x0[:1], m - n_small, 0)])
-        ps = np.concatenate([params[:n_small], np.repeat(params[:1], m - n_small, 0)])
-        add(f"jax.vmap(diffrax) (make_solver), N = {n_small}, {k} device(s)",
+        ps = np.zeros((m, 0))  # every parameter folded, as in the lane rows
+        add(f"jax.vmap(diffrax) on the fused field, N = {n_small}, {k} device(s)",
             timed(lambda: prog(ys, ps, np.float64(0), np.float64(20), np.ones(k, np.int64)), n_small))
     add(f"lanes, stages unrolled (no fori_loop), 256 lanes, N = {n_small}, 1 device",
         lane_rate(folded, 0, 256, 1, unroll=True, n=n_small))
@@ -98,7 +99,7 @@ def main(argv=None) -> int:
     add("lanes, parameters folded, no barrier, 256 lanes, 1 device", lane_rate(folded, 0, 256, 1, barrier=False))
     for lanes in (16, 64, 256, 1024):
         add(f"lanes, parameters folded, barrier, {lanes} lanes, 1 device", lane_rate(folded, 0, lanes, 1))
-    add(f"lanes, folded, barrier, lanes = N (no refill), 1 device", lane_rate(folded, 0, N, 1))
+    add("lanes, folded, barrier, lanes = N (no refill), 1 device", lane_rate(folded, 0, N, 1))
     if nd > 1:
         add(f"lanes, folded, barrier, 256 lanes per device, {nd} devices", lane_rate(folded, 0, 256, nd))
         add(f"lanes, folded, barrier, lanes = N/{nd} (no refill), {nd} devices", lane_rate(folded, 0, N, nd))
@@ -108,7 +109,7 @@ def main(argv=None) -> int:
 
 def _unrolled_program(columns, P, tab, opts, W):
     """The lane program with its 6 stages written out (what a direct port looks like)."""
-    import idapbc.batch as b
+    import idapbc._lanes as b
 
     orig = b.lax.fori_loop
 
@@ -120,7 +121,7 @@ def _unrolled_program(columns, P, tab, opts, W):
             return c
         return orig(lo, hi, body, init)
 
-    run = b._lane_program(columns, 4, P, tab, opts, W, 201, barrier=False)
+    run = b.lane_program(columns, 4, P, tab, opts, W, 201, barrier=False)
 
     def wrapped(*args):
         b.lax.fori_loop = unrolled

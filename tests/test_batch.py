@@ -149,3 +149,51 @@ def test_bad_inputs(acrobot):
         simulate_batch(plant, ctrl, X0S, 0.0)
     with pytest.raises(SimulationInputError, match="lane engine"):
         simulate_batch(plant, ctrl, X0S, 1.0, solver="kvaerno5", engine="lanes")
+
+
+def test_explicit_dt0_gives_the_same_steps_in_both_paths(acrobot):
+    """Both integrators take ``dt0`` as their first step: with a non-default one they still agree
+    step for step, and the trajectory differs from the default-dt0 one (dt0 is honoured)."""
+    model, _, ctrl = acrobot
+    x0 = X0S[2]
+    b = simulate_batch(Plant.of(model), ctrl, x0, 2.0, dt0=0.137, samples=11)
+    ref = simulate(Plant.of(model), ctrl, x0, 2.0, dt0=0.137, samples=11)
+    default = simulate(Plant.of(model), ctrl, x0, 2.0, samples=11)
+    assert b.steps[0] == ref.steps and b.options.dt0 == ref.options.dt0 == 0.137
+    np.testing.assert_allclose(b.y[0], ref.x, atol=1e-9, rtol=0)
+    assert np.any(ref.x[1:] != default.x[1:])
+
+
+def test_lane_constants_are_diffrax_objects():
+    """The lane engine's interpolant, tableau and step control are read from diffrax: Tsit5's dense
+    output at theta = 1 is the step's own solution weights, at 0 the step start."""
+    import diffrax
+    import jax.numpy as jnp
+
+    from idapbc import _lanes
+
+    w = np.asarray(_lanes._tsit5_weights(jnp.array([0.0, 1.0])))
+    np.testing.assert_allclose(w[:, 0], 0.0, atol=1e-15)
+    np.testing.assert_allclose(w[:, 1], np.asarray(diffrax.Tsit5.tableau.b_sol, dtype=float), atol=1e-14)
+    for name, cls in (("tsit5", diffrax.Tsit5), ("dopri5", diffrax.Dopri5)):
+        tab = _lanes.tableau(name)
+        np.testing.assert_array_equal(tab.b_error, np.asarray(cls.tableau.b_error, dtype=float))
+        # row sums of A are the stage times c (consistency of the tableau as read)
+        np.testing.assert_allclose(tab.a.sum(axis=1), np.asarray(cls.tableau.c, dtype=float), atol=1e-14)
+    pid = diffrax.PIDController(rtol=1e-8, atol=1e-10)
+    ctl = _lanes.StepControl.of(1e-8, 1e-10)
+    assert (ctl.safety, ctl.factormin, ctl.factormax, ctl.icoeff) == (pid.safety, pid.factormin, pid.factormax,
+                                                                     pid.icoeff)
+
+
+def test_batch_to_dict_and_status_counts(acrobot):
+    import json
+
+    model, _, ctrl = acrobot
+    x0s = np.array([[0.5, 0.0, 0.0, 0.0], [0.5, 0.0, 30.0, 0.0]])
+    b = simulate_batch(Plant.of(model), ctrl, x0s, 10.0, divergence=50.0, samples=7)
+    assert b.status_counts() == {"success": 1, "diverged": 1}
+    d = json.loads(json.dumps(b.to_dict(), allow_nan=False))
+    assert d["status"] == ["success", "diverged"] and d["columns"] == b.columns
+    assert d["x"][1][-1] == [None] * 4 and len(d["x"][0]) == 7
+    np.testing.assert_array_equal(np.asarray(d["x"][0]), b.y[0])

@@ -144,3 +144,67 @@ def test_bad_inputs_raise_clear_errors(acrobot_design):
             simulate(s, c, **kwargs)
     with pytest.raises(SimulationInputError, match="controller must be"):
         simulate(s, "ida-pbc", X0, 1.0)
+
+
+def test_status_codes_labels_and_advice():
+    """Status is an IntEnum whose codes index batch arrays; JSON prints the label."""
+    import json
+
+    from idapbc.results import Status as S
+    from idapbc.simulate import SolverOptions
+
+    assert [int(s) for s in S] == list(range(len(S)))
+    for s in S:
+        assert S(int(s)) is s and S(s.label) is s and str(s) == s.label and f"{s}" == s.label
+    opts = SolverOptions()
+    assert "max_steps = 200000" in S.MAX_STEPS.advice(1.0, opts) and "kvaerno5" in S.MAX_STEPS.advice(1.0, opts)
+    assert "|p1| exceeded" in S.DIVERGED.advice(2.0, opts, "p1")
+    assert json.dumps({"s": S.DIVERGED.label}) == '{"s": "diverged"}'
+
+
+def test_to_dict_is_strict_json_with_nan_as_null(acrobot_design):
+    import json
+
+    sol = simulate(acrobot_design.system, IDAPBC(acrobot_design), X0, 20.0, max_steps=10, samples=5)
+    assert sol.status is Status.MAX_STEPS and np.isnan(sol.x[-1]).all()
+    d = json.loads(json.dumps(sol.to_dict(), allow_nan=False))
+    assert d["status"] == "max_steps" and d["x"][-1] == [None] * 4 and d["x"][0] == list(X0)
+    assert d["columns"] == sol.columns and d["steps"] == 10
+    np.testing.assert_array_equal(sol.x, np.hstack([sol.q, sol.p, sol.xi]))
+
+
+def test_one_compile_path_and_folding(acrobot_design):
+    """simulate's right-hand side is the fused field; folding parameters does not change it."""
+    import jax.numpy as jnp
+
+    from idapbc.compile import compile_loop, fused_field
+
+    plant = Plant.of(acrobot_design.system, friction=0.7)
+    c = AdaptiveFriction(acrobot_design)
+    loop = compile_loop(plant, c)
+    assert loop.field is fused_field(plant, c) and compile_loop(plant, c) is loop
+    folded = fused_field(plant, c, ())
+    assert folded.varying == () and folded is not loop.field
+    params = jnp.asarray(plant.parameter_vector())
+    rng = np.random.default_rng(3)
+    for y in rng.uniform(-2, 2, size=(5, 5)):
+        a = np.asarray(loop.rhs(0.0, jnp.asarray(y), params))
+        b = np.asarray(folded.rhs(0.0, jnp.asarray(y), jnp.zeros(0)))
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_memo_holds_owners_weakly():
+    import gc
+
+    from idapbc._memo import Memo
+
+    class Owner:
+        pass
+
+    memo, owner, calls = Memo(), Owner(), []
+    first = memo.get(owner, "k", lambda: calls.append(1) or object())
+    assert memo.get(owner, "k", lambda: calls.append(1) or object()) is first and calls == [1]
+    assert memo.get(owner, "other", lambda: 2) == 2
+    del owner
+    gc.collect()
+    assert len(memo._data) == 0
