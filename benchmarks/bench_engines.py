@@ -70,7 +70,9 @@ def main() -> None:
     same_steps = bool(np.array_equal(a.steps, b.steps))
     dy = float(np.nanmax(np.abs(a.y - b.y)))
     print(f"first call (compile + run): lanes {first['lanes']:.2f} s, diffrax {first['diffrax']:.2f} s")
-    print(f"agreement: identical steps {same_steps} (mean {a.steps.mean():.1f} per trajectory), "
+    n_diff = int(np.sum(a.steps != b.steps))
+    print(f"agreement: identical steps {same_steps} ({n_diff} of {args.n} differ, by at most "
+          f"{int(np.abs(a.steps - b.steps).max())}; mean {a.steps.mean():.1f} per trajectory), "
           f"max |y_lanes - y_diffrax| = {dy:.2e}, all success {bool(a.success.all() and b.success.all())}")
     times = {"lanes": [], "diffrax": []}
     for r in range(args.repeats):

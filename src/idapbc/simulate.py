@@ -28,6 +28,7 @@ from .controllers.base import Controller
 from .errors import SimulationInputError
 from .fileio import atomic_write_text, jsonable
 from .results import STIFF_SOLVERS, Result, Status, decode, worst_component
+from .systems.mechanical import MechanicalSystem
 from .systems.plant import Plant
 
 __all__ = ["simulate", "Solution", "Status", "SolverOptions", "SOLVERS", "STIFF_SOLVERS", "make_solver",
@@ -216,7 +217,7 @@ def solver_options(t0, t1, *, solver, rtol, atol, max_steps, divergence, samples
     return SolverOptions(solver, float(rtol), float(atol), steps, float(divergence), samples, float(dt0)).validate()
 
 
-def simulate(plant: Plant | Any, controller: Controller, x0: Sequence[float], t1: float, *,
+def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequence[float], t1: float, *,
              xi0: Sequence[float] | None = None, t0: float = 0.0, samples: int = D.SAMPLES,
              solver: str = D.SOLVER, rtol: float = D.RTOL, atol: float = D.ATOL,
              max_steps: int = D.MAX_STEPS, divergence: float = D.DIVERGENCE, dt0: float = D.DT0) -> Solution:
