@@ -182,9 +182,9 @@ def test_one_compile_path_and_folding(acrobot_design):
     plant = Plant.of(acrobot_design.system, friction=0.7)
     c = AdaptiveFriction(acrobot_design)
     loop = compile_loop(plant, c)
-    assert loop.field is fused_field(plant, c) and compile_loop(plant, c) is loop
+    assert loop.field() is fused_field(plant, c) and compile_loop(plant, c) is loop
     folded = fused_field(plant, c, ())
-    assert folded.varying == () and folded is not loop.field
+    assert folded.varying == () and folded is not loop.field()
     params = jnp.asarray(plant.parameter_vector())
     rng = np.random.default_rng(3)
     for y in rng.uniform(-2, 2, size=(5, 5)):

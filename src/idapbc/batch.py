@@ -129,9 +129,10 @@ def _build_program(fused: FusedField, opts: SolverOptions, engine: str, chunk: i
     return jitted, in_sharding
 
 
-def _post_program(loop: CompiledLoop):
-    """Jitted ``(ys, fin, params) -> dict``: NaN masks, u, H, Hd on the samples and the field at the end."""
-    def post(ys, fin, params):
+def _post_program(loop: CompiledLoop, fused: FusedField):
+    """Jitted ``(ys, fin, params, varying) -> dict``: NaN masks, u, H, Hd on the samples and the
+    field at the end (the integrated, folded one)."""
+    def post(ys, fin, params, pv):
         dim = ys.shape[-1]
         finite = jnp.all(jnp.isfinite(ys), axis=-1)
         safe = jnp.where(finite[..., None], ys, 0.0)
@@ -141,12 +142,12 @@ def _post_program(loop: CompiledLoop):
         u, H, Hd = per_sample(safe, params)
         y_end = fin[:, :dim]
         y_safe = jnp.where(jnp.all(jnp.isfinite(y_end), axis=1)[:, None], y_end, 0.0)
-        rhs_end = jax.vmap(lambda y, p: loop.rhs(0.0, y, p))(y_safe, params)
+        rhs_end = jax.vmap(lambda y, p: fused.rhs(0.0, y, p))(y_safe, pv)
         nan = jnp.nan
         return {"y": jnp.where(finite[..., None], ys, nan), "u": jnp.where(finite[..., None], u, nan),
                 "H": jnp.where(finite, H, nan), "Hd": jnp.where(finite, Hd, nan), "rhs_end": rhs_end}
 
-    return _programs.get(loop, "post", lambda: jax.jit(post))
+    return _programs.get(fused, ("post", loop), lambda: jax.jit(post))
 
 
 def _theta_program(loop: CompiledLoop):
@@ -436,7 +437,7 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
     devs = devs[:ndev]
     chunk = -(-chunk // ndev) * ndev  # equal shards
     prog, in_sharding = _program(fused, opts, engine, chunk, devs, lanes)
-    post = _post_program(loop)
+    post = _post_program(loop, fused)
 
     started = time.perf_counter()
     cat: dict[str, np.ndarray] = {}
@@ -462,7 +463,7 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
         pc = np.ascontiguousarray(params[idx])
         pv = fused.parameter_columns(params[idx])
         ys, fin_ = prog(y0c, pv, np.float64(t0), np.float64(t1), n_valid.astype(np.int64))
-        out = post(ys, fin_, jax.device_put(pc, in_sharding))
+        out = post(ys, fin_, jax.device_put(pc, in_sharding), jax.device_put(pv, in_sharding))
         out["fin"] = fin_
         return out, rows
 

@@ -11,7 +11,9 @@ controller and plant structure (:class:`idapbc._memo.Memo`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import weakref
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -186,8 +188,9 @@ class CompiledLoop:
     """Closed loop of a plant structure and a controller, as traceable JAX functions.
 
     The state vector is ``y = (q, p, xi)``; ``params`` is the plant parameter vector in the
-    order of :attr:`parameter_names`.  ``rhs`` is ``field.rhs``: the fused field with every
-    plant parameter an argument.
+    order of :attr:`parameter_names`.  ``rhs`` is ``field().rhs``: the fused field with every
+    plant parameter an argument, built on first use (a batch that folds parameters never
+    needs it).
     """
 
     n: int
@@ -195,7 +198,7 @@ class CompiledLoop:
     k: int
     parameter_names: tuple
     state_names: tuple
-    field: FusedField
+    field: Callable[[], FusedField]
     rhs: Callable  # (t, y, params) -> y'
     control: Callable  # (y) -> u
     storage: Callable  # (y, params) -> H_d or H_z
@@ -233,7 +236,18 @@ def _build_loop(plant: Plant, controller: Controller) -> CompiledLoop:
     n, m, k = system.n, system.m, controller.n_states
     model = controller.system
     xi = controller.state_symbols
-    field = fused_field(plant, controller, None)
+    controller_ref = weakref.ref(controller)  # the memo holds the controller weakly: so does this
+
+    @functools.cache
+    def field() -> FusedField:
+        ctrl = controller_ref()
+        if ctrl is None:  # pragma: no cover - a loop kept after its controller was dropped
+            raise SimulationInputError("the controller of this compiled loop no longer exists; call compile_loop again")
+        return fused_field(plant, ctrl, None)
+
+    def rhs(t, y, params):
+        return field().rhs(t, y, params)
+
     u_num, _ = controller.numeric_laws()
     # The controller's expressions use the model's q, p symbols; the plant shares names.
     u_fn = jax_function([model.q, model.p, xi], u_num)
@@ -262,4 +276,4 @@ def _build_loop(plant: Plant, controller: Controller) -> CompiledLoop:
         return energy_fn(q, p, params)
 
     names = tuple(s.name for s in system.x) + controller.state_names
-    return CompiledLoop(n, m, k, plant.parameter_names, names, field, field.rhs, control, storage, energy, theta)
+    return CompiledLoop(n, m, k, plant.parameter_names, names, field, rhs, control, storage, energy, theta)
