@@ -104,6 +104,8 @@ def _program(fused: FusedField, opts: SolverOptions, engine: str, chunk: int, de
 def _build_program(fused: FusedField, opts: SolverOptions, engine: str, chunk: int, devices: list, lanes):
     ndev = len(devices)
     per_shard = chunk // ndev
+    in_sharding: Any
+    rep: Any
     if engine == "lanes":
         W = lanes or _default_lanes(devices[0].platform, per_shard)
         run = _lanes.lane_program(fused.columns, fused.dim, fused.n_params, _lanes.tableau(opts.solver), opts,

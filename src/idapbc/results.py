@@ -23,27 +23,20 @@ STIFF_SOLVERS = ("kvaerno5",)
 class Status(enum.IntEnum):
     """Outcome of one simulation: ``int(status)`` is its code, ``status.label`` its name in JSON."""
 
-    SUCCESS = 0, "success", "integration completed"
-    MAX_STEPS = 1, "max_steps", ("stopped at t = {t:.6g}: the solver reached max_steps = {max_steps}; "
-                                 "increase max_steps, loosen rtol/atol{stiff}")
-    DIVERGED = 2, "diverged", ("stopped at t = {t:.6g}: |{worst}| exceeded {divergence:g}; the closed loop "
-                               "diverges from this initial condition (check gains, friction and the "
-                               "estimate's initial value)")
-    NONFINITE = 3, "nonfinite", ("stopped at t = {t:.6g}: the state or the vector field became NaN/inf "
-                                 "({worst}); the control law is singular there or the closed loop blew up")
-    STEP_SIZE = 4, "step_size_collapse", ("stopped at t = {t:.6g}: the step size collapsed; try "
-                                          "solver='kvaerno5' or looser tolerances")
-    SOLVER_FAILURE = 5, "solver_failure", "stopped at t = {t:.6g}: the solver failed"
+    SUCCESS = 0
+    MAX_STEPS = 1
+    DIVERGED = 2
+    NONFINITE = 3
+    STEP_SIZE = 4
+    SOLVER_FAILURE = 5
 
-    label: str
-    advice_template: str
+    @property
+    def label(self) -> str:
+        return _INFO[self][0]
 
-    def __new__(cls, code: int, label: str, advice: str):
-        obj = int.__new__(cls, code)
-        obj._value_ = code
-        obj.label = label
-        obj.advice_template = advice
-        return obj
+    @property
+    def advice_template(self) -> str:
+        return _INFO[self][1]
 
     def __str__(self) -> str:
         return self.label
@@ -68,6 +61,22 @@ class Status(enum.IntEnum):
         stiff = "" if options.solver in STIFF_SOLVERS else " or a stiff solver (solver='kvaerno5')"
         return self.advice_template.format(t=t, max_steps=options.max_steps, stiff=stiff, worst=worst,
                                            divergence=options.divergence)
+
+
+#: Label (the JSON string) and advice template of every code.
+_INFO = {
+    Status.SUCCESS: ("success", "integration completed"),
+    Status.MAX_STEPS: ("max_steps", "stopped at t = {t:.6g}: the solver reached max_steps = {max_steps}; "
+                                    "increase max_steps, loosen rtol/atol{stiff}"),
+    Status.DIVERGED: ("diverged", "stopped at t = {t:.6g}: |{worst}| exceeded {divergence:g}; the closed loop "
+                                  "diverges from this initial condition (check gains, friction and the "
+                                  "estimate's initial value)"),
+    Status.NONFINITE: ("nonfinite", "stopped at t = {t:.6g}: the state or the vector field became NaN/inf "
+                                    "({worst}); the control law is singular there or the closed loop blew up"),
+    Status.STEP_SIZE: ("step_size_collapse", "stopped at t = {t:.6g}: the step size collapsed; try "
+                                             "solver='kvaerno5' or looser tolerances"),
+    Status.SOLVER_FAILURE: ("solver_failure", "stopped at t = {t:.6g}: the solver failed"),
+}
 
 
 def decode(code, y_end, rhs_end) -> np.ndarray:

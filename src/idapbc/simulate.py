@@ -242,11 +242,11 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
         raise SimulationInputError(f"controller must be a Controller, got {type(controller).__name__}")
     plant = _as_plant(plant)
     n = plant.system.n
-    x0 = _vector("x0", x0, 2 * n)
-    xi0 = _vector("xi0", controller.default_xi0() if xi0 is None else xi0, controller.n_states)
+    x0v = _vector("x0", x0, 2 * n)
+    xi0v = _vector("xi0", controller.default_xi0() if xi0 is None else xi0, controller.n_states)
     opts = solver_options(t0, t1, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
                           divergence=divergence, samples=samples, dt0=dt0)
-    start = np.concatenate([x0, xi0])
+    start = np.concatenate([x0v, xi0v])
     if np.abs(start).max(initial=0.0) > opts.divergence:
         names = tuple(v.name for v in plant.system.x) + controller.state_names
         k = int(np.argmax(np.abs(start)))
