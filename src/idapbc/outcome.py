@@ -105,7 +105,9 @@ class Outcome:
 
 
 def _status_value(status) -> str:
-    return getattr(status, "value", str(status))
+    """The status label (``"success"``...), from a :class:`~idapbc.results.Status` or a string."""
+    label = getattr(status, "label", None)
+    return label if isinstance(label, str) else str(status)
 
 
 def slowest_mode(eigs: Sequence[complex] | None, zero_rtol: float = ZERO_EIG_RTOL) -> dict | None:
@@ -286,7 +288,7 @@ def outcomes_for_batch(batch, controller=None, *, tol: float = defaults.CONVERGE
     """:func:`classify_batch` for an :class:`idapbc.BatchSolution`."""
     design = getattr(controller, "design", None)
     return classify_batch(batch.t, batch.y, batch.Hd, batch.q_e, batch.angles,
-                          statuses=[s.value for s in batch.status], design=design, tol=tol)
+                          statuses=[_status_value(s) for s in batch.status], design=design, tol=tol)
 
 
 def run_summary(solution, controller, plant=None, *, tol: float = defaults.CONVERGENCE_TOL) -> dict:

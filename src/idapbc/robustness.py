@@ -186,7 +186,7 @@ def _confirm(controller, plant, x_e, rate: float, *, amplitude: float, t_max: fl
     d0 = float(dev[0])
     q4 = int(0.75 * dev.size)
     late = float(np.nanmax(dev[q4:])) if np.all(np.isfinite(dev)) else float("inf")
-    return {"t1": horizon, "status": sol.status.value, "initial_deviation": d0, "late_max_deviation": late,
+    return {"t1": horizon, "status": sol.status.label, "initial_deviation": d0, "late_max_deviation": late,
             "ratio": late / d0, "predicted_ratio": float(math.exp(rate * horizon)) if rate * horizon < 700 else
             float("inf"), "stable": bool(sol.success and late < d0)}
 
