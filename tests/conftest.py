@@ -5,7 +5,11 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-import idapbc  # noqa: E402,F401  (enables 64-bit JAX)
+import idapbc  # noqa: E402
+
+# The library changes no global state at import; the tests want 64-bit floats and one CPU
+# device per core (sharded batches), as the CLI configures them.
+idapbc.configure()
 
 
 def pytest_addoption(parser):

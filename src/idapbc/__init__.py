@@ -3,26 +3,50 @@
 Implements Ryalat, Laila & ElMoaqet, "Adaptive IDA-PBC for underactuated mechanical
 systems", IJCAS 2021: PCH models (eqs. 1-2), classical IDA-PBC (eqs. 3-10), adaptive
 friction estimation (Prop. 1) and adaptive potential-energy estimation (Props. 2, 3).
+
+Importing the package changes no global state; call :func:`configure` (64-bit floats, CPU
+devices) before the first computation.  The numerical classes and functions are imported on
+first use, so ``import idapbc`` is cheap.
 """
 
-from . import _jax  # noqa: F401  (64-bit floats before anything else touches JAX)
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from ._jax import configure, require_x64
 from .errors import (CertificationError, DesignError, DimensionError, ExpressionTypeError, GainError,
                      IDAPBCError, MatchingError, ModelError, ModelFileError, ParameterError,
                      ParametrisationError, SimulationInputError, SweepError)
-from .systems.mechanical import MechanicalSystem
-from .systems.parameters import Parameter
-from .systems.plant import Plant
-from .design.ida_pbc import IDAPBCDesign
-from .controllers.base import ClosedLoopPCH, Controller
-from .controllers.classical import IDAPBC
-from .simulate import Solution, Status, simulate
-from .batch import BatchSolution, simulate_batch
 
 __version__ = "0.1.0"
 
+#: Public names imported on first access: name -> module.
+_LAZY = {
+    "MechanicalSystem": ".systems.mechanical", "Parameter": ".systems.parameters", "Plant": ".systems.plant",
+    "IDAPBCDesign": ".design.ida_pbc", "ClosedLoopPCH": ".controllers.base", "Controller": ".controllers.base",
+    "IDAPBC": ".controllers.classical", "simulate": ".simulate", "Solution": ".simulate", "Status": ".simulate",
+    "simulate_batch": ".batch", "BatchSolution": ".batch", "Scenario": ".scenario",
+    "register_controller": ".registry", "register_system": ".registry",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'idapbc' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
 __all__ = [
-    "MechanicalSystem", "Parameter", "Plant", "IDAPBCDesign", "Controller", "ClosedLoopPCH", "IDAPBC",
-    "simulate", "Solution", "Status", "simulate_batch", "BatchSolution", "IDAPBCError", "ModelError", "DimensionError", "ExpressionTypeError",
-    "ParameterError", "DesignError", "MatchingError", "ParametrisationError", "CertificationError",
-    "GainError", "SimulationInputError", "ModelFileError", "SweepError",
+    "configure", "require_x64", "MechanicalSystem", "Parameter", "Plant", "IDAPBCDesign", "Controller",
+    "ClosedLoopPCH", "IDAPBC", "simulate", "Solution", "Status", "simulate_batch", "BatchSolution", "Scenario",
+    "register_controller", "register_system", "IDAPBCError", "ModelError", "DimensionError",
+    "ExpressionTypeError", "ParameterError", "DesignError", "MatchingError", "ParametrisationError",
+    "CertificationError", "GainError", "SimulationInputError", "ModelFileError", "SweepError",
 ]

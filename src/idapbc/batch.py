@@ -43,9 +43,7 @@ from typing import Any, Callable, Mapping, Sequence
 import jax
 import numpy as np
 
-from . import _jax  # noqa: F401  (64-bit floats, one CPU device per core)
-
-
+from ._jax import require_x64  # noqa: E402
 
 import jax.numpy as jnp  # noqa: E402
 import sympy as sp  # noqa: E402
@@ -808,6 +806,7 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
 
     Every sample carries its own status and failure time; none aborts the batch.
     """
+    require_x64("simulate_batch()")
     if not isinstance(controller, Controller):
         raise SimulationInputError(f"controller must be a Controller, got {type(controller).__name__}")
     plant = _as_plant(plant)

@@ -1,26 +1,29 @@
-"""Figures (matplotlib, headless Agg backend; nothing is ever shown on screen)."""
+"""Figures, drawn on :class:`matplotlib.figure.Figure` objects without pyplot: no backend is
+selected and no global matplotlib state changes; nothing is ever shown on screen."""
 
 from __future__ import annotations
 
 import os
 from typing import Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 #: Line styles of the paper's figures: dashed blue, dash-dot red, solid black, then more.
 STYLES = [dict(color="tab:blue", ls="--"), dict(color="tab:red", ls="-."), dict(color="black", ls="-"),
           dict(color="tab:green", ls=":"), dict(color="tab:purple", ls="-"), dict(color="tab:orange", ls="--")]
 
 
+def subplots(nrows: int = 1, ncols: int = 1, *, figsize=(7, 3), **kw):
+    """``(Figure, axes)`` as :func:`matplotlib.pyplot.subplots` returns them, without pyplot."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(nrows, ncols, **kw)
+
+
 def save_figure(fig, path: str) -> str:
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
     os.replace(tmp, path)
     return path
 
@@ -32,7 +35,7 @@ def plot_series(cases: Sequence[tuple[str, object]], attr: str, path: str, *, ti
     styles = list(styles) if styles is not None else STYLES
     first = getattr(cases[0][1], attr)
     ncol = first.shape[1] if first.ndim == 2 else 1
-    fig, axes = plt.subplots(ncol, 1, figsize=(7, 2.4 * ncol + 0.6), sharex=True, squeeze=False)
+    fig, axes = subplots(ncol, 1, figsize=(7, 2.4 * ncol + 0.6), sharex=True, squeeze=False)
     for k, (label, sol) in enumerate(cases):
         data = getattr(sol, attr)
         data = data.reshape(data.shape[0], -1)
@@ -62,7 +65,7 @@ def plot_solution(sol, directory: str, prefix: str = "") -> list[str]:
         plot_series(case, "u", os.path.join(directory, f"{prefix}input.png"), title=f"{sol.system}: control input",
                     ylabels=[f"u{i + 1}" for i in range(sol.u.shape[1])]),
     ]
-    fig, ax = plt.subplots(figsize=(7, 3))
+    fig, ax = subplots(figsize=(7, 3))
     ax.plot(sol.t, sol.Hd, color="black", label="closed-loop storage (Hd / H_z)")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("storage")
@@ -77,7 +80,7 @@ def plot_solution(sol, directory: str, prefix: str = "") -> list[str]:
 
 def plot_map(x, y, values, path: str, *, xlabel: str, ylabel: str, title: str, cbar: str) -> str:
     """Scatter map of a per-sample value over two swept quantities (basin of attraction)."""
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, ax = subplots(figsize=(5.5, 4.5))
     sc = ax.scatter(x, y, c=values, s=12, cmap="RdYlGn", vmin=0, vmax=1)
     fig.colorbar(sc, ax=ax, label=cbar)
     ax.set_xlabel(xlabel)
@@ -94,7 +97,7 @@ def plot_binned_rate(values, success, path: str, *, xlabel: str, title: str, bin
     idx = np.clip(np.digitize(values, edges) - 1, 0, len(edges) - 2)
     centers = (edges[:-1] + edges[1:]) / 2
     rate = np.array([success[idx == i].mean() if np.any(idx == i) else np.nan for i in range(len(centers))])
-    fig, ax = plt.subplots(figsize=(6, 3.2))
+    fig, ax = subplots(figsize=(6, 3.2))
     ax.plot(centers, rate, marker="o", color="black")
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel(xlabel)

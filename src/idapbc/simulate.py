@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _jax  # noqa: F401
+from ._jax import require_x64
 from .compile import CompiledLoop, compile_loop
 from .controllers.base import Controller
 from .errors import SimulationInputError
@@ -290,6 +290,7 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
     max_steps: step budget; exhausting it is reported as ``Status.MAX_STEPS``.
     divergence: a state component larger than this stops the run (``Status.DIVERGED``).
     """
+    require_x64("simulate()")
     if not isinstance(controller, Controller):
         raise SimulationInputError(f"controller must be a Controller, got {type(controller).__name__}")
     plant = _as_plant(plant)

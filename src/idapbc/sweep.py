@@ -25,6 +25,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from . import defaults as D
 from .errors import SweepError
 from .fileio import atomic_write_bytes, json_default
 
@@ -57,63 +58,107 @@ def parse_range(text: str, what: str) -> Range:
     try:
         nums = [float(p) for p in parts]
     except ValueError:
-        raise SweepError(f"{what} {name}: {val!r} is not a number or LO:HI range") from None
+        raise SweepError(f"{what}: {name}: {val!r} is not a number or LO:HI range") from None
     if len(nums) == 1:
         nums = nums * 2
     if len(nums) != 2:
-        raise SweepError(f"{what} {name}: expected LO:HI, got {val!r}")
+        raise SweepError(f"{what}: {name}: expected LO:HI, got {val!r}")
     lo, hi = nums
     if not (math.isfinite(lo) and math.isfinite(hi)):
-        raise SweepError(f"{what} {name}: bounds must be finite, got {val!r}")
+        raise SweepError(f"{what}: {name}: bounds must be finite, got {val!r}")
     if hi < lo:
-        raise SweepError(f"{what} {name}: LO must not exceed HI, got {lo:g}:{hi:g}")
+        raise SweepError(f"{what}: {name}: LO must not exceed HI, got {lo:g}:{hi:g}")
     return Range(name, lo, hi)
 
 
 @dataclass(frozen=True)
 class SweepSpec:
-    """Everything that determines a sweep's results (stored in the manifest).
+    """Everything that determines a sweep's results (stored in the manifest): a scenario plus
+    ranges.
 
-    ``controller_options`` are the command-line strings of the controller's gains (they are
-    compared textually on resume); ``params`` plant parameter ranges; ``x0_ranges`` ranges of
-    initial-state entries by name (``q1``, ``p2``, a controller state...), the others taken
-    from ``x0``/``xi0``.
+    ``scenario`` is the full, realised :class:`idapbc.scenario.Scenario` dict (every default
+    filled in), so a resume compares what actually runs; ``params`` are plant parameter
+    ranges; ``x0_ranges`` ranges of initial-state entries by name (``q1``, ``p2``, a
+    controller state...), the others taken from the scenario's x0/xi0.  ``tol`` and ``band``
+    are the convergence tolerance and settling band of the metrics.
     """
 
-    system: str
-    controller: str
+    scenario: Mapping[str, Any]
     n: int
-    seed: int = 0
+    seed: int = D.SEED
     grid: bool = False
     chunk_size: int = 500
     params: tuple = ()
     x0_ranges: tuple = ()
-    x0: tuple = ()
-    xi0: tuple | None = None
-    controller_options: tuple = ()
-    plant_options: tuple = ()
-    t1: float = 20.0
-    samples: int = 201
-    solver: str = "tsit5"
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    max_steps: int = 200_000
-    tol: float = 0.05
-    band: float = 0.05
+    tol: float = D.CONVERGENCE_TOL
+    band: float = D.SETTLING_BAND
 
     def __post_init__(self):
-        if not isinstance(self.n, (int, np.integer)) or self.n < 1:
-            raise SweepError(f"--n must be a positive integer, got {self.n!r}")
+        from .scenario import Scenario
+
+        sc = self.scenario
+        if isinstance(sc, str):
+            sc = Scenario(sc)
+        if isinstance(sc, Scenario):
+            sc = sc.to_dict()
+        if not isinstance(sc, Mapping):
+            raise SweepError(f"scenario: expected a Scenario or its dict, got {type(sc).__name__}")
+        Scenario.from_dict(sc)  # validates
+        object.__setattr__(self, "scenario", json.loads(json.dumps(dict(sc))))
+        if not isinstance(self.n, (int, np.integer)) or isinstance(self.n, bool) or self.n < 1:
+            raise SweepError(f"n: must be a positive integer, got {self.n!r}")
         if not isinstance(self.chunk_size, (int, np.integer)) or self.chunk_size < 1:
-            raise SweepError(f"--chunk-size must be a positive integer, got {self.chunk_size!r}")
+            raise SweepError(f"chunk_size: must be a positive integer, got {self.chunk_size!r}")
         names = [r.name for r in self.params] + [r.name for r in self.x0_ranges]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
-            raise SweepError(f"each quantity may be given once; repeated: {', '.join(dup)}")
-        if not (math.isfinite(self.t1) and self.t1 > 0):
-            raise SweepError(f"--t1 must be a finite number > 0, got {self.t1}")
+            raise SweepError(f"params/x0_ranges: each quantity may be given once; repeated: {', '.join(dup)}")
+        for name in ("tol", "band"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise SweepError(f"{name}: must be a finite number > 0, got {v!r}")
         if self.grid and not self.swept_names:
-            raise SweepError("--grid needs at least one swept range (NAME=LO:HI)")
+            raise SweepError("grid: needs at least one swept range (NAME=LO:HI)")
+
+    @property
+    def system(self) -> str:
+        return self.scenario["system"]
+
+    @property
+    def controller(self) -> str:
+        return self.scenario["controller"]
+
+    def _run(self, key: str, default=None):
+        value = self.scenario.get(key)
+        return default if value is None else value
+
+    @property
+    def t1(self) -> float:
+        return float(self._run("t1", 20.0))
+
+    @property
+    def samples(self) -> int:
+        return int(self._run("samples", D.SAMPLES))
+
+    @property
+    def solver(self) -> str:
+        return self._run("solver", D.SOLVER)
+
+    @property
+    def rtol(self) -> float:
+        return float(self._run("rtol", D.RTOL))
+
+    @property
+    def atol(self) -> float:
+        return float(self._run("atol", D.ATOL))
+
+    @property
+    def max_steps(self) -> int:
+        return int(self._run("max_steps", D.MAX_STEPS))
+
+    @property
+    def divergence(self) -> float:
+        return float(self._run("divergence", D.DIVERGENCE))
 
     @property
     def swept_names(self) -> list[str]:
@@ -138,10 +183,6 @@ class SweepSpec:
         d = asdict(self)
         d["params"] = [[r.name, r.lo, r.hi] for r in self.params]
         d["x0_ranges"] = [[r.name, r.lo, r.hi] for r in self.x0_ranges]
-        d["x0"] = list(self.x0)
-        d["xi0"] = None if self.xi0 is None else list(self.xi0)
-        d["controller_options"] = [list(kv) for kv in self.controller_options]
-        d["plant_options"] = [list(kv) for kv in self.plant_options]
         return json.loads(json.dumps(d))  # plain JSON types, as read back from the manifest
 
     def digest(self) -> str:
@@ -181,9 +222,18 @@ def _package_version() -> str:
     return __version__
 
 
-def _spec_diff(old: Mapping, new: Mapping) -> list[str]:
+def _spec_diff(old: Mapping, new: Mapping, prefix: str = "") -> list[str]:
     keys = sorted(set(old) | set(new))
-    return [f"{k}: stored {old.get(k)!r}, now {new.get(k)!r}" for k in keys if old.get(k) != new.get(k)]
+    out = []
+    for k in keys:
+        a, b = old.get(k), new.get(k)
+        if a == b:
+            continue
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            out += _spec_diff(a, b, f"{prefix}{k}.")
+        else:
+            out.append(f"{prefix}{k}: stored {a!r}, now {b!r}")
+    return out
 
 
 def prepare_directory(directory: str, spec: SweepSpec, *, resume: bool) -> dict:
@@ -200,18 +250,18 @@ def prepare_directory(directory: str, spec: SweepSpec, *, resume: bool) -> dict:
             with open(path, encoding="utf-8") as fh:
                 stored = json.load(fh)
         except (OSError, json.JSONDecodeError) as exc:
-            raise SweepError(f"{path} is not a readable sweep manifest ({exc}); use a new --out directory") from None
+            raise SweepError(f"out: {path} is not a readable sweep manifest ({exc}); use a new directory") from None
         if not resume:
-            raise SweepError(f"{directory} already holds a sweep (manifest.json); pass --resume to continue it "
-                             "or choose another --out directory")
+            raise SweepError(f"resume: {directory} already holds a sweep (manifest.json); set resume to "
+                             "continue it or choose another output directory")
         diffs = _spec_diff(stored.get("spec", {}), manifest["spec"])
         if stored.get("idapbc_version") != manifest["idapbc_version"]:
             diffs.append(f"idapbc_version: stored {stored.get('idapbc_version')!r}, now {manifest['idapbc_version']!r}")
         if stored.get("format") != FORMAT:
             diffs.append(f"format: stored {stored.get('format')!r}, now {FORMAT}")
         if diffs:
-            raise SweepError(f"cannot resume the sweep in {directory}: its spec differs ({'; '.join(diffs)}); "
-                             "rerun with the stored options or use a new --out directory")
+            raise SweepError(f"resume: cannot resume the sweep in {directory}: its spec differs "
+                             f"({'; '.join(diffs)}); rerun with the stored options or use a new output directory")
         return stored
     os.makedirs(directory, exist_ok=True)
     atomic_write_bytes(path, (json.dumps(manifest, indent=2) + "\n").encode())
@@ -255,6 +305,23 @@ class SweepContext:
     state_names: tuple
     q_e: tuple = ()
 
+    @classmethod
+    def from_realised(cls, r) -> "SweepContext":
+        """The context of a realised scenario (:meth:`idapbc.scenario.Scenario.realise`)."""
+        names = tuple(s.name for s in r.plant.system.x) + tuple(r.controller.state_names)
+        return cls(r.plant, r.controller, np.asarray(r.x0, dtype=float), np.asarray(r.xi0, dtype=float).ravel(),
+                   names, tuple(r.controller.design.q_e))
+
+
+def realise_spec(spec: SweepSpec) -> tuple[SweepSpec, SweepContext]:
+    """Realise the spec's scenario: the spec with every default filled in, and its context."""
+    from dataclasses import replace
+
+    from .scenario import Scenario
+
+    r = Scenario.from_dict(spec.scenario).realise()
+    return replace(spec, scenario=r.scenario.to_dict()), SweepContext.from_realised(r)
+
 
 def sample_inputs(spec: SweepSpec, ctx: SweepContext) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """(x0s (N, 2n), xi0s (N, k), plant parameter values by name) of every sample."""
@@ -265,13 +332,13 @@ def sample_inputs(spec: SweepSpec, ctx: SweepContext) -> tuple[np.ndarray, np.nd
     names = list(ctx.state_names)
     for r in spec.x0_ranges:
         if r.name not in names:
-            raise SweepError(f"--x0-range {r.name}: not a state of this closed loop; states: {', '.join(names)}")
+            raise SweepError(f"x0_ranges: {r.name} is not a state of this closed loop; states: {', '.join(names)}")
         Y[:, names.index(r.name)] = values[r.name] if r.swept else r.lo
     plant_names = ctx.plant.parameter_names
     params = {}
     for r in spec.params:
         if r.name not in plant_names:
-            raise SweepError(f"--param {r.name}: the plant has no such parameter; known: {', '.join(plant_names)}")
+            raise SweepError(f"params: the plant has no parameter {r.name}; known: {', '.join(plant_names)}")
         params[r.name] = values[r.name] if r.swept else np.full(N, r.lo)
     return Y[:, :n2], Y[:, n2:], params
 
@@ -286,7 +353,8 @@ def compute_chunk(spec: SweepSpec, ctx: SweepContext, index: int, x0s, xi0s, par
     sol = simulate_batch(
         ctx.plant, ctx.controller, x0s[sl], spec.t1, xi0s=xi0s[sl],
         param_values={k: v[sl] for k, v in params.items()}, samples=spec.samples, solver=spec.solver,
-        rtol=spec.rtol, atol=spec.atol, max_steps=spec.max_steps, chunk_size=spec.chunk_size,
+        rtol=spec.rtol, atol=spec.atol, max_steps=spec.max_steps, divergence=spec.divergence,
+        chunk_size=spec.chunk_size,
         varying=[r.name for r in spec.params])
     m = sol.metrics(tol=spec.tol, band=spec.band)
     out = {"index": np.int64(index), "digest": np.str_(spec.digest()), "sample": np.arange(lo, hi),
@@ -297,9 +365,18 @@ def compute_chunk(spec: SweepSpec, ctx: SweepContext, index: int, x0s, xi0s, par
     return out
 
 
-def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext, *, resume: bool = False, progress: bool = True,
-              on_chunk: Callable[[int], None] | None = None) -> dict:
-    """Run (or resume) ``spec`` in ``directory``; returns the summary (also saved as summary.json)."""
+def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, *, resume: bool = False,
+              progress: bool = True, on_chunk: Callable[[int], None] | None = None) -> dict:
+    """Run (or resume) ``spec`` in ``directory``; returns the summary (also saved as summary.json).
+
+    Without ``ctx`` the spec's scenario is realised first (:func:`realise_spec`), so the
+    manifest stores the scenario with every default filled in.
+    """
+    from ._jax import require_x64
+
+    require_x64("a sweep")
+    if ctx is None:
+        spec, ctx = realise_spec(spec)
     manifest = prepare_directory(directory, spec, resume=resume)
     x0s, xi0s, params = sample_inputs(spec, ctx)
     done = finished_chunks(directory, spec) if resume else set()
@@ -347,7 +424,7 @@ def load_results(directory: str, spec: SweepSpec) -> dict[str, np.ndarray]:
     for i in range(spec.n_chunks):
         p = chunk_path(directory, i)
         if not os.path.exists(p):
-            raise SweepError(f"chunk {i} of the sweep in {directory} is missing; run again with --resume")
+            raise SweepError(f"resume: chunk {i} of the sweep in {directory} is missing; run again with resume")
         with np.load(p) as z:
             parts.append({k: z[k] for k in z.files if k not in ("index", "digest")})
     out = {k: np.concatenate([p_[k] for p_ in parts], axis=0) for k in parts[0]}
@@ -378,12 +455,12 @@ def summarize(results: Mapping[str, np.ndarray], spec: SweepSpec, ctx: SweepCont
     converged = results["metric_converged"].astype(bool)
     counts = {s.value: int(np.sum(codes == i)) for i, s in enumerate(_CODES) if np.any(codes == i)}
     return {
-        "system": spec.system, "controller": spec.controller, "samples": N, "seed": spec.seed, "grid": spec.grid,
+        "scenario": spec.scenario, "system": spec.system, "controller": spec.controller, "samples": N, "seed": spec.seed, "grid": spec.grid,
         "swept": spec.swept_names, "status_counts": counts,
         "success_rate": float(converged.mean()),
         "integration_success_rate": float(np.mean(codes == 0)),
         "convergence": f"|q(t1) - q_e| <= {spec.tol:g} (angles modulo 2 pi) and |p(t1)| <= {spec.tol:g}",
-        "settling_band": spec.band,
+        "convergence_tol": spec.tol, "settling_band": spec.band,
         "settling_time": _percentiles(results["metric_settling_time"]),
         "estimate_error": _percentiles(results["metric_estimate_error"]),
         "final_error": _percentiles(results["metric_final_error"]),

@@ -285,7 +285,9 @@ def jax_function(args: Sequence[Sequence[sp.Symbol]], expr: Any) -> Callable[...
     """
     import jax.numpy as jnp
 
-    from . import _jax  # noqa: F401  (64-bit floats)
+    from ._jax import require_x64
+
+    require_x64("a JAX function of a SymPy expression")
 
     fn, shape, nonempty, sizes = _lambdify(args, expr, "jax")
 

@@ -1,69 +1,45 @@
-"""The model zoo by name: each entry is a system, its verified IDA-PBC design and defaults."""
+"""The model zoo: the paper's systems, registered by name with their design and run defaults.
+
+Each system is one :func:`idapbc.registry.register_system` call; factories are named by
+``"module:function"`` so that nothing heavy is imported until a system is built.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from functools import lru_cache
-from typing import Callable
+import math
 
-import numpy as np
+from .registry import Derived, SystemEntry, register_system, system as _system, systems as _systems
 
-from .design.acrobot import acrobot_design
-from .design.disk_on_disk import disk_on_disk_design, uncertain_disk_on_disk
-from .design.ida_pbc import IDAPBCDesign
-from .errors import ModelError
-from .systems.acrobot import acrobot
-from .systems.mechanical import MechanicalSystem
+register_system(
+    "acrobot", title="Acrobot with friction (§6)", model="idapbc.systems.acrobot:acrobot",
+    design="idapbc.design.acrobot:acrobot_design", x0=(math.pi, 0.0, 0.0, 0.0), t1=20.0,
+    controllers=("ida-pbc", "adaptive-friction"))
+register_system(
+    "disk-on-disk", title="disk-on-disk with an uncertain potential (§7)",
+    model="idapbc.design.disk_on_disk:uncertain_disk_on_disk", design="idapbc.design.disk_on_disk:disk_on_disk_design",
+    x0=(0.0, 0.1, 0.0, 0.0), t1=100.0, uncertain=("theta",),
+    controllers=("ida-pbc", "adaptive-potential", "adaptive-potential-st"),
+    controller_defaults={"adaptive-potential-st": {"psi1_gain": Derived(
+        "idapbc.controllers.gains:damping_matched_psi1_gain", "K1 matched to the injected damping at q_e")}})
 
-
-@dataclass(frozen=True)
-class ZooEntry:
-    """A named benchmark: model, design and the defaults of its experiment.
-
-    ``controller_defaults`` holds default options per controller name (documented in the
-    experiment modules); ``uncertain`` the potential parameters the adaptive potential
-    controllers estimate.
-    """
-
-    name: str
-    title: str
-    model: Callable[[], MechanicalSystem]
-    design: Callable[[], IDAPBCDesign]
-    x0: tuple
-    t1: float
-    uncertain: tuple = ()
-    controllers: tuple = ("ida-pbc",)
-    controller_defaults: dict = field(default_factory=dict)
+#: Kept for code written against the former zoo.
+ZooEntry = SystemEntry
 
 
-def _disk_defaults() -> dict:
-    from .controllers.gains import damping_matched_psi1_gain
-
-    return {"adaptive-potential-st": {"psi1_gain": damping_matched_psi1_gain(disk_on_disk_design())}}
-
-
-ZOO: dict[str, ZooEntry] = {
-    "acrobot": ZooEntry(
-        "acrobot", "Acrobot with friction (§6)", acrobot, acrobot_design, (np.pi, 0.0, 0.0, 0.0), 20.0,
-        (), ("ida-pbc", "adaptive-friction")),
-    "disk-on-disk": ZooEntry(
-        "disk-on-disk", "disk-on-disk with an uncertain potential (§7)", uncertain_disk_on_disk,
-        disk_on_disk_design, (0.0, 0.1, 0.0, 0.0), 100.0, ("theta",),
-        ("ida-pbc", "adaptive-potential", "adaptive-potential-st")),
-}
+def get(name: str) -> SystemEntry:
+    """Registered system by name (``acrobot``, ``disk-on-disk``, or an extension's)."""
+    return _system(name)
 
 
-def get(name: str) -> ZooEntry:
-    """Zoo entry by name (``acrobot``, ``disk-on-disk``)."""
-    try:
-        return ZOO[name]
-    except KeyError:
-        raise ModelError(f"unknown system {name!r}; the zoo has {', '.join(ZOO)} (or give a .toml model file)") from None
+def names() -> list[str]:
+    return list(_systems())
 
 
-@lru_cache(maxsize=None)
 def defaults(name: str, controller: str) -> dict:
-    """Default controller options of a zoo entry."""
-    if name == "disk-on-disk":
-        return dict(_disk_defaults().get(controller, {}))
-    return dict(get(name).controller_defaults.get(controller, {}))
+    """Default controller options of a system (derived defaults evaluated on its design)."""
+    entry = get(name)
+    out = entry.defaults_for(controller)
+    if any(isinstance(v, Derived) for v in out.values()):
+        design = entry.design()
+        out = {k: v(design) if isinstance(v, Derived) else v for k, v in out.items()}
+    return out

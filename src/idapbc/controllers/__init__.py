@@ -1,46 +1,74 @@
-"""Controllers: classical IDA-PBC and the adaptive variants of Props. 1-3, by name."""
+"""Controllers: classical IDA-PBC and the adaptive variants of Props. 1-3, registered by key.
+
+Each registration names the class by ``"module:Class"`` (imported when first built) and
+declares its gains (:class:`idapbc.registry.Gain`).  Adding a controller is one module plus one
+``register_controller(...)`` line here (docs/extending.md).
+"""
 
 from __future__ import annotations
 
-import dataclasses
+import importlib
 from typing import Any
 
-from ..errors import GainError
-from .adaptive_friction import AdaptiveFriction
-from .adaptive_potential import AdaptivePotential
-from .adaptive_potential_st import AdaptivePotentialST
-from .base import ClosedLoopPCH, Controller
-from .classical import IDAPBC
+from ..registry import Gain, controller as _entry, controllers as _controllers, register_controller
 
-#: Registry of controllers by their command-line name.
-CONTROLLERS: dict[str, type[Controller]] = {
-    IDAPBC.key: IDAPBC,
-    AdaptiveFriction.key: AdaptiveFriction,
-    AdaptivePotential.key: AdaptivePotential,
-    AdaptivePotentialST.key: AdaptivePotentialST,
-}
+_GAMMA = Gain("gamma", "matrix", 1.0, "adaptation gain Gamma (a number or a row-major matrix)", "spd")
+_PSI1 = Gain("psi1_gain", "matrix", None, "K1 of Psi1 = G K1 G^T M^-1 (default 0)", "psd", flag="psi1")
+_PSI1_EXPLICIT = Gain("psi1", "matrix", None, "an explicit Psi1 matrix (n x n) instead of K1", "G_perp Psi1 = 0",
+                      cli=False)
+_UNCERTAIN = Gain("uncertain", "names", ("theta",), "names of the uncertain potential parameters (from the system)",
+                  cli=False)
+
+register_controller("ida-pbc", "idapbc.controllers.classical:IDAPBC", gains=(
+    Gain("model_values", "mapping", None, "parameter values the controller believes, NAME=VALUE "
+         "(e.g. theta=0.02385; default: nominal)", flag="believe"),), doc="classical IDA-PBC (eqs. 3-10)")
+register_controller("adaptive-friction", "idapbc.controllers.adaptive_friction:AdaptiveFriction",
+                    gains=(_GAMMA, _PSI1, _PSI1_EXPLICIT), doc="adaptive friction estimation (Prop. 1)")
+register_controller("adaptive-potential", "idapbc.controllers.adaptive_potential:AdaptivePotential", gains=(
+    _UNCERTAIN, _GAMMA, Gain("theta_hat0", "floats", None, "initial estimate (default: half the nominal value)",
+                             cli=False)), doc="adaptive potential estimation (Prop. 2)")
+register_controller("adaptive-potential-st", "idapbc.controllers.adaptive_potential_st:AdaptivePotentialST", gains=(
+    _UNCERTAIN, _GAMMA, Gain("theta_hat0", "floats", None, "initial estimate (default: half the nominal value)",
+                             cli=False), _PSI1, _PSI1_EXPLICIT,
+    Gain("psi2_gain", "matrix", None, "Xi2 of Psi2 = G Xi2 (Prop. 3; default 0)", flag="psi2")),
+    doc="adaptive potential estimation with state transformation (Prop. 3)")
+
+#: Classes importable from this package (loaded on first access).
+_CLASSES = {"Controller": ".base", "ClosedLoopPCH": ".base", "IDAPBC": ".classical",
+            "AdaptiveFriction": ".adaptive_friction", "AdaptivePotential": ".adaptive_potential",
+            "AdaptivePotentialST": ".adaptive_potential_st"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _CLASSES:
+        return getattr(importlib.import_module(_CLASSES[name], __name__), name)
+    if name == "CONTROLLERS":  # the registered classes by key (built on access)
+        return {k: e.cls for k, e in _controllers().items()}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def controller_options(name: str) -> list[str]:
-    cls = CONTROLLERS[name]
-    return [f.name for f in dataclasses.fields(cls) if f.name != "design"]
+    """Names of the options controller ``name`` takes (its registered gains)."""
+    return [g.name for g in _entry(name).gains]
 
 
-def make_controller(name: str, design, **options: Any) -> Controller:
+def make_controller(name: str, design, **options: Any):
     """Build the controller ``name`` on ``design``; ``None`` options are dropped.
 
-    Unknown names or options raise :class:`GainError` listing what is accepted.
+    Unknown names or options raise :class:`GainError` listing what is accepted; values are
+    checked against the registered gain types.
     """
-    if name not in CONTROLLERS:
-        raise GainError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
-    allowed = controller_options(name)
+    entry = _entry(name)
     options = {k: v for k, v in options.items() if v is not None}
+    allowed = {g.name: g for g in entry.gains}
     bad = sorted(set(options) - set(allowed))
     if bad:
+        from ..errors import GainError
+
         raise GainError(f"controller {name!r} does not take option(s) {', '.join(bad)}; it takes "
                         f"{', '.join(allowed) or 'no options'}")
-    return CONTROLLERS[name](design, **options)
+    return entry.cls(design, **options)
 
 
-__all__ = ["CONTROLLERS", "Controller", "ClosedLoopPCH", "IDAPBC", "AdaptiveFriction", "AdaptivePotential",
+__all__ = ["Controller", "ClosedLoopPCH", "IDAPBC", "AdaptiveFriction", "AdaptivePotential",
            "AdaptivePotentialST", "make_controller", "controller_options"]

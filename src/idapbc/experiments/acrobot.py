@@ -26,7 +26,7 @@ import sympy as sp
 
 from ..controllers import AdaptiveFriction, IDAPBC
 from ..design.acrobot import acrobot_design
-from ..plotting import STYLES, save_figure, plot_series
+from ..plotting import STYLES, plot_series, save_figure, subplots
 from ..systems.plant import Plant
 from .common import (CONVERGED_TOL, Case, Claim, case_metrics, claims_table, md_table, oscillation_count,
                      run_case, run_metadata, sanitize, write_json)
@@ -57,9 +57,7 @@ def cases(design, *, reading: str = "plant-half", t1: float = 20.0, r: float = R
 
 
 def _fig4(results, path):
-    import matplotlib.pyplot as plt
-
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5.4), sharex=True)
+    fig, (ax1, ax2) = subplots(2, 1, figsize=(7, 5.4), sharex=True)
     for k, (case, sol) in enumerate(results):
         ax1.plot(sol.t, sol.u[:, 0], label=case.label, **STYLES[k])
     ax1.set_ylabel("u [N m]")

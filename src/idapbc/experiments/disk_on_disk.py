@@ -27,7 +27,7 @@ import numpy as np
 from ..controllers import AdaptivePotential, AdaptivePotentialST, IDAPBC
 from ..controllers.gains import damping_matched_psi1_gain
 from ..design.disk_on_disk import disk_on_disk_design, uncertain_disk_on_disk
-from ..plotting import STYLES, save_figure, plot_series
+from ..plotting import STYLES, plot_series, save_figure, subplots
 from ..systems.plant import Plant
 from .common import (CONVERGED_TOL, Case, Claim, case_metrics, claims_table, md_table, run_case, run_metadata,
                      sanitize, write_json)
@@ -66,9 +66,7 @@ def psi4_monitor(controller, sol) -> dict:
 
 
 def _fig8(results, theta, path, styles):
-    import matplotlib.pyplot as plt
-
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5.4), sharex=True)
+    fig, (ax1, ax2) = subplots(2, 1, figsize=(7, 5.4), sharex=True)
     for k, (case, sol) in enumerate(results):
         ax1.plot(sol.t, sol.u[:, 0], label=case.label, **styles[k])
         if sol.xi.shape[1]:

@@ -1,0 +1,311 @@
+"""Options shared by the commands, declared once as data.
+
+Each :class:`Option` names the :class:`idapbc.scenario.Scenario` field (or sweep field) it
+sets, so that the CLI can map a library error naming a field back to its flag, and a test can
+check that every option is documented and honoured.  Controller gains come from the
+controller registry.  Nothing here imports JAX, SymPy or matplotlib.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+from .. import defaults as D
+from ..errors import IDAPBCError, SimulationInputError
+
+
+# --------------------------------------------------------------------------- parsing helpers
+
+def floats(text: str, what: str) -> list[float]:
+    """Comma-separated numbers."""
+    try:
+        return [float(v) for v in text.split(",") if v.strip() != ""]
+    except ValueError:
+        raise SimulationInputError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+
+
+def assignments(items: Sequence[str] | None, what: str) -> dict[str, float]:
+    """``NAME=VALUE`` items as a dict."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise SimulationInputError(f"{what}: expected NAME=VALUE, got {item!r}")
+        key, val = item.split("=", 1)
+        try:
+            out[key.strip()] = float(val)
+        except ValueError:
+            raise SimulationInputError(f"{what}: {key.strip()}: {val!r} is not a number") from None
+    return out
+
+
+def matrix(text: str, what: str):
+    """A number, or a square matrix given row-major, or a vector."""
+    vals = floats(text, what)
+    if len(vals) == 1:
+        return vals[0]
+    root = int(round(math.sqrt(len(vals))))
+    if root * root == len(vals):
+        return [vals[i * root:(i + 1) * root] for i in range(root)]
+    return vals
+
+
+# --------------------------------------------------------------------------- declarations
+
+@dataclass(frozen=True)
+class Option:
+    """One command-line option: flags, the field it sets (None: output only), its help, the
+    default shown in the help, argparse keywords and an example value (for the tests)."""
+
+    flags: tuple
+    field: str | None
+    help: str
+    default: Any = None
+    kwargs: dict = field(default_factory=dict)
+    example: tuple = ()
+
+    @property
+    def flag(self) -> str:
+        return self.flags[0]
+
+    @property
+    def dest(self) -> str:
+        return self.kwargs.get("dest") or self.flags[0].lstrip("-").replace("-", "_")
+
+    def add_to(self, parser: argparse.ArgumentParser) -> None:
+        kw = dict(self.kwargs)
+        kw.setdefault("default", None)
+        text = self.help
+        if self.default is not None and "default:" not in text:
+            text += f" (default: {self.default})"
+        parser.add_argument(*self.flags, help=text, **kw)
+
+
+def _solver_options() -> list[Option]:
+    return [
+        Option(("--solver",), "solver", "ODE solver: tsit5 | dopri5 | dopri8 | kvaerno5 (stiff)", D.SOLVER,
+               example=("dopri5",)),
+        Option(("--rtol",), "rtol", "relative tolerance of the step-size controller", D.RTOL,
+               {"type": float}, ("1e-7",)),
+        Option(("--atol",), "atol", "absolute tolerance of the step-size controller", D.ATOL,
+               {"type": float}, ("1e-9",)),
+        Option(("--max-steps",), "max_steps", "most accepted steps per trajectory", D.MAX_STEPS,
+               {"type": int}, ("1000",)),
+        Option(("--samples",), "samples", "equally spaced output times per trajectory", D.SAMPLES,
+               {"type": int}, ("11",)),
+    ]
+
+
+def gain_options() -> list[Option]:
+    """One option per command-line gain flag of the registered controllers."""
+    from ..registry import cli_gains
+
+    out = []
+    for flag, users in cli_gains().items():
+        g = users[0][1]
+        who = ", ".join(k for k, _ in users)
+        defaults = sorted({str(gg.default) for _, gg in users if gg.default is not None})
+        text = f"{g.doc}{' [' + g.constraint + ']' if g.constraint else ''}; controllers: {who}"
+        kw: dict = {"metavar": "NAME=VALUE", "action": "append"} if g.type == "mapping" else {}
+        example = ("theta=0.03",) if g.type == "mapping" else ("2",)
+        out.append(Option((flag,), f"gains.{g.name}", text, ", ".join(defaults) or None, kw, example))
+    return out
+
+
+def controller_option() -> Option:
+    from ..registry import controllers
+
+    entries = controllers()
+    text = "controller: " + "; ".join(f"{k} ({e.doc})" if e.doc else k for k, e in entries.items())
+    return Option(("--controller",), "controller", text, "ida-pbc", {"metavar": "KEY"}, ("adaptive-friction",))
+
+
+def system_options(*, sweep: bool) -> list[Option]:
+    """The scenario options of simulate and sweep (sweep's --param takes ranges)."""
+    opts = [
+        Option(("--scenario",), "scenario", "start from this scenario file (.json/.toml) or an earlier --json "
+               "output; other options override its fields", None, {"metavar": "FILE"}),
+        controller_option(),
+        *gain_options(),
+        Option(("--friction",), "friction", "viscous friction r on the actuated joint(s) (R_f = G r G^T, eq. 13)",
+               0.0, example=("1.5",)),
+        Option(("--joint-friction",), "joint_friction", "diagonal joint friction d1,...,dn (unmatched on "
+               "unactuated joints)", "0 on every joint", example=("0.1,0.2",)),
+        Option(("--x0",), "x0", "initial state q1,...,qn,p1,...,pn", "the system's", example=("3,0,0,0",)),
+        Option(("--xi0",), "xi0", "initial controller state", "the controller's", example=("0.5",)),
+        Option(("--t1",), "t1", "final time [s]", "the system's", {"type": float}, ("3",)),
+        *_solver_options(),
+    ]
+    if sweep:
+        opts.append(Option(("--param",), "params", "plant parameter: NAME=LO:HI (swept) or NAME=VALUE (fixed); "
+                           "repeatable (friction, friction_q1, masses, theta...)", "nominal values",
+                           {"action": "append", "metavar": "NAME=LO:HI"}, ("friction=0:1",)))
+    else:
+        opts.append(Option(("--param",), "params", "true plant parameter value NAME=VALUE; repeatable",
+                           "nominal values", {"action": "append", "metavar": "NAME=VALUE"}, ("c1=0.5",)))
+        opts.append(Option(("--theta-hat0",), "xi0", "initial estimate (alias of --xi0)", "the controller's",
+                           example=("0.5",)))
+    return opts
+
+
+def sweep_options() -> list[Option]:
+    return [
+        Option(("--x0-range",), "x0_ranges", "initial-state entry (q1, p2, a controller state...) swept over "
+               "NAME=LO:HI or fixed NAME=VALUE; repeatable; two swept entries give a basin map", "none",
+               {"action": "append", "metavar": "NAME=LO:HI"}, ("q1=-1:1",)),
+        Option(("--n",), "n", "number of samples (a grid uses round(n^(1/d)) per axis)", 1000, {"type": int},
+               ("7",)),
+        Option(("--seed",), "seed", "seed of the random samples", D.SEED, {"type": int}, ("3",)),
+        Option(("--grid",), "grid", "full grid over the swept ranges instead of random samples", None,
+               {"action": "store_true", "default": False}, ()),
+        Option(("--chunk-size",), "chunk_size", "samples per chunk (one file per chunk)", 500, {"type": int},
+               ("3",)),
+        Option(("--tol",), "tol", "convergence tolerance on |q(t1) - q_e| (angles modulo 2 pi) and |p(t1)|",
+               D.CONVERGENCE_TOL, {"type": float}, ("0.05",)),
+        Option(("--band",), "band", "settling band on |q - q_e|", D.SETTLING_BAND, {"type": float}, ("0.1",)),
+        Option(("--out",), "out", "output directory (chunks/, manifest.json, summary.json, plots)", None,
+               {"required": True}),
+        Option(("--resume",), "resume", "continue the sweep stored in --out (same options)", None,
+               {"action": "store_true", "default": False}),
+        Option(("--no-progress",), None, "no progress bar", None, {"action": "store_true", "default": False}),
+        Option(("--no-cache",), None, "do not use the persistent compilation cache ($IDAPBC_CACHE_DIR or "
+               "~/.cache/idapbc/jax)", None, {"action": "store_true", "default": False}),
+        Option(("--json",), None, "print the summary as one JSON object", None,
+               {"action": "store_true", "default": False}),
+    ]
+
+
+def add_options(parser: argparse.ArgumentParser, options: Sequence[Option]) -> None:
+    for opt in options:
+        opt.add_to(parser)
+
+
+# --------------------------------------------------------------------------- from arguments to a Scenario
+
+def scenario_from_args(args, *, sweep: bool = False):
+    """The :class:`Scenario` the parsed arguments describe (``--scenario`` then the flags)."""
+    from ..registry import controller as controller_entry
+    from ..scenario import Scenario, file_hash, is_model_file
+
+    base = Scenario.from_file(args.scenario) if getattr(args, "scenario", None) else None
+    if base is None and not args.system:
+        raise SimulationInputError("system: give a system (a zoo name or a .toml model file) or --scenario FILE")
+    changes: dict[str, Any] = {}
+    if args.system and (base is None or args.system != base.system):
+        changes["system"] = args.system
+        changes["system_hash"] = file_hash(args.system) if is_model_file(args.system) else None
+    if args.controller is not None and (base is None or args.controller != base.controller):
+        changes["controller"] = args.controller
+        if base is not None:
+            changes["gains"] = {}
+    key = changes.get("controller") or (base.controller if base else "ida-pbc")
+    entry = controller_entry(key)
+    gains = dict(changes.get("gains", base.gains if base else {}))
+    for g in entry.gains:
+        if not g.cli:
+            continue
+        raw = getattr(args, g.cli_flag[2:].replace("-", "_"), None)
+        if raw is None:
+            continue
+        gains[g.name] = assignments(raw, "gains." + g.name) if g.type == "mapping" else \
+            matrix(raw, "gains." + g.name) if g.type == "matrix" else \
+            floats(raw, "gains." + g.name) if g.type == "floats" else \
+            float(raw) if g.type == "float" else [s.strip() for s in raw.split(",")]
+    # a flag given for a gain this controller does not take is an error, as in the library
+    from ..registry import cli_gains
+
+    for flag, users in cli_gains().items():
+        if getattr(args, flag[2:].replace("-", "_"), None) is not None and key not in [k for k, _ in users]:
+            from ..errors import GainError
+
+            raise GainError(f"controller {key!r} does not take {users[0][1].name} ({flag}); it takes "
+                            f"{', '.join(g.name for g in entry.gains) or 'no options'}")
+    changes["gains"] = gains
+    if args.friction is not None:
+        changes["friction"] = floats(args.friction, "friction")
+    if args.joint_friction is not None:
+        changes["joint_friction"] = floats(args.joint_friction, "joint_friction")
+    if not sweep and args.param:
+        changes["params"] = dict(base.params if base else {}, **assignments(args.param, "params"))
+    if args.x0 is not None:
+        changes["x0"] = floats(args.x0, "x0")
+    xi0 = args.xi0
+    theta = getattr(args, "theta_hat0", None)
+    if theta is not None:
+        if xi0 is not None:
+            raise SimulationInputError("xi0: give --xi0 or --theta-hat0, not both")
+        xi0 = theta
+    if xi0 is not None:
+        changes["xi0"] = floats(xi0, "xi0")
+    for name in ("t1", "solver", "rtol", "atol", "max_steps", "samples"):
+        value = getattr(args, name)
+        if value is not None:
+            changes[name] = value
+    if base is None:
+        return Scenario(**changes)
+    return base.replace(**changes)
+
+
+# --------------------------------------------------------------------------- errors
+
+#: Library field names -> command-line flags (for error messages).
+FIELD_FLAGS = {"system": "system", "controller": "--controller", "friction": "--friction",
+               "joint_friction": "--joint-friction", "params": "--param", "x0": "--x0", "xi0": "--xi0",
+               "t1": "--t1", "solver": "--solver", "rtol": "--rtol", "atol": "--atol", "max_steps": "--max-steps",
+               "samples": "--samples", "scenario": "--scenario", "system_hash": "system",
+               "x0_ranges": "--x0-range", "n": "--n", "seed": "--seed", "grid": "--grid",
+               "chunk_size": "--chunk-size", "tol": "--tol", "band": "--band", "out": "--out",
+               "resume": "--resume", "format": "--scenario", "design_parameters": "--scenario"}
+_PREFIX = re.compile(r"^([A-Za-z0-9_./]+): ")
+
+
+def flag_of(name: str) -> str | None:
+    if name.startswith("gains."):
+        from ..registry import cli_gains
+
+        for flag, users in cli_gains().items():
+            if any(g.name == name[6:] for _, g in users):
+                return flag
+        return None
+    return FIELD_FLAGS.get(name)
+
+
+def format_error(exc: BaseException) -> str:
+    """One line: every line of the message joined; a leading ``field:`` shown as its flag."""
+    msg = " ".join(str(exc).split())
+    m = _PREFIX.match(msg)
+    if m:
+        parts = m.group(1).split("/")
+        flags = [flag_of(p) for p in parts]
+        if all(flags):
+            msg = "/".join(dict.fromkeys(flags)) + ": " + msg[m.end():]
+    return msg
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with one-line errors (and a hint to use --help) instead of the usage block."""
+
+    def error(self, message: str):  # type: ignore[override]
+        sys.stderr.write(f"idapbc: error: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(2)
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Wider help, descriptions kept as written."""
+
+    def __init__(self, prog, **kw):
+        kw.setdefault("max_help_position", 32)
+        super().__init__(prog, **kw)
+
+
+def report_error(exc: IDAPBCError, debug: bool) -> int:
+    import traceback
+
+    if debug:
+        traceback.print_exc()
+    print(f"idapbc: error: {format_error(exc)}", file=sys.stderr)
+    return 2

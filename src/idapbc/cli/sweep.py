@@ -1,0 +1,69 @@
+"""``idapbc sweep SYSTEM``: Monte-Carlo / grid robustness sweeps (resumable, chunked).
+
+Integrates many closed loops with sampled plant parameters and initial states; writes chunk
+files, results.npz, summary.json and plots to --out.  Examples::
+
+    idapbc sweep acrobot --controller ida-pbc --param friction=0:4 --n 2000 --out runs/friction
+    idapbc sweep acrobot --x0-range q1=-3:3 --x0-range q2=-3:3 --grid --n 900 --out runs/basin
+    idapbc sweep acrobot ... --out runs/friction --resume     # after an interruption
+
+Exit status: 0 when the sweep finished (whatever the success rate), 2 on bad input or a
+refused resume (``idapbc: error: ...``).
+"""
+
+from __future__ import annotations
+
+from .options import HelpFormatter, add_options, scenario_from_args, sweep_options, system_options
+
+
+def options():
+    return system_options(sweep=True) + sweep_options()
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sweep", help="Monte-Carlo or grid robustness sweep (resumable, chunked)",
+                       description=__doc__, formatter_class=HelpFormatter)
+    p.add_argument("system", nargs="?", default=None,
+                   help="zoo name (acrobot, disk-on-disk) or a .toml model file (default: the --scenario's)")
+    add_options(p, options())
+    p.set_defaults(func=run)
+
+
+def build_spec(args):
+    """(SweepSpec, SweepContext) from parsed arguments: the realised scenario plus ranges."""
+    from dataclasses import replace
+
+    from ..sweep import SweepContext, SweepSpec, parse_range
+
+    realised = scenario_from_args(args, sweep=True).realise()
+    params = tuple(parse_range(t, "params") for t in (args.param or []))
+    x0_ranges = tuple(parse_range(t, "x0_ranges") for t in (args.x0_range or []))
+    spec = SweepSpec(realised.scenario.to_dict(), n=args.n if args.n is not None else 1000,
+                     seed=args.seed if args.seed is not None else 0, grid=args.grid,
+                     chunk_size=args.chunk_size if args.chunk_size is not None else 500, params=params,
+                     x0_ranges=x0_ranges)
+    tuning = {k: getattr(args, k) for k in ("tol", "band") if getattr(args, k) is not None}
+    return (replace(spec, **tuning) if tuning else spec), SweepContext.from_realised(realised)
+
+
+def run(args) -> int:
+    import json
+    import os
+    import sys
+
+    from ..fileio import json_default
+
+    if not args.no_cache:
+        from .._jax import enable_persistent_cache
+
+        enable_persistent_cache()
+    from ..sweep import format_summary, run_sweep
+
+    spec, ctx = build_spec(args)
+    summary = run_sweep(args.out, spec, ctx, resume=args.resume, progress=not args.no_progress)
+    if args.json:
+        sys.stdout.write(json.dumps(summary, allow_nan=False, default=json_default) + "\n")
+    else:
+        print(format_summary(summary))
+        print(f"  summary: {os.path.join(args.out, 'summary.json')}")
+    return 0

@@ -1,0 +1,320 @@
+"""One frozen, serialisable description of a run: :class:`Scenario`.
+
+A scenario names the system (a registered name, or a TOML model file with its sha256), the
+design and its parameters, the controller with its gains, the plant (true parameter values,
+friction), the initial state, the final time and the solver options.  ``to_dict`` /
+``from_dict`` round-trip through JSON (and TOML for reading); :meth:`Scenario.realise` builds
+the objects.  A scenario realised and written back (:attr:`Realised.scenario`, every default
+filled in) re-runs bit-identically: the CLI's ``--json`` outputs carry it, and
+``idapbc simulate --scenario FILE`` reads it back.
+
+Errors name the scenario's fields (``x0: ...``, ``t1: ...``); the CLI maps them to its flags.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field, fields, replace
+from types import MappingProxyType
+from typing import Any, Mapping
+
+from . import defaults as D
+from .errors import IDAPBCError, SimulationInputError
+
+FORMAT = 1
+
+
+def _freeze(v):
+    if isinstance(v, Mapping):
+        return MappingProxyType({str(k): _freeze(x) for k, x in v.items()})
+    if isinstance(v, (list, tuple)):
+        return tuple(_freeze(x) for x in v)
+    return v
+
+
+def _thaw(v):
+    if isinstance(v, Mapping):
+        return {k: _thaw(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_thaw(x) for x in v]
+    return v
+
+
+def _floats(name: str, value, *, allow_none: bool = True) -> tuple | None:
+    if value is None:
+        if allow_none:
+            return None
+        raise SimulationInputError(f"{name}: required")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        value = [value]
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise SimulationInputError(f"{name}: expected a list of numbers, got {value!r}") from None
+    if not all(math.isfinite(v) for v in out):
+        raise SimulationInputError(f"{name}: must be finite, got {list(out)}")
+    return out
+
+
+def is_model_file(system: str) -> bool:
+    """Whether ``system`` names a model file rather than a registered system."""
+    return system.endswith(".toml") or os.path.sep in system
+
+
+def file_hash(path: str) -> str:
+    """sha256 of a file's bytes (hex)."""
+    try:
+        with open(path, "rb") as fh:
+            return hashlib.sha256(fh.read()).hexdigest()
+    except OSError as exc:
+        raise SimulationInputError(f"system: cannot read the model file {path} ({exc.strerror})") from None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A run: system, design, controller and gains, plant, initial state, horizon, solver.
+
+    ``None`` means "the system's or controller's default" (x0, xi0, t1, friction); a realised
+    scenario (:attr:`Realised.scenario`) has every value filled in.
+    """
+
+    system: str
+    controller: str = "ida-pbc"
+    gains: Mapping[str, Any] = field(default_factory=dict)
+    system_hash: str | None = None
+    design: str = "default"
+    design_parameters: Mapping[str, float] = field(default_factory=dict)
+    params: Mapping[str, float] = field(default_factory=dict)
+    friction: tuple | None = None
+    joint_friction: tuple | None = None
+    x0: tuple | None = None
+    xi0: tuple | None = None
+    t1: float | None = None
+    solver: str = D.SOLVER
+    rtol: float = D.RTOL
+    atol: float = D.ATOL
+    max_steps: int = D.MAX_STEPS
+    samples: int = D.SAMPLES
+    divergence: float = D.DIVERGENCE
+
+    def __post_init__(self):
+        if not isinstance(self.system, str) or not self.system:
+            raise SimulationInputError(f"system: expected a system name or a model-file path, got {self.system!r}")
+        if not isinstance(self.controller, str) or not self.controller:
+            raise SimulationInputError(f"controller: expected a controller key, got {self.controller!r}")
+        for name in ("gains", "design_parameters", "params"):
+            value = getattr(self, name)
+            if not isinstance(value, Mapping):
+                raise SimulationInputError(f"{name}: expected a mapping NAME -> value, got {value!r}")
+        for name, value in self.params.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise SimulationInputError(f"params: {name} must be a finite number, got {value!r}")
+        object.__setattr__(self, "gains", _freeze(self.gains))
+        object.__setattr__(self, "design_parameters", _freeze(self.design_parameters))
+        object.__setattr__(self, "params", _freeze({k: float(v) for k, v in self.params.items()}))
+        for name in ("friction", "joint_friction", "x0", "xi0"):
+            object.__setattr__(self, name, _floats(name, getattr(self, name)))
+        if self.t1 is not None:
+            if isinstance(self.t1, bool) or not isinstance(self.t1, (int, float)) or not math.isfinite(self.t1) \
+                    or self.t1 <= 0:
+                raise SimulationInputError(f"t1: must be a finite number > 0, got {self.t1!r}")
+            object.__setattr__(self, "t1", float(self.t1))
+        for name in ("rtol", "atol", "divergence"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 \
+                    or not math.isfinite(value):
+                raise SimulationInputError(f"{name}: must be a finite number > 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        for name, low in (("max_steps", 1), ("samples", 2)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise SimulationInputError(f"{name}: must be an integer >= {low}, got {value!r}")
+        if not isinstance(self.solver, str):
+            raise SimulationInputError(f"solver: expected a solver name, got {self.solver!r}")
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_model_file(cls, path: str, **kw) -> "Scenario":
+        """A scenario on the model file ``path``, recording its content hash."""
+        return cls(system=str(path), system_hash=file_hash(str(path)), **kw)
+
+    @property
+    def is_model_file(self) -> bool:
+        return is_model_file(self.system)
+
+    def replace(self, **changes) -> "Scenario":
+        return replace(self, **changes)
+
+    # ------------------------------------------------------------------ serialisation
+    def to_dict(self) -> dict:
+        """Plain JSON types (lists, dicts, numbers, strings, None)."""
+        out = {"format": FORMAT}
+        out.update({f.name: _thaw(getattr(self, f.name)) for f in fields(self)})
+        return out
+
+    def to_json(self, **kw) -> str:
+        return json.dumps(self.to_dict(), allow_nan=False, **kw)
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> "Scenario":
+        """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys are refused."""
+        if not isinstance(data, Mapping):
+            raise SimulationInputError(f"scenario: expected a mapping, got {type(data).__name__}")
+        data = dict(data)
+        fmt = data.pop("format", FORMAT)
+        if fmt != FORMAT:
+            raise SimulationInputError(f"format: this idapbc reads scenario format {FORMAT}, got {fmt!r}")
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(data) - known)
+        if bad:
+            raise SimulationInputError(f"scenario: unknown field(s) {', '.join(bad)}; known: {', '.join(sorted(known))}")
+        if "system" not in data:
+            raise SimulationInputError("system: a scenario needs a system (a registered name or a model file)")
+        return cls(**data)
+
+    @classmethod
+    def from_file(cls, path: str) -> "Scenario":
+        """A scenario file (``.json`` or ``.toml``), or an earlier ``--json`` output with a
+        ``scenario`` key."""
+        path = str(path)
+        try:
+            with open(path, "rb") as fh:
+                raw = fh.read()
+        except OSError as exc:
+            raise SimulationInputError(f"scenario: cannot read {path} ({exc.strerror})") from None
+        if path.endswith(".toml"):
+            import tomllib
+
+            try:
+                data = tomllib.loads(raw.decode("utf-8"))
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+                raise SimulationInputError(f"scenario: {path} is not valid TOML ({exc})") from None
+        else:
+            try:
+                data = json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise SimulationInputError(f"scenario: {path} is not valid JSON ({exc})") from None
+        if isinstance(data, Mapping) and "scenario" in data:
+            data = data["scenario"]
+        elif isinstance(data, Mapping) and "system" not in data:
+            raise SimulationInputError(f"scenario: {path} holds neither a scenario nor a 'scenario' key "
+                                       "(write it with --json or Scenario.to_json)")
+        return cls.from_dict(data)
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+    # ------------------------------------------------------------------ building
+    def load_system(self):
+        """(name, model, design, run defaults) of the scenario's system."""
+        if self.is_model_file:
+            from .modelfile import load_model
+
+            now = file_hash(self.system)
+            if self.system_hash is not None and now != self.system_hash:
+                raise SimulationInputError(
+                    f"system_hash: the model file {self.system} changed since this scenario was written "
+                    f"(sha256 {self.system_hash[:12]}..., now {now[:12]}...); restore the file or drop system_hash")
+            if self.design_parameters:
+                raise SimulationInputError("design_parameters: a model file fixes its design in its [design] "
+                                           "section; edit the file instead")
+            b = load_model(self.system)
+            if b.design is None:
+                raise SimulationInputError(f"system: {self.system}: the model file has no [design] section; "
+                                           "add one to verify or simulate")
+            x0 = tuple(b.x0) if b.x0 is not None else (0.0,) * (2 * b.system.n)
+            return b.name, b.system, b.design, {"x0": x0, "t1": b.t1 or 10.0, "uncertain": tuple(b.uncertain),
+                                                "controller_defaults": {}, "hash": now}
+        from .registry import system
+
+        entry = system(self.system)
+        if self.system_hash is not None:
+            raise SimulationInputError(f"system_hash: {self.system!r} is a registered system, not a model file")
+        design = entry.design(**dict(self.design_parameters))
+        return entry.name, entry.model(), design, {"x0": entry.x0, "t1": entry.t1, "uncertain": entry.uncertain,
+                                                   "controller_defaults": entry.defaults_for(self.controller),
+                                                   "hash": None}
+
+    def resolved_gains(self, design, system_defaults: Mapping, uncertain: tuple) -> dict:
+        """The gains that run: registered defaults, then the system's, then this scenario's."""
+        from .registry import Derived, controller
+
+        entry = controller(self.controller)
+        out: dict[str, Any] = {}
+        for g in entry.gains:
+            if g.default is not None:
+                out[g.name] = g.coerce(g.default, self.controller)
+        if uncertain and any(g.name == "uncertain" for g in entry.gains):
+            out["uncertain"] = list(uncertain)
+        for k, v in system_defaults.items():
+            if isinstance(v, Derived):
+                v = v(design)
+            out[k] = entry.gain(k).coerce(v, self.controller)
+        for k, v in self.gains.items():
+            v = entry.gain(k).coerce(_thaw(v), self.controller)
+            if v is not None:
+                out[k] = v
+        return out
+
+    def realise(self) -> "Realised":
+        """Build (plant, controller, x0, xi0, t1, solver options); refuses a changed model file."""
+        import numpy as np
+
+        from .registry import controller as controller_entry
+        from .systems.plant import Plant
+
+        name, model, design, sysdef = self.load_system()
+        entry = controller_entry(self.controller)
+        gains = self.resolved_gains(design, sysdef["controller_defaults"], sysdef["uncertain"])
+        kinds = {g.name: g.type for g in entry.gains}
+        kwargs = {k: tuple(v) if kinds[k] == "names" else v for k, v in gains.items()}
+        ctrl = entry.cls(design, **kwargs)
+        try:
+            plant = Plant.of(model, values=dict(self.params), friction=self.friction if self.friction else 0.0,
+                             joint_friction=self.joint_friction)
+        except IDAPBCError as exc:
+            raise type(exc)(f"friction/joint_friction/params: {exc}") from None
+        n = plant.system.n
+        x0 = self.x0 if self.x0 is not None else tuple(float(v) for v in sysdef["x0"])
+        if len(x0) != 2 * n:
+            raise SimulationInputError(f"x0: needs {2 * n} numbers (q then p), got {len(x0)}")
+        xi0 = self.xi0 if self.xi0 is not None else tuple(float(v) for v in np.ravel(ctrl.default_xi0()))
+        if len(xi0) != ctrl.n_states:
+            raise SimulationInputError(f"xi0: needs {ctrl.n_states} numbers (the controller states "
+                                       f"{', '.join(ctrl.state_names) or 'none'}), got {len(xi0)}")
+        t1 = self.t1 if self.t1 is not None else float(sysdef["t1"])
+        friction = self.friction if self.friction is not None else (0.0,) * plant.system.m
+        full = replace(self, gains=gains, x0=x0, xi0=xi0, t1=t1, friction=friction,
+                       system_hash=sysdef["hash"])
+        options = {"samples": self.samples, "solver": self.solver, "rtol": self.rtol, "atol": self.atol,
+                   "max_steps": self.max_steps, "divergence": self.divergence}
+        return Realised(full, name, design, plant, ctrl, np.asarray(x0, dtype=float),
+                        np.asarray(xi0, dtype=float), t1, options)
+
+    def simulate(self):
+        """Realise and simulate; returns ``(Solution, Realised)``."""
+        r = self.realise()
+        return r.simulate(), r
+
+
+@dataclass(frozen=True)
+class Realised:
+    """The objects a :class:`Scenario` describes; ``scenario`` has every default filled in."""
+
+    scenario: Scenario
+    system_name: str
+    design: Any
+    plant: Any
+    controller: Any
+    x0: Any
+    xi0: Any
+    t1: float
+    options: Mapping[str, Any]
+
+    def simulate(self):
+        from .simulate import simulate
+
+        return simulate(self.plant, self.controller, self.x0, self.t1, xi0=self.xi0, **self.options)
