@@ -13,6 +13,7 @@ import pytest
 from idapbc import Plant, zoo
 from idapbc.cli import main
 from idapbc.errors import SweepError
+from idapbc.scenario import Scenario
 from idapbc.sweep import SweepSpec, parse_range, prepare_directory
 
 BASE = ["sweep", "acrobot", "--controller", "ida-pbc", "--t1", "5", "--no-progress", "--no-cache"]
@@ -28,19 +29,19 @@ def test_parse_range():
 
 
 def test_sampling_is_seeded_and_grids_are_full():
-    spec = SweepSpec("acrobot", "ida-pbc", n=50, seed=3, params=(parse_range("friction=0:4", "p"),))
+    spec = SweepSpec(Scenario("acrobot"), n=50, seed=3, params=(parse_range("friction=0:4", "p"),))
     a, b = spec.sample()["friction"], spec.sample()["friction"]
     np.testing.assert_array_equal(a, b)
     assert a.min() >= 0 and a.max() <= 4 and a.size == 50
-    other = SweepSpec("acrobot", "ida-pbc", n=50, seed=4, params=(parse_range("friction=0:4", "p"),))
+    other = SweepSpec(Scenario("acrobot"), n=50, seed=4, params=(parse_range("friction=0:4", "p"),))
     assert not np.array_equal(a, other.sample()["friction"])
-    grid = SweepSpec("acrobot", "ida-pbc", n=30, grid=True, chunk_size=7,
+    grid = SweepSpec(Scenario("acrobot"), n=30, grid=True, chunk_size=7,
                      x0_ranges=(parse_range("q1=-1:1", "x"), parse_range("q2=-2:2", "x")))
     vals = grid.sample()
     assert grid.total == 25 and grid.n_chunks == 4  # round(sqrt(30)) = 5 points per axis
     assert sorted(set(np.round(vals["q1"], 12))) == pytest.approx(np.linspace(-1, 1, 5))
     with pytest.raises(SweepError, match="repeated"):
-        SweepSpec("acrobot", "ida-pbc", n=5, params=(parse_range("friction=0:1", "p"),) * 2)
+        SweepSpec(Scenario("acrobot"), n=5, params=(parse_range("friction=0:1", "p"),) * 2)
 
 
 def test_sweep_outputs_and_refused_resume(tmp_path, capsys):
@@ -74,7 +75,7 @@ def test_sweep_outputs_and_refused_resume(tmp_path, capsys):
 
 
 def test_resume_with_other_version_is_refused(tmp_path):
-    spec = SweepSpec("acrobot", "ida-pbc", n=5)
+    spec = SweepSpec(Scenario("acrobot"), n=5)
     prepare_directory(str(tmp_path), spec, resume=False)
     path = tmp_path / "manifest.json"
     m = json.loads(path.read_text())
@@ -85,7 +86,7 @@ def test_resume_with_other_version_is_refused(tmp_path):
 
 
 def _cli(args):
-    return [sys.executable, "-m", "idapbc.cli"] + args
+    return [sys.executable, "-m", "idapbc"] + args
 
 
 def test_kill_and_resume_is_bit_identical(tmp_path):
