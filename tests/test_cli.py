@@ -107,3 +107,130 @@ def test_simulate_errors_are_one_line(capsys, argv, needle):
 def test_unknown_system(capsys):
     code, _, err = run(capsys, "verify", "pendubot")
     assert code == 2 and "unknown system" in err
+
+
+# --------------------------------------------------------------------------- options: documented and honoured
+
+def _subprocess_modules(argv):
+    """Exit code, stderr and which heavy modules a CLI call imported (in a fresh process)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys\nfrom idapbc.cli import main\nrc = main(%r)\n"
+            "print('MODULES', sorted(m for m in ('jax', 'sympy', 'matplotlib') if m in sys.modules))\n"
+            "sys.exit(rc)\n" % (argv,))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    line = [x for x in r.stdout.splitlines() if x.startswith("MODULES")][-1]
+    return r.returncode, r.stdout, r.stderr, line
+
+
+@pytest.mark.parametrize("argv,code", [
+    (["--help"], 0), (["--version"], 0), (["simulate", "--help"], 0), (["sweep", "--help"], 0),
+    (["simulate", "acrobot", "--t1", "abc"], 2), (["frobnicate"], 2), ([], 2),
+])
+def test_help_version_and_argument_errors_import_no_numerics(argv, code):
+    rc, out, err, modules = _subprocess_modules(argv)
+    assert rc == code, err
+    assert modules == "MODULES []", (argv, modules)
+    if code == 2:  # one short line with a hint, not the usage block
+        lines = err.strip().split("\n")
+        assert len(lines) == 1 and lines[0].startswith("idapbc: error:") and "--help" in lines[0], err
+    if argv == ["--version"]:
+        import idapbc
+
+        assert idapbc.__version__ in out
+
+
+def test_error_messages_keep_every_line():
+    from idapbc.cli.options import format_error
+    from idapbc.errors import SimulationInputError
+
+    msg = format_error(SimulationInputError("x0: first line\n  second line\nthird"))
+    assert msg == "--x0: first line second line third"
+    assert format_error(SimulationInputError("friction/joint_friction/params: bad")) == \
+        "--friction/--joint-friction/--param: bad"
+    assert format_error(SimulationInputError("gains.gamma: bad")) == "--gamma: bad"
+    assert format_error(SimulationInputError("controller 'x' does not take a: b")).startswith("controller 'x'")
+
+
+def _system_for(controller):
+    from idapbc import registry
+
+    return next(name for name, e in registry.systems().items() if controller in e.controllers)
+
+
+def _base_args(option):
+    """Arguments under which ``option`` applies (a controller taking the gain, states for xi0)."""
+    from idapbc import registry
+
+    if option.flag == "--believe":  # its example believes the disk-on-disk's theta
+        return ["disk-on-disk"]
+    if option.field and option.field.startswith("gains."):
+        key = next(k for k, e in registry.controllers().items() if any(g.name == option.field[6:] for g in e.gains))
+        return [_system_for(key), "--controller", key]
+    if option.field == "xi0":
+        return ["acrobot", "--controller", "adaptive-friction"]
+    return ["acrobot"]
+
+
+def test_every_simulate_option_is_documented_and_honoured(tmp_path):
+    """As python-control's kwargs tests: every option has help, and changing it changes the run."""
+    from idapbc.cli import build_parser
+    from idapbc.cli import simulate as cmd
+    from idapbc.cli.options import scenario_from_args
+
+    parser = build_parser()
+    checked = set()
+    # covered elsewhere: --scenario (test_scenario), --out and --json (the tests above)
+    elsewhere = {"--scenario", "--out", "--json"}
+    for opt in cmd.options():
+        assert opt.help.strip(), opt.flag
+        if opt.flag in elsewhere:
+            continue
+        assert opt.field and opt.example, f"{opt.flag} is neither a scenario field nor tested elsewhere"
+        base = ["simulate", *_base_args(opt)]
+        if opt.flag == "--controller":
+            base = ["simulate", "acrobot"]
+        a = scenario_from_args(parser.parse_args(base)).realise().scenario
+        b = scenario_from_args(parser.parse_args(base + [opt.flag, *opt.example])).realise().scenario
+        assert a != b, f"{opt.flag} {opt.example} did not change the realised scenario"
+        changed = {k for k, v in b.to_dict().items() if a.to_dict()[k] != v}
+        assert opt.field.split(".")[0] in changed, (opt.flag, changed)
+        checked.add(opt.flag)
+    assert {"--gamma", "--psi1", "--psi2", "--believe", "--rtol", "--x0", "--param"} <= checked
+
+
+def test_every_sweep_option_is_documented_and_honoured():
+    from idapbc.cli import build_parser
+    from idapbc.cli import sweep as cmd
+
+    parser = build_parser()
+    base = ["sweep", "acrobot", "--out", "unused", "--x0-range", "q1=-1:1"]
+    spec, _ = cmd.build_spec(parser.parse_args(base))
+    shared = {o.flag for o in cmd.system_options(sweep=False)}
+    elsewhere = {"--out", "--resume", "--no-progress", "--no-cache", "--json", "--grid", "--param"}
+    for opt in cmd.options():
+        assert opt.help.strip(), opt.flag
+        if opt.flag in shared or opt.flag in elsewhere:
+            continue  # the scenario options are checked with simulate; the others by the sweep tests
+        assert opt.example, opt.flag
+        other, _ = cmd.build_spec(parser.parse_args(base + [opt.flag, *opt.example]))
+        assert other.to_dict()[opt.field] != spec.to_dict()[opt.field], opt.flag
+    grid, _ = cmd.build_spec(parser.parse_args(base + ["--grid"]))
+    assert grid.grid and not spec.grid
+    swept, _ = cmd.build_spec(parser.parse_args(base + ["--param", "friction=0:1"]))
+    assert swept.params and not spec.params
+
+
+def test_help_shows_defaults(capsys):
+    from idapbc import defaults as D
+
+    assert main(["simulate", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for needle in (f"(default: {D.RTOL})", f"(default: {D.SAMPLES})", "(default: ida-pbc)", "(default: 1.0)"):
+        assert needle in text, needle
+    assert main(["reproduce", "--help"]) == 0
+    assert "(default: results)" in " ".join(capsys.readouterr().out.split())

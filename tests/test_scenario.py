@@ -22,7 +22,7 @@ ACROBOT_TOML = str(SRC / "data" / "acrobot.toml")
 
 def test_round_trip_json_and_toml(tmp_path):
     sc = Scenario("acrobot", controller="adaptive-friction", gains={"gamma": [[2.0]], "psi1_gain": 0.5},
-                  params={"c1": 0.5}, friction=1.5, x0=[3.0, 0, 0, 0], t1=4, samples=11, rtol=1e-7)
+                  params={"c1": 2.5}, friction=1.5, x0=[3.0, 0, 0, 0], t1=4, samples=11, rtol=1e-7)
     d = sc.to_dict()
     assert json.loads(json.dumps(d)) == d  # plain JSON types
     assert Scenario.from_dict(d) == sc and Scenario.from_dict(json.loads(sc.to_json())) == sc
@@ -31,7 +31,7 @@ def test_round_trip_json_and_toml(tmp_path):
         sc.gains["gamma"] = 3.0
     toml = tmp_path / "run.toml"
     toml.write_text('system = "acrobot"\ncontroller = "adaptive-friction"\nfriction = [1.5]\nx0 = [3.0, 0, 0, 0]\n'
-                    't1 = 4.0\nsamples = 11\nrtol = 1e-7\nparams = { c1 = 0.5 }\n'
+                    't1 = 4.0\nsamples = 11\nrtol = 1e-7\nparams = { c1 = 2.5 }\n'
                     '[gains]\ngamma = [[2.0]]\npsi1_gain = 0.5\n')
     assert Scenario.from_file(str(toml)) == sc
     out = tmp_path / "out.json"
@@ -90,13 +90,10 @@ def _simulate_json(capsys, argv):
     return json.loads(capsys.readouterr().out)
 
 
-@pytest.mark.parametrize("argv", [
-    ["simulate", "acrobot", "--controller", "adaptive-friction", "--friction", "2", "--gamma", "1.5",
-     "--x0", "3,0.1,0,0", "--t1", "2", "--samples", "21", "--json"],
-    ["simulate", "disk-on-disk", "--controller", "adaptive-potential-st", "--theta-hat0", "0.02", "--t1", "2",
-     "--samples", "11", "--json"],
-])
-def test_json_output_reruns_bit_identically(tmp_path, capsys, argv):
+def test_json_output_reruns_bit_identically(tmp_path, capsys):
+    """The done-when check of issue 9 (the disk-on-disk's derived defaults: the fixed point above)."""
+    argv = ["simulate", "acrobot", "--controller", "adaptive-friction", "--friction", "2", "--gamma", "1.5",
+            "--x0", "3,0.1,0,0", "--t1", "2", "--samples", "21", "--json"]
     first = _simulate_json(capsys, argv)
     assert first["scenario"]["system"] == argv[1]
     path = tmp_path / "first.json"
@@ -106,9 +103,13 @@ def test_json_output_reruns_bit_identically(tmp_path, capsys, argv):
     a, b = np.array(first["x"]), np.array(second["x"])
     assert a.shape == b.shape and np.array_equal(a, b)  # bit for bit
     assert a.tobytes() == b.tobytes()
-    # a flag overrides a field of the scenario file
-    third = _simulate_json(capsys, ["simulate", "--scenario", str(path), "--t1", "1", "--json"])
-    assert third["scenario"]["t1"] == 1.0 and third["t"][-1] == 1.0
+    # a flag overrides a field of the scenario file, the others stay
+    from idapbc.cli import build_parser
+    from idapbc.cli.options import scenario_from_args
+
+    args = build_parser().parse_args(["simulate", "--scenario", str(path), "--t1", "1"])
+    sc = scenario_from_args(args)
+    assert sc == Scenario.from_dict(first["scenario"]).replace(t1=1.0)
 
 
 def test_model_file_scenario_carries_its_hash(capsys):

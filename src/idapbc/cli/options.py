@@ -146,7 +146,7 @@ def system_options(*, sweep: bool) -> list[Option]:
                            {"action": "append", "metavar": "NAME=LO:HI"}, ("friction=0:1",)))
     else:
         opts.append(Option(("--param",), "params", "true plant parameter value NAME=VALUE; repeatable",
-                           "nominal values", {"action": "append", "metavar": "NAME=VALUE"}, ("c1=0.5",)))
+                           "nominal values", {"action": "append", "metavar": "NAME=VALUE"}, ("c1=2.5",)))
         opts.append(Option(("--theta-hat0",), "xi0", "initial estimate (alias of --xi0)", "the controller's",
                            example=("0.5",)))
     return opts
@@ -156,7 +156,7 @@ def sweep_options() -> list[Option]:
     return [
         Option(("--x0-range",), "x0_ranges", "initial-state entry (q1, p2, a controller state...) swept over "
                "NAME=LO:HI or fixed NAME=VALUE; repeatable; two swept entries give a basin map", "none",
-               {"action": "append", "metavar": "NAME=LO:HI"}, ("q1=-1:1",)),
+               {"action": "append", "metavar": "NAME=LO:HI"}, ("q2=-1:1",)),
         Option(("--n",), "n", "number of samples (a grid uses round(n^(1/d)) per axis)", 1000, {"type": int},
                ("7",)),
         Option(("--seed",), "seed", "seed of the random samples", D.SEED, {"type": int}, ("3",)),
