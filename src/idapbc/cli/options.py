@@ -54,6 +54,23 @@ def matrix(text: str, what: str):
     return vals
 
 
+def parse_gain(gain, raw):
+    """A gain's command-line text (a list for repeatable NAME=VALUE gains) as its value."""
+    what = "gains." + gain.name
+    if gain.type == "mapping":
+        return assignments(raw, what)
+    if gain.type == "matrix":
+        return matrix(raw, what)
+    if gain.type == "names":
+        return [s.strip() for s in raw.split(",") if s.strip()]
+    vals = floats(raw, what)
+    if gain.type == "float":
+        if len(vals) != 1:
+            raise SimulationInputError(f"{what}: expected one number, got {raw!r}")
+        return vals[0]
+    return vals
+
+
 # --------------------------------------------------------------------------- declarations
 
 @dataclass(frozen=True)
@@ -211,10 +228,7 @@ def scenario_from_args(args, *, sweep: bool = False):
         raw = getattr(args, g.cli_flag[2:].replace("-", "_"), None)
         if raw is None:
             continue
-        gains[g.name] = assignments(raw, "gains." + g.name) if g.type == "mapping" else \
-            matrix(raw, "gains." + g.name) if g.type == "matrix" else \
-            floats(raw, "gains." + g.name) if g.type == "floats" else \
-            float(raw) if g.type == "float" else [s.strip() for s in raw.split(",")]
+        gains[g.name] = parse_gain(g, raw)
     # a flag given for a gain this controller does not take is an error, as in the library
     from ..registry import cli_gains
 
