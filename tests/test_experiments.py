@@ -8,6 +8,32 @@ import pytest
 from idapbc.cli import main
 
 
+def test_cases_are_scenarios(acrobot_design, disk_design):
+    """Each case built from registered parts is a Scenario that realises to the same run."""
+    import sympy as sp
+
+    from idapbc.experiments import acrobot, disk_on_disk
+    from idapbc.experiments.common import Case
+    from idapbc.systems.plant import Plant
+
+    built = acrobot.cases(acrobot_design) + acrobot.cases(acrobot_design, reading="fixed-estimate")
+    built += disk_on_disk._cases(disk_design, Plant.of(disk_design.system), disk_on_disk.X0, 5.0,
+                                 disk_on_disk.controllers(disk_design))
+    with_scenario = 0
+    for case in built:
+        sc = case.scenario(samples=11)
+        if sc is None:  # modified laws (the frozen estimate) have no registered controller
+            assert "modified" in case.controller.key
+            continue
+        with_scenario += 1
+        again = Case.from_scenario(case.key, case.label, sc)
+        assert again.plant.values == case.plant.values and tuple(again.x0) == tuple(case.x0)
+        assert again.controller.key == case.controller.key and again.t1 == case.t1
+        assert again.controller.u.shape == case.controller.u.shape
+        assert all(sp.simplify(a - b) == 0 for a, b in zip(again.controller.u, case.controller.u))
+    assert with_scenario >= 6
+
+
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")

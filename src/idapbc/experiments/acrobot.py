@@ -13,7 +13,8 @@ Scenario (the paper gives r = 2 and the initial condition; the rest is ours and 
   r/2* (``reading="fixed-estimate"``), is offered; (3) the adaptive controller of Prop. 1
   with friction r, Gamma = 1 (the paper's identity), Psi1 = 0 (admissible, see
   docs/adaptive-friction.md), r_hat(0) = 0;
-* solver: Tsit5, rtol 1e-8, atol 1e-10.
+* solver: the library defaults (:mod:`idapbc.defaults`: Tsit5, rtol 1e-8, atol 1e-10); the
+  report prints the settings that ran.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from ..design.acrobot import acrobot_design
 from ..plotting import STYLES, plot_series, save_figure, subplots
 from ..systems.plant import Plant
 from .common import (CONVERGED_TOL, Case, Claim, case_metrics, claims_table, md_table, oscillation_count,
-                     run_case, run_metadata, sanitize, write_json)
+                     run_case, run_metadata, sanitize, solver_prose, solver_settings, write_json)
 
 R_TRUE = 2.0
 X0 = (np.pi, 0.0, 0.0, 0.0)
@@ -142,6 +143,8 @@ def run(out_dir: str, *, reading: str = "plant-half", t1: float = 20.0, long_t1:
         m = case_metrics(sol, design.q_e, s.angles, theta_true=case.theta_true)
         m["label"] = case.label
         m["note"] = case.note
+        sc = case.scenario(samples)
+        m["scenario"] = None if sc is None else sc.to_dict()
         m["oscillations_q2_after_5s"] = oscillation_count(sol.t, sol.q[:, 1], 5.0)
         lm = case_metrics(long_results[case.key], design.q_e, s.angles, theta_true=case.theta_true)
         m["long_horizon"] = {"t1": long_t1, "final_error": lm["final_error"], "final_momentum": lm["final_momentum"],
@@ -162,7 +165,7 @@ def run(out_dir: str, *, reading: str = "plant-half", t1: float = 20.0, long_t1:
         "error_at_t1": float(np.linalg.norm(alt_sol.q[min(alt_t1, len(alt_sol.t) - 1)])),
         "converged_long": alt["converged"]}
     claims = make_claims(metrics, study, t1=t1, long_t1=long_t1, reading=reading)
-    meta = run_metadata(started, solver={"solver": "tsit5", "rtol": 1e-8, "atol": 1e-10, "samples": samples},
+    meta = run_metadata(started, solver=solver_settings(results[0][1], samples=samples),
                         seeds={"note": "deterministic: no random sampling in this experiment"})
     payload = sanitize({"experiment": "acrobot", "reading": reading, "x0": list(X0), "r": R_TRUE, "t1": t1,
                         "cases": metrics, "estimate_study": study, "unmatched_friction": stress,
@@ -237,7 +240,7 @@ def report_markdown(payload: dict) -> str:
     cases = payload["cases"]
     lines = ["# Acrobot with friction (§6.2, Figs. 2-4)", "",
              f"Scenario: x0 = (pi, 0, 0, 0), r = {payload['r']:g} on the actuated elbow (R_f = G r G^T), "
-             f"t1 = {payload['t1']:g} s, Tsit5 rtol 1e-8 atol 1e-10. Reading of \"the unknown friction was fixed "
+             f"t1 = {payload['t1']:g} s, {solver_prose(payload['metadata']['solver'])}. Reading of \"the unknown friction was fixed "
              f"to r/2 when applied to classical IDA-PBC only\": **{payload['reading']}** "
              "(`plant-half`: the plant has friction r/2 in that case; `fixed-estimate`: the plant has r and the "
              "classical law compensates a fixed estimate r/2; choose with `--reading`).", "",

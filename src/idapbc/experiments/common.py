@@ -12,18 +12,25 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .. import defaults as D
 from .. import metrics as M
 from ..fileio import atomic_write_text, json_default
 from ..simulate import Solution, simulate
 
 #: A trajectory counts as converged when its final coordinate error (angles modulo 2 pi)
-#: and its final momentum are both below this (rad, and momentum units).
-CONVERGED_TOL = 0.05
+#: and its final momentum are both below this (rad, and momentum units): the library's
+#: convergence tolerance, shared with the batch metrics and sweeps.
+CONVERGED_TOL = D.CONVERGENCE_TOL
 
 
 @dataclass
 class Case:
-    """One simulated scenario of an experiment."""
+    """One simulated scenario of an experiment: the built objects, with a label.
+
+    :meth:`scenario` describes it as a serialisable :class:`idapbc.scenario.Scenario` when
+    it is one (a registered system and design, a registered controller with its gains); a
+    case with modified laws or another model has none.
+    """
 
     key: str
     label: str
@@ -34,6 +41,38 @@ class Case:
     xi0: Sequence[float] | None = None
     theta_true: Sequence[float] | None = None
     note: str = ""
+
+    @classmethod
+    def from_scenario(cls, key: str, label: str, scenario, **kw) -> "Case":
+        """A case built from a scenario (realised)."""
+        r = scenario.realise()
+        return cls(key, label, r.plant, r.controller, tuple(r.x0), r.t1, xi0=tuple(r.xi0), **kw)
+
+    def scenario(self, samples: int = D.SAMPLES):
+        """This case as a :class:`Scenario` (with the default solver settings), or None."""
+        from .. import registry
+        from ..scenario import Scenario
+
+        ctrl, system = self.controller, self.controller.design.system
+        try:
+            entry = registry.controller(ctrl.key)
+            sys_entry = registry.system(system.name)
+        except Exception:  # modified laws, or a model the registry does not hold
+            return None
+        if not isinstance(ctrl, entry.cls) or ctrl.design is not sys_entry.design() \
+                or self.plant.system is not ctrl.design.system:
+            return None
+        gains = {}
+        for g in entry.gains:
+            value = getattr(ctrl, g.name, None)
+            if value is None or (g.type == "mapping" and not value):
+                continue
+            if g.name == "psi1":  # an explicit Psi1 matrix is symbolic: not a gain value
+                return None
+            gains[g.name] = g.coerce(value, ctrl.key)
+        xi0 = None if self.xi0 is None else list(np.ravel(self.xi0))
+        return Scenario(system.name, controller=ctrl.key, gains=gains, params=dict(self.plant.values),
+                        x0=list(self.x0), xi0=xi0, t1=float(self.t1), samples=samples)
 
 
 @dataclass
@@ -47,12 +86,25 @@ class Claim:
     why: str
 
 
-def run_case(case: Case, *, samples: int, rtol: float = 1e-8, atol: float = 1e-10) -> Solution:
+def run_case(case: Case, *, samples: int, rtol: float = D.RTOL, atol: float = D.ATOL,
+             solver: str = D.SOLVER) -> Solution:
     return simulate(case.plant, case.controller, case.x0, case.t1, xi0=case.xi0, samples=samples,
-                    rtol=rtol, atol=atol)
+                    solver=solver, rtol=rtol, atol=atol)
 
 
-def case_metrics(sol: Solution, q_e, angles, *, theta_true=None, band_fraction: float = 0.02) -> dict:
+def solver_settings(sol: Solution, **extra) -> dict:
+    """The solver settings a solution ran with (for metadata and report prose)."""
+    o = sol.options
+    return dict({"solver": o.solver, "rtol": o.rtol, "atol": o.atol, "max_steps": o.max_steps}, **extra)
+
+
+def solver_prose(solver: dict) -> str:
+    """``Tsit5, rtol 1e-08, atol 1e-10`` from :func:`solver_settings`'s dict."""
+    return f"{solver['solver'].capitalize()} (diffrax), rtol {solver['rtol']:g}, atol {solver['atol']:g}"
+
+
+def case_metrics(sol: Solution, q_e, angles, *, theta_true=None,
+                 band_fraction: float = D.SETTLING_BAND_FRACTION) -> dict:
     """The per-case metrics of the issue: final error, settling time, overshoot, int u^2,
     max |u|, final estimate and the storage-monotonicity check."""
     err = M.error_norm(sol.q, q_e, angles)
@@ -72,6 +124,7 @@ def case_metrics(sol: Solution, q_e, angles, *, theta_true=None, band_fraction: 
         "storage_max_increase": float(M.max_increase(sol.Hd)),
         "storage_nonincreasing": bool(M.nonincreasing(sol.Hd)),
         "converged": bool(M.converged(sol.q[-1], sol.p[-1], q_e, angles, CONVERGED_TOL)),
+        "convergence_tol": CONVERGED_TOL,
         "steps": sol.steps,
     }
     if sol.xi.shape[1]:

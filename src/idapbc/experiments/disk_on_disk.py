@@ -14,7 +14,7 @@ Scenario (the paper gives the model, the gains and theta; the rest is ours and d
 * initial condition (not given in the paper): q(0) = (0, 0.1 rad), p(0) = 0, the upper disk
   tilted 5.7 degrees; a grid of other initial conditions is run too;
 * horizon t1 = 60 s for the figures, 300 s to tell a steady state from a slow transient;
-  Tsit5, rtol 1e-8, atol 1e-10.
+  the library's default solver settings (:mod:`idapbc.defaults`), printed in the report.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from ..design.disk_on_disk import disk_on_disk_design, uncertain_disk_on_disk
 from ..plotting import STYLES, plot_series, save_figure, subplots
 from ..systems.plant import Plant
 from .common import (CONVERGED_TOL, Case, Claim, case_metrics, claims_table, md_table, run_case, run_metadata,
-                     sanitize, write_json)
+                     sanitize, solver_prose, solver_settings, write_json)
 
 X0 = (0.0, 0.1, 0.0, 0.0)
 THETA_PRINTED = 0.0477
@@ -99,6 +99,8 @@ def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int 
         m = case_metrics(sol, design.q_e, s.angles, theta_true=case.theta_true)
         lm = case_metrics(long[case.key], design.q_e, s.angles, theta_true=case.theta_true)
         i20 = int(np.searchsorted(sol.t, 20.0))
+        sc = case.scenario(samples)
+        m["scenario"] = None if sc is None else sc.to_dict()
         m.update(label=case.label, q1_deg_at_20s=float(np.degrees(sol.q[i20, 0])),
                  q1_deg_at_t1=float(np.degrees(sol.q[-1, 0])),
                  max_abs_q1_deg=float(np.degrees(np.abs(sol.q[:, 0]).max())),
@@ -135,7 +137,7 @@ def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int 
     gain_rows = gain_sensitivity(design, plant, long_t1=long_t1, samples=samples // 2 + 1, quick=quick)
     printed = printed_inertia_variant(t1=t1, long_t1=long_t1, samples=samples // 2 + 1)
     claims = make_claims(metrics, ic_rows, gain_rows, theta=theta, t1=t1, long_t1=long_t1)
-    meta = run_metadata(started, solver={"solver": "tsit5", "rtol": 1e-8, "atol": 1e-10, "samples": samples},
+    meta = run_metadata(started, solver=solver_settings(main[0][1], samples=samples),
                         seeds={"note": "deterministic: fixed grid of initial conditions"})
     payload = sanitize({"experiment": "disk-on-disk", "x0": list(X0), "theta": theta, "zeta": theta / 2, "t1": t1,
                         "gains": {k: v[0].gain_values() for k, v in ctrls.items()}, "cases": metrics,
@@ -286,7 +288,8 @@ def report_markdown(payload: dict) -> str:
              f"Scenario: x0 = {tuple(payload['x0'])}, true theta = {payload['theta']:.5f}, fixed estimate zeta = "
              f"theta/2 = {payload['zeta']:.5f} for the non-adaptive controller and theta_hat(0) = zeta for the adaptive "
              f"ones; t1 = {payload['t1']:g} s (figures) and {cases['fixed']['long_horizon']['t1']:g} s (steady state). "
-             "Model: m22 = 2 m2 (r1 + r2)^2 (see paper notes).", "",
+             f"Model: m22 = 2 m2 (r1 + r2)^2 (see paper notes). Solver: {solver_prose(payload['metadata']['solver'])}.",
+             "",
              "Gains: " + "; ".join(f"{k}: {v}" for k, v in payload["gains"].items()), "",
              "Design constants derived by the library: "
              + ", ".join(f"{k} = {v:.6g}" for k, v in payload["constants"].items()), "",

@@ -11,7 +11,7 @@ import time
 
 from ..fileio import atomic_write_text
 from . import acrobot, disk_on_disk
-from .common import claims_table, run_metadata, write_json
+from .common import claims_table, run_metadata, solver_prose, write_json
 
 
 def paper_notes() -> str:
@@ -27,7 +27,7 @@ def run_all(out_dir: str, *, quick: bool = False, reading: str = "plant-half") -
     os.makedirs(out_dir, exist_ok=True)
     acro = acrobot.run(os.path.join(out_dir, "acrobot"), reading=reading, quick=quick)
     disk = disk_on_disk.run(os.path.join(out_dir, "disk-on-disk"), quick=quick)
-    meta = run_metadata(started, solver={"solver": "tsit5", "rtol": 1e-8, "atol": 1e-10},
+    meta = run_metadata(started, solver=dict(acro["metadata"]["solver"]),
                         seeds={"note": "both experiments are deterministic"})
     md = combined_markdown(acro, disk, meta)
     atomic_write_text(os.path.join(out_dir, "report.md"), md)
@@ -54,7 +54,7 @@ def combined_markdown(acro: dict, disk: dict, meta: dict) -> str:
         "Produced by `idapbc reproduce all`. Every number below comes from the simulations of this run; "
         "every formula used was derived and verified by the library (see the paper notes at the end).", "",
         f"Run: {meta['date_utc']} UTC, wall time {meta['wall_time_s']} s, Python {meta['python']}, "
-        f"JAX backend {meta['jax_backend']}; {versions}. Solver: Tsit5 (diffrax), rtol 1e-8, atol 1e-10. "
+        f"JAX backend {meta['jax_backend']}; {versions}. Solver: {solver_prose(meta['solver'])}. "
         "Seeds: none needed (deterministic scenarios).", "",
         "## Claims at a glance", "", "### Acrobot with friction (§6.2)", "", claims_table(acro["claims"]), "",
         "### Disk-on-disk with an uncertain potential (§7.2)", "", claims_table(disk["claims"]), "",
