@@ -41,7 +41,10 @@ BUILD = os.path.join(HERE, "build")
 
 import numpy as np  # noqa: E402
 
-import idapbc.batch as batch  # noqa: E402  (first: one CPU device per core)
+import idapbc  # noqa: E402
+
+idapbc.configure()  # first: 64-bit floats, one CPU device per core
+import idapbc.batch as batch  # noqa: E402
 import jax  # noqa: E402
 import sympy as sp  # noqa: E402
 from idapbc import Plant, simulate, zoo  # noqa: E402

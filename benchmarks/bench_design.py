@@ -22,11 +22,14 @@ import time
 
 import numpy as np
 
-import idapbc.batch as batch
-import jax
-from idapbc import Plant, zoo
-from idapbc.controllers import make_controller
-from idapbc.simulate import SolverOptions
+import idapbc
+
+idapbc.configure()  # 64-bit floats, one CPU device per core
+import idapbc.batch as batch  # noqa: E402
+import jax  # noqa: E402
+from idapbc import Plant, zoo  # noqa: E402
+from idapbc.controllers import make_controller  # noqa: E402
+from idapbc.simulate import SolverOptions  # noqa: E402
 
 
 def main(argv=None) -> int:

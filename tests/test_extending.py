@@ -65,7 +65,7 @@ def test_toy_controller_and_system_through_the_cli(plugins, capsys):
     # scale 1 is classical IDA-PBC; scale 2 damps differently
     np.testing.assert_allclose(same["x"], base["x"], rtol=1e-9, atol=1e-12)
     assert not np.allclose(more["x"], base["x"], atol=1e-6)
-    assert Path(more["scenario"]["system"]).name == "toy-oscillator"
+    assert more["scenario"]["controller"] == "toy-damped" and more["scenario"]["system"] == "toy-oscillator"
 
 
 def test_toy_gain_is_validated_by_its_schema(plugins, capsys):

@@ -131,3 +131,30 @@ def test_kill_and_resume_is_bit_identical(tmp_path):
     sb = json.load(open(os.path.join(clean, "summary.json")))
     for key in ("success_rate", "status_counts", "settling_time", "final_error"):
         assert sa[key] == sb[key]
+
+
+def test_resume_compares_the_controller_that_runs(tmp_path):
+    """The manifest stores the full scenario: a resume with other gains is refused."""
+    spec = SweepSpec(Scenario("acrobot", controller="adaptive-friction", gains={"gamma": 2.0}), n=5)
+    prepare_directory(str(tmp_path), spec, resume=False)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["spec"]["scenario"]["gains"] == {"gamma": 2.0}
+    prepare_directory(str(tmp_path), spec, resume=True)  # the same spec resumes
+    other = SweepSpec(Scenario("acrobot", controller="adaptive-friction", gains={"gamma": 3.0}), n=5)
+    with pytest.raises(SweepError, match=r"scenario\.gains\.gamma: stored 2\.0, now 3\.0"):
+        prepare_directory(str(tmp_path), other, resume=True)
+    with pytest.raises(SweepError, match="scenario.rtol"):
+        prepare_directory(str(tmp_path), SweepSpec(spec.scenario | {"rtol": 1e-6}, n=5), resume=True)
+
+
+def test_cli_sweep_spec_holds_the_realised_scenario():
+    from idapbc.cli import build_parser
+    from idapbc.cli.sweep import build_spec
+
+    args = build_parser().parse_args(["sweep", "disk-on-disk", "--controller", "adaptive-potential-st",
+                                      "--param", "theta=0.02:0.03", "--out", "unused"])
+    spec, ctx = build_spec(args)
+    sc = Scenario.from_dict(spec.scenario)
+    assert sc.t1 == 100.0 and sc.x0 == (0.0, 0.1, 0.0, 0.0) and len(sc.xi0) == 1
+    assert sc.gains["psi1_gain"] > 0 and list(sc.gains["uncertain"]) == ["theta"]  # registered defaults, resolved
+    assert spec.tol == 1e-2 and ctx.controller.key == "adaptive-potential-st"
