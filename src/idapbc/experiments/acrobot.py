@@ -247,7 +247,9 @@ def report_markdown(payload: dict) -> str:
              "Design constants derived by the library (not typed in): "
              + ", ".join(f"{k} = {v:.6g}" for k, v in payload["constants"].items()), "",
              "![angles](fig2_angles.png)", "", "![momenta](fig3_momenta.png)", "",
-             "![control and estimate](fig4_control_estimate.png)", "", "## Metrics", ""]
+             "![control and estimate](fig4_control_estimate.png)", "", "## Metrics", "",
+             "Converged: final |q - q_e| (angles modulo 2 pi) and |p| both at most "
+             f"{next(iter(cases.values()))['convergence_tol']:g}.", ""]
     rows = []
     for key, m in cases.items():
         rows.append([m["label"], m["status"], m["final_error"], m["settling_time"], np.round(m["overshoot"], 3).tolist(),

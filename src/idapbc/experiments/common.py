@@ -18,9 +18,9 @@ from ..fileio import atomic_write_text, json_default
 from ..simulate import Solution, simulate
 
 #: A trajectory counts as converged when its final coordinate error (angles modulo 2 pi)
-#: and its final momentum are both below this (rad, and momentum units): the library's
-#: convergence tolerance, shared with the batch metrics and sweeps.
-CONVERGED_TOL = D.CONVERGENCE_TOL
+#: and its final momentum are both below this (rad, and momentum units); see
+#: :data:`idapbc.defaults.EXPERIMENT_CONVERGENCE_TOL` for why it is not the library's.
+CONVERGED_TOL = D.EXPERIMENT_CONVERGENCE_TOL
 
 
 @dataclass

@@ -295,7 +295,9 @@ def report_markdown(payload: dict) -> str:
              + ", ".join(f"{k} = {v:.6g}" for k, v in payload["constants"].items()), "",
              "![angles](fig6_angles.png)", "", "![momenta](fig7_momenta.png)", "",
              "![control and estimate](fig8_control_estimate.png)", "",
-             "![reference](exact_vs_fixed.png)", "", "![Prop. 2](prop2_vs_prop3.png)", "", "## Metrics", ""]
+             "![reference](exact_vs_fixed.png)", "", "![Prop. 2](prop2_vs_prop3.png)", "", "## Metrics", "",
+             "Converged: final |q - q_e| (angles modulo 2 pi) and |p| both at most "
+             f"{next(iter(cases.values()))['convergence_tol']:g}.", ""]
     rows = []
     for key, m in cases.items():
         rows.append([m["label"], m["status"], m["q1_deg_at_20s"], m["q1_deg_at_t1"], m["final_error"],
