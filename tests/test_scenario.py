@@ -207,6 +207,8 @@ assert not jax.config.jax_enable_x64, "x64 turned on at import"
 assert jax.config.jax_num_cpu_devices == devices, "cpu devices changed at import"
 assert dict.__getitem__(matplotlib.rcParams, "backend") == backend, "backend changed at import"
 assert "matplotlib.pyplot" not in __import__("sys").modules, "pyplot imported"
+from idapbc import simulate  # the function, although the submodule idapbc.simulate is loaded
+assert callable(simulate) and simulate.__module__ == "idapbc.simulate", simulate
 print("ok")
 """
     r = _run_python(code)

@@ -12,6 +12,8 @@ first use, so ``import idapbc`` is cheap.
 from __future__ import annotations
 
 import importlib
+import sys
+import types
 from typing import Any
 
 from ._jax import configure, require_x64
@@ -25,7 +27,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "MechanicalSystem": ".systems.mechanical", "Parameter": ".systems.parameters", "Plant": ".systems.plant",
     "IDAPBCDesign": ".design.ida_pbc", "ClosedLoopPCH": ".controllers.base", "Controller": ".controllers.base",
-    "IDAPBC": ".controllers.classical", "simulate": ".simulate", "Solution": ".simulate", "Status": ".simulate",
+    "IDAPBC": ".controllers.classical", "Solution": ".simulate", "Status": ".simulate",
     "simulate_batch": ".batch", "BatchSolution": ".batch", "Scenario": ".scenario",
     "register_controller": ".registry", "register_system": ".registry",
 }
@@ -41,6 +43,24 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
+
+
+class _Package(types.ModuleType):
+    """``idapbc.simulate`` is the function (as it always was), although a submodule of the same
+    name exists: importing that submodule must not rebind the package attribute."""
+
+    @property
+    def simulate(self):
+        from .simulate import simulate
+
+        return simulate
+
+    @simulate.setter
+    def simulate(self, value):  # the import system sets the submodule here; it stays in sys.modules
+        pass
+
+
+sys.modules[__name__].__class__ = _Package
 
 
 __all__ = [
