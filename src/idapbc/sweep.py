@@ -1,7 +1,8 @@
 """Monte-Carlo and grid robustness sweeps, computed in resumable chunks.
 
-A :class:`SweepSpec` says what to vary (plant parameters by name, initial-state coordinates),
-how (seeded uniform samples or a full grid), and how to integrate.  :func:`run_sweep`
+A :class:`SweepSpec` is a :class:`idapbc.scenario.Scenario` (what runs: system, controller and
+gains, plant, x0, t1, solver options) plus ranges: what to vary (plant parameters by name,
+initial-state coordinates) and how (seeded uniform samples or a full grid).  :func:`run_sweep`
 generates every sample up front from the spec alone, integrates them in chunks of
 ``chunk_size`` with :func:`idapbc.batch.simulate_batch` (all chunks share one compiled
 program), and writes each finished chunk to ``DIR/chunks/`` atomically (temporary file then
@@ -29,7 +30,8 @@ from . import defaults as D
 from .errors import SweepError
 from .fileio import atomic_write_bytes, json_default
 
-FORMAT = 1
+#: Manifest format (2: the spec holds the full scenario).
+FORMAT = 2
 #: Percentiles reported in the summary.
 PERCENTILES = (5, 25, 50, 75, 95)
 
