@@ -13,6 +13,7 @@ import pytest
 from idapbc import Plant, zoo
 from idapbc.cli import main
 from idapbc.errors import SweepError
+from idapbc.scenario import Scenario
 from idapbc.sweep import SweepSpec, parse_range, prepare_directory
 
 BASE = ["sweep", "acrobot", "--controller", "ida-pbc", "--t1", "5", "--no-progress", "--no-cache"]
@@ -28,19 +29,19 @@ def test_parse_range():
 
 
 def test_sampling_is_seeded_and_grids_are_full():
-    spec = SweepSpec("acrobot", "ida-pbc", n=50, seed=3, params=(parse_range("friction=0:4", "p"),))
+    spec = SweepSpec(Scenario("acrobot"), n=50, seed=3, params=(parse_range("friction=0:4", "p"),))
     a, b = spec.sample()["friction"], spec.sample()["friction"]
     np.testing.assert_array_equal(a, b)
     assert a.min() >= 0 and a.max() <= 4 and a.size == 50
-    other = SweepSpec("acrobot", "ida-pbc", n=50, seed=4, params=(parse_range("friction=0:4", "p"),))
+    other = SweepSpec(Scenario("acrobot"), n=50, seed=4, params=(parse_range("friction=0:4", "p"),))
     assert not np.array_equal(a, other.sample()["friction"])
-    grid = SweepSpec("acrobot", "ida-pbc", n=30, grid=True, chunk_size=7,
+    grid = SweepSpec(Scenario("acrobot"), n=30, grid=True, chunk_size=7,
                      x0_ranges=(parse_range("q1=-1:1", "x"), parse_range("q2=-2:2", "x")))
     vals = grid.sample()
     assert grid.total == 25 and grid.n_chunks == 4  # round(sqrt(30)) = 5 points per axis
     assert sorted(set(np.round(vals["q1"], 12))) == pytest.approx(np.linspace(-1, 1, 5))
     with pytest.raises(SweepError, match="repeated"):
-        SweepSpec("acrobot", "ida-pbc", n=5, params=(parse_range("friction=0:1", "p"),) * 2)
+        SweepSpec(Scenario("acrobot"), n=5, params=(parse_range("friction=0:1", "p"),) * 2)
 
 
 def test_sweep_outputs_and_refused_resume(tmp_path, capsys):
@@ -74,7 +75,7 @@ def test_sweep_outputs_and_refused_resume(tmp_path, capsys):
 
 
 def test_resume_with_other_version_is_refused(tmp_path):
-    spec = SweepSpec("acrobot", "ida-pbc", n=5)
+    spec = SweepSpec(Scenario("acrobot"), n=5)
     prepare_directory(str(tmp_path), spec, resume=False)
     path = tmp_path / "manifest.json"
     m = json.loads(path.read_text())
@@ -85,7 +86,7 @@ def test_resume_with_other_version_is_refused(tmp_path):
 
 
 def _cli(args):
-    return [sys.executable, "-m", "idapbc.cli"] + args
+    return [sys.executable, "-m", "idapbc"] + args
 
 
 def test_kill_and_resume_is_bit_identical(tmp_path):
@@ -130,3 +131,30 @@ def test_kill_and_resume_is_bit_identical(tmp_path):
     sb = json.load(open(os.path.join(clean, "summary.json")))
     for key in ("success_rate", "status_counts", "settling_time", "final_error"):
         assert sa[key] == sb[key]
+
+
+def test_resume_compares_the_controller_that_runs(tmp_path):
+    """The manifest stores the full scenario: a resume with other gains is refused."""
+    spec = SweepSpec(Scenario("acrobot", controller="adaptive-friction", gains={"gamma": 2.0}), n=5)
+    prepare_directory(str(tmp_path), spec, resume=False)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["spec"]["scenario"]["gains"] == {"gamma": 2.0}
+    prepare_directory(str(tmp_path), spec, resume=True)  # the same spec resumes
+    other = SweepSpec(Scenario("acrobot", controller="adaptive-friction", gains={"gamma": 3.0}), n=5)
+    with pytest.raises(SweepError, match=r"scenario\.gains\.gamma: stored 2\.0, now 3\.0"):
+        prepare_directory(str(tmp_path), other, resume=True)
+    with pytest.raises(SweepError, match="scenario.rtol"):
+        prepare_directory(str(tmp_path), SweepSpec(spec.scenario | {"rtol": 1e-6}, n=5), resume=True)
+
+
+def test_cli_sweep_spec_holds_the_realised_scenario():
+    from idapbc.cli import build_parser
+    from idapbc.cli.sweep import build_spec
+
+    args = build_parser().parse_args(["sweep", "disk-on-disk", "--controller", "adaptive-potential-st",
+                                      "--param", "theta=0.02:0.03", "--out", "unused"])
+    spec, ctx = build_spec(args)
+    sc = Scenario.from_dict(spec.scenario)
+    assert sc.t1 == 100.0 and sc.x0 == (0.0, 0.1, 0.0, 0.0) and len(sc.xi0) == 1
+    assert sc.gains["psi1_gain"] > 0 and list(sc.gains["uncertain"]) == ["theta"]  # registered defaults, resolved
+    assert spec.tol == 1e-2 and ctx.controller.key == "adaptive-potential-st"

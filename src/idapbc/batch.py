@@ -16,8 +16,8 @@ Design (measured in ``benchmarks/README.md``):
   on the same field (any solver).  The lane engine is the default where it applies because it
   measured faster (benchmarks/README.md, "Engine decision").
 * **One shard per device.**  The batch is split over the local devices with ``shard_map``;
-  on CPU ``idapbc._jax`` asks XLA for one CPU device per core (``jax_num_cpu_devices``) when
-  idapbc is imported before JAX starts, so the shards run on all cores.  On a GPU the same code
+  on CPU :func:`idapbc.configure` asks XLA for one CPU device per core (``jax_num_cpu_devices``)
+  when called before JAX starts, so the shards run on all cores.  On a GPU the same code
   runs with one shard and one lane per sample.
 """
 
@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
 
-from . import _jax  # noqa: F401  (64-bit floats, one CPU device per core)
+from ._jax import require_x64
 from . import _lanes
 from . import defaults as D
 from . import metrics as _metrics
@@ -395,6 +395,7 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
 
     Every sample carries its own status and failure time; none aborts the batch.
     """
+    require_x64("simulate_batch()")
     if not isinstance(controller, Controller):
         raise SimulationInputError(f"controller must be a Controller, got {type(controller).__name__}")
     plant = _as_plant(plant)

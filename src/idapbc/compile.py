@@ -22,7 +22,6 @@ import numpy as np
 import sympy as sp
 from jax import lax
 
-from . import _jax  # noqa: F401  (64-bit floats)
 from ._memo import Memo
 from .controllers.base import Controller
 from .errors import ParameterError, SimulationInputError

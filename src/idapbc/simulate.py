@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _jax  # noqa: F401
+from ._jax import require_x64
 from . import defaults as D
 from ._memo import Memo
 from .compile import CompiledLoop, _as_plant, compile_loop  # noqa: F401  (_as_plant re-exported)
@@ -238,6 +238,7 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
     divergence: a state component larger than this stops the run (``Status.DIVERGED``).
     dt0: first step size (later ones are chosen by the step-size controller).
     """
+    require_x64("simulate()")
     if not isinstance(controller, Controller):
         raise SimulationInputError(f"controller must be a Controller, got {type(controller).__name__}")
     plant = _as_plant(plant)
