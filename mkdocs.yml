@@ -39,7 +39,16 @@ nav:
       - Sweeps: tutorials/sweeps.md
   - Guides:
       - Model files: model-files.md
+      - Extending idapbc: extending.md
+      - Did it work? Outcomes: outcomes.md
+      - Real machines: machines.md
+      - Input safety: input-safety.md
       - Reliability: reliability.md
+  - Systems:
+      - Inertia-wheel pendulum: systems/inertia-wheel.md
+      - Cart-pole: systems/cart-pole.md
+      - Ball-and-beam: systems/ball-and-beam.md
+      - Pendubot: systems/pendubot.md
   - Theory:
       - Adaptive friction (Prop. 1): adaptive-friction.md
       - Adaptive potential (Props. 2, 3): adaptive-potential.md
