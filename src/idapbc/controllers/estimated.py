@@ -1,0 +1,357 @@
+"""Controllers driven by the estimators of :mod:`idapbc.estimation` (docs/estimation.md).
+
+* ``mode="ce"``: certainty-equivalence IDA-PBC: the control law of the base controller
+  (Prop. 1's for friction, which compensates ``Psi2 r_hat``; Prop. 2's ``design.u`` with
+  ``theta_hat`` for the potential) with the estimator's estimate in place of the unknown.
+  The estimate has its own dynamics (filters, extension, decoupled updates);
+* ``mode="composite"``: the base controller (Props. 1, 2 or 3) with the composite update
+
+      theta_hat' = (paper's adaptive term) + k Gamma c(theta_hat)
+
+  where ``c`` is the estimator's estimation-error term (DREM: ``Delta (Y - Delta theta_hat)``;
+  gradient: ``Phi_f^T (y - Phi_f theta_hat)``; concurrent: that plus ``S_y - S theta_hat``).
+
+State xi = (controller estimate, estimator states).  Certification: see :meth:`certify`; the
+closed loop is a cascade (the estimator's error is autonomous given the regressor), not a
+single PCH system on the whole state, and the report says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Sequence
+
+import numpy as np
+import sympy as sp
+
+from ..design.ida_pbc import IDAPBCDesign
+from ..design.verification import Check, VerificationReport
+from ..errors import CertificationError, GainError
+from ..estimation.estimators import ESTIMATORS, DREMEstimator, Estimator
+from ..estimation.noise import NoiseModel
+from ..estimation.regression import FilteredRegression, build_regression
+from ..symbolic import Matrix, numpy_function
+from .adaptive_friction import AdaptiveFriction
+from .adaptive_potential import AdaptivePotential
+from .adaptive_potential_st import AdaptivePotentialST
+from .base import ClosedLoopPCH, Controller
+
+BASES = ("adaptive-friction", "adaptive-potential", "adaptive-potential-st")
+MODES = ("ce", "composite")
+
+
+@dataclass(frozen=True, eq=False)
+class EstimatedController(Controller):
+    """IDA-PBC driven by an estimator (module docstring).
+
+    Parameters
+    ----------
+    design: verified IDA-PBC design (constant Md, J2 = 0, as Props. 1-3 need).
+    base: ``adaptive-friction`` (unknown matched friction) or ``adaptive-potential(-st)``
+        (unknown potential parameters ``uncertain``).
+    mode: ``ce`` or ``composite``.
+    estimator: ``gradient``, ``drem`` or ``concurrent``.
+    lam: filter bandwidth lambda of ``lambda / (s + lambda)`` (rad/s).
+    gamma: estimator gain.  a: DREM extension forgetting rate.  mu: DREM finite-time threshold.
+    finite_time: (CE with DREM) drive the controller with the finite-time estimate.
+    composite_gain: k of the composite update.  adaptation_gain: the paper's Gamma.
+    psi1_gain: K1 of ``Psi1 = G K1 G^T M^-1`` (Props. 1 and 3; default 0).
+    theta_hat0: initial estimate (friction: 0; potential: half the nominal value).
+    noise: :class:`NoiseModel` on the estimator's measured q, p (None: noise-free).
+    stack_size, record_every: concurrent learning stack (see estimation.stack).
+    """
+
+    design: IDAPBCDesign
+    base: str = "adaptive-friction"
+    mode: str = "ce"
+    estimator: str = "drem"
+    lam: float = 5.0
+    gamma: float = 1.0
+    a: float = 1.0
+    mu: float = 0.05
+    finite_time: bool = False
+    composite_gain: float = 1.0
+    adaptation_gain: float = 1.0
+    psi1_gain: object = None
+    uncertain: Sequence[str] = ("theta",)
+    theta_hat0: object = None
+    noise: NoiseModel | None = None
+    stack_size: int = 20
+    record_every: float = 0.1
+    equations = "docs/estimation.md (cascade of Props. 1-3 / IDA-PBC and an estimator)"
+
+    def __post_init__(self):
+        if self.base not in BASES:
+            raise GainError(f"base must be one of {', '.join(BASES)}, got {self.base!r}")
+        if self.mode not in MODES:
+            raise GainError(f"mode must be 'ce' or 'composite', got {self.mode!r}")
+        if self.estimator not in ESTIMATORS:
+            raise GainError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {self.estimator!r}")
+        if self.finite_time and (self.estimator != "drem" or self.mode != "ce"):
+            raise GainError("finite_time=True needs estimator='drem' and mode='ce' (the finite-time "
+                            "estimate is built from DREM's own decoupled estimate)")
+        object.__setattr__(self, "uncertain", tuple(self.uncertain))
+        ag = self.adaptation_gain
+        if self.base == "adaptive-friction":
+            base = AdaptiveFriction(self.design, gamma=ag, psi1_gain=self.psi1_gain)
+            reg = build_regression(self.design.system, friction=True)
+        else:
+            cls = AdaptivePotentialST if (self.base == "adaptive-potential-st" and self.mode == "composite") \
+                else AdaptivePotential
+            kw = {"psi1_gain": self.psi1_gain} if cls is AdaptivePotentialST else {}
+            if cls is AdaptivePotential and self.psi1_gain not in (None, 0, 0.0):
+                raise GainError("psi1_gain is a gain of Props. 1 and 3; the CE / Prop. 2 law has no Psi1")
+            base = cls(self.design, uncertain=self.uncertain, gamma=ag, theta_hat0=self.theta_hat0, **kw)
+            reg = build_regression(self.design.system, potential=base.uncertain_names)
+        if tuple(reg.theta) != tuple(base.uncertain_symbols):  # pragma: no cover - internal consistency
+            raise GainError("internal: the regression's unknowns differ from the controller's")
+        object.__setattr__(self, "_base", base)
+        kw = {"gamma": self.gamma, "noise": self.noise, "own_estimate": self.mode == "ce",
+              "theta_symbols": base.state_symbols}
+        if self.estimator == "drem":
+            kw |= {"a": self.a, "mu": self.mu}
+        if self.estimator == "concurrent":
+            kw |= {"stack_size": self.stack_size, "record_every": self.record_every}
+        est = ESTIMATORS[self.estimator](FilteredRegression(reg, self.lam), **kw)
+        object.__setattr__(self, "_est", est)
+        try:
+            k = float(self.composite_gain)
+        except (TypeError, ValueError):
+            raise GainError(f"composite_gain must be a number >= 0, got {self.composite_gain!r}") from None
+        if not (np.isfinite(k) and k >= 0):
+            raise GainError(f"composite_gain must be a finite number >= 0, got {self.composite_gain!r}")
+        object.__setattr__(self, "composite_gain", k)
+        if self.theta_hat0 is not None:
+            th0 = np.atleast_1d(np.asarray(self.theta_hat0, dtype=float))
+            if th0.size != reg.l or not np.all(np.isfinite(th0)):
+                raise GainError(f"theta_hat0 must be {reg.l} finite numbers, got {self.theta_hat0!r}")
+            object.__setattr__(self, "theta_hat0", th0)
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def key(self):  # type: ignore[override]
+        return f"{self.base}+{self.estimator}" + ("" if self.mode == "composite" else "-ce") + \
+            ("-ft" if self.finite_time else "")
+
+    @property
+    def base_controller(self) -> Controller:
+        return self._base
+
+    @property
+    def estimator_object(self) -> Estimator:
+        return self._est
+
+    @property
+    def uncertain_names(self):
+        return self._base.uncertain_names
+
+    @property
+    def uncertain_symbols(self):
+        return self._base.uncertain_symbols
+
+    @cached_property
+    def state_symbols(self):
+        own = tuple(self._base.state_symbols) if self.mode == "composite" else ()
+        return own + tuple(self._est.states)
+
+    def default_theta_range(self):
+        return self._base.default_theta_range()
+
+    def subs(self):
+        return self._base.subs()
+
+    def theta0(self) -> np.ndarray:
+        if self.theta_hat0 is not None:
+            return self.theta_hat0
+        return np.asarray(self._base.default_xi0(), dtype=float)
+
+    def default_xi0(self, x0=None) -> np.ndarray:
+        """Initial xi; pass ``x0`` for filters consistent with a nonzero initial momentum."""
+        th0 = self.theta0()
+        own = list(th0) if self.mode == "composite" else []
+        return np.asarray(own + self._est.default_state(th0, x0), dtype=float)
+
+    def gain_values(self):
+        return {"mode": self.mode, "estimator": self.estimator, "lam": self.lam, "gamma": self._est.gamma,
+                "a": self.a, "mu": self.mu, "finite_time": self.finite_time,
+                "composite_gain": self.composite_gain, "base": self._base.gain_values(),
+                "noise": None if self.noise is None else vars(self.noise)}
+
+    # ------------------------------------------------------------------ laws
+    def u_law(self) -> Matrix:
+        u = Matrix(self._base.u_law())
+        if self.finite_time:
+            assert isinstance(self._est, DREMEstimator)
+            u = Matrix(u.xreplace(dict(zip(self._base.state_symbols, self._est.finite_time_estimate()))))
+        return u
+
+    def xi_dot_law(self) -> Matrix:
+        est_rates = self._est.rates(self.u)
+        if self.mode == "ce":
+            return est_rates
+        th = Matrix(list(self._base.state_symbols))
+        Gam = Matrix(np.atleast_2d(self._base.gamma).tolist())
+        upd = Matrix(self._base.xi_dot_law() + self.composite_gain * Gam * self._est.correction(th))
+        return Matrix.vstack(upd, est_rates)
+
+    def _field_with_laws(self, u, xi_dot):
+        s = self.system
+        if self.base == "adaptive-friction":
+            r = sp.diag(*self.uncertain_symbols)
+            return Matrix.vstack(s.vector_field(list(u), s.G * r * s.G.T), xi_dot)
+        return Matrix.vstack(s.vector_field(list(u)), xi_dot)
+
+    def storage(self):
+        """The base controller's storage (H_z of eq. 22 / Hd of eq. 37 / H_z of Prop. 3)."""
+        return self._base.storage()
+
+    # ------------------------------------------------------------------ claims
+    def _extra_damping(self) -> Matrix:
+        """``C`` with ``c(theta_hat) = -C (theta_hat - theta)`` on the invariant manifold."""
+        e = self._est
+        if self.estimator == "drem":
+            return Matrix(e.Delta ** 2 * sp.eye(e.l))
+        C = e.Phi_f.T * e.Phi_f
+        if self.estimator == "concurrent":
+            C = C + e.S
+        return Matrix(C)
+
+    def closed_loop(self) -> ClosedLoopPCH:
+        """Composite mode: the base form with the extra block ``-k Gamma C Gamma`` (valid on the
+        invariant manifold of the filters, see :meth:`certify`).  CE mode has no such form."""
+        if self.mode == "ce":
+            raise CertificationError(
+                f"the certainty-equivalence loop {self.key} is not one PCH system: its estimate error obeys "
+                "its own autonomous dynamics (a cascade, docs/estimation.md §4); use certify(), which checks "
+                "the cascade argument")
+        pch = self._base.closed_loop()
+        n, l = self.system.n, self._est.l
+        Gam = Matrix(np.atleast_2d(self._base.gamma).tolist())
+        F = Matrix(pch.F)
+        extra = -self.composite_gain * Gam * self._extra_damping() * Gam
+        F[2 * n:, 2 * n:] = F[2 * n:, 2 * n:] + extra
+        blocks = tuple((name + " + composite", idx, cond) if min(idx) >= 2 * n else (name, idx, cond)
+                       for name, idx, cond in pch.blocks)
+        return ClosedLoopPCH(self.system.x + self.state_symbols, pch.theta, pch.z, pch.z_map, pch.Hz, F,
+                             blocks, pch.equation + " + composite term, on the filter manifold")
+
+    def sample_points(self, count, seed=0, *, p_scale=2.0, xi_scale=1.0, theta_range=None):
+        """Random (q, p, xi, theta) on the invariant manifold ``y = Phi_f theta``,
+        ``Y_e = Phi_e theta``, ``S_y = S theta`` (Phi_e and S positive semidefinite)."""
+        X = super().sample_points(count, seed, p_scale=p_scale, xi_scale=xi_scale, theta_range=theta_range)
+        return self._onto_manifold(X, seed)
+
+    def _onto_manifold(self, X, seed):
+        e, s = self._est, self.system
+        n, l = s.n, e.l
+        rng = np.random.default_rng(seed + 1)
+        idx = {v: 2 * n + i for i, v in enumerate(self.state_symbols)}
+        th = X[:, -l:]
+        Phi_f = np.stack([X[:, idx[v]] for v in e.Phi_f], axis=1).reshape(-1, n, l)
+        p = X[:, n:2 * n]
+        pf = np.stack([X[:, idx[v]] for v in e.filtered.p_f], axis=1)
+        af = e.filtered.lam * (p - pf) - np.einsum("kij,kj->ki", Phi_f, th)
+        for j, v in enumerate(e.filtered.a_f):
+            X[:, idx[v]] = af[:, j]
+        if self.estimator in ("drem", "concurrent"):
+            A = rng.normal(size=(X.shape[0], l, l))
+            P = np.einsum("kij,klj->kil", A, A)
+            Pm, Ym = (e.Phi_e, e.Y_e) if self.estimator == "drem" else (e.S, e.S_y)
+            for k, v in enumerate(Pm):
+                X[:, idx[v]] = P[:, k // l, k % l]
+            Yv = np.einsum("kij,kj->ki", P, th)
+            for j, v in enumerate(Ym):
+                X[:, idx[v]] = Yv[:, j]
+        if self.estimator == "drem" and self.mode == "ce":
+            for v in e.w:
+                X[:, idx[v]] = rng.uniform(0.0, 1.0, size=X.shape[0])
+        return X
+
+    def certify(self, *, samples: int = 60, seed: int = 0, tol: float = 1e-9, symbolic: bool = False,
+                raise_on_failure: bool = True) -> VerificationReport:
+        """Check the cascade argument of docs/estimation.md (not a single PCH certificate):
+
+        1. the regression is the plant's momentum equation (symbolic);
+        2. the filter residual ``eps = y - Phi_f theta`` obeys ``eps' = -lambda eps`` (at random states);
+        3. (DREM) the extension error ``E = Y_e - Phi_e theta`` obeys ``E' = -a E + phi eps``;
+        4. on the invariant manifold (eps = 0, E = 0) the estimator's error is autonomous:
+           DREM ``e' = -gamma Delta^2 e``, gradient ``e' = -gamma Phi_f^T Phi_f e``, concurrent
+           ``e' = -gamma (Phi_f^T Phi_f + S) e`` (CE mode);
+        5. CE: the base controller's own certificate (its u law is the one applied, so at
+           ``theta_hat = theta`` the (q, p) loop is the base's PCH form);
+           composite: the base form plus ``-k Gamma C Gamma`` holds on the manifold (``Controller.certify``
+           at manifold samples).
+        Measurement noise breaks 2-4 by design; certify the noise-free controller.
+        """
+        if self.noise is not None:
+            raise CertificationError("certify() checks the noise-free closed loop; build the controller with "
+                                     "noise=None (noise enters the estimator only, docs/estimation.md §6)")
+        e, s = self._est, self.system
+        n, l = s.n, e.l
+        checks: list[Check] = []
+        e.regression.verify()
+        checks.append(Check("regression p' = a + Phi theta is the plant's momentum equation", "estimation.md §1",
+                            True, "0 (simplified)", True))
+        field_ = self.certification_field()
+        xs = list(self.system.x) + list(self.state_symbols)
+        theta = list(self.uncertain_symbols)
+        sub = self.subs()
+        X = super().sample_points(samples, seed)
+        Xm = self._onto_manifold(X.copy(), seed)
+        nx = len(xs)
+
+        def evaluate(expr, rows):
+            f = numpy_function([xs, theta], Matrix(expr).subs(sub))
+            return np.asarray(f(rows[:, :nx], rows[:, nx:])).reshape(rows.shape[0], -1)
+
+        def deriv(vec):
+            return Matrix([sum(sp.diff(c, v) * d for v, d in zip(xs, field_)) for c in vec])
+
+        def add(name, eq, resid_expr, scale_expr, rows, detail):
+            r = evaluate(resid_expr, rows)
+            sc = np.maximum(np.abs(evaluate(scale_expr, rows)).max(axis=1), 1.0)
+            rel = np.abs(r).max(axis=1) / sc
+            w = int(np.argmax(rel))
+            checks.append(Check(name, eq, bool(np.all(np.isfinite(rel)) and rel[w] <= tol),
+                                numeric_worst=float(rel[w]), numeric_scale=float(sc[w]), detail=detail))
+
+        th = Matrix(theta)
+        eps = Matrix(e.y - e.Phi_f * th)
+        add("filter residual eps' = -lambda eps", "estimation.md §2", deriv(eps) + e.filtered.lam * eps,
+            Matrix.vstack(deriv(eps), eps * e.filtered.lam), X, "relative, at random states")
+        if self.estimator == "drem":
+            E = Matrix(e.Y_e - e.Phi_e * th)
+            add("extension error E' = -a E + phi eps", "estimation.md §3",
+                deriv(E) + e.a * E - e.Phi_f.T * eps, Matrix.vstack(deriv(E), e.a * E), X, "relative, at random states")
+        C = self._extra_damping()
+        if self.mode == "ce":
+            err = Matrix(list(self._base.state_symbols)) - th
+            rate = deriv(Matrix(list(self._base.state_symbols)))
+            add("estimate error autonomous on the manifold: e' = -gamma C e", "estimation.md §4",
+                rate + e.gamma * C * err, rate, Xm, f"C = {'Delta^2' if self.estimator == 'drem' else 'Phi_f^T Phi_f' + (' + S' if self.estimator == 'concurrent' else '')}")
+            base_rep = self._base.certify(samples=samples, seed=seed, raise_on_failure=False)
+            checks.append(Check(f"base {self._base.key} closed loop ({base_rep.checks[0].equation}) with the applied u law",
+                                base_rep.checks[0].equation, base_rep.passed,
+                                detail="; ".join(c.name for c in base_rep.failures()) or
+                                "all checks of the base certificate pass"))
+            subject = f"{self.key} on {s.name}: cascade argument (docs/estimation.md §4), not a single PCH certificate"
+        else:
+            rep = Controller.certify(self, samples=samples, seed=seed, tol=tol, symbolic=symbolic,
+                                     raise_on_failure=False)
+            checks.extend(rep.checks)
+            subject = (f"{self.key} on {s.name}: composite PCH form on the filter manifold plus its exponential "
+                       "attractivity (cascade, docs/estimation.md §5)")
+        report = VerificationReport(subject, tuple(checks))
+        if raise_on_failure and not report.passed:
+            raise CertificationError(f"{subject} fails:\n" + "\n".join("  " + c.line() for c in report.failures()))
+        return report
+
+    # ------------------------------------------------------------------ outputs
+    def outputs(self, sol) -> dict:
+        """Excitation signal and estimates along a :class:`Solution` (numpy arrays)."""
+        fns = self._est.output_functions(self.state_symbols)
+        out = {name: np.asarray(f(sol.xi)).reshape(sol.xi.shape[0], -1) for name, f in fns.items()}
+        if self.mode == "composite":
+            out["estimate"] = sol.xi[:, :self._est.l]
+        return out
