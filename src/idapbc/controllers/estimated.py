@@ -52,6 +52,7 @@ class EstimatedController(Controller):
         (unknown potential parameters ``uncertain``).
     mode: ``ce`` or ``composite``.
     estimator: ``gradient``, ``drem`` or ``concurrent``.
+    eps: normalisation floor of the regressor (``m^2 = eps + |Phi_f|^2``; None: no normalisation).
     lam: filter bandwidth lambda of ``lambda / (s + lambda)`` (rad/s).
     gamma: estimator gain.  a: DREM extension forgetting rate.  mu: DREM finite-time threshold.
     finite_time: (CE with DREM) drive the controller with the finite-time estimate.
@@ -66,6 +67,7 @@ class EstimatedController(Controller):
     base: str = "adaptive-friction"
     mode: str = "ce"
     estimator: str = "drem"
+    eps: float | None = 1e-6
     lam: float = 5.0
     gamma: float = 1.0
     a: float = 1.0
@@ -107,7 +109,7 @@ class EstimatedController(Controller):
         if tuple(reg.theta) != tuple(base.uncertain_symbols):  # pragma: no cover - internal consistency
             raise GainError("internal: the regression's unknowns differ from the controller's")
         object.__setattr__(self, "_base", base)
-        kw = {"gamma": self.gamma, "noise": self.noise, "own_estimate": self.mode == "ce",
+        kw = {"gamma": self.gamma, "eps": self.eps, "noise": self.noise, "own_estimate": self.mode == "ce",
               "theta_symbols": base.state_symbols}
         if self.estimator == "drem":
             kw |= {"a": self.a, "mu": self.mu}
@@ -173,7 +175,7 @@ class EstimatedController(Controller):
         return np.asarray(own + self._est.default_state(th0, x0), dtype=float)
 
     def gain_values(self):
-        return {"mode": self.mode, "estimator": self.estimator, "lam": self.lam, "gamma": self._est.gamma,
+        return {"mode": self.mode, "estimator": self.estimator, "eps": self.eps, "lam": self.lam, "gamma": self._est.gamma,
                 "a": self.a, "mu": self.mu, "finite_time": self.finite_time,
                 "composite_gain": self.composite_gain, "base": self._base.gain_values(),
                 "noise": None if self.noise is None else vars(self.noise)}
@@ -248,7 +250,7 @@ class EstimatedController(Controller):
         rng = np.random.default_rng(seed + 1)
         idx = {v: 2 * n + i for i, v in enumerate(self.state_symbols)}
         th = X[:, -l:]
-        Phi_f = np.stack([X[:, idx[v]] for v in e.Phi_f], axis=1).reshape(-1, n, l)
+        Phi_f = np.stack([X[:, idx[v]] for v in e.filtered.Phi_f], axis=1).reshape(-1, n, l)
         p = X[:, n:2 * n]
         pf = np.stack([X[:, idx[v]] for v in e.filtered.p_f], axis=1)
         af = e.filtered.lam * (p - pf) - np.einsum("kij,kj->ki", Phi_f, th)
@@ -317,13 +319,13 @@ class EstimatedController(Controller):
                                 numeric_worst=float(rel[w]), numeric_scale=float(sc[w]), detail=detail))
 
         th = Matrix(theta)
-        eps = Matrix(e.y - e.Phi_f * th)
+        eps = Matrix(e.filtered.y - e.filtered.Phi_f * th)
         add("filter residual eps' = -lambda eps", "estimation.md §2", deriv(eps) + e.filtered.lam * eps,
             Matrix.vstack(deriv(eps), eps * e.filtered.lam), X, "relative, at random states")
         if self.estimator == "drem":
             E = Matrix(e.Y_e - e.Phi_e * th)
             add("extension error E' = -a E + phi eps", "estimation.md §3",
-                deriv(E) + e.a * E - e.Phi_f.T * eps, Matrix.vstack(deriv(E), e.a * E), X, "relative, at random states")
+                deriv(E) + e.a * E - e.Phi_f.T * eps / sp.sqrt(e.m2), Matrix.vstack(deriv(E), e.a * E), X, "relative, at random states")
         C = self._extra_damping()
         if self.mode == "ce":
             err = Matrix(list(self._base.state_symbols)) - th

@@ -45,10 +45,13 @@ class Estimator:
     noise: NoiseModel | None = None
     own_estimate: bool = True
     theta_symbols: tuple = field(default=())  # names of the estimate states, default "<name>_hat"
+    eps: float | None = 1e-6
     name = ""
 
     def __post_init__(self):
         object.__setattr__(self, "gamma", _positive("gamma (estimator gain)", self.gamma))
+        if self.eps is not None:
+            object.__setattr__(self, "eps", _positive("eps (normalisation floor)", self.eps))
         if not self.theta_symbols:
             object.__setattr__(self, "theta_symbols", tuple(sp.Symbol(f"{t.name}_hat", real=True)
                                                             for t in self.regression.theta))
@@ -85,12 +88,23 @@ class Estimator:
         return Matrix(Matrix(s.q) + nq), Matrix(Matrix(s.p) + np_)
 
     @cached_property
-    def y(self) -> Matrix:
-        return self.filtered.y_measured(self.measured[1])
+    def m2(self) -> sp.Expr:
+        """Normalisation ``m^2 = eps + |Phi_f|_F^2`` (1 when eps is None): the estimators use
+        ``y / m`` and ``Phi_f / m``, so that their rates do not depend on the units of the regressor;
+        regressors with ``|Phi_f|^2 << eps`` count as no excitation."""
+        if self.eps is None:
+            return sp.Integer(1)
+        return self.eps + sum(v ** 2 for v in self.filtered.Phi_f)
 
-    @property
+    @cached_property
+    def y(self) -> Matrix:
+        """Normalised measured output ``y / m``."""
+        return Matrix(self.filtered.y_measured(self.measured[1]) / sp.sqrt(self.m2))
+
+    @cached_property
     def Phi_f(self) -> Matrix:
-        return self.filtered.Phi_f
+        """Normalised filtered regressor ``Phi_f / m`` (n x l)."""
+        return Matrix(self.filtered.Phi_f / sp.sqrt(self.m2))
 
     # ------------------------------------------------------------------ to override
     def extension_states(self) -> tuple:
