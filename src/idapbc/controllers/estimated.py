@@ -357,3 +357,53 @@ class EstimatedController(Controller):
         if self.mode == "composite":
             out["estimate"] = sol.xi[:, :self._est.l]
         return out
+
+
+# ---------------------------------------------------------------------- registration
+_COMMON = {
+    "eps": (float, 1e-6, "> 0 or None", "normalisation floor: m^2 = eps + |Phi_f|^2; |Phi_f|^2 << eps is no excitation"),
+    "lam": (float, 5.0, "> 0", "bandwidth lambda [rad/s] of the filters lambda/(s + lambda) of q, p, u"),
+    "gamma": (float, 1.0, "> 0", "estimator gain (rate of the normalised error dynamics)"),
+    "noise": (NoiseModel, None, "NoiseModel or None", "measurement noise on the estimator's q, p (experiments)"),
+}
+
+#: Gains of each estimator: ``{name: {gain: (type, default, constraint, doc)}}``, plus the
+#: controller-level gains under ``"controller"``.
+ESTIMATOR_GAINS: dict = {
+    "gradient": dict(_COMMON),
+    "drem": dict(_COMMON) | {
+        "a": (float, 1.0, "> 0", "forgetting rate of Kreisselmeier's extension Phi_e' = -a Phi_e + phi phi^T"),
+        "mu": (float, 0.05, "in (0, 1)", "finite-time DREM: use theta_FT once w <= 1 - mu"),
+        "finite_time": (bool, False, "CE mode only", "drive the CE controller with the finite-time estimate"),
+    },
+    "concurrent": dict(_COMMON) | {
+        "stack_size": (int, 20, ">= number of unknowns", "recorded points kept (lambda_min-maximising rule)"),
+        "record_every": (float, 0.1, "> 0", "stack sampling period [s] (estimation.stack.simulate_with_stack)"),
+    },
+    "controller": {
+        "composite_gain": (float, 1.0, ">= 0", "k of the composite update (composite mode)"),
+        "adaptation_gain": (float, 1.0, "SPD", "the paper's Gamma of Props. 1-3"),
+        "psi1_gain": (float, None, ">= 0", "K1 of Psi1 = G K1 G^T M^-1 (Props. 1, 3)"),
+        "uncertain": (tuple, ("theta",), "potential parameter names", "unknown potential parameters (Props. 2, 3)"),
+        "theta_hat0": (float, None, "finite", "initial estimate (friction 0; potential half the nominal value)"),
+    },
+}
+
+
+def make_estimated_controller(kind: str, base_controller_key: str, design, estimator: str = "drem",
+                              **gains) -> EstimatedController:
+    """Build an :class:`EstimatedController`: ``kind`` is ``ce`` (certainty equivalence) or
+    ``composite``; ``base_controller_key`` one of :data:`BASES`; ``gains`` from
+    :data:`ESTIMATOR_GAINS` (``None`` values are dropped).  Unknown names raise :class:`GainError`."""
+    if estimator not in ESTIMATORS:
+        raise GainError(f"unknown estimator {estimator!r}; choose one of {', '.join(ESTIMATORS)}")
+    if kind not in MODES:
+        raise GainError(f"unknown kind {kind!r}; choose 'ce' (certainty equivalence) or 'composite'")
+    if base_controller_key not in BASES:
+        raise GainError(f"no estimator-driven version of {base_controller_key!r}; choose one of {', '.join(BASES)}")
+    allowed = set(ESTIMATOR_GAINS[estimator]) | set(ESTIMATOR_GAINS["controller"])
+    gains = {k: v for k, v in gains.items() if v is not None}
+    bad = sorted(set(gains) - allowed)
+    if bad:
+        raise GainError(f"the {estimator} estimator does not take {', '.join(bad)}; it takes {', '.join(sorted(allowed))}")
+    return EstimatedController(design, base=base_controller_key, mode=kind, estimator=estimator, **gains)

@@ -1,0 +1,215 @@
+"""Experiment: estimates that converge (issue 12): DREM, gradient and concurrent learning.
+
+Scenarios (docs/estimation.md §7):
+* Acrobot swing-up, plant friction r = 2, x0 = (pi, 0, 0, 0), r_hat(0) = 0, t1 = 20 s;
+* disk-on-disk, true theta = 0.0476766, x0 = (0, 0.1, 0, 0) (experiments/disk_on_disk.X0),
+  theta_hat(0) = theta / 2, t1 = 60 s;
+* the same with band-limited measurement noise on the estimator's q, p (estimation.noise), a few seeds;
+* no excitation: start at rest at q_e.
+Every estimator runs with the library defaults (eps = 1e-6, lambda = 5, gamma = 1, a = 1, mu = 0.05):
+no gain is chosen per scenario.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from ..controllers.estimated import EstimatedController
+from ..design.acrobot import acrobot_design
+from ..design.disk_on_disk import disk_on_disk_design
+from ..estimation.noise import NoiseModel
+from ..estimation.stack import simulate_with_stack
+from ..simulate import simulate
+from ..systems.plant import Plant
+from .common import CONVERGED_TOL, md_table, write_json
+from .. import metrics as M
+
+R_TRUE = 2.0
+ACROBOT_X0 = (np.pi, 0.0, 0.0, 0.0)
+DISK_X0 = (0.0, 0.1, 0.0, 0.0)
+#: Noise (RMS) on the estimator's measured q [rad] and p [momentum units], band 5-50 rad/s.
+NOISE = {"sigma_q": 1e-3, "sigma_p": 1e-3}
+VARIANTS = [("gradient", "ce", False), ("drem", "ce", False), ("drem", "ce", True), ("concurrent", "ce", False),
+            ("drem", "composite", False)]
+
+
+def _label(est, mode, ft):
+    return f"{est}{' finite-time' if ft else ''} ({'CE' if mode == 'ce' else 'composite'})"
+
+
+def _run(plant, ctrl, x0, t1, samples):
+    if ctrl.estimator == "concurrent":
+        sol, hist = simulate_with_stack(plant, ctrl, x0, t1)
+    else:
+        sol, hist = simulate(plant, ctrl, x0, t1, samples=samples), None
+    out = ctrl.outputs(sol)
+    est = out["finite_time_estimate"] if ctrl.finite_time else out["estimate"]
+    return sol, est[:, 0], out[ctrl.estimator_object.excitation_name][:, 0], hist
+
+
+def _within(t, est, true, rel=0.01):
+    """First time after which |est - true| <= rel |true| for good (None if never)."""
+    ok = np.abs(est - true) <= rel * abs(true)
+    if not ok[-1]:
+        return None
+    bad = np.nonzero(~ok)[0]
+    return float(t[bad[-1] + 1]) if bad.size else float(t[0])
+
+
+def _row(label, sol, est, exc, true, q_e, angles):
+    err = float(M.error_norm(sol.q[-1:], q_e, angles)[0]) if sol.success else float("nan")
+    return {"estimator": label, "status": sol.status.value, "final_estimate": float(est[-1]),
+            "relative_error": float(abs(est[-1] - true) / abs(true)), "within_1pct_from": _within(sol.t, est, true),
+            "final_state_error": err, "final_momentum": float(np.linalg.norm(sol.p[-1])),
+            "converged": bool(sol.success and M.converged(sol.q[-1], sol.p[-1], q_e, angles, CONVERGED_TOL)),
+            "peak_excitation": float(np.nanmax(np.abs(exc)))}
+
+
+def _figure(title, curves, true, path, exc_label="excitation"):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.5, 6))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for label, t, est, exc in curves:
+        ax1.plot(t, est, label=label)
+        ax2.plot(t, np.abs(exc), label=label)
+    ax1.axhline(true, color="k", ls=":", lw=1, label="true value")
+    ax1.set_ylabel("estimate")
+    ax1.set_title(title)
+    ax1.legend(fontsize=7)
+    ax2.set_yscale("symlog", linthresh=1e-6)
+    ax2.set_ylabel(exc_label)
+    ax2.set_xlabel("t [s]")
+    for a in (ax1, ax2):
+        a.grid(True, alpha=0.3)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    fig.savefig(path + ".png", dpi=110, bbox_inches="tight")
+    fig.savefig(path + ".pdf", bbox_inches="tight")
+    return [path + ".png", path + ".pdf"]
+
+
+def _scenario(name, design, base, plant, x0, t1, true, q_e, angles, samples, out_dir, theta_hat0=None,
+              variants=VARIANTS):
+    rows, curves = [], []
+    for est, mode, ft in variants:
+        ctrl = EstimatedController(design, base=base, mode=mode, estimator=est, finite_time=ft, theta_hat0=theta_hat0)
+        sol, e, exc, _ = _run(plant, ctrl, x0, t1, samples)
+        rows.append(_row(_label(est, mode, ft), sol, e, exc, true, q_e, angles))
+        curves.append((_label(est, mode, ft), sol.t, e, exc))
+    figs = _figure(f"{name}: estimate (top), excitation |Delta|, det, lambda_min(S) (bottom)", curves, true,
+                   os.path.join(out_dir, f"estimation_{name}"))
+    return rows, figs
+
+
+def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=None):
+    out = {}
+    for est, ft in (("drem", True), ("drem", False), ("gradient", False)):
+        finals = []
+        for seed in seeds:
+            ctrl = EstimatedController(design, base=base, estimator=est, finite_time=ft, theta_hat0=theta_hat0,
+                                       noise=NoiseModel(seed=seed, **NOISE))
+            sol, e, _, _ = _run(plant, ctrl, x0, t1, samples)
+            finals.append(float(e[-1]) if sol.success else float("nan"))
+        f = np.asarray(finals)
+        out[_label(est, "ce", ft)] = {"finals": finals, "bias": float(np.nanmean(f) - true),
+                                      "relative_bias": float((np.nanmean(f) - true) / true),
+                                      "spread_std": float(np.nanstd(f)), "seeds": list(seeds)}
+    return out
+
+
+def _no_excitation(design, base, plant, q_e, t1, true, samples, theta_hat0=None):
+    ctrl = EstimatedController(design, base=base, estimator="drem", finite_time=True, theta_hat0=theta_hat0)
+    x0 = list(q_e) + [0.0] * len(q_e)
+    sol, e, exc, _ = _run(plant, ctrl, x0, t1, samples)
+    return {"x0": x0, "final_estimate": float(e[-1]), "initial_estimate": float(e[0]), "true": true,
+            "max_abs_Delta": float(np.max(np.abs(exc))), "status": sol.status.value}
+
+
+def run(out_dir: str, quick: bool = False) -> dict:
+    """Run the study, write figures, ``metrics.json`` and ``estimation.md`` into ``out_dir``."""
+    started = time.time()
+    os.makedirs(out_dir, exist_ok=True)
+    seeds = (0, 1) if quick else (0, 1, 2, 3)
+    ad = acrobot_design()
+    ap = Plant.of(ad.system, friction=R_TRUE)
+    dd = disk_on_disk_design()
+    dp = Plant.of(dd.system)
+    theta = float(dp.value("theta"))
+    t_a, t_d = 20.0, (30.0 if quick else 60.0)
+    variants = VARIANTS[:3] if quick else VARIANTS
+    res: dict = {"settings": {"acrobot": {"x0": list(ACROBOT_X0), "r": R_TRUE, "r_hat0": 0.0, "t1": t_a},
+                              "disk_on_disk": {"x0": list(DISK_X0), "theta": theta, "theta_hat0": theta / 2, "t1": t_d},
+                              "noise": NOISE | {"band_rad_s": [5.0, 50.0], "modes": 8}, "quick": quick,
+                              "gains": "library defaults: eps=1e-6, lam=5, gamma=1, a=1, mu=0.05"}}
+    figs = []
+    res["acrobot"], f = _scenario("acrobot", ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, ad.q_e,
+                                  ad.system.angles, 401, out_dir, variants=variants)
+    figs += f
+    res["disk_on_disk"], f = _scenario("disk_on_disk", dd, "adaptive-potential", dp, DISK_X0, t_d, theta, dd.q_e,
+                                       dd.system.angles, 601, out_dir, theta_hat0=[theta / 2], variants=variants)
+    figs += f
+    res["noise"] = {
+        "acrobot": _noise_study(ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, seeds, 201),
+        "disk_on_disk": _noise_study(dd, "adaptive-potential", dp, DISK_X0, t_d, theta, seeds, 201,
+                                     theta_hat0=[theta / 2]),
+    }
+    res["no_excitation"] = {
+        "acrobot": _no_excitation(ad, "adaptive-friction", ap, ad.q_e, 10.0, R_TRUE, 101),
+        "disk_on_disk": _no_excitation(dd, "adaptive-potential", dp, dd.q_e, 10.0, theta, 101, theta_hat0=[theta / 2]),
+    }
+    res["figures"] = [os.path.basename(p) for p in figs]
+    res["claims"] = claims(res)
+    res["elapsed_s"] = time.time() - started
+    write_json(os.path.join(out_dir, "metrics.json"), res)
+    with open(os.path.join(out_dir, "estimation.md"), "w") as fh:
+        fh.write(report_markdown(res))
+    return res
+
+
+def claims(res: dict) -> list[dict]:
+    out = []
+    for sysname, tl, true in (("acrobot", 20.0, R_TRUE), ("disk_on_disk", res["settings"]["disk_on_disk"]["t1"],
+                                                            res["settings"]["disk_on_disk"]["theta"])):
+        for row in res[sysname]:
+            ok = row["within_1pct_from"] is not None and row["within_1pct_from"] <= tl and row["status"] == "success"
+            conv = row["converged"]
+            out.append({"statement": f"{sysname}: the estimate converges to the true value (within 1% by t1 = {tl:g} s)"
+                        + (", states converged" if sysname == "acrobot" else ""),
+                        "estimator": row["estimator"],
+                        "measured": f"final {row['final_estimate']:.6g} (true {true:.6g}, rel. error "
+                                    f"{row['relative_error']:.2e}), within 1% from t = {row['within_1pct_from']}, "
+                                    f"state converged: {conv}",
+                        "verdict": "reproduced" if ok and (conv or sysname != "acrobot") else "not reproduced"})
+    return out
+
+
+def report_markdown(res: dict) -> str:
+    s = res["settings"]
+    lines = ["## Estimates that converge (DREM, gradient, concurrent learning)", "",
+             f"Gains: {s['gains']} (the same for every scenario). Noise model: band-limited sum of 8 sinusoids "
+             f"per channel in 5-50 rad/s, RMS {NOISE['sigma_q']:g} rad on q and {NOISE['sigma_p']:g} on p, on the "
+             "estimator's inputs only (docs/estimation.md §6).", ""]
+    for sysname, title in (("acrobot", f"Acrobot, r = {s['acrobot']['r']:g}, x0 = (pi, 0, 0, 0), t1 = {s['acrobot']['t1']:g} s"),
+                           ("disk_on_disk", f"Disk-on-disk, theta = {s['disk_on_disk']['theta']:.7g}, x0 = "
+                            f"{tuple(s['disk_on_disk']['x0'])}, theta_hat(0) = theta/2, t1 = {s['disk_on_disk']['t1']:g} s")):
+        lines += [f"### {title}", ""]
+        rows = [[r["estimator"], r["status"], r["final_estimate"], r["relative_error"], r["within_1pct_from"],
+                 r["final_state_error"], r["converged"], r["peak_excitation"]] for r in res[sysname]]
+        lines.append(md_table(["estimator", "status", "final estimate", "rel. error", "within 1% from [s]",
+                               "final state error", "converged", "peak excitation"], rows))
+        lines += ["", f"Noise study (seeds {res['noise'][sysname][next(iter(res['noise'][sysname]))]['seeds']}):", ""]
+        rows = [[k, v["bias"], v["relative_bias"], v["spread_std"]] for k, v in res["noise"][sysname].items()]
+        lines.append(md_table(["estimator", "bias", "relative bias", "spread (std)"], rows))
+        ne = res["no_excitation"][sysname]
+        lines += ["", f"No excitation (at rest at q_e): estimate {ne['initial_estimate']:.6g} -> {ne['final_estimate']:.6g} "
+                  f"(true {ne['true']:.6g}); max |Delta| = {ne['max_abs_Delta']:.3g}: the regressor vanishes at rest "
+                  "(Phi = 0 at p = 0 for friction, F(q_e) = 0 for theta), so Delta stays 0 and nothing is learnt.", ""]
+    lines += ["### Claims", "", md_table(["statement", "estimator", "measured", "verdict"],
+                                         [[c["statement"], c["estimator"], c["measured"], c["verdict"]] for c in res["claims"]]), ""]
+    return "\n".join(lines)
