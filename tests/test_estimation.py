@@ -1,0 +1,176 @@
+"""Estimators that converge (issue 12): regression, filters, DREM / gradient / concurrent, controllers."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+import sympy as sp
+from scipy.integrate import solve_ivp
+
+import idapbc
+
+if hasattr(idapbc, "configure"):
+    idapbc.configure()
+jax.config.update("jax_enable_x64", True)
+
+from idapbc.controllers.estimated import (ESTIMATOR_GAINS, EstimatedController,  # noqa: E402
+                                          make_estimated_controller)
+from idapbc.design.acrobot import acrobot_design  # noqa: E402
+from idapbc.design.disk_on_disk import disk_on_disk_design  # noqa: E402
+from idapbc.errors import CertificationError, GainError, ParameterError  # noqa: E402
+from idapbc.estimation import NoiseModel, build_regression  # noqa: E402
+from idapbc.estimation.stack import keep_point, simulate_with_stack  # noqa: E402
+from idapbc.simulate import simulate  # noqa: E402
+from idapbc.symbolic import Matrix, numpy_function  # noqa: E402
+from idapbc.systems.plant import Plant  # noqa: E402
+
+X0_ACRO = [np.pi, 0.0, 0.0, 0.0]
+X0_DISK = [0.0, 0.1, 0.0, 0.0]
+
+
+@pytest.fixture(scope="module")
+def acro():
+    return acrobot_design()
+
+
+@pytest.fixture(scope="module")
+def disk():
+    return disk_on_disk_design()
+
+
+@pytest.fixture(scope="module")
+def acro_drem(acro):
+    return EstimatedController(acro, base="adaptive-friction", estimator="drem", finite_time=True)
+
+
+def test_regression_is_the_plant_momentum_equation(acro, disk):
+    reg = build_regression(acro.system, friction=True)
+    assert reg.verify() and reg.names == ("friction",)
+    # Friction regressor is -G (G^T M^-1 p): nonzero only in the actuated row.
+    assert reg.Phi[0, 0] == 0 and reg.Phi[1, 0] != 0
+    reg_d = build_regression(disk.system, potential=["theta"])
+    assert reg_d.verify()
+    assert all(sp.simplify(e) == 0 for e in reg_d.Phi.subs({q: 0 for q in disk.system.q}))  # F(q_e) = 0
+    with pytest.raises(ParameterError):
+        build_regression(disk.system, potential=["nope"])
+
+
+def test_filter_residual_is_autonomous_symbolically(acro):
+    c = EstimatedController(acro, base="adaptive-friction", estimator="gradient")
+    res = c.estimator_object.filtered.residual_dynamics()
+    assert all(sp.simplify(sp.expand(e)) == 0 for e in res)
+
+
+def _scipy_loop(ctrl, plant_value, x0, xi0, t1):
+    s = ctrl.system
+    xs = list(s.x) + list(ctrl.state_symbols)
+    th = list(ctrl.uncertain_symbols)
+    f = numpy_function([xs, th], ctrl.certification_field().subs(ctrl.subs()))
+    sol = solve_ivp(lambda t, y: np.asarray(f(y, [plant_value])).ravel(), (0, t1), np.concatenate([x0, xi0]),
+                    rtol=1e-10, atol=1e-12, dense_output=True)
+    eps = numpy_function([xs, th], Matrix(ctrl.estimator_object.filtered.y
+                                          - ctrl.estimator_object.filtered.Phi_f * Matrix(th)).subs(ctrl.subs()))
+    return sol, lambda y: np.asarray(eps(y, [plant_value])).ravel()
+
+
+def test_regression_residual_vanishes_along_scipy_trajectory(acro):
+    """Independent integrator: the residual decays exactly like eps(0) e^{-lambda t}, and simulate agrees."""
+    c = EstimatedController(acro, base="adaptive-friction", estimator="drem")
+    xi0 = c.default_xi0()
+    xi0[1] = 0.3  # p_f of p2 off its consistent value p2(0) = 0: a filter transient
+    sol, eps = _scipy_loop(c, 2.0, np.array(X0_ACRO), xi0, 3.0)
+    e0 = eps(sol.y[:, 0])
+    assert np.abs(e0).max() > 1.0
+    for t in (0.5, 1.0, 2.0, 3.0):
+        e = eps(sol.sol(t))
+        np.testing.assert_allclose(e, e0 * np.exp(-c.lam * t), atol=1e-7 * np.abs(e0).max())
+    ours = simulate(Plant.of(acro.system, friction=2.0), c, X0_ACRO, 3.0, xi0=xi0, samples=4)
+    np.testing.assert_allclose(ours.x[-1], sol.y[:, -1], rtol=1e-6, atol=1e-6)
+
+
+def test_drem_acrobot_friction_converges_and_follows_the_plant(acro, acro_drem):
+    est = []
+    for r in (2.0, 3.0):
+        sol = simulate(Plant.of(acro.system, friction=r), acro_drem, X0_ACRO, 6.0, samples=61)
+        out = acro_drem.outputs(sol)
+        assert sol.success
+        assert abs(out["finite_time_estimate"][-1, 0] - r) <= 0.01 * r
+        assert abs(out["estimate"][-1, 0] - r) <= 0.05 * r
+        assert out["Delta"][:, 0].max() > 0.1
+        est.append(out["finite_time_estimate"][-1, 0])
+    assert abs(est[1] - est[0] - 1.0) < 0.03  # the estimate moved with the plant's r, not a fixed number
+
+
+def test_drem_disk_theta_converges_and_follows_the_plant(disk):
+    c = EstimatedController(disk, base="adaptive-potential", estimator="drem", finite_time=True)
+    theta = Plant.of(disk.system).value("theta")
+    for true in (theta, 1.5 * theta):
+        sol = simulate(Plant.of(disk.system, values={"theta": true}), c, X0_DISK, 8.0, samples=41)
+        ft = c.outputs(sol)["finite_time_estimate"][:, 0]
+        assert sol.success and abs(ft[-1] - true) <= 0.01 * true
+        assert abs(ft[0] - theta / 2) < 1e-12  # started at theta/2 (the nominal half), not at the truth
+
+
+def test_no_excitation_means_no_learning(acro):
+    c = EstimatedController(acro, base="adaptive-friction", estimator="drem", finite_time=True)
+    sol = simulate(Plant.of(acro.system, friction=2.0), c, [0.0, 0.0, 0.0, 0.0], 5.0, samples=11)
+    out = c.outputs(sol)
+    assert np.abs(out["Delta"]).max() == 0.0
+    assert np.abs(out["estimate"]).max() == 0.0  # stays at r_hat(0) = 0, far from r = 2
+
+
+def test_concurrent_stack_rule_and_convergence(acro):
+    phi0 = np.array([[0.0]])
+    stack, changed = keep_point([], phi0, np.array([[0.0]]), 2)
+    assert not changed and stack == []
+    stack, _ = keep_point([], np.array([[1.0]]), np.array([[2.0]]), 2)
+    stack, _ = keep_point(stack, np.array([[0.5]]), np.array([[1.0]]), 2)
+    stack, changed = keep_point(stack, np.array([[0.1]]), np.array([[0.2]]), 2)
+    assert not changed  # a weaker point never replaces a stronger one
+    stack, changed = keep_point(stack, np.array([[3.0]]), np.array([[6.0]]), 2)
+    assert changed and sorted(abs(p[0, 0]) for p, _ in stack) == [1.0, 3.0]
+    c = EstimatedController(acro, base="adaptive-friction", estimator="concurrent", record_every=0.25)
+    sol, hist = simulate_with_stack(Plant.of(acro.system, friction=2.0), c, X0_ACRO, 4.0)
+    est = c.outputs(sol)["estimate"][:, 0]
+    assert sol.success and abs(est[-1] - 2.0) <= 0.01 * 2.0
+    assert hist["lambda_min"][-1] > 0
+
+
+def test_certify_names_the_cascade_argument(acro_drem):
+    rep = acro_drem.certify(samples=20)
+    assert rep.passed and "cascade" in rep.subject
+    with pytest.raises(CertificationError, match="cascade"):
+        acro_drem.closed_loop()
+
+
+@pytest.mark.slow
+def test_composite_certificate_holds_on_the_manifold_only(acro):
+    from idapbc.controllers.base import Controller
+
+    c = EstimatedController(acro, base="adaptive-friction", mode="composite", estimator="drem")
+    assert c.certify(samples=20).passed
+    # Off the filter manifold (y != Phi_f r) the composite term is not -k Delta^2 (r_hat - r).
+    generic = Controller.sample_points.__get__(c)
+    object.__setattr__(c, "sample_points", generic)
+    rep = Controller.certify(c, samples=20, raise_on_failure=False)
+    assert not rep.checks[0].passed
+
+
+def test_noise_model_rms_and_registration(acro):
+    nm = NoiseModel(sigma_q=1e-3, sigma_p=2e-3, seed=3)
+    nq, np_ = nm.values(np.linspace(0, 200, 200001), 2)
+    np.testing.assert_allclose(np.sqrt((nq ** 2).mean(axis=1)), 1e-3, rtol=0.1)
+    np.testing.assert_allclose(np.sqrt((np_ ** 2).mean(axis=1)), 2e-3, rtol=0.1)
+    assert set(ESTIMATOR_GAINS) >= {"gradient", "drem", "concurrent"}
+    for name, gains in ESTIMATOR_GAINS.items():
+        for g, spec in gains.items():
+            assert len(spec) == 4 and isinstance(spec[3], str), (name, g)
+    c = make_estimated_controller("ce", "adaptive-friction", acro, estimator="gradient", lam=3.0)
+    assert c.lam == 3.0 and c.estimator == "gradient"
+    with pytest.raises(GainError, match="does not take"):
+        make_estimated_controller("ce", "adaptive-friction", acro, estimator="gradient", mu=0.1)
+    with pytest.raises(GainError, match="unknown estimator"):
+        make_estimated_controller("ce", "adaptive-friction", acro, estimator="kalman")
+    with pytest.raises(GainError):
+        EstimatedController(acro, estimator="drem", lam=-1.0)
