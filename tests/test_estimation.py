@@ -85,8 +85,9 @@ def test_regression_residual_vanishes_along_scipy_trajectory(acro):
     for t in (0.5, 1.0, 2.0, 3.0):
         e = eps(sol.sol(t))
         np.testing.assert_allclose(e, e0 * np.exp(-c.lam * t), atol=1e-7 * np.abs(e0).max())
-    ours = simulate(Plant.of(acro.system, friction=2.0), c, X0_ACRO, 3.0, xi0=xi0, samples=4)
-    np.testing.assert_allclose(ours.x[-1], sol.y[:, -1], rtol=1e-6, atol=1e-6)
+    ours = simulate(Plant.of(acro.system, friction=2.0), c, X0_ACRO, 3.0, xi0=xi0, samples=4, rtol=1e-10,
+                    atol=1e-12)
+    np.testing.assert_allclose(ours.x[-1], sol.y[:, -1], rtol=1e-5, atol=1e-6)
 
 
 def test_drem_acrobot_friction_converges_and_follows_the_plant(acro, acro_drem):

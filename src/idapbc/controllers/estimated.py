@@ -126,8 +126,8 @@ class EstimatedController(Controller):
         object.__setattr__(self, "composite_gain", k)
         if self.theta_hat0 is not None:
             th0 = np.atleast_1d(np.asarray(self.theta_hat0, dtype=float))
-            if th0.size != reg.l or not np.all(np.isfinite(th0)):
-                raise GainError(f"theta_hat0 must be {reg.l} finite numbers, got {self.theta_hat0!r}")
+            if th0.size != reg.n_theta or not np.all(np.isfinite(th0)):
+                raise GainError(f"theta_hat0 must be {reg.n_theta} finite numbers, got {self.theta_hat0!r}")
             object.__setattr__(self, "theta_hat0", th0)
 
     # ------------------------------------------------------------------ structure
@@ -213,7 +213,7 @@ class EstimatedController(Controller):
         """``C`` with ``c(theta_hat) = -C (theta_hat - theta)`` on the invariant manifold."""
         e = self._est
         if self.estimator == "drem":
-            return Matrix(e.Delta ** 2 * sp.eye(e.l))
+            return Matrix(e.Delta ** 2 * sp.eye(e.n_theta))
         C = e.Phi_f.T * e.Phi_f
         if self.estimator == "concurrent":
             C = C + e.S
@@ -228,7 +228,7 @@ class EstimatedController(Controller):
                 "its own autonomous dynamics (a cascade, docs/estimation.md §4); use certify(), which checks "
                 "the cascade argument")
         pch = self._base.closed_loop()
-        n, l = self.system.n, self._est.l
+        n = self.system.n
         Gam = Matrix(np.atleast_2d(self._base.gamma).tolist())
         F = Matrix(pch.F)
         extra = -self.composite_gain * Gam * self._extra_damping() * Gam
@@ -246,22 +246,22 @@ class EstimatedController(Controller):
 
     def _onto_manifold(self, X, seed):
         e, s = self._est, self.system
-        n, l = s.n, e.l
+        n, nt = s.n, e.n_theta
         rng = np.random.default_rng(seed + 1)
         idx = {v: 2 * n + i for i, v in enumerate(self.state_symbols)}
-        th = X[:, -l:]
-        Phi_f = np.stack([X[:, idx[v]] for v in e.filtered.Phi_f], axis=1).reshape(-1, n, l)
+        th = X[:, -nt:]
+        Phi_f = np.stack([X[:, idx[v]] for v in e.filtered.Phi_f], axis=1).reshape(-1, n, nt)
         p = X[:, n:2 * n]
         pf = np.stack([X[:, idx[v]] for v in e.filtered.p_f], axis=1)
         af = e.filtered.lam * (p - pf) - np.einsum("kij,kj->ki", Phi_f, th)
         for j, v in enumerate(e.filtered.a_f):
             X[:, idx[v]] = af[:, j]
         if self.estimator in ("drem", "concurrent"):
-            A = rng.normal(size=(X.shape[0], l, l))
+            A = rng.normal(size=(X.shape[0], nt, nt))
             P = np.einsum("kij,klj->kil", A, A)
             Pm, Ym = (e.Phi_e, e.Y_e) if self.estimator == "drem" else (e.S, e.S_y)
             for k, v in enumerate(Pm):
-                X[:, idx[v]] = P[:, k // l, k % l]
+                X[:, idx[v]] = P[:, k // nt, k % nt]
             Yv = np.einsum("kij,kj->ki", P, th)
             for j, v in enumerate(Ym):
                 X[:, idx[v]] = Yv[:, j]
@@ -290,7 +290,7 @@ class EstimatedController(Controller):
             raise CertificationError("certify() checks the noise-free closed loop; build the controller with "
                                      "noise=None (noise enters the estimator only, docs/estimation.md §6)")
         e, s = self._est, self.system
-        n, l = s.n, e.l
+
         checks: list[Check] = []
         e.regression.verify()
         checks.append(Check("regression p' = a + Phi theta is the plant's momentum equation", "estimation.md §1",
@@ -355,7 +355,7 @@ class EstimatedController(Controller):
         fns = self._est.output_functions(self.state_symbols)
         out = {name: np.asarray(f(sol.xi)).reshape(sol.xi.shape[0], -1) for name, f in fns.items()}
         if self.mode == "composite":
-            out["estimate"] = sol.xi[:, :self._est.l]
+            out["estimate"] = sol.xi[:, :self._est.n_theta]
         return out
 
 

@@ -67,8 +67,8 @@ class Estimator:
         return self.filtered.system
 
     @property
-    def l(self) -> int:
-        return self.regression.l
+    def n_theta(self) -> int:
+        return self.regression.n_theta
 
     @cached_property
     def clock(self) -> tuple:
@@ -220,12 +220,12 @@ class DREMEstimator(Estimator):
 
     @cached_property
     def Y_e(self) -> Matrix:
-        return Matrix([sp.Symbol(f"Ye_{i + 1}", real=True) for i in range(self.l)])
+        return Matrix([sp.Symbol(f"Ye_{i + 1}", real=True) for i in range(self.n_theta)])
 
     @cached_property
     def Phi_e(self) -> Matrix:
-        return Matrix(self.l, self.l, [sp.Symbol(f"Phie_{i + 1}_{j + 1}", real=True)
-                                       for i in range(self.l) for j in range(self.l)])
+        return Matrix(self.n_theta, self.n_theta, [sp.Symbol(f"Phie_{i + 1}_{j + 1}", real=True)
+                                       for i in range(self.n_theta) for j in range(self.n_theta)])
 
     @cached_property
     def w(self) -> Matrix:
@@ -246,11 +246,11 @@ class DREMEstimator(Estimator):
 
     @cached_property
     def Delta(self) -> sp.Expr:
-        return sp.Matrix(self.Phi_e).det() if self.l > 1 else self.Phi_e[0, 0]
+        return sp.Matrix(self.Phi_e).det() if self.n_theta > 1 else self.Phi_e[0, 0]
 
     @cached_property
     def Y(self) -> Matrix:
-        adj = sp.Matrix(self.Phi_e).adjugate() if self.l > 1 else sp.Matrix([[1]])
+        adj = sp.Matrix(self.Phi_e).adjugate() if self.n_theta > 1 else sp.Matrix([[1]])
         return Matrix(adj * self.Y_e)
 
     def correction(self, theta):
@@ -269,10 +269,10 @@ class DREMEstimator(Estimator):
     def extra_rates(self):
         if not self.own_estimate:
             return Matrix.zeros(0, 1)
-        return Matrix.vstack(Matrix(-self.gamma * self.Delta ** 2 * self.w), Matrix.zeros(self.l, 1))
+        return Matrix.vstack(Matrix(-self.gamma * self.Delta ** 2 * self.w), Matrix.zeros(self.n_theta, 1))
 
     def extra_default(self, theta0):
-        return ([1.0] * self.l + [float(v) for v in theta0]) if self.own_estimate else []
+        return ([1.0] * self.n_theta + [float(v) for v in theta0]) if self.own_estimate else []
 
     def finite_time_estimate(self) -> Matrix:
         """``(theta - w theta0) / (1 - w)`` once ``w <= 1 - mu``, else ``theta`` (per entry)."""
@@ -301,36 +301,36 @@ class ConcurrentEstimator(Estimator):
 
     def __post_init__(self):
         super().__post_init__()
-        if not (isinstance(self.stack_size, (int, np.integer)) and self.stack_size >= self.l):
-            raise GainError(f"stack_size must be an integer >= {self.l} (the number of unknowns), "
+        if not (isinstance(self.stack_size, (int, np.integer)) and self.stack_size >= self.n_theta):
+            raise GainError(f"stack_size must be an integer >= {self.n_theta} (the number of unknowns), "
                             f"got {self.stack_size!r}")
         object.__setattr__(self, "record_every", _positive("record_every (stack sampling period)",
                                                            self.record_every))
 
     @cached_property
     def S(self) -> Matrix:
-        return Matrix(self.l, self.l, [sp.Symbol(f"S_{i + 1}_{j + 1}", real=True)
-                                       for i in range(self.l) for j in range(self.l)])
+        return Matrix(self.n_theta, self.n_theta, [sp.Symbol(f"S_{i + 1}_{j + 1}", real=True)
+                                       for i in range(self.n_theta) for j in range(self.n_theta)])
 
     @cached_property
     def S_y(self) -> Matrix:
-        return Matrix([sp.Symbol(f"Sy_{i + 1}", real=True) for i in range(self.l)])
+        return Matrix([sp.Symbol(f"Sy_{i + 1}", real=True) for i in range(self.n_theta)])
 
     def extension_states(self):
         return tuple(self.S) + tuple(self.S_y)
 
     def extension_rates(self):
-        return Matrix.zeros(self.l * self.l + self.l, 1)
+        return Matrix.zeros(self.n_theta * self.n_theta + self.n_theta, 1)
 
     def correction(self, theta):
         return Matrix(self.Phi_f.T * (self.y - self.Phi_f * theta) + self.S_y - self.S * theta)
 
     def excitation(self):
-        return sp.Matrix(self.S).det() if self.l > 1 else self.S[0, 0]
+        return sp.Matrix(self.S).det() if self.n_theta > 1 else self.S[0, 0]
 
     @property
     def excitation_name(self):
-        return "lambda_min(S)" if self.l == 1 else "det(S)"
+        return "lambda_min(S)" if self.n_theta == 1 else "det(S)"
 
 
 ESTIMATORS = {"gradient": GradientEstimator, "drem": DREMEstimator, "concurrent": ConcurrentEstimator}

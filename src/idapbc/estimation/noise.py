@@ -59,6 +59,6 @@ class NoiseModel:
     def values(self, t, n: int) -> tuple[np.ndarray, np.ndarray]:
         omega, phase, amp = self._draw(n)
         t = np.asarray(t, float)
-        vals = (amp[:, None] * np.sin(omega[..., None] * t.reshape(1, 1, -1) + phase[..., None])).sum(axis=1)
+        vals = (amp[:, None, None] * np.sin(omega[..., None] * t.reshape(1, 1, -1) + phase[..., None])).sum(axis=1)
         vals = vals.reshape(2 * n, *t.shape)
         return vals[:n], vals[n:]

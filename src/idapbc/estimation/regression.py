@@ -15,7 +15,7 @@ term by the stable LTI filter ``H(s) = lambda / (s + lambda)`` and using ``H[p']
 
     y := lambda (p - p_f) - a_f = Phi_f vartheta,     p_f = H[p],  a_f = H[a],  Phi_f = H[Phi]
 
-where ``Phi_f`` is n x l, i.e. the regressor of the text is ``phi = Phi_f^T`` (l x n).  Along any
+where ``Phi_f`` is n x nt, i.e. the regressor of the text is ``phi = Phi_f^T`` (nt x n).  Along any
 trajectory the residual ``eps = y - Phi_f vartheta`` obeys ``eps' = -lambda eps`` (derived in
 docs/estimation.md and checked symbolically by :meth:`FilteredRegression.residual_dynamics`).
 """
@@ -42,7 +42,7 @@ class Regression:
     theta: tuple  # symbols of the unknowns, friction first
     kinds: tuple  # "friction" or "potential" per unknown
     a: Matrix  # n x 1, in q, p and the input symbols u
-    Phi: Matrix  # n x l, in q, p
+    Phi: Matrix  # n x nt, in q, p
     u_symbols: tuple
 
     @property
@@ -50,7 +50,7 @@ class Regression:
         return tuple(t.name for t in self.theta)
 
     @property
-    def l(self) -> int:
+    def n_theta(self) -> int:
         return len(self.theta)
 
     def plant_residual(self) -> Matrix:
@@ -58,10 +58,13 @@ class Regression:
         s = self.system
         plant = Plant.of(s)
         pdot = Matrix(plant.field[s.n:, :])
-        # The plant's friction symbols are the friction unknowns; joint friction is set to zero.
-        _, joint = friction_parameters(s)
-        pdot = pdot.xreplace({pr.symbol: 0 for pr in joint}).xreplace(dict(zip(plant.u_symbols, self.u_symbols)))
+        pdot = pdot.xreplace(self.absent_friction()).xreplace(dict(zip(plant.u_symbols, self.u_symbols)))
         return Matrix(pdot - self.a - self.Phi * Matrix(self.theta))
+
+    def absent_friction(self) -> dict:
+        """Friction the regression assumes zero: joint friction, and matched friction unless estimated."""
+        matched, joint = friction_parameters(self.system)
+        return {pr.symbol: 0 for pr in matched + joint if pr.symbol not in self.theta}
 
     def verify(self) -> bool:
         """Symbolic check that the regression is the plant's momentum equation (raises if not)."""
@@ -129,7 +132,7 @@ def _positive(name: str, value) -> float:
 class FilteredRegression:
     """The filtered, acceleration-free regression ``y = Phi_f vartheta`` (module docstring).
 
-    States (in this order): ``p_f`` (n), ``a_f`` (n), ``Phi_f`` (n x l, row-major).
+    States (in this order): ``p_f`` (n), ``a_f`` (n), ``Phi_f`` (n x nt, row-major).
     """
 
     regression: Regression
@@ -153,9 +156,9 @@ class FilteredRegression:
 
     @cached_property
     def Phi_f(self) -> Matrix:
-        n, l = self.system.n, self.regression.l
-        return Matrix(n, l, [sp.Symbol(f"{self.prefix}phif_{i + 1}_{j + 1}", real=True)
-                             for i in range(n) for j in range(l)])
+        n, nt = self.system.n, self.regression.n_theta
+        return Matrix(n, nt, [sp.Symbol(f"{self.prefix}phif_{i + 1}_{j + 1}", real=True)
+                             for i in range(n) for j in range(nt)])
 
     @cached_property
     def states(self) -> tuple:
@@ -195,8 +198,7 @@ class FilteredRegression:
         s, r = self.system, self.regression
         u = Matrix(list(r.u_symbols) if u is None else list(u))
         plant = Plant.of(s)
-        _, joint = friction_parameters(s)
-        field = plant.field.xreplace({pr.symbol: 0 for pr in joint}).xreplace(dict(zip(plant.u_symbols, u)))
+        field = plant.field.xreplace(r.absent_friction()).xreplace(dict(zip(plant.u_symbols, u)))
         rates = self.rates(u)
         xs = list(s.x) + list(self.states)
         xdot = list(field) + list(rates)
@@ -207,5 +209,5 @@ class FilteredRegression:
     def consistent_state(self, q0, p0) -> list:
         """Filter state at t0 for which the residual vanishes from the start: ``p_f = p(0)``,
         ``a_f = 0``, ``Phi_f = 0`` (any other start adds ``eps(0) e^{-lambda t}``)."""
-        n, l = self.system.n, self.regression.l
-        return [float(v) for v in p0] + [0.0] * n + [0.0] * (n * l)
+        n, nt = self.system.n, self.regression.n_theta
+        return [float(v) for v in p0] + [0.0] * n + [0.0] * (n * nt)

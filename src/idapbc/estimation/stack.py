@@ -56,7 +56,7 @@ def simulate_with_stack(plant, controller, x0, t1: float, *, xi0=None, samples_p
     if est is None or est.name != "concurrent":
         raise SimulationInputError("simulate_with_stack needs an EstimatedController with estimator='concurrent'")
     s = controller.system
-    n, l = s.n, est.l
+    n, nt = s.n, est.n_theta
     xs = [list(s.q), list(s.p), list(controller.state_symbols)]
     phi_fn = numpy_function(xs, Matrix(est.Phi_f.T))
     y_fn = numpy_function(xs, est.y)
@@ -76,16 +76,16 @@ def simulate_with_stack(plant, controller, x0, t1: float, *, xi0=None, samples_p
         x = np.concatenate([sol.q[-1], sol.p[-1]])
         xi = sol.xi[-1].copy()
         q, p = sol.q[-1][None], sol.p[-1][None]
-        phi = np.asarray(phi_fn(q, p, xi[None])).reshape(l, n)
+        phi = np.asarray(phi_fn(q, p, xi[None])).reshape(nt, n)
         y = np.asarray(y_fn(q, p, xi[None])).reshape(n, 1)
         stack, changed = keep_point(stack, phi, y, est.stack_size)
         if changed:
-            S = sum((a @ a.T for a, _ in stack), np.zeros((l, l)))
-            Sy = sum((a @ b for a, b in stack), np.zeros((l, 1)))
+            S = sum((a @ a.T for a, _ in stack), np.zeros((nt, nt)))
+            Sy = sum((a @ b for a, b in stack), np.zeros((nt, 1)))
             xi[iS] = S.ravel()
             xi[iSy] = Sy.ravel()
         hist["t"].append(t_next)
-        hist["lambda_min"].append(_lam_min(xi[iS].reshape(l, l)))
+        hist["lambda_min"].append(_lam_min(xi[iS].reshape(nt, nt)))
         hist["size"].append(len(stack))
         t = t_next
     return _join(parts), hist
