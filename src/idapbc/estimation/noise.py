@@ -62,3 +62,15 @@ class NoiseModel:
         vals = (amp[:, None, None] * np.sin(omega[..., None] * t.reshape(1, 1, -1) + phase[..., None])).sum(axis=1)
         vals = vals.reshape(2 * n, *t.shape)
         return vals[:n], vals[n:]
+
+
+def regressor_noise_floor(regression, noise: NoiseModel, q_e, subs: dict, factor: float = 100.0) -> float:
+    """``factor * sum_ij (dPhi_ij/dx)^2 sigma_x^2`` at ``(q_e, p = 0)``: the mean-square regressor
+    that the noise alone produces there (to first order), times ``factor``.  Used as the
+    normalisation floor ``eps``: regressors below ~10 times the noise RMS count as no excitation."""
+    s = regression.system
+    x = list(s.q) + list(s.p)
+    sig = np.array([noise.sigma_q] * s.n + [noise.sigma_p] * s.n)
+    at = dict(zip(s.q, q_e)) | {p: 0.0 for p in s.p}
+    J = np.array(regression.Phi.jacobian(x).subs(subs).subs(at), dtype=float).reshape(-1, len(x))
+    return float(factor * ((J * sig) ** 2).sum())

@@ -20,7 +20,7 @@ import numpy as np
 from ..controllers.estimated import EstimatedController
 from ..design.acrobot import acrobot_design
 from ..design.disk_on_disk import disk_on_disk_design
-from ..estimation.noise import NoiseModel
+from ..estimation.noise import NoiseModel, regressor_noise_floor
 from ..estimation.stack import simulate_with_stack
 from ..simulate import simulate
 from ..systems.plant import Plant
@@ -78,13 +78,13 @@ def _figure(title, curves, true, path, exc_label="excitation"):
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     for label, t, est, exc in curves:
         ax1.plot(t, est, label=label)
-        ax2.plot(t, np.abs(exc), label=label)
+        ax2.semilogy(t, np.maximum(np.abs(exc), 1e-12), label=label)
     ax1.axhline(true, color="k", ls=":", lw=1, label="true value")
     ax1.set_ylabel("estimate")
     ax1.set_title(title)
     ax1.legend(fontsize=7)
-    ax2.set_yscale("symlog", linthresh=1e-6)
-    ax2.set_ylabel(exc_label)
+    ax2.set_ylim(1e-10, None)
+    ax2.set_ylabel(exc_label + " (floor 1e-12)")
     ax2.set_xlabel("t [s]")
     for a in (ax1, ax2):
         a.grid(True, alpha=0.3)
@@ -102,22 +102,27 @@ def _scenario(name, design, base, plant, x0, t1, true, q_e, angles, samples, out
         sol, e, exc, _ = _run(plant, ctrl, x0, t1, samples)
         rows.append(_row(_label(est, mode, ft), sol, e, exc, true, q_e, angles))
         curves.append((_label(est, mode, ft), sol.t, e, exc))
-    figs = _figure(f"{name}: estimate (top), excitation |Delta|, det, lambda_min(S) (bottom)", curves, true,
-                   os.path.join(out_dir, f"estimation_{name}"))
+    figs = _figure(f"{name}: estimate (top) and excitation (bottom)", curves, true,
+                   os.path.join(out_dir, f"estimation_{name}"),
+                   "|Delta| (DREM), det(phi phi^T) (gradient), lambda_min(S) (concurrent)")
     return rows, figs
 
 
 def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=None):
+    """Default eps (1e-6) and eps at the regressor's noise floor (``regressor_noise_floor``)."""
     out = {}
-    for est, ft in (("drem", True), ("drem", False), ("gradient", False)):
+    ref = EstimatedController(design, base=base, theta_hat0=theta_hat0)
+    floor = regressor_noise_floor(ref.estimator_object.regression, NoiseModel(**NOISE), design.q_e, ref.subs())
+    for est, ft, eps in (("drem", True, 1e-6), ("drem", False, 1e-6), ("gradient", False, 1e-6),
+                         ("drem", True, floor), ("gradient", False, floor)):
         finals = []
         for seed in seeds:
             ctrl = EstimatedController(design, base=base, estimator=est, finite_time=ft, theta_hat0=theta_hat0,
-                                       noise=NoiseModel(seed=seed, **NOISE))
+                                       noise=NoiseModel(seed=seed, **NOISE), eps=eps)
             sol, e, _, _ = _run(plant, ctrl, x0, t1, samples)
             finals.append(float(e[-1]) if sol.success else float("nan"))
         f = np.asarray(finals)
-        out[_label(est, "ce", ft)] = {"finals": finals, "bias": float(np.nanmean(f) - true),
+        out[_label(est, "ce", ft) + f", eps = {eps:.3g}"] = {"eps": eps, "finals": finals, "bias": float(np.nanmean(f) - true),
                                       "relative_bias": float((np.nanmean(f) - true) / true),
                                       "spread_std": float(np.nanstd(f)), "seeds": list(seeds)}
     return out
