@@ -113,15 +113,15 @@ def test_drem_disk_theta_converges_and_follows_the_plant(disk):
         assert abs(ft[0] - theta / 2) < 1e-12  # started at theta/2 (the nominal half), not at the truth
 
 
-def test_no_excitation_means_no_learning(acro):
-    c = EstimatedController(acro, base="adaptive-friction", estimator="drem", finite_time=True)
+def test_no_excitation_means_no_learning(acro, acro_drem):
+    c = acro_drem
     sol = simulate(Plant.of(acro.system, friction=2.0), c, [0.0, 0.0, 0.0, 0.0], 5.0, samples=11)
     out = c.outputs(sol)
     assert np.abs(out["Delta"]).max() == 0.0
     assert np.abs(out["estimate"]).max() == 0.0  # stays at r_hat(0) = 0, far from r = 2
 
 
-def test_concurrent_stack_rule_and_convergence(acro):
+def test_concurrent_stack_keeping_rule():
     phi0 = np.array([[0.0]])
     stack, changed = keep_point([], phi0, np.array([[0.0]]), 2)
     assert not changed and stack == []
@@ -131,6 +131,10 @@ def test_concurrent_stack_rule_and_convergence(acro):
     assert not changed  # a weaker point never replaces a stronger one
     stack, changed = keep_point(stack, np.array([[3.0]]), np.array([[6.0]]), 2)
     assert changed and sorted(abs(p[0, 0]) for p, _ in stack) == [1.0, 3.0]
+
+
+@pytest.mark.slow
+def test_concurrent_learning_converges_on_the_acrobot(acro):
     c = EstimatedController(acro, base="adaptive-friction", estimator="concurrent", record_every=0.25)
     sol, hist = simulate_with_stack(Plant.of(acro.system, friction=2.0), c, X0_ACRO, 4.0)
     est = c.outputs(sol)["estimate"][:, 0]

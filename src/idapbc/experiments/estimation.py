@@ -84,7 +84,7 @@ def _figure(title, curves, true, path, exc_label="excitation"):
     ax1.set_title(title)
     ax1.legend(fontsize=7)
     ax2.set_ylim(1e-10, None)
-    ax2.set_ylabel(exc_label + " (floor 1e-12)")
+    ax2.set_ylabel(exc_label + " (log)")
     ax2.set_xlabel("t [s]")
     for a in (ax1, ax2):
         a.grid(True, alpha=0.3)
@@ -102,9 +102,9 @@ def _scenario(name, design, base, plant, x0, t1, true, q_e, angles, samples, out
         sol, e, exc, _ = _run(plant, ctrl, x0, t1, samples)
         rows.append(_row(_label(est, mode, ft), sol, e, exc, true, q_e, angles))
         curves.append((_label(est, mode, ft), sol.t, e, exc))
-    figs = _figure(f"{name}: estimate (top) and excitation (bottom)", curves, true,
-                   os.path.join(out_dir, f"estimation_{name}"),
-                   "|Delta| (DREM), det(phi phi^T) (gradient), lambda_min(S) (concurrent)")
+    figs = _figure(f"{name}: estimate (top); excitation (bottom): |Delta| (DREM),\n"
+                   "det(phi phi^T) (gradient), lambda_min(S) (concurrent)", curves, true,
+                   os.path.join(out_dir, f"estimation_{name}"))
     return rows, figs
 
 
