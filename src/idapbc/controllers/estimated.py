@@ -230,9 +230,10 @@ class EstimatedController(Controller):
         pch = self._base.closed_loop()
         n = self.system.n
         Gam = Matrix(np.atleast_2d(self._base.gamma).tolist())
-        F = Matrix(pch.F)
+        F = sp.Matrix(pch.F)  # mutable copy
         extra = -self.composite_gain * Gam * self._extra_damping() * Gam
         F[2 * n:, 2 * n:] = F[2 * n:, 2 * n:] + extra
+        F = Matrix(F)
         blocks = tuple((name + " + composite", idx, cond) if min(idx) >= 2 * n else (name, idx, cond)
                        for name, idx, cond in pch.blocks)
         return ClosedLoopPCH(self.system.x + self.state_symbols, pch.theta, pch.z, pch.z_map, pch.Hz, F,

@@ -108,13 +108,14 @@ def _scenario(name, design, base, plant, x0, t1, true, q_e, angles, samples, out
     return rows, figs
 
 
-def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=None):
+def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=None, quick=False):
     """Default eps (1e-6) and eps at the regressor's noise floor (``regressor_noise_floor``)."""
     out = {}
     ref = EstimatedController(design, base=base, theta_hat0=theta_hat0)
     floor = regressor_noise_floor(ref.estimator_object.regression, NoiseModel(**NOISE), design.q_e, ref.subs())
-    for est, ft, eps in (("drem", True, 1e-6), ("drem", False, 1e-6), ("gradient", False, 1e-6),
-                         ("drem", True, floor), ("gradient", False, floor)):
+    cases = [("drem", True, 1e-6), ("drem", False, 1e-6), ("gradient", False, 1e-6), ("drem", True, floor),
+             ("gradient", False, floor)]
+    for est, ft, eps in (cases[::3] if quick else cases):
         finals = []
         for seed in seeds:
             ctrl = EstimatedController(design, base=base, estimator=est, finite_time=ft, theta_hat0=theta_hat0,
@@ -160,9 +161,9 @@ def run(out_dir: str, quick: bool = False) -> dict:
                                        dd.system.angles, 601, out_dir, theta_hat0=[theta / 2], variants=variants)
     figs += f
     res["noise"] = {
-        "acrobot": _noise_study(ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, seeds, 201),
+        "acrobot": _noise_study(ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, seeds, 201, quick=quick),
         "disk_on_disk": _noise_study(dd, "adaptive-potential", dp, DISK_X0, t_d, theta, seeds, 201,
-                                     theta_hat0=[theta / 2]),
+                                     theta_hat0=[theta / 2], quick=quick),
     }
     res["no_excitation"] = {
         "acrobot": _no_excitation(ad, "adaptive-friction", ap, ad.q_e, 10.0, R_TRUE, 101),
