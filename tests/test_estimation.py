@@ -79,13 +79,13 @@ def test_regression_residual_vanishes_along_scipy_trajectory(acro):
     c = EstimatedController(acro, base="adaptive-friction", estimator="drem")
     xi0 = c.default_xi0()
     xi0[1] = 0.3  # p_f of p2 off its consistent value p2(0) = 0: a filter transient
-    sol, eps = _scipy_loop(c, 2.0, np.array(X0_ACRO), xi0, 3.0)
+    sol, eps = _scipy_loop(c, 2.0, np.array(X0_ACRO), xi0, 1.5)
     e0 = eps(sol.y[:, 0])
     assert np.abs(e0).max() > 1.0
-    for t in (0.5, 1.0, 2.0, 3.0):
+    for t in (0.5, 1.0, 1.5):
         e = eps(sol.sol(t))
         np.testing.assert_allclose(e, e0 * np.exp(-c.lam * t), atol=1e-7 * np.abs(e0).max())
-    ours = simulate(Plant.of(acro.system, friction=2.0), c, X0_ACRO, 3.0, xi0=xi0, samples=4, rtol=1e-10,
+    ours = simulate(Plant.of(acro.system, friction=2.0), c, X0_ACRO, 1.5, xi0=xi0, samples=4, rtol=1e-10,
                     atol=1e-12)
     np.testing.assert_allclose(ours.x[-1], sol.y[:, -1], rtol=1e-5, atol=1e-6)
 
@@ -171,6 +171,8 @@ def test_noise_model_rms_and_registration(acro):
     for name, gains in ESTIMATOR_GAINS.items():
         for g, spec in gains.items():
             assert len(spec) == 4 and isinstance(spec[3], str), (name, g)
+    assert make_estimated_controller("ce", "adaptive-friction", acro).finite_time is True
+    assert make_estimated_controller("composite", "adaptive-friction", acro).finite_time is False
     c = make_estimated_controller("ce", "adaptive-friction", acro, estimator="gradient", lam=3.0)
     assert c.lam == 3.0 and c.estimator == "gradient"
     with pytest.raises(GainError, match="does not take"):

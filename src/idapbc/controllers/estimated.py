@@ -55,7 +55,8 @@ class EstimatedController(Controller):
     eps: normalisation floor of the regressor (``m^2 = eps + |Phi_f|^2``; None: no normalisation).
     lam: filter bandwidth lambda of ``lambda / (s + lambda)`` (rad/s).
     gamma: estimator gain.  a: DREM extension forgetting rate.  mu: DREM finite-time threshold.
-    finite_time: (CE with DREM) drive the controller with the finite-time estimate.
+    finite_time: (CE with DREM) drive the controller with the finite-time estimate; default (None):
+        True for CE with DREM (the variant that converges under interval excitation), else False.
     composite_gain: k of the composite update.  adaptation_gain: the paper's Gamma.
     psi1_gain: K1 of ``Psi1 = G K1 G^T M^-1`` (Props. 1 and 3; default 0).
     theta_hat0: initial estimate (friction: 0; potential: half the nominal value).
@@ -72,7 +73,7 @@ class EstimatedController(Controller):
     gamma: float = 1.0
     a: float = 1.0
     mu: float = 0.05
-    finite_time: bool = False
+    finite_time: bool | None = None
     composite_gain: float = 1.0
     adaptation_gain: float = 1.0
     psi1_gain: object = None
@@ -90,6 +91,8 @@ class EstimatedController(Controller):
             raise GainError(f"mode must be 'ce' or 'composite', got {self.mode!r}")
         if self.estimator not in ESTIMATORS:
             raise GainError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {self.estimator!r}")
+        if self.finite_time is None:
+            object.__setattr__(self, "finite_time", self.estimator == "drem" and self.mode == "ce")
         if self.finite_time and (self.estimator != "drem" or self.mode != "ce"):
             raise GainError("finite_time=True needs estimator='drem' and mode='ce' (the finite-time "
                             "estimate is built from DREM's own decoupled estimate)")
@@ -375,7 +378,8 @@ ESTIMATOR_GAINS: dict = {
     "drem": dict(_COMMON) | {
         "a": (float, 1.0, "> 0", "forgetting rate of Kreisselmeier's extension Phi_e' = -a Phi_e + phi phi^T"),
         "mu": (float, 0.05, "in (0, 1)", "finite-time DREM: use theta_FT once w <= 1 - mu"),
-        "finite_time": (bool, False, "CE mode only", "drive the CE controller with the finite-time estimate"),
+        "finite_time": (bool, None, "CE mode only", "drive the CE controller with the finite-time estimate "
+                        "(default: on for CE, off for composite)"),
     },
     "concurrent": dict(_COMMON) | {
         "stack_size": (int, 20, ">= number of unknowns", "recorded points kept (lambda_min-maximising rule)"),

@@ -1,5 +1,8 @@
 """Parameter estimators on the filtered regression ``y = Phi_f vartheta`` (docs/estimation.md).
 
+All of them use the normalised pair ``y / m``, ``Phi_f / m`` with ``m^2 = eps + |Phi_f|^2`` (written
+``y``, ``Phi_f`` below and in the code's ``Estimator.y``, ``Estimator.Phi_f``).
+
 * :class:`GradientEstimator`: ``theta' = gamma Phi_f^T (y - Phi_f theta)``, the gradient kind of the
   paper's laws (it converges only under persistent excitation);
 * :class:`DREMEstimator`: Kreisselmeier regressor extension
