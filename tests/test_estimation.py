@@ -181,3 +181,18 @@ def test_noise_model_rms_and_registration(acro):
         make_estimated_controller("ce", "adaptive-friction", acro, estimator="kalman")
     with pytest.raises(GainError):
         EstimatedController(acro, estimator="drem", lam=-1.0)
+
+
+@pytest.mark.slow
+def test_experiment_quick_run_writes_its_outputs(tmp_path):
+    import json
+
+    from idapbc.experiments.estimation import run
+
+    res = run(str(tmp_path), quick=True)
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    assert {"acrobot", "disk_on_disk", "noise", "no_excitation", "claims"} <= set(data)
+    assert (tmp_path / "estimation.md").read_text().startswith("## Estimates that converge")
+    for f in res["figures"]:
+        assert (tmp_path / f).stat().st_size > 0
+    assert res["no_excitation"]["acrobot"]["max_abs_Delta"] == 0.0

@@ -22,6 +22,7 @@ from ..design.acrobot import acrobot_design
 from ..design.disk_on_disk import disk_on_disk_design
 from ..estimation.noise import NoiseModel, regressor_noise_floor
 from ..estimation.stack import simulate_with_stack
+from ..fileio import atomic_write_text
 from ..simulate import simulate
 from ..systems.plant import Plant
 from .common import CONVERGED_TOL, md_table, write_json
@@ -69,10 +70,7 @@ def _row(label, sol, est, exc, true, q_e, angles):
 
 
 def _figure(title, curves, true, path, exc_label="excitation"):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # a bare Figure: no pyplot, no global backend change
 
     fig = Figure(figsize=(7.5, 6))
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
@@ -173,8 +171,7 @@ def run(out_dir: str, quick: bool = False) -> dict:
     res["claims"] = claims(res)
     res["elapsed_s"] = time.time() - started
     write_json(os.path.join(out_dir, "metrics.json"), res)
-    with open(os.path.join(out_dir, "estimation.md"), "w") as fh:
-        fh.write(report_markdown(res))
+    atomic_write_text(os.path.join(out_dir, "estimation.md"), report_markdown(res))
     return res
 
 
