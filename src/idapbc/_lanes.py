@@ -18,8 +18,8 @@ Kept because it measured faster than ``jax.vmap`` of diffrax on the same fused f
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import diffrax
 import equinox.internal as eqxi
@@ -80,7 +80,7 @@ class StepControl:
     icoeff: float
 
     @classmethod
-    def of(cls, rtol: float, atol: float) -> "StepControl":
+    def of(cls, rtol: float, atol: float) -> StepControl:
         pid = diffrax.PIDController(rtol=rtol, atol=atol)
         if pid.pcoeff != 0 or pid.dcoeff != 0 or pid.dtmin is not None or pid.dtmax is not None \
                 or getattr(pid.norm, "__name__", "") != "rms_norm":

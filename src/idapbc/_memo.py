@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import threading
 import weakref
-from typing import Any, Callable, Hashable
+from collections.abc import Callable, Hashable
+from typing import Any
 
 _MISSING = object()
 
@@ -22,7 +23,7 @@ class Memo:
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._data: "weakref.WeakKeyDictionary[Any, dict]" = weakref.WeakKeyDictionary()
+        self._data: weakref.WeakKeyDictionary[Any, dict] = weakref.WeakKeyDictionary()
 
     def get(self, owner: Any, key: Hashable, build: Callable[[], Any]) -> Any:
         with self._lock:

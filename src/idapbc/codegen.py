@@ -21,8 +21,8 @@ import shutil
 import subprocess
 import tempfile
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import sympy as sp
@@ -87,7 +87,7 @@ def _describe(controller) -> str:
     return "\n".join(lines)
 
 
-_law_cache: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_law_cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def law_code(controller) -> LawCode:
@@ -244,7 +244,8 @@ def python_source(code: LawCode) -> str:
         if count == 0:
             return []
         plain = [f"{name}_{i}" for i in range(count)]
-        return [f"    {', '.join(plain)}{',' if count == 1 else ''} = {name}"], dict(zip(syms, (sp.Symbol(v) for v in plain)))
+        line = f"    {', '.join(plain)}{',' if count == 1 else ''} = {name}"
+        return [line], dict(zip(syms, (sp.Symbol(v) for v in plain)))
 
     def fn(signature, groups, outputs, ret):
         lines = [f"def {signature}:"]

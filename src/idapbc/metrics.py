@@ -7,7 +7,7 @@ NaN samples (after a solver failure) propagate as NaN, never as a silent number.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -24,9 +24,10 @@ import re
 import stat
 import tomllib
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any, Mapping
+from typing import Any
 
 import sympy as sp
 

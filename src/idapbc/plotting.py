@@ -4,7 +4,7 @@ selected and no global matplotlib state changes; nothing is ever shown on screen
 from __future__ import annotations
 
 import os
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from matplotlib.figure import Figure

@@ -18,8 +18,9 @@ from __future__ import annotations
 import importlib
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 from .errors import GainError, ModelError
 

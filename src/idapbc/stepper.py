@@ -17,12 +17,11 @@ import weakref
 
 import numpy as np
 
-from .codegen import (CodegenError, c_compiler, c_source, compile_extension, compile_shared, law_code,
-                      python_source)
+from .codegen import CodegenError, c_compiler, c_source, compile_extension, compile_shared, law_code, python_source
 from .errors import SimulationInputError
 
 _lock = threading.Lock()
-_cache: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _BACKENDS = ("auto", "c", "python")
 
 

@@ -9,16 +9,15 @@ back to :func:`sympy.simplify` when that fails, which keeps verification fast.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import sympy as sp
+from sympy import ImmutableMatrix as Matrix
 
 from .errors import DimensionError, ExpressionTypeError
-
-Matrix = sp.ImmutableMatrix
-
 
 # --------------------------------------------------------------------------- conversion
 

@@ -10,7 +10,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from ..registry import Gain, controller as _entry, controllers as _controllers, register_controller
+from ..registry import Gain, register_controller
+from ..registry import controller as _entry
+from ..registry import controllers as _controllers
 
 _GAMMA = Gain("gamma", "matrix", 1.0, "adaptation gain Gamma (a number or a row-major matrix)", "spd")
 _PSI1 = Gain("psi1_gain", "matrix", None, "K1 of Psi1 = G K1 G^T M^-1 (default 0)", "psd", flag="psi1")

@@ -33,7 +33,7 @@ from ..design.ida_pbc import IDAPBCDesign
 from ..errors import DesignError
 from ..symbolic import Matrix, jacobian
 from ..systems.plant import friction_parameters
-from .base import ClosedLoopPCH, Controller, require_valid_design, check_symmetric_pd
+from .base import ClosedLoopPCH, Controller, check_symmetric_pd, require_valid_design
 from .gains import psi1_matrix
 
 

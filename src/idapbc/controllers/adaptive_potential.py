@@ -12,9 +12,9 @@ the update law (36) ``theta_hat' = -Gamma K^T Md^-1 p`` with ``K = F - Md M^-1 F
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
 
 import numpy as np
 import sympy as sp
@@ -23,7 +23,7 @@ from ..design.ida_pbc import IDAPBCDesign
 from ..errors import ExpressionTypeError
 from ..symbolic import Matrix
 from .adaptive_friction import require_constant_md
-from .base import ClosedLoopPCH, Controller, require_valid_design, check_symmetric_pd
+from .base import ClosedLoopPCH, Controller, check_symmetric_pd, require_valid_design
 from .parametrisation import LinearParametrisation, linear_parametrisation
 
 

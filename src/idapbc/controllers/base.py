@@ -11,9 +11,9 @@ the design and the gains, independently of the laws, so a wrong sign in a law is
 from __future__ import annotations
 
 import abc
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
 
 import numpy as np
 import sympy as sp
@@ -161,7 +161,7 @@ class Controller(abc.ABC):
     def xi_dot(self) -> Matrix:
         return Matrix(self.xi_dot_law())
 
-    def with_laws(self, *, u: sp.MatrixBase | None = None, xi_dot: sp.MatrixBase | None = None) -> "Controller":
+    def with_laws(self, *, u: sp.MatrixBase | None = None, xi_dot: sp.MatrixBase | None = None) -> Controller:
         """A copy whose control law or update law is replaced (for experiments and tests).
 
         The closed-loop claim stays that of this controller, so :meth:`certify` tells whether

@@ -16,8 +16,8 @@ i.e. the PE matching equation for every theta; they are checked here.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import sympy as sp
 

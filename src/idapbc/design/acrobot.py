@@ -11,7 +11,7 @@ z = q1 - mu q2, which reproduces the printed gradient of Vd.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -41,7 +41,7 @@ def _design_parameters(m2: float, m3: float, k0: float, ku: float, kv: float) ->
     )
 
 
-@lru_cache(maxsize=None)
+@cache
 def acrobot_design(system: MechanicalSystem | None = None, *, constants: str = "derived",
                    m2: float = 1.0, m3: float = 5.9073, k0: float = -350.0, ku: float = 10.0,
                    kv: float = 12.0, root: str = "paper") -> IDAPBCDesign:

@@ -20,8 +20,8 @@ was missed; the number of starts and the residuals are reported so the reader ca
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
 
 import numpy as np
 

@@ -11,7 +11,7 @@ equation.  We keep the printed form ``-alpha4 theta cos q2`` and define
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -35,7 +35,7 @@ def uncertain_disk_on_disk(inertia: str = "lagrangian") -> MechanicalSystem:
         descriptions={"theta": "uncertain potential term m2 g (r1 + r2) (§7.2)"})
 
 
-@lru_cache(maxsize=None)
+@cache
 def disk_on_disk_design(system: MechanicalSystem | None = None, *, k1: float = 0.4, k2: float = -0.03,
                         k3: float = 0.003, kp: float = 0.00001, kv: float = 0.5) -> IDAPBCDesign:
     """IDA-PBC design of §7.1 on the model with ``theta`` as a parameter."""

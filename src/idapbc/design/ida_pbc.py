@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Mapping
 
 import numpy as np
 import sympy as sp
 
-from ..errors import (DesignError, DimensionError, ExpressionTypeError, MatchingError, OptionError,
-                      ParameterError)
+from ..errors import DesignError, DimensionError, ExpressionTypeError, MatchingError, OptionError, ParameterError
 from ..symbolic import Matrix, as_expr, as_matrix, gradient, hessian, jax_function, numpy_function
 from ..systems.mechanical import MechanicalSystem, _derived_pairs
 from ..systems.parameters import Parameter, check_reserved, resolve_values
@@ -304,7 +303,8 @@ class IDAPBCDesign:
         vd_s = numpy_function([s.q], Matrix([self.Vd]).subs(sub))(X[:, :s.n]).reshape(samples)
         bad = ~np.isfinite(vd_s)
         real_ok = vd_e is not None and not bad.any()
-        where = "at q_e" if vd_e is None else f"at q = {dict(zip(names, X[int(np.argmax(bad)), :s.n].round(4).tolist()))}"
+        first_bad = X[int(np.argmax(bad)), :s.n].round(4).tolist()
+        where = "at q_e" if vd_e is None else f"at q = {dict(zip(names, first_bad))}"
         checks.append(property_check(
             "Vd real and finite", "eq. 4", real_ok,
             "Vd(q_e) = %s" % (f"{vd_e[0]:.6g}" if vd_e is not None else "not a finite real number")
@@ -354,7 +354,7 @@ class IDAPBCDesign:
         """Numerical verification at 64 sampled states (cached); what controllers require."""
         return self.verify(samples=64, symbolic=False)
 
-    def assert_valid(self, **kw) -> "IDAPBCDesign":
+    def assert_valid(self, **kw) -> IDAPBCDesign:
         """Raise :class:`MatchingError` / :class:`DesignError` if :meth:`verify` fails.
 
         Without keywords the cached numerical report is used (fast); keywords are passed to

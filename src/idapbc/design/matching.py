@@ -14,8 +14,8 @@ Free entries of Md can be fixed by requiring w to be constant
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import sympy as sp
 from sympy.simplify.fu import TR8

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Sequence
 
 import numpy as np
 import sympy as sp
@@ -70,7 +70,7 @@ class VerificationReport:
         return {"subject": self.subject, "passed": self.passed,
                 "checks": [_jsonable(asdict(c)) for c in self.checks]}
 
-    def raise_if_failed(self, error: type[DesignError] = DesignError) -> "VerificationReport":
+    def raise_if_failed(self, error: type[DesignError] = DesignError) -> VerificationReport:
         bad = self.failures()
         if bad:
             raise error(f"{self.subject} failed verification: " + "; ".join(c.line() for c in bad))

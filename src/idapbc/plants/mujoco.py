@@ -28,8 +28,9 @@ plant, the controller samples at the MuJoCo timestep or at its own period.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -288,7 +289,8 @@ def load_mjcf(source, *, name: str | None = None, verify_samples: int = 16, seed
         act_names.append(an)
         if model.actuator_trntype[a] != int(mj.mjtTrn.mjTRN_JOINT):
             raise ModelError(f"{where}: actuator {an!r} does not act on a joint directly; only joint motors map to G")
-        if (model.actuator_dyntype[a] != int(mj.mjtDyn.mjDYN_NONE) or model.actuator_gaintype[a] != int(mj.mjtGain.mjGAIN_FIXED)
+        if (model.actuator_dyntype[a] != int(mj.mjtDyn.mjDYN_NONE)
+                or model.actuator_gaintype[a] != int(mj.mjtGain.mjGAIN_FIXED)
                 or model.actuator_biastype[a] != int(mj.mjtBias.mjBIAS_NONE) or model.actuator_gainprm[a, 0] != 1):
             raise ModelError(f"{where}: actuator {an!r} is not a direct motor (position/velocity servos and "
                              "actuator dynamics add terms the input matrix G cannot carry); use <motor>")

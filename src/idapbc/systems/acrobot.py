@@ -14,7 +14,7 @@ with it the printed m1 and mu follow from the matching equation.  See docs/paper
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -81,7 +81,7 @@ def acrobot_from_physical(m1: float, m2: float, l1: float, lc1: float, lc2: floa
     return acrobot().with_values(source=source, **values)
 
 
-@lru_cache(maxsize=None)
+@cache
 def acrobot(*, inertia: str = "standard", **values: float) -> MechanicalSystem:
     """The Acrobot model, with the paper's values unless ``values`` (g, c1..c5) override them.
 

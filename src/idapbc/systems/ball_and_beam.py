@@ -11,7 +11,7 @@ M depends on the unactuated q1, so an IDA-PBC needs Md(q1).  Nominal values are 
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -21,7 +21,7 @@ from .parameters import Parameter
 _SRC = "illustrative values (docs/systems/ball-and-beam.md)"
 
 
-@lru_cache(maxsize=None)
+@cache
 def ball_and_beam(**values: float) -> MechanicalSystem:
     """The normalised ball-and-beam; ``values`` (L, g) override the nominal values."""
     q1, q2 = sp.symbols("q1 q2", real=True)

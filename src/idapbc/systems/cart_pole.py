@@ -12,7 +12,7 @@ M depends on the unactuated q1, which is why an IDA-PBC needs Md(q1) (Acosta, Or
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -22,7 +22,7 @@ from .parameters import Parameter
 _SRC = "illustrative values (docs/systems/cart-pole.md)"
 
 
-@lru_cache(maxsize=None)
+@cache
 def cart_pole(**values: float) -> MechanicalSystem:
     """The cart-pole model; ``values`` (mc, m, l, g) override the nominal values."""
     q1, q2 = sp.symbols("q1 q2", real=True)

@@ -13,7 +13,7 @@ derivation is :func:`disk_on_disk_inertia_from_lagrangian` and is checked in the
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -35,7 +35,7 @@ def _parameters():
     )
 
 
-@lru_cache(maxsize=None)
+@cache
 def disk_on_disk(*, inertia: str = "lagrangian", **values: float) -> MechanicalSystem:
     """The disk-on-disk model (eqs. 59-60) with the inertia entry chosen by ``inertia``;
     ``values`` (m1, m2, r1, r2, g) override the nominal values (``system.with_values``)."""

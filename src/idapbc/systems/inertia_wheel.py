@@ -12,7 +12,7 @@ m3 = (m_p l_p + m_w l) g the gravity constant (the publication's notation).
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -24,7 +24,7 @@ from .parameters import Parameter
 _SRC = "illustrative laboratory values (docs/systems/inertia-wheel.md)"
 
 
-@lru_cache(maxsize=None)
+@cache
 def inertia_wheel(**values: float) -> MechanicalSystem:
     """The inertia-wheel pendulum; ``values`` (I1, I2, m3) override the nominal values."""
     q1, q2 = sp.symbols("q1 q2", real=True)

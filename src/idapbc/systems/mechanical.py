@@ -8,9 +8,9 @@ open-loop vector field with friction) is derived from these and never typed by h
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
-from typing import Mapping, Sequence
 
 import numpy as np
 import sympy as sp
@@ -303,7 +303,7 @@ class MechanicalSystem:
 
     # ------------------------------------------------------------------ transformations
     def with_potential_parameters(self, terms: Mapping[str, sp.Expr], *, units: Mapping[str, str] | None = None,
-                                  descriptions: Mapping[str, str] | None = None) -> "MechanicalSystem":
+                                  descriptions: Mapping[str, str] | None = None) -> MechanicalSystem:
         """Introduce named parameters for terms of V (the paper's ``theta = m2 g (r1 + r2)``).
 
         Each ``name -> expression`` replaces the expression, which must enter V as a factor
@@ -335,7 +335,7 @@ class MechanicalSystem:
         return MechanicalSystem(self.name, self.q, self.M, V, self.G, tuple(kept), self.angles,
                                 self.description, self.source, tuple(derived), self.coordinate_units)
 
-    def with_values(self, *, source: str | None = None, **values: float) -> "MechanicalSystem":
+    def with_values(self, *, source: str | None = None, **values: float) -> MechanicalSystem:
         """Copy with new nominal parameter values; units, descriptions and kinds are kept.
 
         ``source`` documents where the new values come from (default: "user value"); the

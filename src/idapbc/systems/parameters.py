@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Iterable, Mapping
 
 import numpy as np
 import sympy as sp
@@ -57,7 +57,7 @@ class Parameter:
             return sp.Symbol(self.name, nonnegative=True)
         return sp.Symbol(self.name, real=True)
 
-    def with_value(self, value: float) -> "Parameter":
+    def with_value(self, value: float) -> Parameter:
         return Parameter(self.name, value, self.unit, self.description, self.source, self.kind)
 
 

@@ -11,7 +11,7 @@ that text; pass your own values, or use :func:`pendubot_from_physical`.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -22,7 +22,7 @@ from .parameters import Parameter
 _SRC = "Block & Spong (1995) Pendubot, theta1..theta5 as recalled (not checked against the text)"
 
 
-@lru_cache(maxsize=None)
+@cache
 def pendubot(**values: float) -> MechanicalSystem:
     """The Pendubot model; ``values`` (g, c1..c5) override the nominal values."""
     q1, q2 = sp.symbols("q1 q2", real=True)

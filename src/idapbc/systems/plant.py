@@ -6,9 +6,9 @@ it may carry parameter values and friction that the controller does not know.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Mapping, Sequence
 
 import numpy as np
 import sympy as sp
@@ -67,7 +67,7 @@ class Plant:
     @classmethod
     def of(cls, system: MechanicalSystem, *, values: Mapping[str, float] | None = None,
            friction: float | Sequence[float] = 0.0,
-           joint_friction: Sequence[float] | None = None) -> "Plant":
+           joint_friction: Sequence[float] | None = None) -> Plant:
         """Plant of ``system`` with ``values`` overriding nominal parameters.
 
         ``friction`` is the matched friction r (scalar when m = 1) of eq. 13; ``joint_friction``
@@ -142,7 +142,7 @@ class Plant:
     def parameter_vector(self) -> np.ndarray:
         return np.array([v for _, v in self.values], dtype=float)
 
-    def replace(self, **values: float) -> "Plant":
+    def replace(self, **values: float) -> Plant:
         """Copy with some parameter values changed (friction included)."""
         current = self.value_dict()
         current.update(values)
