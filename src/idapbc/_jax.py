@@ -85,7 +85,7 @@ def configure(x64: bool = True, cpu_devices: int | None | bool = None,
 def x64_enabled() -> bool:
     import jax
 
-    return bool(jax.config.jax_enable_x64)
+    return bool(jax.config.jax_enable_x64)  # type: ignore[attr-defined]  # option not in jax's Config stub
 
 
 def require_x64(what: str = "this computation") -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, cast
 
 import diffrax
 import equinox.internal as eqxi
@@ -52,12 +53,14 @@ class Tableau:
 def tableau(name: str) -> Tableau:
     """Coefficients read from diffrax's solver classes."""
     cls = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5}[name]
-    tab = cls.tableau
+    # Both solvers carry a plain ButcherTableau; diffrax types the attribute as a union (and
+    # interpolation_cls as a callable), so cast to read their coefficients.
+    tab = cast(diffrax.ButcherTableau, cls.tableau)
     a = np.zeros((6, 7))
     for i, row in enumerate(tab.a_lower):
         a[i, :len(row)] = np.asarray(row, dtype=float)
-    order = cls().error_order(diffrax.ODETerm(lambda t, y, args: y))
-    c_mid = np.asarray(cls.interpolation_cls.c_mid, dtype=float) if name == "dopri5" else None
+    order = cast(float, cls().error_order(diffrax.ODETerm(lambda t, y, args: y)))
+    c_mid = np.asarray(cast(Any, cls.interpolation_cls).c_mid, dtype=float) if name == "dopri5" else None
     return Tableau(name, a, np.asarray(tab.b_error, dtype=float), float(order), c_mid)
 
 

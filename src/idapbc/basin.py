@@ -60,6 +60,7 @@ class BasinEstimate:
         """Whether q lies in the certified component C_{c*} (nearest grid point)."""
         if not self.certified:
             return False
+        assert self.mask is not None  # a certified estimate carries its mask
         q = np.asarray(q, float)
         idx = []
         for a, v in zip(self.axes, q):
@@ -207,7 +208,7 @@ def certified_basin(controller, plant=None, *, box=None, resolution: int = RESOL
     edge = np.zeros_like(comp_hi)
     for i in range(n):
         for j in (0, -1):
-            sl = [slice(None)] * n
+            sl: list[slice | int] = [slice(None)] * n
             sl[i] = j
             edge[tuple(sl)] = True
     edge &= comp_hi
@@ -251,6 +252,7 @@ def plot_basin(est: BasinEstimate, *, empirical: tuple[Sequence, Sequence[str]] 
         return fig if fig is not None else ax.figure
     a1, a2 = est.axes
     V = est.Vd_grid
+    assert est.mask is not None  # set with Vd_grid
     ax.contour(a1, a2, V.T, levels=30, linewidths=0.5, colors="gray")
     ax.contourf(a1, a2, est.mask.T.astype(float), levels=[0.5, 1.5], colors=["tab:green"], alpha=0.25)
     ax.contour(a1, a2, est.mask.T.astype(float), levels=[0.5], colors=["tab:green"], linewidths=1.5)

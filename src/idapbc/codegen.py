@@ -496,6 +496,7 @@ def _compile_extension(h: str, c: str):
                 raise CodegenError(f"{cc} failed on the controller extension: {res.stderr.strip()[:500]}")
             os.replace(out, path)
     spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None  # path is an extension module built above
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

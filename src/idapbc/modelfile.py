@@ -27,7 +27,7 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any
+from typing import Any, Literal, overload
 
 import sympy as sp
 
@@ -258,7 +258,7 @@ class _Builder:
         """A flat sum or product, walked without recursion (long sums are no deeper than short ones)."""
         additive = isinstance(node.op, (ast.Add, ast.Sub))
         ops = (ast.Add, ast.Sub) if additive else (ast.Mult, ast.Div)
-        parts = []
+        parts: list[tuple[ast.operator | None, ast.expr]] = []
         while isinstance(node, ast.BinOp) and isinstance(node.op, ops):
             parts.append((node.op, node.right))
             node = node.left
@@ -528,7 +528,8 @@ class _Loader:
     # -- errors
     def error(self, path: tuple, message: str, *, detail: str = "") -> ModelFileError:
         """``source: [table].key, detail: message``: a table path in brackets, as in the file."""
-        value, keys = self.data, [k if _BARE_KEY_RE.match(k) else json.dumps(k) for k in path]
+        value: Any = self.data
+        keys = [k if _BARE_KEY_RE.match(k) else json.dumps(k) for k in path]
         for k in path:
             value = value.get(k) if isinstance(value, dict) else None
         if not keys:
@@ -551,6 +552,11 @@ class _Loader:
             if key not in table:
                 raise self.error(path, f"missing required key {key!r}")
 
+    @overload
+    def table(self, parent: dict, path: tuple, key: str, *, required: Literal[True]) -> dict: ...
+    @overload
+    def table(self, parent: dict, path: tuple, key: str, *, required: bool = False) -> dict | None: ...
+
     def table(self, parent: dict, path: tuple, key: str, *, required: bool = False) -> dict | None:
         if key not in parent:
             if required:
@@ -560,6 +566,11 @@ class _Loader:
         if not isinstance(value, dict):
             raise self.error(path + (key,), f"must be a table, got {_toml_type(value)}")
         return value
+
+    @overload
+    def string(self, table: dict, path: tuple, key: str, default: str) -> str: ...
+    @overload
+    def string(self, table: dict, path: tuple, key: str, default: None = None) -> str | None: ...
 
     def string(self, table: dict, path: tuple, key: str, default: str | None = None) -> str | None:
         if key not in table:
@@ -698,6 +709,7 @@ class _Loader:
         self.check_keys(sysd, path, _SYSTEM_KEYS, required=("name", "coordinates", "inertia", "potential",
                                                             "input"))
         name = self.string(sysd, path, "name")
+        assert name is not None  # a required key (check_keys above)
         if not name.strip():
             raise self.error(path + ("name",), "must not be empty")
         coords = sysd["coordinates"]
@@ -784,7 +796,7 @@ class _Loader:
         from .design.matching import solve_potential_matching
 
         path = ("design",)
-        des = self.table(self.data, (), "design")
+        des = self.table(self.data, (), "design", required=True)  # load() calls this only when present
         self.check_keys(des, path, _DESIGN_KEYS, required=("Md", "Kv"))
         taken = dict(taken)
         params = self.parameters(self.table(des, path, "parameters"), path + ("parameters",), taken)
@@ -854,7 +866,7 @@ class _Loader:
 
     def solved_potential(self, system, Md, des, names, sizes, no_momenta, solve):
         path = ("design", "potential")
-        pot = self.table(des, ("design",), "potential")
+        pot = self.table(des, ("design",), "potential", required=True)  # called only when present
         self.check_keys(pot, path, _SOLVE_KEYS, required=("solve",))
         if pot["solve"] is not True:
             raise self.error(path + ("solve",), "must be true; to give Vd yourself, remove [design.potential] "

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -28,7 +29,7 @@ def save_figure(fig, path: str) -> str:
     return path
 
 
-def plot_series(cases: Sequence[tuple[str, object]], attr: str, path: str, *, title: str,
+def plot_series(cases: Sequence[tuple[str, Any]], attr: str, path: str, *, title: str,
                 ylabels: Sequence[str], scale: float = 1.0, references: Sequence[float | None] | None = None,
                 reference_label: str = "true value", styles: Sequence[dict] | None = None) -> str:
     """One subplot per column of ``sol.<attr>`` (q, p, u or xi), one line per case."""
@@ -46,8 +47,9 @@ def plot_series(cases: Sequence[tuple[str, object]], attr: str, path: str, *, ti
         ax = axes[j, 0]
         ax.set_ylabel(ylabels[j] if j < len(ylabels) else f"{attr}{j + 1}")
         ax.grid(True, alpha=0.3)
-        if references is not None and j < len(references) and references[j] is not None:
-            ax.axhline(references[j] * scale, color="gray", lw=1.0, ls=":", label=reference_label)
+        ref = references[j] if references is not None and j < len(references) else None
+        if ref is not None:
+            ax.axhline(ref * scale, color="gray", lw=1.0, ls=":", label=reference_label)
     axes[0, 0].set_title(title)
     axes[-1, 0].set_xlabel("t [s]")
     axes[0, 0].legend(loc="best", fontsize=8)

@@ -78,6 +78,7 @@ class Gain:
         where = f"{who} gain {self.name}" if who else f"gain {self.name}"
         if value is None or isinstance(value, Derived):
             return value
+        out: Any
         try:
             if self.type == "float":
                 out = _number(value)

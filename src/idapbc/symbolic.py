@@ -186,7 +186,7 @@ def numeric_zero_certificate(expr: sp.Expr, coords: Sequence[sp.Symbol] = (), *,
     points = defaults.ZERO_CERT_POINTS if points is None else points
     tol = defaults.ZERO_CERT_TOL if tol is None else tol
     syms = sorted(expr.free_symbols, key=sp.default_sort_key)
-    coords = set(coords)
+    coord_set = set(coords)
     terms = list(sp.Add.make_args(expr))
     dummies = [sp.Dummy() for _ in syms]
     rep = dict(zip(syms, dummies))
@@ -197,7 +197,7 @@ def numeric_zero_certificate(expr: sp.Expr, coords: Sequence[sp.Symbol] = (), *,
         for _ in range(points):
             vals = []
             for s in syms:
-                lo, hi = (-np.pi, np.pi) if s in coords else (0.5, 2.0) if s.is_positive else (-2.0, 2.0)
+                lo, hi = (-np.pi, np.pi) if s in coord_set else (0.5, 2.0) if s.is_positive else (-2.0, 2.0)
                 vals.append(mpmath.mpf(float(rng.uniform(lo, hi))))
             try:
                 parts = [mpmath.mpc(v) for v in fn(*vals)]
@@ -269,13 +269,14 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol], deadline: float | N
 
     With a ``deadline`` (time.monotonic) or ``max_terms``, raises :class:`_OverBudget` between
     steps once either is exceeded."""
-    coords = set(coords)
+    coord_set = set(coords)
     e = expr.rewrite(sp.sin, sp.cos) if expr.has(sp.tan) else expr
     e = sp.expand_trig(e)
-    trig_sub, pyth = {}, []
+    trig_sub: dict[str, tuple[sp.Expr, sp.Dummy, sp.Dummy]] = {}
+    pyth = []
     for fn in e.atoms(sp.sin, sp.cos):
         arg = fn.args[0]
-        if not (arg.free_symbols & coords):
+        if not (arg.free_symbols & coord_set):
             continue
         key = sp.srepr(arg)
         if key not in trig_sub:
@@ -311,7 +312,7 @@ def _trig_reduce(expr: sp.Expr, coords: Sequence[sp.Symbol], deadline: float | N
     except sp.PolynomialError:
         # Square roots of expressions in q (the ball-and-beam's Md): generators R with the
         # relation R^2 = base added to the ideal, like s^2 + c^2 = 1.
-        qsyms = set(coords) | {v for _, s_, c_ in trig_sub.values() for v in (s_, c_)}
+        qsyms = coord_set | {v for _, s_, c_ in trig_sub.values() for v in (s_, c_)}
         roots: dict = {}
         for pw in num.atoms(sp.Pow):
             if pw.exp.is_Rational and pw.exp.q == 2 and pw.base.free_symbols & qsyms:

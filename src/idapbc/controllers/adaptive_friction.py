@@ -23,8 +23,9 @@ and the update law uses Psi2^T; Gamma > 0 is an adaptation gain (the paper: iden
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import sympy as sp
@@ -40,6 +41,7 @@ from .gains import psi1_matrix
 def require_constant_md(design: IDAPBCDesign, who: str) -> None:
     if not design.Md_constant:
         raise DesignError(f"{who} needs a constant Md (Assumption 1 for Md); this design's Md depends on q")
+    assert design.J2 is not None  # set by IDAPBCDesign.__post_init__
     if any(e != 0 for e in design.J2):
         raise DesignError(f"{who} is derived for J2 = 0; this design has J2 = {design.J2.tolist()}")
 
@@ -57,9 +59,11 @@ class AdaptiveFriction(Controller):
     """
 
     design: IDAPBCDesign
-    gamma: object = 1.0
+    gamma: Any = 1.0  # an SPD ndarray after __post_init__
     psi1_gain: object = None
     psi1: object = None
+    if TYPE_CHECKING:  # set in __post_init__; declared for mypy only, so not dataclass fields at run time
+        _psi1: Matrix = field(init=False, repr=False)
     key = "adaptive-friction"
     equations = "Prop. 1, eqs. 19-28"
 

@@ -13,8 +13,9 @@ the update law (36) ``theta_hat' = -Gamma K^T Md^-1 p`` with ``K = F - Md M^-1 F
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import sympy as sp
@@ -42,8 +43,10 @@ class AdaptivePotential(Controller):
 
     design: IDAPBCDesign
     uncertain: Sequence[str] = ("theta",)
-    gamma: object = 1.0
-    theta_hat0: object = None
+    gamma: Any = 1.0  # an SPD ndarray after __post_init__
+    theta_hat0: Any = None  # None or an ndarray after __post_init__
+    if TYPE_CHECKING:  # set in __post_init__; declared for mypy only, so not dataclass fields at run time
+        _lp: LinearParametrisation = field(init=False, repr=False)
     key = "adaptive-potential"
     equations = "Prop. 2, eqs. 35-41"
 

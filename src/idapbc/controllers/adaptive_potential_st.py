@@ -28,8 +28,9 @@ With Psi1 = Psi2 = 0 this controller reduces exactly to Prop. 2.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import sympy as sp
 
@@ -59,6 +60,9 @@ class AdaptivePotentialST(AdaptivePotential):
     psi1_gain: object = None
     psi1: object = None
     psi2_gain: object = None
+    if TYPE_CHECKING:  # set in __post_init__; declared for mypy only, so not dataclass fields at run time
+        _psi1: Matrix = field(init=False, repr=False)
+        _psi2: Matrix = field(init=False, repr=False)
     key = "adaptive-potential-st"
     equations = "Prop. 3, eqs. 42-52"
 

@@ -267,7 +267,7 @@ class Controller(abc.ABC):
             idx = list(idx)
             off[np.ix_(range(samples), idx, idx)] = 0.0
         coupling = float(np.abs(off).max()) if covered.all() else float("nan")
-        checks.append(Check("R block-diagonal", pch.equation, covered.all() and coupling <= 1e-10 * max(
+        checks.append(Check("R block-diagonal", pch.equation, bool(covered.all()) and coupling <= 1e-10 * max(
             1.0, float(np.abs(Rf).max())), numeric_worst=coupling, numeric_scale=float(np.abs(Rf).max()),
             detail="no damping coupling between the blocks"))
 

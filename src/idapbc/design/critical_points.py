@@ -24,6 +24,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import DesignError
 from ..symbolic import gradient, hessian, numpy_function
@@ -161,7 +162,7 @@ def vd_functions(design, overrides: Mapping[str, float] | None = None):
             lambda q: np.asarray(h(np.asarray(q, float))), f, g, h)
 
 
-def classify_hessian(eig: Sequence[float], eig_tol: float = EIG_TOL) -> str:
+def classify_hessian(eig: ArrayLike, eig_tol: float = EIG_TOL) -> str:
     """Kind of a critical point from its Hessian eigenvalues (see module docstring)."""
     eig = np.asarray(eig, dtype=float)
     scale = max(1.0, float(np.abs(eig).max(initial=0.0)))

@@ -188,6 +188,7 @@ class IDAPBCDesign:
     @cached_property
     def Vd_shifted(self) -> sp.Expr:
         """Vd - Vd(q_e), so that Hd(q_e, 0) = 0."""
+        assert self.q_e is not None  # set by __post_init__
         return self.Vd - self.Vd.subs(dict(zip(self.system.q, self.q_e)))
 
     @cached_property
@@ -264,6 +265,7 @@ class IDAPBCDesign:
         grad Vd(q_e) = 0 and a positive-definite Hessian of Vd at q_e (eq. 5).
         """
         s = self.system
+        assert self.J2 is not None and self.q_e is not None  # set by __post_init__
         samples = _count(samples, "samples")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise OptionError(f"seed must be an integer, got {seed!r}")

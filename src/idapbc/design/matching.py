@@ -81,7 +81,8 @@ def solve_direction_conditions(system: MechanicalSystem, Md: Matrix,
     _check_applicable(system, Md)
     row = _direction_row(system, Md)
     k = _pivot(row, system.q)
-    lams, equations = [], []
+    lams: list = []
+    equations: list = []
     for j, entry in enumerate(row):
         if j == k:
             continue

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 import sympy as sp
+from numpy.typing import ArrayLike
 
 from ..errors import ModelError, SimulationInputError
 from ..symbolic import Matrix
@@ -395,7 +396,7 @@ class MujocoSolution:
         return list(self.coordinate_names + self.momentum_names + self.state_names)
 
 
-def simulate_mujoco(model, controller, x0: Sequence[float], t1: float, *, dt: float | None = None,
+def simulate_mujoco(model, controller, x0: ArrayLike, t1: float, *, dt: float | None = None,
                     xi0: Sequence[float] | None = None) -> MujocoSolution:
     """MuJoCo steps the plant; ``controller.discrete`` samples every ``dt`` (default: the MuJoCo
     timestep; else a whole number of timesteps) from t = 0 to ``t1``.

@@ -15,6 +15,7 @@ with it the printed m1 and mu follow from the matching equation.  See docs/paper
 from __future__ import annotations
 
 from functools import cache
+from typing import Any, cast
 
 import sympy as sp
 
@@ -109,4 +110,5 @@ def acrobot(*, inertia: str = "standard", **values: float) -> MechanicalSystem:
         description="Acrobot, elbow actuated; q = 0 upright (eqs. 55-56)",
         source="Ryalat, Laila, ElMoaqet (2021) §6.1; model of Spong / Ortega et al. (2002)",
     )
-    return system.with_values(**values) if values else system
+    # cast: mypy reads **values as possibly binding with_values(source=...) to a float
+    return system.with_values(**cast(dict[str, Any], values)) if values else system

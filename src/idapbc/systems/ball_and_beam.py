@@ -12,6 +12,7 @@ M depends on the unactuated q1, so an IDA-PBC needs Md(q1).  Nominal values are 
 from __future__ import annotations
 
 from functools import cache
+from typing import Any, cast
 
 import sympy as sp
 
@@ -38,4 +39,5 @@ def ball_and_beam(**values: float) -> MechanicalSystem:
         source="Ortega, Spong, Gómez-Estern, Blankenstein, IEEE TAC 47(8) 2002",
         coordinate_units=("m", "rad"),
     )
-    return system.with_values(**values) if values else system
+    # cast: mypy reads **values as possibly binding with_values(source=...) to a float
+    return system.with_values(**cast(dict[str, Any], values)) if values else system

@@ -13,6 +13,7 @@ M depends on the unactuated q1, which is why an IDA-PBC needs Md(q1) (Acosta, Or
 from __future__ import annotations
 
 from functools import cache
+from typing import Any, cast
 
 import sympy as sp
 
@@ -41,4 +42,5 @@ def cart_pole(**values: float) -> MechanicalSystem:
         source="point-mass pendulum on a cart; IDA-PBC of Acosta, Ortega, Astolfi, Mahindrakar (2005)",
         coordinate_units=("rad", "m"),
     )
-    return system.with_values(**values) if values else system
+    # cast: mypy reads **values as possibly binding with_values(source=...) to a float
+    return system.with_values(**cast(dict[str, Any], values)) if values else system

@@ -101,9 +101,10 @@ def check_definite(mat, variables: Sequence[sp.Symbol], lows, highs, *, semidefi
     sym = [variables[i] for i in dep]
     if not semidefinite and n <= 3 and sum(sp.count_ops(e) for e in mat) <= 400:
         bounds = [_minor_bound(mat[:k, :k].det(method="berkowitz"), sym) for k in range(1, n + 1)]
-        if all(b is not None and b > 0 for b in bounds):
+        proven = [b for b in bounds if b is not None and b > 0]
+        if len(proven) == len(bounds):
             at0 = np.array(mat.subs({v: 0 for v in sym}).evalf(), dtype=float)
-            return Definiteness(True, True, float(min(bounds)), float(np.abs(at0).max()), {},
+            return Definiteness(True, True, float(min(proven)), float(np.abs(at0).max()), {},
                                 "proven: leading principal minors bounded below with |sin|, |cos| <= 1")
     f = numpy_function([sym], mat)
     lo, hi = lows[dep], highs[dep]

@@ -14,6 +14,7 @@ derivation is :func:`disk_on_disk_inertia_from_lagrangian` and is checked in the
 from __future__ import annotations
 
 from functools import cache
+from typing import Any, cast
 
 import sympy as sp
 
@@ -56,7 +57,8 @@ def disk_on_disk(*, inertia: str = "lagrangian", **values: float) -> MechanicalS
         description="disk-on-disk, lower disk actuated; q = 0 upper disk on top (eqs. 59-60)",
         source="Ryalat, Laila, ElMoaqet (2021) §7.1; Ryu, Ruggiero, Lynch (2013)",
     )
-    return system.with_values(**values) if values else system
+    # cast: mypy reads **values as possibly binding with_values(source=...) to a float
+    return system.with_values(**cast(dict[str, Any], values)) if values else system
 
 
 def disk_on_disk_inertia_from_lagrangian(ring_inertia: bool = True) -> sp.Matrix:

@@ -13,6 +13,7 @@ m3 = (m_p l_p + m_w l) g the gravity constant (the publication's notation).
 from __future__ import annotations
 
 from functools import cache
+from typing import Any, cast
 
 import sympy as sp
 
@@ -41,4 +42,5 @@ def inertia_wheel(**values: float) -> MechanicalSystem:
         description="inertia-wheel pendulum, wheel actuated; q1 = 0 upright",
         source="Ortega, Spong, Gómez-Estern, Blankenstein, IEEE TAC 47(8) 2002, §V",
     )
-    return system.with_values(**values) if values else system
+    # cast: mypy reads **values as possibly binding with_values(source=...) to a float
+    return system.with_values(**cast(dict[str, Any], values)) if values else system

@@ -12,6 +12,7 @@ that text; pass your own values, or use :func:`pendubot_from_physical`.
 from __future__ import annotations
 
 from functools import cache
+from typing import Any, cast
 
 import sympy as sp
 
@@ -40,7 +41,8 @@ def pendubot(**values: float) -> MechanicalSystem:
         description="Pendubot, shoulder actuated; q = 0 upright",
         source="two-link arm of Spong (Acrobot model) with G = [1, 0]^T; Block & Spong (1995)",
     )
-    return system.with_values(**values) if values else system
+    # cast: mypy reads **values as possibly binding with_values(source=...) to a float
+    return system.with_values(**cast(dict[str, Any], values)) if values else system
 
 
 def pendubot_from_physical(m1: float, m2: float, l1: float, lc1: float, lc2: float, I1: float, I2: float,

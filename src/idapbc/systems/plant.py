@@ -67,7 +67,7 @@ class Plant:
     @classmethod
     def of(cls, system: MechanicalSystem, *, values: Mapping[str, float] | None = None,
            friction: float | Sequence[float] = 0.0,
-           joint_friction: Sequence[float] | None = None) -> Plant:
+           joint_friction: Sequence[float] | np.ndarray | None = None) -> Plant:
         """Plant of ``system`` with ``values`` overriding nominal parameters.
 
         ``friction`` is the matched friction r (scalar when m = 1) of eq. 13; ``joint_friction``
