@@ -44,9 +44,10 @@ import numpy as np  # noqa: E402
 import idapbc  # noqa: E402
 
 idapbc.configure()  # first: 64-bit floats, one CPU device per core
-import idapbc.batch as batch  # noqa: E402
 import jax  # noqa: E402
 import sympy as sp  # noqa: E402
+
+import idapbc.batch as batch  # noqa: E402
 from idapbc import Plant, simulate, zoo  # noqa: E402
 from idapbc.controllers import make_controller  # noqa: E402
 from idapbc.simulate import SolverOptions  # noqa: E402
@@ -213,8 +214,8 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         batch.simulate_batch(plant, ctrl, x0s[:n], T1, solver="dopri5", rtol=RTOL, atol=ATOL, samples=SAMPLES)
         comp = time.perf_counter() - t0
-        t_b, sol = best_of(lambda: batch.simulate_batch(plant, ctrl, x0s[:n], T1, solver="dopri5", rtol=RTOL,
-                                                        atol=ATOL, samples=SAMPLES), repeats)
+        t_b, sol = best_of(lambda n=n: batch.simulate_batch(plant, ctrl, x0s[:n], T1, solver="dopri5", rtol=RTOL,
+                                                            atol=ATOL, samples=SAMPLES), repeats)
         row(f"idapbc simulate_batch, N = {n}", n, t_b, f"first call {comp:.2f} s; {int(sol.success.sum())}/{n} ok")
         batch_rows[n] = len(rows) - 1
         finals[f"batch N={n}"] = sol.y[:, -1]
@@ -242,7 +243,8 @@ def main(argv=None) -> int:
     print(f"\nAcrobot / ida-pbc, q1(0) ~ U[-1, 1], t1 = {T1:g} s, rtol {RTOL:g}, atol {ATOL:g}, {SAMPLES} samples, "
           f"DOPRI5; {platform.processor() or platform.machine()}, {cores} cores, jax {jax.__version__} on "
           f"{', '.join(sorted({d.platform for d in devs}))} x{len(devs)}; load average {load0:.2f} -> {load1:.2f}")
-    hdr = f"{'method':52s} {'N':>6s} {'time [s]':>9s} {'traj/s':>9s} {'x SciPy':>8s} {'/ C(' + str(cores) + 't)':>8s}  note"
+    per_core = f"/ C({cores}t)"
+    hdr = f"{'method':52s} {'N':>6s} {'time [s]':>9s} {'traj/s':>9s} {'x SciPy':>8s} {per_core:>8s}  note"
     print(hdr)
     print("-" * len(hdr))
     for r in rows:

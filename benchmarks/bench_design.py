@@ -25,9 +25,10 @@ import numpy as np
 import idapbc
 
 idapbc.configure()  # 64-bit floats, one CPU device per core
+import jax  # noqa: E402
+
 import idapbc._lanes as _lanes  # noqa: E402
 import idapbc.batch as batch  # noqa: E402
-import jax  # noqa: E402
 from idapbc import Plant, zoo  # noqa: E402
 from idapbc.controllers import make_controller  # noqa: E402
 from idapbc.simulate import SolverOptions  # noqa: E402
@@ -67,7 +68,8 @@ def main(argv=None) -> int:
         if unroll:
             run = _unrolled_program(fused.columns, P, tab, opts, min(lanes, per))
         if ndev > 1:
-            from jax.sharding import Mesh, PartitionSpec as PS
+            from jax.sharding import Mesh
+            from jax.sharding import PartitionSpec as PS
             mesh = Mesh(np.array(d), ("d",))
             run = jax.shard_map(run, mesh=mesh, in_specs=(PS("d"), PS("d"), PS(), PS(), PS("d")),
                                 out_specs=(PS("d"), PS("d")), check_vma=False)
@@ -95,7 +97,8 @@ def main(argv=None) -> int:
         ys = np.concatenate([x0[:n_small], np.repeat(x0[:1], m - n_small, 0)])
         ps = np.zeros((m, 0))  # every parameter folded, as in the lane rows
         add(f"jax.vmap(diffrax) on the fused field, N = {n_small}, {k} device(s)",
-            timed(lambda: prog(ys, ps, np.float64(0), np.float64(20), np.ones(k, np.int64)), n_small))
+            timed(lambda prog=prog, ys=ys, ps=ps, k=k: prog(ys, ps, np.float64(0), np.float64(20), np.ones(k, np.int64)),
+                  n_small))
     add(f"lanes, stages unrolled (no fori_loop), 256 lanes, N = {n_small}, 1 device",
         lane_rate(folded, 0, 256, 1, unroll=True, n=n_small))
     add("lanes, all 9 parameters as arguments, barrier, 256 lanes, 1 device", lane_rate(generic, 9, 256, 1))

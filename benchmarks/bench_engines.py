@@ -20,10 +20,10 @@ import platform
 import statistics
 import time
 
+import jax  # noqa: E402
 import numpy as np
 
 import idapbc.batch as batch  # noqa: E402  (first: one CPU device per core)
-import jax  # noqa: E402
 from idapbc import Plant, zoo  # noqa: E402
 from idapbc.controllers import make_controller  # noqa: E402
 

@@ -58,23 +58,25 @@ def main(argv=None):
             f = ctrl.numeric(b)
             f(q, p, xi)
             rows.append((label, f"numeric('{b}')" + (" (extension)" if b == "c" else ""),
-                         best(lambda: f(q, p, xi), N, R)))
+                         best(lambda f=f, q=q, p=p, xi=xi: f(q, p, xi), N, R)))
             if b == "c":
                 g = NumericController(ctrl, "c")
                 g.bind_ctypes()
-                rows.append((label, "numeric('c') through ctypes", best(lambda: g(q, p, xi), N, R)))
+                rows.append((label, "numeric('c') through ctypes", best(lambda g=g, q=q, p=p, xi=xi: g(q, p, xi), N, R)))
         if name == "ida-pbc":
             d = ctrl.design
             un = d.u_function(backend="numpy")
-            rows.append((label, "design.u_function(backend='numpy')", best(lambda: un(q, p), N // 10, R)))
+            rows.append((label, "design.u_function(backend='numpy')", best(lambda un=un, q=q, p=p: un(q, p), N // 10, R)))
             uj = d.u_function()
             uj(q, p)
-            rows.append((label, "design.u_function() (JAX, eager)", best(lambda: uj(q, p), max(N // 100, 20), R)))
+            rows.append((label, "design.u_function() (JAX, eager)",
+                         best(lambda uj=uj, q=q, p=p: uj(q, p), max(N // 100, 20), R)))
         st = ctrl.discrete(0.01)
         qdot = rng.uniform(-1, 1, n)
         st.step(q, qdot)
         # reset before each timing: at a held state xi would otherwise grow without bound
-        rows.append((label, "discrete(0.01).step(q, qdot)", best(lambda: st.step(q, qdot), N // 10, R, st.reset)))
+        rows.append((label, "discrete(0.01).step(q, qdot)",
+                     best(lambda st=st, q=q, qdot=qdot: st.step(q, qdot), N // 10, R, st.reset)))
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.2f}; Python {platform.python_version()}, NumPy {np.__version__}")
     print("| controller | call | us per call |")

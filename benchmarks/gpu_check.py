@@ -23,8 +23,9 @@ import numpy as np
 import idapbc
 
 idapbc.configure()  # 64-bit floats, one CPU device per core
-import idapbc.batch as batch  # noqa: E402
 import jax  # noqa: E402
+
+import idapbc.batch as batch  # noqa: E402
 from idapbc import Plant, Status, simulate, zoo  # noqa: E402
 from idapbc.controllers import make_controller  # noqa: E402
 from idapbc.simulate import SolverOptions  # noqa: E402
@@ -85,14 +86,15 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5")
         first = time.perf_counter() - t
-        t_full, sol = best(lambda: batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5"))
+        t_full, sol = best(lambda xs=xs: batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5"))
         devs = jax.local_devices()
         prog, _ = batch._program(fused, opts, "lanes", -(-n // len(devs)) * len(devs), devs, None)
         m = -(-n // len(devs)) * len(devs)
         ys = np.concatenate([xs, np.repeat(xs[-1:], m - n, 0)])
         nv = np.array([(n - k + len(devs) - 1) // len(devs) for k in range(len(devs))])
         jax.block_until_ready(prog(ys, np.zeros((m, 0)), np.float64(0), np.float64(20), nv))
-        t_eng, _ = best(lambda: jax.block_until_ready(prog(ys, np.zeros((m, 0)), np.float64(0), np.float64(20), nv)))
+        t_eng, _ = best(lambda prog=prog, ys=ys, m=m, nv=nv:
+                        jax.block_until_ready(prog(ys, np.zeros((m, 0)), np.float64(0), np.float64(20), nv)))
         row = {"n": n, "first_call_s": first, "simulate_batch_s": t_full, "traj_per_s": n / t_full,
                "engine_s": t_eng, "engine_traj_per_s": n / t_eng, "ok": int(sol.success.sum())}
         report["throughput"].append(row)

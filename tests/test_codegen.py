@@ -6,7 +6,7 @@ import os
 import re
 import shutil
 import subprocess
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -37,7 +37,7 @@ void batch(int count, const double *Q, const double *P, const double *XI, double
 """
 
 
-@lru_cache(maxsize=None)
+@cache
 def zoo_controller(system: str, name: str):
     entry = zoo.get(system)
     opts = dict(zoo.defaults(system, name))

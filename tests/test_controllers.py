@@ -5,8 +5,7 @@ import pytest
 import sympy as sp
 
 from idapbc import CertificationError, GainError, ParametrisationError
-from idapbc.controllers import (AdaptiveFriction, AdaptivePotential, AdaptivePotentialST, IDAPBC,
-                                make_controller)
+from idapbc.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, AdaptivePotentialST, make_controller
 from idapbc.controllers.parametrisation import linear_parametrisation
 from idapbc.symbolic import simplify_residual
 

@@ -21,8 +21,15 @@ import sympy as sp
 
 import idapbc
 from idapbc import IDAPBC, IDAPBCDesign, MechanicalSystem, Parameter, Plant
-from idapbc.errors import (DesignError, ExpressionTypeError, IDAPBCError, ModelError, OptionError,
-                           OutputError, ParameterError)
+from idapbc.errors import (
+    DesignError,
+    ExpressionTypeError,
+    IDAPBCError,
+    ModelError,
+    OptionError,
+    OutputError,
+    ParameterError,
+)
 
 Q1, Q2 = sp.symbols("q1 q2", real=True)
 
@@ -53,8 +60,16 @@ def _string_entry_points(acrobot_design):
     """(label, callable taking a payload string) for every string-accepting position."""
     from idapbc.controllers import AdaptiveFriction, AdaptivePotential, make_controller
     from idapbc.controllers.gains import psi1_matrix
-    from idapbc.symbolic import as_expr, as_matrix, gradient, hessian, jacobian, jax_function
-    from idapbc.symbolic import numpy_function, simplify_residual
+    from idapbc.symbolic import (
+        as_expr,
+        as_matrix,
+        gradient,
+        hessian,
+        jacobian,
+        jax_function,
+        numpy_function,
+        simplify_residual,
+    )
 
     toy = _toy()
     d = acrobot_design
@@ -524,11 +539,11 @@ def test_dense_inertia_inverse_is_exact_or_refused_within_budget():
         assert np.abs(np.array(f(*rng.uniform(-np.pi, np.pi, 4)), dtype=float)).max() < 1e-12
     assert simplify_residual(prod[0, 1], s4.q).zero
     with pytest.raises(BudgetError, match="SYMBOLIC_MAX_DENSE_N") as info:
-        _dense(7).Minv
+        _ = _dense(7).Minv
     assert "\n" not in str(info.value)
 
 
 def test_identically_singular_inertia_is_refused():
     s = _toy(M=sp.Matrix([[1, sp.cos(Q2)], [sp.cos(Q2), sp.cos(Q2) ** 2]]))
     with pytest.raises(ModelError, match="identically zero"):
-        s.Minv
+        _ = s.Minv

@@ -5,7 +5,7 @@ states; discrete(dt) is closed around a SciPy plant with a zero-order hold and c
 with ``simulate()`` as dt -> 0.
 """
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -30,7 +30,7 @@ CASES = [("acrobot", "ida-pbc"), ("acrobot", "adaptive-friction"), ("disk-on-dis
 BACKENDS = ["python"] + (["c"] if c_compiler() else [])
 
 
-@lru_cache(maxsize=None)
+@cache
 def zoo_controller(system: str, name: str):
     entry = zoo.get(system)
     opts = dict(zoo.defaults(system, name))
@@ -119,7 +119,7 @@ def _zoh_loop(ctrl, plant_fn, x0, t1, dt, xi0=None):
     for i in range(steps):
         qdot = Minv_f(x[:n]) @ x[n:]
         u = st.step(x[:n], qdot)
-        sol = solve_ivp(lambda t, y: plant_fn(y, u), (0.0, dt), x, method="DOP853", rtol=1e-9, atol=1e-11)
+        sol = solve_ivp(lambda t, y, u=u: plant_fn(y, u), (0.0, dt), x, method="DOP853", rtol=1e-9, atol=1e-11)
         x = sol.y[:, -1]
         ts.append((i + 1) * dt)
         qs.append(x[:n].copy())

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from idapbc import IDAPBCError, MechanicalSystem, Parameter, Plant, SimulationInputError, simulate
-from idapbc.controllers import AdaptiveFriction, AdaptivePotentialST, IDAPBC
+from idapbc.controllers import IDAPBC, AdaptiveFriction, AdaptivePotentialST
 from idapbc.design.acrobot import acrobot_design
 from idapbc.design.disk_on_disk import disk_on_disk_design
 from idapbc.design.ida_pbc import IDAPBCDesign

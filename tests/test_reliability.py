@@ -16,10 +16,25 @@ import sympy as sp
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from idapbc import (CertificationError, DesignError, DimensionError, ExpressionTypeError, GainError,  # noqa: E402
-                    IDAPBCDesign, MatchingError, MechanicalSystem, ModelError, Parameter, ParameterError,
-                    ParametrisationError, Plant, SimulationInputError, Status, simulate)
-from idapbc.controllers import AdaptiveFriction, AdaptivePotential, IDAPBC, make_controller  # noqa: E402
+from idapbc import (  # noqa: E402
+    CertificationError,
+    DesignError,
+    DimensionError,
+    ExpressionTypeError,
+    GainError,
+    IDAPBCDesign,
+    MatchingError,
+    MechanicalSystem,
+    ModelError,
+    Parameter,
+    ParameterError,
+    ParametrisationError,
+    Plant,
+    SimulationInputError,
+    Status,
+    simulate,
+)
+from idapbc.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, make_controller  # noqa: E402
 from idapbc.controllers.parametrisation import linear_parametrisation  # noqa: E402
 from idapbc.design.acrobot import acrobot_design  # noqa: E402
 from idapbc.design.disk_on_disk import disk_on_disk_design  # noqa: E402
@@ -192,7 +207,7 @@ def render() -> str:
              "have their own table in docs/model-files.md; property-based tests (`tests/test_properties.py`) "
              "throw random malformed values at simulate, Plant, Parameter and the gains.", "",
              "| case | input | error | message (start) |", "|---|---|---|---|"]
-    for cid, what, fn, expected, _frag in CASES:
+    for cid, what, fn, _expected, _frag in CASES:
         got, message = _outcome(fn)
         name = got.value if isinstance(got, Status) else (got.__name__ if got else "none")
         if isinstance(got, Status):

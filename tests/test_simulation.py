@@ -6,7 +6,7 @@ import sympy as sp
 from scipy.integrate import solve_ivp
 
 from idapbc import Plant, SimulationInputError, Status, simulate
-from idapbc.controllers import AdaptiveFriction, AdaptivePotential, AdaptivePotentialST, IDAPBC
+from idapbc.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, AdaptivePotentialST
 from idapbc.metrics import max_increase, nonincreasing
 
 X0 = [np.pi, 0.0, 0.0, 0.0]
@@ -96,7 +96,7 @@ def test_equilibrium_is_a_fixed_point(acrobot_design, disk_design):
               Plant.of(acrobot_design.system, friction=2.0)),
              (disk_design, AdaptivePotentialST(disk_design, psi1_gain=1e-3, psi2_gain=0.05),
               Plant.of(disk_design.system))]
-    for d, c, plant in cases:
+    for _d, c, plant in cases:
         xi0 = [0.37] * c.n_states
         sol = simulate(plant, c, [0.0, 0.0, 0.0, 0.0], 5.0, xi0=xi0, samples=11)
         assert sol.success
