@@ -97,8 +97,8 @@ def main(argv=None) -> int:
         ys = np.concatenate([x0[:n_small], np.repeat(x0[:1], m - n_small, 0)])
         ps = np.zeros((m, 0))  # every parameter folded, as in the lane rows
         add(f"jax.vmap(diffrax) on the fused field, N = {n_small}, {k} device(s)",
-            timed(lambda prog=prog, ys=ys, ps=ps, k=k: prog(ys, ps, np.float64(0), np.float64(20), np.ones(k, np.int64)),
-                  n_small))
+            timed(lambda prog=prog, ys=ys, ps=ps, k=k:
+                  prog(ys, ps, np.float64(0), np.float64(20), np.ones(k, np.int64)), n_small))
     add(f"lanes, stages unrolled (no fori_loop), 256 lanes, N = {n_small}, 1 device",
         lane_rate(folded, 0, 256, 1, unroll=True, n=n_small))
     add("lanes, all 9 parameters as arguments, barrier, 256 lanes, 1 device", lane_rate(generic, 9, 256, 1))

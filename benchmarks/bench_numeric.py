@@ -62,11 +62,13 @@ def main(argv=None):
             if b == "c":
                 g = NumericController(ctrl, "c")
                 g.bind_ctypes()
-                rows.append((label, "numeric('c') through ctypes", best(lambda g=g, q=q, p=p, xi=xi: g(q, p, xi), N, R)))
+                rows.append((label, "numeric('c') through ctypes",
+                             best(lambda g=g, q=q, p=p, xi=xi: g(q, p, xi), N, R)))
         if name == "ida-pbc":
             d = ctrl.design
             un = d.u_function(backend="numpy")
-            rows.append((label, "design.u_function(backend='numpy')", best(lambda un=un, q=q, p=p: un(q, p), N // 10, R)))
+            rows.append((label, "design.u_function(backend='numpy')",
+                         best(lambda un=un, q=q, p=p: un(q, p), N // 10, R)))
             uj = d.u_function()
             uj(q, p)
             rows.append((label, "design.u_function() (JAX, eager)",
