@@ -18,8 +18,9 @@ from __future__ import annotations
 import importlib
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 from .errors import GainError, ModelError
 
@@ -77,6 +78,7 @@ class Gain:
         where = f"{who} gain {self.name}" if who else f"gain {self.name}"
         if value is None or isinstance(value, Derived):
             return value
+        out: Any
         try:
             if self.type == "float":
                 out = _number(value)

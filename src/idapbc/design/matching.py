@@ -14,8 +14,8 @@ Free entries of Md can be fixed by requiring w to be constant
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import sympy as sp
 from sympy.simplify.fu import TR8
@@ -81,7 +81,8 @@ def solve_direction_conditions(system: MechanicalSystem, Md: Matrix,
     _check_applicable(system, Md)
     row = _direction_row(system, Md)
     k = _pivot(row, system.q)
-    lams, equations = [], []
+    lams: list = []
+    equations: list = []
     for j, entry in enumerate(row):
         if j == k:
             continue

@@ -28,11 +28,13 @@ plant, the controller samples at the MuJoCo timestep or at its own period.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import sympy as sp
+from numpy.typing import ArrayLike
 
 from ..errors import ModelError, SimulationInputError
 from ..symbolic import Matrix
@@ -288,7 +290,8 @@ def load_mjcf(source, *, name: str | None = None, verify_samples: int = 16, seed
         act_names.append(an)
         if model.actuator_trntype[a] != int(mj.mjtTrn.mjTRN_JOINT):
             raise ModelError(f"{where}: actuator {an!r} does not act on a joint directly; only joint motors map to G")
-        if (model.actuator_dyntype[a] != int(mj.mjtDyn.mjDYN_NONE) or model.actuator_gaintype[a] != int(mj.mjtGain.mjGAIN_FIXED)
+        if (model.actuator_dyntype[a] != int(mj.mjtDyn.mjDYN_NONE)
+                or model.actuator_gaintype[a] != int(mj.mjtGain.mjGAIN_FIXED)
                 or model.actuator_biastype[a] != int(mj.mjtBias.mjBIAS_NONE) or model.actuator_gainprm[a, 0] != 1):
             raise ModelError(f"{where}: actuator {an!r} is not a direct motor (position/velocity servos and "
                              "actuator dynamics add terms the input matrix G cannot carry); use <motor>")
@@ -393,7 +396,7 @@ class MujocoSolution:
         return list(self.coordinate_names + self.momentum_names + self.state_names)
 
 
-def simulate_mujoco(model, controller, x0: Sequence[float], t1: float, *, dt: float | None = None,
+def simulate_mujoco(model, controller, x0: ArrayLike, t1: float, *, dt: float | None = None,
                     xi0: Sequence[float] | None = None) -> MujocoSolution:
     """MuJoCo steps the plant; ``controller.discrete`` samples every ``dt`` (default: the MuJoCo
     timestep; else a whole number of timesteps) from t = 0 to ``t1``.

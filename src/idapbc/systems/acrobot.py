@@ -14,7 +14,8 @@ with it the printed m1 and mu follow from the matching equation.  See docs/paper
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
+from typing import Any, cast
 
 import sympy as sp
 
@@ -81,7 +82,7 @@ def acrobot_from_physical(m1: float, m2: float, l1: float, lc1: float, lc2: floa
     return acrobot().with_values(source=source, **values)
 
 
-@lru_cache(maxsize=None)
+@cache
 def acrobot(*, inertia: str = "standard", **values: float) -> MechanicalSystem:
     """The Acrobot model, with the paper's values unless ``values`` (g, c1..c5) override them.
 
@@ -109,4 +110,5 @@ def acrobot(*, inertia: str = "standard", **values: float) -> MechanicalSystem:
         description="Acrobot, elbow actuated; q = 0 upright (eqs. 55-56)",
         source="Ryalat, Laila, ElMoaqet (2021) §6.1; model of Spong / Ortega et al. (2002)",
     )
-    return system.with_values(**values) if values else system
+    # cast: mypy reads **values as possibly binding with_values(source=...) to a float
+    return system.with_values(**cast(dict[str, Any], values)) if values else system
