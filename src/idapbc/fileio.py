@@ -11,9 +11,44 @@ import math
 import os
 import tempfile
 
-import numpy as np
+from .errors import OptionError, OutputError
 
-from .errors import OutputError
+#: Share of the physical memory that one size option (a chunk, a sample count) may claim.
+MEMORY_SHARE = 0.25
+_CONTROL = {c: f"\\x{c:02x}" for c in [*range(0x00, 0x20), *range(0x7F, 0xA0)] if c not in (0x09, 0x0A)}
+
+
+def safe_text(text) -> str:
+    """``text`` with every C0/C1 control character (ESC, BEL, CR, DEL...) but newline and tab
+    written as a ``\\x..`` escape, so that names from a model file cannot drive the terminal."""
+    return str(text).translate(_CONTROL)
+
+
+def physical_memory() -> int:
+    """Bytes of physical memory (``os.sysconf``), or 4 GiB where the platform does not say."""
+    try:
+        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+        if pages > 0 and size > 0:
+            return int(pages) * int(size)
+    except (ValueError, OSError, AttributeError):
+        pass
+    return 4 << 30
+
+
+def check_memory(what: str, count: int, bytes_each: float, unit: str) -> None:
+    """Refuse ``count`` items of ``bytes_each`` bytes when they exceed :data:`MEMORY_SHARE` of
+    the physical memory (one-line :class:`OptionError` naming the field and the largest count)."""
+    budget = MEMORY_SHARE * physical_memory()
+    try:
+        need = float(count) * float(bytes_each)
+    except OverflowError:  # an integer beyond any float
+        need = math.inf
+    if need > budget:
+        most = max(1, int(budget // max(bytes_each, 1)))
+        shown = str(count) if len(str(count)) <= 20 else f"{str(count)[:4]}... ({len(str(count))} digits)"
+        raise OptionError(f"{what}: {shown} {unit} would need about {need / 2**30:.3g} GiB, more than "
+                          f"{MEMORY_SHARE:.0%} of this machine's {physical_memory() / 2**30:.3g} GiB of memory; "
+                          f"use at most {most}")
 
 
 def _umask() -> int:
@@ -89,6 +124,8 @@ def jsonable(obj):
 
     The one NaN-to-JSON route of the library; :func:`json_default` uses it.
     """
+    import numpy as np
+
     if isinstance(obj, dict):
         return {k: jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

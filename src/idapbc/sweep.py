@@ -15,12 +15,16 @@ differs (:class:`SweepError`), and ends with results bit-identical to an uninter
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import json
 import math
 import os
+import socket
 import time
+import warnings
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from typing import Any, Callable, Mapping
 
@@ -28,10 +32,15 @@ import numpy as np
 
 from . import defaults as D
 from .errors import SweepError
-from .fileio import atomic_write_bytes, json_default
+from .fileio import atomic_write_bytes, check_memory, json_default, safe_text
 
-#: Manifest format (2: the spec holds the full scenario).
-FORMAT = 2
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: no lock
+    fcntl = None  # type: ignore[assignment]
+
+#: Manifest format (2: the spec holds the full scenario; 3: chunks carry sha256 files).
+FORMAT = 3
 #: Percentiles reported in the summary.
 PERCENTILES = (5, 25, 50, 75, 95)
 
@@ -121,6 +130,24 @@ class SweepSpec:
                 raise SweepError(f"{name}: must be a finite number > 0, got {v!r}")
         if self.grid and not self.swept_names:
             raise SweepError("grid: needs at least one swept range (NAME=LO:HI)")
+        if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
+            raise SweepError(f"seed: must be an integer >= 0, got {self.seed!r}")
+        self._check_memory()
+
+    def _check_memory(self) -> None:
+        """Refuse sizes whose arrays cannot fit: every chunk is padded to ``chunk_size`` rows of
+        ``samples`` output times (:func:`idapbc.batch.simulate_batch`), and the samples'
+        inputs and results are held for all ``total`` samples at once."""
+        sc = self.scenario
+        # floats per output time of one trajectory (state and controller state; 2 * 12 + 4 unknown)
+        width = len(sc.get("x0") or ()) + len(sc.get("xi0") or ()) or 28
+        samples = self.samples
+        check_memory("samples", samples, 8 * 4 * (width + 2), "output times per trajectory")
+        check_memory("chunk_size", int(self.chunk_size), 8 * 4 * (width + 2) * samples,
+                     f"samples per chunk of {samples} output times each")
+        per_sample = 8 * (6 * width + 32 + len(self.params))
+        check_memory("n", int(self.n), per_sample, "samples")
+        check_memory("n", self.total, per_sample, "samples (the grid's points)")
 
     @property
     def system(self) -> str:
@@ -238,51 +265,223 @@ def _spec_diff(old: Mapping, new: Mapping, prefix: str = "") -> list[str]:
     return out
 
 
+# ------------------------------------------------------------------ lock
+
+#: Lock file of a sweep directory (``fcntl.flock``; the file holds the holder's pid and host).
+LOCK_NAME = "sweep.lock"
+_HELD: dict[str, list] = {}  # realpath -> [fd, depth]: this process's locks (re-entrant)
+
+
+def _make_directory(directory: str) -> None:
+    if os.path.islink(directory) and not os.path.exists(directory):
+        raise SweepError(f"out: {directory} is a dangling symbolic link; choose another output directory")
+    try:
+        os.makedirs(directory, exist_ok=True)
+    except OSError as exc:
+        raise SweepError(f"out: cannot create the directory {directory} ({exc.strerror or exc}); "
+                         "choose another output directory") from None
+    if not os.path.isdir(directory):
+        raise SweepError(f"out: {directory} is not a directory; choose another output directory")
+
+
+@contextmanager
+def sweep_lock(directory: str):
+    """Hold ``DIR/sweep.lock`` (an exclusive ``fcntl.flock``) while a sweep writes into ``directory``.
+
+    Re-entrant within a process; a second process gets a one-line :class:`SweepError` naming
+    the holder.  The kernel drops the lock when its holder exits, even when it is killed.
+    """
+    directory = os.fspath(directory)
+    key = os.path.realpath(directory)
+    if key not in _HELD:
+        _make_directory(directory)
+        path = os.path.join(directory, LOCK_NAME)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as exc:
+            raise SweepError(f"out: cannot open the lock file {path} ({exc.strerror or exc}); "
+                             "choose another output directory") from None
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                try:
+                    holder = os.read(fd, 200).decode("utf-8", "replace").strip() or "holder unknown"
+                finally:
+                    os.close(fd)
+                raise SweepError(f"out: {directory} is in use by another sweep ({holder}; lock file {path}); "
+                                 "wait for it to finish or choose another output directory") from None
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"pid {os.getpid()} on {socket.gethostname()} since "
+                         f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}\n".encode())
+        except OSError:
+            pass  # the lock itself holds; only the holder's note is missing
+        _HELD[key] = [fd, 0]
+    _HELD[key][1] += 1
+    try:
+        yield
+    finally:
+        _HELD[key][1] -= 1
+        if _HELD[key][1] == 0:
+            os.close(_HELD.pop(key)[0])  # closing the descriptor releases the flock
+
+
+def _locked(fn):
+    """Run ``fn(directory, ...)`` holding :func:`sweep_lock` on ``directory``."""
+
+    @functools.wraps(fn)
+    def wrapper(directory, *args, **kwargs):
+        with sweep_lock(directory):
+            return fn(directory, *args, **kwargs)
+
+    return wrapper
+
+
+# ------------------------------------------------------------------ manifest
+
+
+def _chunk_files(directory: str) -> list[str]:
+    """Names of the chunk files in ``DIR/chunks`` (finished or damaged)."""
+    try:
+        return sorted(f for f in os.listdir(os.path.join(directory, "chunks"))
+                      if f.startswith("chunk_") and f.endswith(".npz"))
+    except OSError:
+        return []
+
+
 def prepare_directory(directory: str, spec: SweepSpec, *, resume: bool) -> dict:
     """Create or check ``directory``'s manifest; returns it.
 
-    A directory holding a sweep needs ``resume=True``; a resume must match the stored spec
-    and package version exactly, else :class:`SweepError` says what differs.
+    A resume (``resume=True``) must match the stored spec (the full scenario, with the model
+    file's sha256) and package version exactly, else :class:`SweepError` says what differs.
+    Without ``resume`` a directory holding chunk files is refused; a manifest without any
+    chunk file (a start that failed before its first chunk) holds no results and is
+    replaced, so a corrected re-run is never blocked.
     """
+    directory = os.fspath(directory)
+    with sweep_lock(directory):
+        return _prepare(directory, spec, resume)
+
+
+def _prepare(directory: str, spec: SweepSpec, resume: bool) -> dict:
     path = os.path.join(directory, "manifest.json")
     manifest = {"format": FORMAT, "spec": spec.to_dict(), "digest": spec.digest(), "seed": spec.seed,
                 "idapbc_version": _package_version(), "total": spec.total, "n_chunks": spec.n_chunks}
-    if os.path.exists(path):
+    chunks = _chunk_files(directory)
+    fresh = "" if chunks else " (no chunk is finished: run without --resume to start afresh)"
+    if os.path.lexists(path) and resume:
         try:
             with open(path, encoding="utf-8") as fh:
                 stored = json.load(fh)
-        except (OSError, json.JSONDecodeError) as exc:
-            raise SweepError(f"out: {path} is not a readable sweep manifest ({exc}); use a new directory") from None
-        if not resume:
-            raise SweepError(f"resume: {directory} already holds a sweep (manifest.json); set resume to "
-                             "continue it or choose another output directory")
-        diffs = _spec_diff(stored.get("spec", {}), manifest["spec"])
+            if not isinstance(stored, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError, RecursionError) as exc:
+            raise SweepError(f"out: {path} is not a readable sweep manifest ({exc}); "
+                             + (f"{directory} holds {len(chunks)} chunk file(s): move them away or use a new "
+                                "output directory" if chunks else "run without --resume to start afresh")) from None
+        old_spec = stored.get("spec") if isinstance(stored.get("spec"), dict) else {}
+        old_sc = old_spec.get("scenario") if isinstance(old_spec.get("scenario"), dict) else {}
+        new_sc = manifest["spec"]["scenario"]
+        if old_sc.get("system") == new_sc.get("system") and old_sc.get("system_hash") != new_sc.get("system_hash"):
+            raise SweepError(
+                f"resume: the model file {new_sc.get('system')} changed since the sweep in {directory} started "
+                f"(sha256 {str(old_sc.get('system_hash'))[:12]}..., now {str(new_sc.get('system_hash'))[:12]}...); "
+                f"restore the file or sweep into a new output directory{fresh}")
+        diffs = _spec_diff(old_spec, manifest["spec"])
         if stored.get("idapbc_version") != manifest["idapbc_version"]:
             diffs.append(f"idapbc_version: stored {stored.get('idapbc_version')!r}, now {manifest['idapbc_version']!r}")
         if stored.get("format") != FORMAT:
             diffs.append(f"format: stored {stored.get('format')!r}, now {FORMAT}")
         if diffs:
             raise SweepError(f"resume: cannot resume the sweep in {directory}: its spec differs "
-                             f"({'; '.join(diffs)}); rerun with the stored options or use a new output directory")
+                             f"({'; '.join(diffs)}); rerun with the stored options or use a new output "
+                             f"directory{fresh}")
         return stored
-    os.makedirs(directory, exist_ok=True)
+    if os.path.lexists(path):
+        if chunks:
+            raise SweepError(f"resume: {directory} already holds a sweep ({len(chunks)} chunk file(s)); add "
+                             "--resume (resume=True) to continue it, or choose another output directory")
+        # a start that failed before its first chunk left only its manifest: nothing to lose
+        _log(directory, f"replaced the manifest of a start without chunks, pid {os.getpid()} at {time.time():.3f}")
     atomic_write_bytes(path, (json.dumps(manifest, indent=2) + "\n").encode())
     return manifest
 
 
+# ------------------------------------------------------------------ chunks
+
+
+def _checksum_path(path: str) -> str:
+    return path + ".sha256"
+
+
+def write_chunk(directory: str, index: int, arrays: Mapping[str, np.ndarray]) -> str:
+    """Write chunk ``index`` atomically, then its sha256 in ``chunk_NNNNN.npz.sha256``.
+
+    A chunk whose checksum file is missing or differs (a write cut short, a flipped bit) is
+    not finished: :func:`finished_chunks` recomputes it.  Returns the chunk's path.
+    """
+    path = chunk_path(directory, index)
+    data = _npz_bytes(arrays)
+    atomic_write_bytes(path, data)
+    atomic_write_bytes(_checksum_path(path),
+                       f"{hashlib.sha256(data).hexdigest()}  {os.path.basename(path)}\n".encode())
+    return path
+
+
+def read_chunk(directory: str, spec: SweepSpec, index: int) -> dict[str, np.ndarray]:
+    """The arrays of chunk ``index``, checked against its sha256 and the spec's digest.
+
+    Raises :class:`SweepError` (one line, with the reason) for a missing, damaged or
+    foreign chunk; never a ``zipfile`` or NumPy error.
+    """
+    path = chunk_path(directory, index)
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except FileNotFoundError:
+        raise SweepError(f"resume: chunk {index} of the sweep in {directory} is missing; run again with "
+                         "--resume to compute it") from None
+    except OSError as exc:
+        raise SweepError(f"resume: chunk {index} ({path}) cannot be read ({exc.strerror or exc})") from None
+    try:
+        with open(_checksum_path(path), encoding="ascii") as fh:
+            want = fh.read(200).split()[0]
+    except (OSError, UnicodeDecodeError, IndexError):
+        raise SweepError(f"resume: chunk {index} ({path}) has no readable checksum file (a write cut short?)") \
+            from None
+    got = hashlib.sha256(data).hexdigest()
+    if got != want:
+        raise SweepError(f"resume: chunk {index} ({path}) is damaged: sha256 {got[:12]}..., recorded "
+                         f"{want[:12]}...")
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:  # noqa: BLE001 - any decoding failure of a checksummed file is damage
+        raise SweepError(f"resume: chunk {index} ({path}) cannot be decoded ({type(exc).__name__}: {exc})") from None
+    if str(arrays.get("digest")) != spec.digest() or int(arrays.get("index", -1)) != index:
+        raise SweepError(f"resume: chunk {index} ({path}) belongs to another sweep (digest "
+                         f"{str(arrays.get('digest'))[:16]}, now {spec.digest()})")
+    return arrays
+
+
 def finished_chunks(directory: str, spec: SweepSpec) -> set[int]:
-    """Indices of the chunk files present and readable for this spec."""
+    """Indices of the chunk files present, intact (sha256) and of this spec.
+
+    A chunk file that is present but damaged, unverifiable or foreign is reported with a
+    ``RuntimeWarning`` and left out, so the sweep recomputes it.
+    """
     done = set()
     for i in range(spec.n_chunks):
-        p = chunk_path(directory, i)
-        if not os.path.exists(p):
+        if not os.path.lexists(chunk_path(directory, i)):
             continue
         try:
-            with np.load(p) as z:
-                if str(z["digest"]) == spec.digest() and int(z["index"]) == i:
-                    done.add(i)
-        except Exception:  # a foreign or damaged file: recompute it
+            read_chunk(directory, spec, i)
+        except SweepError as exc:
+            warnings.warn(safe_text(f"{str(exc).removeprefix('resume: ')}; recomputing it"), RuntimeWarning,
+                          stacklevel=2)
             continue
+        done.add(i)
     return done
 
 
@@ -367,6 +566,7 @@ def compute_chunk(spec: SweepSpec, ctx: SweepContext, index: int, x0s, xi0s, par
     return out
 
 
+@_locked
 def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, *, resume: bool = False,
               progress: bool = True, on_chunk: Callable[[int], None] | None = None) -> dict:
     """Run (or resume) ``spec`` in ``directory``; returns the summary (also saved as summary.json).
@@ -395,7 +595,7 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     try:
         for i in todo:
             arrays = compute_chunk(spec, ctx, i, x0s, xi0s, params)
-            atomic_write_bytes(chunk_path(directory, i), _npz_bytes(arrays))
+            write_chunk(directory, i, arrays)
             _log(directory, f"computed chunk {i} pid {os.getpid()} at {time.time():.3f}")
             if bar is not None:
                 bar.update(int(arrays["sample"].size))
@@ -421,14 +621,12 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
 
 
 def load_results(directory: str, spec: SweepSpec) -> dict[str, np.ndarray]:
-    """All chunk files concatenated in sample order (every chunk must be present)."""
+    """All chunk files concatenated in sample order; every chunk must be present and intact
+    (:func:`read_chunk`), else a one-line :class:`SweepError`."""
     parts = []
     for i in range(spec.n_chunks):
-        p = chunk_path(directory, i)
-        if not os.path.exists(p):
-            raise SweepError(f"resume: chunk {i} of the sweep in {directory} is missing; run again with resume")
-        with np.load(p) as z:
-            parts.append({k: z[k] for k in z.files if k not in ("index", "digest")})
+        z = read_chunk(directory, spec, i)
+        parts.append({k: v for k, v in z.items() if k not in ("index", "digest")})
     out = {k: np.concatenate([p_[k] for p_ in parts], axis=0) for k in parts[0]}
     for name, vals in spec.sample().items():
         out[f"swept_{name}"] = vals

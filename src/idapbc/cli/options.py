@@ -17,29 +17,54 @@ from typing import Any, Sequence
 
 from .. import defaults as D
 from ..errors import IDAPBCError, SimulationInputError
+from ..fileio import check_memory, safe_text
 
 
 # --------------------------------------------------------------------------- parsing helpers
 
-def floats(text: str, what: str) -> list[float]:
-    """Comma-separated numbers."""
+def number(text: str, what: str) -> float:
+    """One finite number (``nan``, ``inf`` and digits beyond a float are refused)."""
     try:
-        return [float(v) for v in text.split(",") if v.strip() != ""]
-    except ValueError:
-        raise SimulationInputError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+        value = float(text)
+    except (ValueError, OverflowError):
+        raise SimulationInputError(f"{what}: {text.strip()!r} is not a number") from None
+    if not math.isfinite(value):
+        raise SimulationInputError(f"{what}: must be a finite number, got {text.strip()!r}")
+    return value
+
+
+def floats(text: str, what: str) -> list[float]:
+    """Comma-separated finite numbers; an empty field (``3,,0``) is an error, not skipped.
+
+    An empty or blank text is the empty list (a controller without states)."""
+    if text.strip() == "":
+        return []
+    fields = text.split(",")
+    for k, v in enumerate(fields):
+        if v.strip() == "":
+            raise SimulationInputError(f"{what}: field {k + 1} of {len(fields)} is empty in {text!r}; "
+                                       "give comma-separated numbers such as 3.14,0,0,0")
+    return [number(v, what) for v in fields]
+
+
+def finite_float(text: str) -> float:
+    """argparse ``type`` of the number options: refuses ``nan``, ``inf`` and non-numbers."""
+    try:
+        return number(text, "value")
+    except SimulationInputError:
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {safe_text(text)!r}") from None
 
 
 def assignments(items: Sequence[str] | None, what: str) -> dict[str, float]:
-    """``NAME=VALUE`` items as a dict."""
+    """``NAME=VALUE`` items as a dict (finite values, non-empty names)."""
     out = {}
     for item in items or []:
         if "=" not in item:
             raise SimulationInputError(f"{what}: expected NAME=VALUE, got {item!r}")
-        key, val = item.split("=", 1)
-        try:
-            out[key.strip()] = float(val)
-        except ValueError:
-            raise SimulationInputError(f"{what}: {key.strip()}: {val!r} is not a number") from None
+        key, val = (s.strip() for s in item.split("=", 1))
+        if not key:
+            raise SimulationInputError(f"{what}: missing name in {item!r}; expected NAME=VALUE")
+        out[key] = number(val, f"{what}: {key}")
     return out
 
 
@@ -107,9 +132,9 @@ def _solver_options() -> list[Option]:
         Option(("--solver",), "solver", "ODE solver: tsit5 | dopri5 | dopri8 | kvaerno5 (stiff)", D.SOLVER,
                example=("dopri5",)),
         Option(("--rtol",), "rtol", "relative tolerance of the step-size controller", D.RTOL,
-               {"type": float}, ("1e-7",)),
+               {"type": finite_float}, ("1e-7",)),
         Option(("--atol",), "atol", "absolute tolerance of the step-size controller", D.ATOL,
-               {"type": float}, ("1e-9",)),
+               {"type": finite_float}, ("1e-9",)),
         Option(("--max-steps",), "max_steps", "most accepted steps per trajectory", D.MAX_STEPS,
                {"type": int}, ("1000",)),
         Option(("--samples",), "samples", "equally spaced output times per trajectory", D.SAMPLES,
@@ -154,7 +179,7 @@ def system_options(*, sweep: bool) -> list[Option]:
                "unactuated joints)", "0 on every joint", example=("0.1,0.2",)),
         Option(("--x0",), "x0", "initial state q1,...,qn,p1,...,pn", "the system's", example=("3,0,0,0",)),
         Option(("--xi0",), "xi0", "initial controller state", "the controller's", example=("0.5",)),
-        Option(("--t1",), "t1", "final time [s]", "the system's", {"type": float}, ("3",)),
+        Option(("--t1",), "t1", "final time [s]", "the system's", {"type": finite_float}, ("3",)),
         *_solver_options(),
     ]
     if sweep:
@@ -182,8 +207,8 @@ def sweep_options() -> list[Option]:
         Option(("--chunk-size",), "chunk_size", "samples per chunk (one file per chunk)", 500, {"type": int},
                ("3",)),
         Option(("--tol",), "tol", "convergence tolerance on |q(t1) - q_e| (angles modulo 2 pi) and |p(t1)|",
-               D.CONVERGENCE_TOL, {"type": float}, ("0.05",)),
-        Option(("--band",), "band", "settling band on |q - q_e|", D.SETTLING_BAND, {"type": float}, ("0.1",)),
+               D.CONVERGENCE_TOL, {"type": finite_float}, ("0.05",)),
+        Option(("--band",), "band", "settling band on |q - q_e|", D.SETTLING_BAND, {"type": finite_float}, ("0.1",)),
         Option(("--out",), "out", "output directory (chunks/, manifest.json, summary.json, plots)", None,
                {"required": True}),
         Option(("--resume",), "resume", "continue the sweep stored in --out (same options)", None,
@@ -259,12 +284,18 @@ def scenario_from_args(args, *, sweep: bool = False):
         value = getattr(args, name)
         if value is not None:
             changes[name] = value
+    if args.samples is not None:  # one trajectory's output (a sweep also bounds samples x chunk)
+        check_memory("samples", args.samples, SAMPLE_BYTES, "output times")
     if base is None:
         return Scenario(**changes)
     return base.replace(**changes)
 
 
 # --------------------------------------------------------------------------- errors
+
+#: Bytes one output time of a trajectory may take (states, inputs, storage; 2 * 12 coordinates and
+#: a controller state, with room for the copies the batch and the outputs keep).
+SAMPLE_BYTES = 8 * 4 * 30
 
 #: Library field names -> command-line flags (for error messages).
 FIELD_FLAGS = {"system": "system", "controller": "--controller", "friction": "--friction",
@@ -289,8 +320,9 @@ def flag_of(name: str) -> str | None:
 
 
 def format_error(exc: BaseException) -> str:
-    """One line: every line of the message joined; a leading ``field:`` shown as its flag."""
-    msg = " ".join(str(exc).split())
+    """One line: every line of the message joined, control characters escaped
+    (:func:`idapbc.fileio.safe_text`); a leading ``field:`` shown as its flag."""
+    msg = " ".join(safe_text(exc).split())
     m = _PREFIX.match(msg)
     if m:
         parts = m.group(1).split("/")
@@ -304,7 +336,8 @@ class ArgumentParser(argparse.ArgumentParser):
     """argparse with one-line errors (and a hint to use --help) instead of the usage block."""
 
     def error(self, message: str):  # type: ignore[override]
-        sys.stderr.write(f"idapbc: error: {message} (see '{self.prog} --help')\n")
+        message = " ".join(safe_text(message).split())
+        sys.stderr.write(f"idapbc: error: {message} (see '{safe_text(self.prog)} --help')\n")
         raise SystemExit(2)
 
 

@@ -30,7 +30,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from ..fileio import atomic_write_text, json_default
+    from ..fileio import atomic_write_text, json_default, safe_text
 
     realised = scenario_from_args(args).realise()
     sol = realised.simulate()
@@ -51,7 +51,7 @@ def run(args) -> int:
         out["files"] = files
         sys.stdout.write(json.dumps(out, allow_nan=False, default=json_default) + "\n")
     else:
-        print(f"{sol.system} / {sol.controller}: {sol.status.label} ({sol.message})")
+        print(safe_text(f"{sol.system} / {sol.controller}: {sol.status.label} ({sol.message})"))
         print(f"  final state {dict(zip(sol.columns, np.round(sol.x[-1], 6).tolist()))}")
         print(f"  storage {sol.Hd[0]:.6g} -> {sol.Hd[-1]:.6g}; {sol.steps} steps "
               f"({sol.options.solver}, rtol {sol.options.rtol:g}, atol {sol.options.atol:g})")

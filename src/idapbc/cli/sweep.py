@@ -51,7 +51,7 @@ def run(args) -> int:
     import os
     import sys
 
-    from ..fileio import json_default
+    from ..fileio import json_default, safe_text
 
     if not args.no_cache:
         from .._jax import enable_persistent_cache
@@ -64,6 +64,6 @@ def run(args) -> int:
     if args.json:
         sys.stdout.write(json.dumps(summary, allow_nan=False, default=json_default) + "\n")
     else:
-        print(format_summary(summary))
-        print(f"  summary: {os.path.join(args.out, 'summary.json')}")
+        print(safe_text(format_summary(summary)))
+        print(safe_text(f"  summary: {os.path.join(args.out, 'summary.json')}"))
     return 0

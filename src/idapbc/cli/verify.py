@@ -28,7 +28,7 @@ def run(args) -> int:
 
     import sympy as sp
 
-    from ..fileio import json_default
+    from ..fileio import json_default, safe_text
     from ..scenario import Scenario, is_model_file
 
     scenario = Scenario.from_model_file(args.system) if is_model_file(args.system) else Scenario(args.system)
@@ -49,7 +49,7 @@ def run(args) -> int:
              "parameters": design.values(), "residuals": residuals, "checks": report.to_dict()["checks"],
              "control_law": law}, allow_nan=False, default=json_default) + "\n")
         return 0 if report.passed else 1
-    print(report.format())
+    print(safe_text(report.format()))
     if constants:
         print("\nderived constants (printed value in brackets where the paper prints one):")
         for k, v in constants.items():
