@@ -52,7 +52,7 @@ def finite_float(text: str) -> float:
     try:
         return number(text, "value")
     except SimulationInputError:
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {safe_text(text)!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}") from None
 
 
 def assignments(items: Sequence[str] | None, what: str) -> dict[str, float]:

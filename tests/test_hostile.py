@@ -1,0 +1,271 @@
+"""Red-team cases of issue 16 (sweeps, CLI parsing, terminal output): each one a hostile or
+careless input that used to lose or mix data, be misread, or reach the terminal raw.
+
+Small on purpose: one 4-sample sweep of a two-input model file, shared by the sweep cases.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from idapbc.cli import main
+from idapbc.fileio import safe_text
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+
+# Two decoupled, fully actuated pendulums (q = 0 upright), stabilised by Vd = k |q|^2 / 2:
+# the smallest model with two inputs.
+TWO = """\
+version = 1
+[system]
+name = "NAME"
+coordinates = ["q1", "q2"]
+angles = [true, true]
+inertia = [["a", 0], [0, "a"]]
+potential = "c4*(cos(q1) + cos(q2))"
+input = [[1, 0], [0, 1]]
+[parameters.a]
+value = 1.0
+kind = "positive"
+[parameters.c4]
+value = 2.0
+kind = "positive"
+[design]
+name = "NAME pendulums"
+Md = [["a", 0], [0, "a"]]
+Vd = "k*(q1**2 + q2**2)/2"
+Kv = [["kv", 0], [0, "kv"]]
+[design.parameters.k]
+value = KVALUE
+[design.parameters.kv]
+value = 1.0
+[simulation]
+x0 = [0.3, -0.2, 0, 0]
+t1 = 0.5
+"""
+EVIL = "two\\u001b]0;pwned\\u0007"  # TOML escapes: ESC ] 0 ; pwned BEL, an OSC that retitles a terminal
+
+
+def model(path, name="two", k="5.0"):
+    path.write_text(TWO.replace("NAME", name).replace("KVALUE", k))
+    return str(path)
+
+
+def one_error_line(err):
+    lines = err.strip().split("\n")
+    assert len(lines) == 1 and lines[0].startswith("idapbc: error: "), err
+    assert not any(ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0 for c in lines[0]), repr(lines[0])
+    return lines[0]
+
+
+def sweep_args(path, out, *extra):
+    return ["sweep", path, "--param", "c4=1:3", "--n", "4", "--chunk-size", "2", "--samples", "3",
+            "--no-progress", "--no-cache", "--out", str(out), *extra]
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    """A failed start (an unknown parameter, refused only after the manifest was written), then
+    the corrected command, without --resume, in the same directory."""
+    import io
+    from contextlib import redirect_stderr
+
+    root = tmp_path_factory.mktemp("hostile")
+    path = model(root / "two.toml")
+    out = root / "sweep"
+    bad = [a if a != "c4=1:3" else "bogus=1:3" for a in sweep_args(path, out)]
+    err = io.StringIO()
+    with redirect_stderr(err):
+        rc_bad = main(bad)
+    rc_ok = main(sweep_args(path, out))
+    return {"path": path, "out": out, "rc_bad": rc_bad, "err_bad": err.getvalue(), "rc_ok": rc_ok}
+
+
+# --------------------------------------------------------------------------- sweeps
+
+
+def test_failed_start_does_not_block_a_corrected_rerun(base):
+    assert base["rc_bad"] == 2 and "bogus" in one_error_line(base["err_bad"])
+    assert base["rc_ok"] == 0  # used to be refused: "already holds a sweep (manifest.json)"
+    res = np.load(base["out"] / "results.npz")
+    assert res["codes"].shape == (4,) and np.all(res["swept_c4"] >= 1) and np.all(res["swept_c4"] <= 3)
+
+
+def test_resume_refuses_a_changed_model_file(base, tmp_path, capsys):
+    out = tmp_path / "copy"
+    shutil.copytree(base["out"], out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert len(manifest["spec"]["scenario"]["system_hash"]) == 64  # the file's sha256 is stored
+    text = Path(base["path"]).read_text()
+    try:
+        Path(base["path"]).write_text(text.replace("value = 2.0", "value = 2.5"))  # c4 = 2.5
+        capsys.readouterr()
+        assert main(sweep_args(base["path"], out, "--resume")) == 2
+        line = one_error_line(capsys.readouterr().err)
+        assert "model file" in line and "changed" in line, line
+    finally:
+        Path(base["path"]).write_text(text)
+
+
+def _flip(path, where):
+    data = bytearray(path.read_bytes())
+    data[int(where * len(data))] ^= 0x10
+    path.write_bytes(bytes(data))
+
+
+def test_damaged_chunks_are_recomputed_with_a_warning(base, tmp_path, capsys):
+    out = tmp_path / "copy"
+    shutil.copytree(base["out"], out)
+    ref = dict(np.load(out / "results.npz"))
+    chunks = out / "chunks"
+    _flip(chunks / "chunk_00001.npz", 0.5)  # one bit in the arrays' data
+    data = (chunks / "chunk_00000.npz").read_bytes()
+    (chunks / "chunk_00000.npz").write_bytes(data[: len(data) // 2])  # truncated
+    with pytest.warns(RuntimeWarning) as record:
+        assert main(sweep_args(base["path"], out, "--resume")) == 0
+    text = " ".join(str(w.message) for w in record)
+    assert "chunk 0" in text and "chunk 1" in text and "recomputing" in text
+    assert "2 chunk(s) computed, 0 reused" in capsys.readouterr().out
+    res = np.load(out / "results.npz")
+    assert sorted(res.files) == sorted(ref)
+    for key in ref:
+        np.testing.assert_array_equal(res[key], ref[key], err_msg=key)  # as the uninterrupted run
+
+
+def test_damaged_chunk_is_an_error_not_a_traceback_when_loading(base, tmp_path):
+    from idapbc.errors import SweepError
+    from idapbc.sweep import SweepSpec, load_results, parse_range
+
+    out = tmp_path / "copy"
+    shutil.copytree(base["out"], out)
+    stored = json.loads((out / "manifest.json").read_text())["spec"]
+    spec = SweepSpec(stored["scenario"], n=4, chunk_size=2, params=(parse_range("c4=1:3", "p"),))
+    assert spec.to_dict() == stored
+    load_results(str(out), spec)
+    _flip(out / "chunks" / "chunk_00001.npz", 0.02)  # in the zip headers: BadZipFile before
+    with pytest.raises(SweepError, match="chunk 1 .* damaged"):
+        load_results(str(out), spec)
+
+
+def test_concurrent_sweeps_are_refused(base, tmp_path, capsys):
+    out = tmp_path / "busy"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys\nfrom idapbc.sweep import sweep_lock\nwith sweep_lock(sys.argv[1]):\n"
+         "    print('locked', flush=True)\n    sys.stdin.read()\n", str(out)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=SRC))
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert main(sweep_args(base["path"], out)) == 2
+        line = one_error_line(capsys.readouterr().err)
+        assert "in use by another sweep" in line and f"pid {holder.pid}" in line, line
+        assert not (out / "manifest.json").exists()
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=60)
+    from idapbc.sweep import sweep_lock
+
+    with sweep_lock(str(out)):  # released when its holder ends
+        pass
+
+
+@pytest.mark.parametrize("argv", [
+    ["sweep", "MODEL", "--chunk-size", "1000000000000", "--out", "OUT"],
+    ["sweep", "MODEL", "--n", "10000000000000000", "--out", "OUT"],
+    ["sweep", "MODEL", "--n", "1" + "0" * 400, "--grid", "--param", "c4=1:3", "--out", "OUT"],
+    ["simulate", "MODEL", "--samples", "100000000000"],
+])
+def test_size_options_are_bounded_by_memory(argv, tmp_path, capsys):
+    path = model(tmp_path / "two.toml")
+    argv = [path if a == "MODEL" else str(tmp_path / "out") if a == "OUT" else a for a in argv]
+    assert main(argv) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "memory" in line and "use at most" in line, line
+    assert not (tmp_path / "out" / "manifest.json").exists()
+
+
+# --------------------------------------------------------------------------- CLI parsing
+
+
+@pytest.mark.parametrize("extra,needle", [
+    (["--x0", "3.14,,0,0,0"], "empty"),  # used to be read as four numbers
+    (["--x0", "0.1,0,0,"], "empty"),
+    (["--rtol", "nan"], "finite"), (["--atol", "inf"], "finite"), (["--t1=-inf"], "finite"),
+    (["--param", "c4=nan"], "finite"), (["--friction", "nan,0"], "finite"),
+    (["--joint-friction", "0,inf"], "finite"), (["--friction", "0,0,0"], "friction"),
+    (["--param", "=2"], "missing name"),
+])
+def test_simulate_refuses_misread_numbers(extra, needle, tmp_path, capsys):
+    assert main(["simulate", model(tmp_path / "two.toml"), "--samples", "3", *extra]) == 2
+    assert needle in one_error_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("extra", [["--tol", "nan"], ["--band", "-1"], ["--tol", "inf"], ["--band", "0"],
+                                   ["--seed", "-1"]])
+def test_sweep_refuses_meaningless_tolerances(extra, tmp_path, capsys):
+    assert main(sweep_args(model(tmp_path / "two.toml"), tmp_path / "out", *extra)) == 2
+    one_error_line(capsys.readouterr().err)
+    assert not (tmp_path / "out" / "manifest.json").exists()
+
+
+def test_two_input_model_takes_a_friction_vector(tmp_path, capsys):
+    """--friction r1,r2 on two decoupled pendulums: the closed loop is linear (a = 1, the
+    IDA-PBC law cancels gravity), p_i' = -k q_i - (kv + r_i) p_i, so expm gives it exactly."""
+    from scipy.linalg import expm
+
+    path = model(tmp_path / "two.toml")
+    assert main(["simulate", path, "--friction", "0.8,0", "--samples", "5", "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)
+    assert run["scenario"]["friction"] == [0.8, 0.0]
+    t, x = np.asarray(run["t"]), np.asarray(run["x"])
+    for i, r in ((0, 0.8), (1, 0.0)):  # (q_i, p_i)
+        A = np.array([[0.0, 1.0], [-5.0, -(1.0 + r)]])
+        want = np.array([expm(A * tk) @ np.array([x[0, i], x[0, i + 2]]) for tk in t])
+        np.testing.assert_allclose(x[:, [i, i + 2]], want, rtol=1e-6, atol=1e-8)
+
+
+def test_argparse_errors_are_one_line_with_a_hint(capsys):
+    assert main(["simulate", "acrobot", "--t1", "\x1b[2Jx"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "--t1" in line and "--help" in line
+    assert main(["sweep", "acrobot"]) == 2  # --out is required
+    assert "--out" in one_error_line(capsys.readouterr().err)
+
+
+# --------------------------------------------------------------------------- terminal output
+
+
+def test_safe_text_escapes_every_control_character():
+    for c in [*range(0x20), *range(0x7F, 0xA0)]:
+        out = safe_text(f"a{chr(c)}b")
+        assert out == (f"a{chr(c)}b" if chr(c) in "\n\t" else f"a\\x{c:02x}b")
+    assert safe_text("ü → ok") == "ü → ok"
+
+
+def _raw_controls(text):
+    return [c for c in text if c not in "\n\t" and (ord(c) < 0x20 or 0x7F <= ord(c) < 0xA0)]
+
+
+def test_control_characters_in_names_never_reach_the_terminal(tmp_path, capsys):
+    path = model(tmp_path / "evil.toml", name=EVIL)
+    assert main(["verify", path]) == 0
+    out = capsys.readouterr().out
+    assert not _raw_controls(out) and "two\\x1b]0;pwned\\x07" in out
+    assert main(["simulate", path, "--samples", "3"]) == 0
+    out = capsys.readouterr().out
+    assert not _raw_controls(out) and "\\x1b" in out
+    assert main(["verify", path, "--json"]) == 0  # JSON escapes them itself
+    text = capsys.readouterr().out
+    assert not _raw_controls(text) and json.loads(text)["system"] == "two\x1b]0;pwned\x07"
+
+
+def test_a_failing_design_prints_its_failed_check_on_one_safe_line(tmp_path, capsys):
+    path = model(tmp_path / "evil.toml", name=EVIL, k="-5.0")  # Vd = -5 |q|^2 / 2 has no minimum
+    assert main(["simulate", path, "--samples", "3"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "Vd strict minimum" in line and "\\x1b" in line, line
