@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from idapbc.cli import main
-from idapbc.fileio import safe_text
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 
@@ -241,6 +240,8 @@ def test_argparse_errors_are_one_line_with_a_hint(capsys):
 
 
 def test_safe_text_escapes_every_control_character():
+    from idapbc.fileio import safe_text
+
     for c in [*range(0x20), *range(0x7F, 0xA0)]:
         out = safe_text(f"a{chr(c)}b")
         assert out == (f"a{chr(c)}b" if chr(c) in "\n\t" else f"a\\x{c:02x}b")

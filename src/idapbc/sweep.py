@@ -6,11 +6,13 @@ initial-state coordinates) and how (seeded uniform samples or a full grid).  :fu
 generates every sample up front from the spec alone, integrates them in chunks of
 ``chunk_size`` with :func:`idapbc.batch.simulate_batch` (all chunks share one compiled
 program), and writes each finished chunk to ``DIR/chunks/`` atomically (temporary file then
-``os.replace``) with a line in ``DIR/chunks.log``.  ``DIR/manifest.json`` records the spec, the
-seed and the package version: a resume recomputes no finished chunk, refuses a spec that
-differs (:class:`SweepError`), and ends with results bit-identical to an uninterrupted run
-(same samples, same chunks, same program).  The end of a sweep writes ``results.npz``,
-``summary.json`` and the plots.
+``os.replace``), with its sha256 beside it (``chunk_NNNNN.npz.sha256``) and a line in
+``DIR/chunks.log``.  ``DIR/manifest.json`` records the spec (the full scenario, with a model
+file's sha256), the seed and the package version: a resume recomputes no finished chunk,
+refuses a spec or model file that differs (:class:`SweepError`), recomputes a damaged chunk
+with a warning, and ends with results bit-identical to an uninterrupted run (same samples,
+same chunks, same program).  ``DIR/sweep.lock`` (``fcntl.flock``) keeps a second sweep out of
+a directory in use.  The end of a sweep writes ``results.npz``, ``summary.json`` and the plots.
 """
 
 from __future__ import annotations
