@@ -382,15 +382,16 @@ def _prepare(directory: str, spec: SweepSpec, resume: bool) -> dict:
             raise SweepError(f"out: {path} is not a readable sweep manifest ({exc}); "
                              + (f"{directory} holds {len(chunks)} chunk file(s): move them away or use a new "
                                 "output directory" if chunks else "run without --resume to start afresh")) from None
-        old_spec = stored.get("spec") if isinstance(stored.get("spec"), dict) else {}
-        old_sc = old_spec.get("scenario") if isinstance(old_spec.get("scenario"), dict) else {}
-        new_sc = manifest["spec"]["scenario"]
+        old_spec: dict = stored["spec"] if isinstance(stored.get("spec"), dict) else {}
+        old_sc: dict = old_spec["scenario"] if isinstance(old_spec.get("scenario"), dict) else {}
+        new_spec: dict = spec.to_dict()
+        new_sc: dict = new_spec["scenario"]
         if old_sc.get("system") == new_sc.get("system") and old_sc.get("system_hash") != new_sc.get("system_hash"):
             raise SweepError(
                 f"resume: the model file {new_sc.get('system')} changed since the sweep in {directory} started "
                 f"(sha256 {str(old_sc.get('system_hash'))[:12]}..., now {str(new_sc.get('system_hash'))[:12]}...); "
                 f"restore the file or sweep into a new output directory{fresh}")
-        diffs = _spec_diff(old_spec, manifest["spec"])
+        diffs = _spec_diff(old_spec, new_spec)
         if stored.get("idapbc_version") != manifest["idapbc_version"]:
             diffs.append(f"idapbc_version: stored {stored.get('idapbc_version')!r}, now {manifest['idapbc_version']!r}")
         if stored.get("format") != FORMAT:
@@ -418,16 +419,19 @@ def _checksum_path(path: str) -> str:
 
 
 def write_chunk(directory: str, index: int, arrays: Mapping[str, np.ndarray]) -> str:
-    """Write chunk ``index`` atomically, then its sha256 in ``chunk_NNNNN.npz.sha256``.
+    """Write the sha256 of chunk ``index`` (``chunk_NNNNN.npz.sha256``), then the chunk, each
+    atomically.
 
-    A chunk whose checksum file is missing or differs (a write cut short, a flipped bit) is
-    not finished: :func:`finished_chunks` recomputes it.  Returns the chunk's path.
+    The checksum goes first, so a kill between the two leaves no chunk file (it is computed
+    again) rather than a chunk without its checksum.  A chunk whose checksum file is missing or
+    differs (a flipped bit, a foreign copy) is not finished: :func:`finished_chunks`
+    recomputes it.  Returns the chunk's path.
     """
     path = chunk_path(directory, index)
     data = _npz_bytes(arrays)
-    atomic_write_bytes(path, data)
     atomic_write_bytes(_checksum_path(path),
                        f"{hashlib.sha256(data).hexdigest()}  {os.path.basename(path)}\n".encode())
+    atomic_write_bytes(path, data)
     return path
 
 
@@ -458,7 +462,7 @@ def read_chunk(directory: str, spec: SweepSpec, index: int) -> dict[str, np.ndar
                          f"{want[:12]}...")
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+            arrays: dict[str, np.ndarray] = {k: np.asarray(z[k]) for k in z.files}
     except Exception as exc:  # noqa: BLE001 - any decoding failure of a checksummed file is damage
         raise SweepError(f"resume: chunk {index} ({path}) cannot be decoded ({type(exc).__name__}: {exc})") from None
     if str(arrays.get("digest")) != spec.digest() or int(arrays.get("index", -1)) != index:
