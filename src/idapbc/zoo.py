@@ -22,12 +22,40 @@ register_system(
     controller_defaults={"adaptive-potential-st": {"psi1_gain": Derived(
         "idapbc.controllers.gains:damping_matched_psi1_gain", "K1 matched to the injected damping at q_e")}})
 
+# Issue 11 systems.  Their designs are derived here, not transcribed from the publications (whose
+# texts were not available): docs/systems/*.md.  The data repeat each design module's ZOO_INFO
+# (literals, so that registering imports no SymPy); tests/test_zoo.py checks that they agree.
+register_system(
+    "inertia-wheel", title="inertia-wheel pendulum (Ortega et al. 2002), constant Md",
+    model="idapbc.systems.inertia_wheel:inertia_wheel", design="idapbc.design.inertia_wheel:inertia_wheel_design",
+    x0=(1.0, 0.0, 0.0, 0.0), t1=20.0, controllers=("ida-pbc", "adaptive-friction"),
+    controller_defaults={"adaptive-friction": {"gamma": 1e-6}},
+    doc="Ortega, Spong, Gómez-Estern, Blankenstein, IEEE TAC 47(8) 2002; constants derived in "
+        "idapbc.design.inertia_wheel")
+register_system(
+    "cart-pole", title="cart-pole with Md(q1) and J2 (Acosta et al. 2005 route, derived)",
+    model="idapbc.systems.cart_pole:cart_pole", design="idapbc.design.cart_pole:cart_pole_design",
+    x0=(0.5, 0.0, 0.0, 0.0), t1=30.0, controllers=("ida-pbc",),
+    doc="Acosta, Ortega, Astolfi, Mahindrakar, IEEE TAC 50(12) 2005; design derived in idapbc.design.cart_pole")
+register_system(
+    "ball-and-beam", title="ball-and-beam with Md(q1) and J2 (Ortega et al. 2002 structure, derived)",
+    model="idapbc.systems.ball_and_beam:ball_and_beam", design="idapbc.design.ball_and_beam:ball_and_beam_design",
+    x0=(0.5, 0.0, 0.0, 0.0), t1=30.0, controllers=("ida-pbc",),
+    doc="Ortega, Spong, Gómez-Estern, Blankenstein, IEEE TAC 47(8) 2002; design derived in "
+        "idapbc.design.ball_and_beam")
+# Model only: its design factory raises the reason there is none (M depends on the unactuated q2).
+register_system(
+    "pendubot", title="Pendubot (model only: no design, it needs Md(q))",
+    model="idapbc.systems.pendubot:pendubot", design="idapbc.systems.pendubot:pendubot_design",
+    x0=(0.3, 0.0, 0.0, 0.0), t1=20.0, controllers=(),
+    doc="two-link arm actuated at the shoulder; docs/systems/pendubot.md")
+
 #: Kept for code written against the former zoo.
 ZooEntry = SystemEntry
 
 
 def get(name: str) -> SystemEntry:
-    """Registered system by name (``acrobot``, ``disk-on-disk``, or an extension's)."""
+    """Registered system by name (``acrobot``, ``disk-on-disk``, ``inertia-wheel``, ..., or an extension's)."""
     return _system(name)
 
 

@@ -63,6 +63,9 @@ def ball_and_beam_design(system: MechanicalSystem | None = None, *, kappa: float
         raise DesignError(f"internal error: n1 does not solve the kinetic-energy ODE (residual {q11})")
     z = q2 - sp.asinh(sp.sqrt(2) * ks * q1 / sp.sqrt(c0s)) / sp.sqrt(2)
     Vd = g / ks * (1 - sp.cos(q2)) + kps * z ** 2 / 2
-    consts = (("n1", n1), ("alpha1", alpha[0]), ("alpha2", alpha[1]))
+    # Constants are numbers: the functions of q are reported at q = q_e = 0.
+    at0 = {q1: 0, q2: 0}
+    consts = tuple((f"{k}(q_e)", sp.simplify(v.subs(at0))) for k, v in
+                   (("n1", n1), ("alpha1", alpha[0]), ("alpha2", alpha[1])))
     return IDAPBCDesign(system, Md, Vd, sp.Matrix([[kvs]]), J2, (0.0, 0.0), params, consts,
                         name="ball-and-beam IDA-PBC (Md(q1), J2; derived)")

@@ -104,6 +104,9 @@ def cart_pole_design(system: MechanicalSystem | None = None, *, kappa: float = 0
     J2 = sp.Matrix([[0, j], [-j, 0]])
     z = q2 + 3 * ell * sp.log((1 + s) / c)
     Vd = 3 * m * g * ell ** 2 / (2 * ks * c ** 2) + kps * z ** 2 / 2
-    consts = (("n1", n1), ("n2", n2), ("alpha1", alpha[0]), ("alpha2", alpha[1]))
+    # Constants are numbers: the functions of q are reported at q = q_e = 0.
+    at0 = {q1: 0, q2: 0}
+    consts = tuple((f"{k}(q_e)", sp.simplify(v.subs(at0))) for k, v in
+                   (("n1", n1), ("n2", n2), ("alpha1", alpha[0]), ("alpha2", alpha[1])))
     return CartPoleDesign(system, Md, Vd, sp.Matrix([[kvs]]), J2, (0.0, 0.0), params, consts,
                           name="cart-pole IDA-PBC (Md(q1), J2; Acosta et al. 2005 route)")

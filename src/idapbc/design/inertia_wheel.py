@@ -34,13 +34,15 @@ _SRC = "derived here (docs/systems/inertia-wheel.md)"
 ZOO_INFO = {
     "name": "inertia-wheel",
     "title": "inertia-wheel pendulum (Ortega et al. 2002), constant Md",
-    "x0": (2.5, 0.0, 0.0, 0.0),
+    # From 2.5 rad the closed loop settles at (q1, q2) = (-2 pi, 2 pi / gamma): upright, but another
+    # minimum of Vd (Vd is not 2 pi-periodic in q1); docs/systems/inertia-wheel.md.
+    "x0": (1.0, 0.0, 0.0, 0.0),
     "t1": 20.0,
     "controllers": ("ida-pbc", "adaptive-friction"),
     "source": "Ortega, Spong, Gómez-Estern, Blankenstein, IEEE TAC 47(8) 2002; constants derived in "
               "idapbc.design.inertia_wheel",
     # x0 is not the publication's (unavailable here).  With Gamma >= 1e-3 Prop. 1 ends in a sustained
-    # rotation from x0 (docs/systems/inertia-wheel.md), hence the small default.
+    # rotation from x0 = 2.5 rad (docs/systems/inertia-wheel.md), hence the small default.
     "controller_defaults": {"adaptive-friction": {"gamma": 1e-6}},
 }
 

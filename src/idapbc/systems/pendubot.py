@@ -49,3 +49,17 @@ def pendubot_from_physical(m1: float, m2: float, l1: float, lc1: float, lc2: flo
     link inertias about the centres of mass (see :func:`two_link_constants`)."""
     values, source = physical_values(m1, m2, l1, lc1, lc2, I1, I2, g)
     return pendubot().with_values(source=source, **values)
+
+
+def pendubot_design(system: MechanicalSystem | None = None, **_ignored):
+    """There is no Pendubot design: raises :class:`DesignError` saying why (docs/systems/pendubot.md).
+
+    Its M depends on the unactuated q2, so with a constant Md the kinetic-energy matching equation
+    ``G_perp grad_q(p^T M^-1 p) = 0`` fails whatever Md; it needs Md(q) (Acosta et al. 2005).
+    """
+    from ..errors import DesignError
+
+    raise DesignError("the Pendubot has no IDA-PBC design in idapbc: its inertia matrix depends on the "
+                      "unactuated q2, so a constant Md cannot satisfy the kinetic-energy matching equation "
+                      "G_perp grad_q(p^T M^-1 p) = 0, and the Md(q) construction of Acosta et al. (2005) it needs "
+                      "is not implemented (docs/systems/pendubot.md)")
