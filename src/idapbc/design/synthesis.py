@@ -146,14 +146,51 @@ def _acrobot_hint(system: MechanicalSystem) -> str:
 
 
 def synthesise(system: MechanicalSystem, *, q_e: Sequence[float] | None = None, method: str = "constant-md",
-               kv: float = 1.0) -> IDAPBCDesign:
+               kv: float = 1.0, k_z: float | None = None) -> IDAPBCDesign:
     """Constant-Md IDA-PBC for a system with n = 2, m = 1 (module docstring).
 
-    Returns a design (``design.diagnosis`` is not stored; call :func:`diagnose` for the per-root
-    report).  Raises :class:`DesignError` with the reason for each root when no root is feasible.
+    ``k_z`` (default: twice the smallest value giving a strict minimum of Vd) must exceed that
+    minimum.  Returns a design (``design.diagnosis`` is not stored; call :func:`diagnose` for the
+    per-root report).  Raises :class:`DesignError` with the reason for each root when no root is
+    feasible.
     """
-    design, _ = _synthesise(system, q_e=q_e, method=method, kv=kv)
+    design, _ = _synthesise(system, q_e=q_e, method=method, kv=kv, k_z=k_z)
     return design
+
+
+def linearised_matrix(design: IDAPBCDesign, kv: float | None = None) -> np.ndarray:
+    """The closed loop (eq. 3, J2 = 0) linearised at (q_e, 0):
+    ``A = [[0, M^-1], [-Md M^-1 Hess Vd, -G Kv G^T Md^-1]]`` (the p-quadratic terms vanish there).
+
+    ``kv`` (m = 1) replaces the design's Kv."""
+    at = dict(zip(design.system.q, design.q_e))
+    num = lambda e: np.array(design.numeric(Matrix(e).subs(at)), dtype=float)  # noqa: E731
+    Minv, Md, H = num(design.system.Minv), num(design.Md), num(hessian(design.Vd, design.system.q))
+    G = num(design.system.G)
+    Kv = np.array([[kv]]) if kv is not None else num(design.Kv)
+    n = design.system.n
+    return np.block([[np.zeros((n, n)), Minv], [-Md @ Minv @ H, -G @ Kv @ G.T @ np.linalg.inv(Md)]])
+
+
+#: Kv values searched by :func:`tune_kv` (log-spaced).
+KV_GRID = tuple(float(v) for v in np.logspace(-2, 3, 51))
+
+
+def tune_kv(design: IDAPBCDesign, grid: Sequence[float] = KV_GRID) -> tuple[float, np.ndarray]:
+    """The default damping gain: the Kv of ``grid`` that maximises the decay rate
+    ``min(-Re lambda)`` of :func:`linearised_matrix` (m = 1).  Returns (kv, eigenvalues).
+
+    A pole-placement rule on the linearisation: it says nothing about the basin of attraction;
+    check large initial errors by simulation."""
+    if design.system.m != 1:
+        raise DesignError("tune_kv handles one input (m = 1)")
+    best = None
+    for kv in grid:
+        eig = np.linalg.eigvals(linearised_matrix(design, kv))
+        rate = float(-eig.real.max())
+        if best is None or rate > best[0] * (1 + 1e-9):
+            best = (rate, kv, eig)
+    return best[1], best[2]
 
 
 def diagnose(system: MechanicalSystem, *, q_e: Sequence[float] | None = None) -> list[RootDiagnosis]:
@@ -192,9 +229,12 @@ def _roots(system, q_e):
     return [d for d, *_ in out], out
 
 
-def _synthesise(system, *, q_e, method, kv):
-    if method != "constant-md":
-        raise DesignError(f"method must be 'constant-md' (the only one implemented), got {method!r}")
+def _synthesise(system, *, q_e, method, kv, k_z=None):
+    if method == "acosta2005":
+        raise DesignError("method 'acosta2005' (Md(q), Acosta et al. 2005) is not implemented for general models; "
+                          "use --method constant-md, or the zoo's cart-pole and ball-and-beam designs")
+    if method not in ("constant-md", "auto"):
+        raise DesignError(f"method must be 'auto' or 'constant-md' (the only one implemented), got {method!r}")
     q_e = _qe(system, q_e)
     diags, full = _roots(system, q_e)
     feasible = [item for item in full if item[0].feasible]
@@ -217,12 +257,18 @@ def _synthesise(system, *, q_e, method, kv):
     adj = np.array([[H_p[1, 1], -H_p[0, 1]], [-H_p[1, 0], H_p[0, 0]]])
     k_min = max(0.0, -np.linalg.det(H_p) / float(a @ adj @ a))
     k = 2.0 * k_min if k_min > 0 else max(abs(np.trace(H_p)), 1e-6)
+    if k_z is not None:
+        if not (np.isfinite(k_z) and k_z > k_min and k_z > 0):
+            raise DesignError(f"k_z = {k_z:g} gives Vd no strict minimum at q_e: it must be > {max(k_min, 0.0):.6g} "
+                              f"(the Hessian of Vd is positive definite iff k_z > {k_min:.6g} and k_z > 0)")
+        k = float(k_z)
     params += [Parameter("k_z", k, "J", "gain of Phi(z) = k_z (z - z_e)^2 / 2 (twice the minimum)", _SRC, "positive"),
                Parameter("k_lin", k1, "J", "linear term of Phi, from grad Vd(q_e) = 0", _SRC),
-               Parameter("kv", kv, "1", "damping injection gain Kv (default, not tuned)", _SRC, "positive")]
+               Parameter("kv", kv, "1", "damping injection gain Kv", _SRC, "positive")]
     ks, k1s, kvs = (p.symbol for p in params[-3:])
     Vd = Vd_p + k1s * (z - z_e) + ks * (z - z_e) ** 2 / 2
     consts = (("md11", Md[0, 0]), ("kappa", diag.kappa.xreplace(psub)))
+    consts += (("k_z_min", sp.Float(k_min)),)
     design = IDAPBCDesign(system, Md, Vd, sp.Matrix([[kvs]]), None, q_e, tuple(params), consts,
                           name=f"constant-Md IDA-PBC for {system.name} (synthesised)")
     return design, diags
