@@ -400,3 +400,80 @@ def bb_system():
     from idapbc.systems.ball_and_beam import ball_and_beam
 
     return ball_and_beam()
+
+
+# ---------------------------------------------------------------- zoo registrations (issue 11)
+import json  # noqa: E402
+
+from idapbc import zoo  # noqa: E402
+from idapbc.cli import main as cli_main  # noqa: E402
+
+
+@pytest.mark.parametrize("info", [IWP_INFO, CP_INFO, BB_INFO], ids=lambda i: i["name"])
+def test_registration_repeats_zoo_info(info):
+    entry = zoo.get(info["name"])
+    assert entry.x0 == tuple(info["x0"]) and entry.t1 == info["t1"] and entry.title == info["title"]
+    assert entry.controllers == tuple(info["controllers"]) and entry.doc == info["source"]
+    assert dict(entry.controller_defaults) == info.get("controller_defaults", {})
+    assert entry.design().system.name == info["name"]
+
+
+def _cli(capsys, argv):
+    rc = cli_main(argv)
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_verify_inertia_wheel_cli_exact(capsys):
+    rc, out, _ = _cli(capsys, ["verify", "inertia-wheel", "--json", "--samples", "40"])
+    report = json.loads(out)
+    assert rc == 0 and report["passed"]
+    for name in ("kinetic-energy matching", "potential-energy matching"):
+        assert report["residuals"][name]["symbolic"] == "0 (exact)"
+
+
+def test_pendubot_is_registered_without_a_design(capsys):
+    assert zoo.get("pendubot").model().G == sp.Matrix([1, 0])
+    rc, out, err = _cli(capsys, ["verify", "pendubot", "--json"])
+    assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert "unactuated q2" in err and "Acosta et al. (2005)" in err
+
+
+def test_adaptive_friction_refused_for_md_of_q_through_the_cli(capsys):
+    rc, _, err = _cli(capsys, ["simulate", "ball-and-beam", "--controller", "adaptive-friction", "--t1", "1"])
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "constant Md" in err
+
+
+def _verdict(name, controller):
+    from idapbc.outcome import outcome_for
+    from idapbc.scenario import Scenario
+
+    r = Scenario(name, controller=controller).realise()
+    sol = r.simulate()
+    assert sol.success, sol.message
+    return outcome_for(sol, r.controller, plant=r.plant).verdict, sol
+
+
+@pytest.mark.parametrize("controller", ["ida-pbc", "adaptive-friction"])
+def test_inertia_wheel_converges_from_registered_x0(controller):
+    verdict, sol = _verdict("inertia-wheel", controller)
+    assert verdict == "converged"
+
+
+def test_inertia_wheel_from_2p5_rad_ends_at_another_minimum_of_vd(iwp):
+    # Vd = c cos q1 + kp (q1 + gamma q2)^2 / 2 has minima at (2 pi k, -2 pi k / gamma): from 2.5 rad the
+    # pendulum comes upright one turn away and the wheel ends 2 pi / gamma on (docs/systems/inertia-wheel.md).
+    sol = simulate(iwp.system, IDAPBC(iwp), (2.5, 0.0, 0.0, 0.0), 20.0, samples=201)
+    gamma = iwp.constant_values()["gamma"]
+    k = round(sol.q[-1, 0] / (2 * np.pi))
+    assert k != 0 and abs(sol.q[-1, 0] - 2 * np.pi * k) < 1e-6
+    assert abs(sol.q[-1, 1] + 2 * np.pi * k / gamma) < 1e-3 * abs(2 * np.pi / gamma)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["cart-pole", "ball-and-beam"])
+def test_md_of_q_systems_converge_from_registered_x0(name, capsys):
+    rc, out, _ = _cli(capsys, ["simulate", name, "--controller", "ida-pbc", "--json"])
+    assert rc == 0 and json.loads(out)["status"] in ("success", 0)
+    verdict, _ = _verdict(name, "ida-pbc")
+    assert verdict == "converged"
