@@ -37,6 +37,7 @@ nav:
   - Tutorials:
       - Reproduce the paper: tutorials/reproduce.md
       - Sweeps: tutorials/sweeps.md
+      - Your own system: tutorials/own-system.md
   - Guides:
       - Model files: model-files.md
       - Reliability: reliability.md
