@@ -105,7 +105,7 @@ def test_simulate_errors_are_one_line(capsys, argv, needle):
 
 
 def test_unknown_system(capsys):
-    code, _, err = run(capsys, "verify", "pendubot")
+    code, _, err = run(capsys, "verify", "frobnicator")
     assert code == 2 and "unknown system" in err
 
 

@@ -109,3 +109,15 @@ def test_refusals_are_one_line(tmp_path, capsys):
     assert rc == 2 and "already has a [design]" in err
     rc, _, err = run_json(capsys, ["design", str(src), "--qe", "0.5,0"])
     assert rc == 2 and "cannot be an equilibrium" in err
+
+
+def test_design_help_imports_no_numerics():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom idapbc.cli import main\nrc = main(['design', '--help'])\n"
+            "print('MODULES', sorted(m for m in ('jax', 'sympy', 'matplotlib') if m in sys.modules))\n")
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0 and "--gain" in r.stdout and "MODULES []" in r.stdout, r.stderr
