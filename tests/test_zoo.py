@@ -477,3 +477,17 @@ def test_md_of_q_systems_converge_from_registered_x0(name, capsys):
     assert rc == 0 and json.loads(out)["status"] in ("success", 0)
     verdict, _ = _verdict(name, "ida-pbc")
     assert verdict == "converged"
+
+
+@pytest.mark.slow
+def test_cart_pole_design_for_other_parameters():
+    # The Md(q1) route is derived symbolically in mc, m, l, g: other values need no new derivation.
+    from idapbc.outcome import outcome_for
+
+    s = cart_pole(mc=2.0, m=0.3, l=0.8)
+    d = cart_pole_design(s)
+    report = d.verify(samples=40)
+    assert report.passed and report.check("kinetic-energy matching").symbolic == "0 (exact)"
+    ctrl = IDAPBC(d)
+    sol = simulate(s, ctrl, (0.5, 0.0, 0.0, 0.0), 30.0)
+    assert sol.success and outcome_for(sol, ctrl).verdict == "converged"
