@@ -61,7 +61,8 @@ def test_simulate_adaptive_friction_json(capsys):
     x = np.array(data["x"])
     assert x.shape == (51, 5) and data["columns"][-1] == "friction_hat"
     assert x[0, 4] == 0.0 and x[-1, 4] != 0.0
-    assert np.all(np.diff(data["Hd"]) <= 1e-7 * abs(data["Hd"][0]))
+    assert data["storage_name"] == "H_z" and "Hd" not in data
+    assert np.all(np.diff(data["storage"]) <= 1e-7 * abs(data["storage"][0]))
 
 
 def test_simulate_disk_on_disk_adaptive_json(capsys):

@@ -292,8 +292,9 @@ def outcomes_for_batch(batch, controller=None, *, tol: float = defaults.CONVERGE
 
 
 def run_summary(solution, controller, plant=None, *, tol: float = defaults.CONVERGENCE_TOL) -> dict:
-    """``{"outcome": ..., "certificate": ...}`` for the JSON of one run: the verdict
-    (:func:`outcome_for`) and the certificate monitor without its per-sample series."""
+    """``{"outcome": ..., "certificate": ..., "text": ...}`` for one run: the verdict
+    (:func:`outcome_for`, as a JSON-ready dict), the certificate monitor without its
+    per-sample series, and the verdict's one-line :meth:`Outcome.format`."""
     from .monitor import monitor_solution
     from .systems.plant import Plant
 
@@ -304,4 +305,4 @@ def run_summary(solution, controller, plant=None, *, tol: float = defaults.CONVE
         cert = monitor_solution(solution, controller, plant, series=False)
     except Exception as exc:  # the monitor needs finite samples and the claim's symbols
         cert = {"certificate_holds": None, "message": f"monitor unavailable: {exc}"}
-    return {"outcome": out.to_dict(), "certificate": cert}
+    return {"outcome": out.to_dict(), "certificate": cert, "text": out.format()}

@@ -19,6 +19,15 @@ from .fileio import jsonable
 #: Implicit solvers for stiff problems (the advice suggests one when another ran out of steps).
 STIFF_SOLVERS = ("kvaerno5",)
 
+#: The paper's name of each controller's storage function: H_z for the controllers with a
+#: state transformation (Prop. 1, eq. 22; Prop. 3, eq. 44), Hd (eq. 4; Prop. 2's eq. 37) otherwise.
+STORAGE_NAMES = {"adaptive-friction": "H_z", "adaptive-potential-st": "H_z"}
+
+
+def storage_name(controller_key: str) -> str:
+    """``"Hd"`` or ``"H_z"``: what the storage field of a run of this controller holds."""
+    return STORAGE_NAMES.get(str(controller_key).split(" (")[0], "Hd")
+
 
 class Status(enum.IntEnum):
     """Outcome of one simulation: ``int(status)`` is its code, ``status.label`` its name in JSON."""
@@ -139,14 +148,24 @@ class Result:
     def columns(self) -> list[str]:
         return list(self.coordinate_names + self.momentum_names + self.state_names)
 
+    @property
+    def storage_name(self) -> str:
+        """What ``Hd`` holds: ``"Hd"`` (eq. 4) or ``"H_z"`` (the adaptive storages of Props. 1, 3)."""
+        return storage_name(self.controller)
+
     def _options_dict(self) -> dict:
         o = self.options
         return {"solver": o.solver, "rtol": o.rtol, "atol": o.atol, "max_steps": o.max_steps}
 
     def _common_dict(self) -> dict[str, Any]:
-        return {"system": self.system, "controller": self.controller, "columns": self.columns,
-                "t": self.t, "x": self.y, "u": self.u, "Hd": self.Hd, "H": self.H,
-                "options": self._options_dict()}
+        # "storage" holds Hd or H_z, named by "storage_name" (issue 14); "Hd" stays as a
+        # deprecated alias only where it does hold Hd.
+        out = {"system": self.system, "controller": self.controller, "columns": self.columns,
+               "t": self.t, "x": self.y, "u": self.u, "storage": self.Hd, "storage_name": self.storage_name,
+               "H": self.H, "options": self._options_dict()}
+        if self.storage_name == "Hd":
+            out["Hd"] = self.Hd
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN and inf become ``None``)."""

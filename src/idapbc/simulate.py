@@ -172,7 +172,8 @@ class Solution(Result):
         return self.status is Status.SUCCESS
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict: the CLI contract (status, t, x, u, Hd) plus metadata."""
+        """JSON-ready dict: the CLI contract (status, t, x, u, storage, storage_name; Hd as a deprecated
+        alias for classical storages) plus metadata."""
         return jsonable({"status": self.status.label, "message": self.message, "t_final": self.t_final,
                          **self._common_dict(), "steps": self.steps, "options": self._options_dict(),
                          "plant": self.plant_values})

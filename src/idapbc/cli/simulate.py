@@ -1,4 +1,14 @@
-"""``idapbc simulate SYSTEM`` (or ``--scenario FILE``): simulate one closed loop."""
+"""``idapbc simulate SYSTEM`` (or ``--scenario FILE``): simulate one closed loop.
+
+After the run the outcome verdict (converged, settled_elsewhere, diverging, oscillating,
+not_settled, failed) and the certificate monitor (measured dH/dt against the claimed
+dissipation, storage rise) are printed first (``outcome`` and ``certificate`` in --json;
+definitions in docs/outcomes.md).
+
+Exit status: 0 when the solver finished, whatever the verdict (read it from the output),
+3 when the solver stopped early; with --strict, 4 when the verdict is not ``converged`` or
+the certificate is violated.
+"""
 
 from __future__ import annotations
 
@@ -6,8 +16,10 @@ from .options import HelpFormatter, Option, add_options, scenario_from_args, sys
 
 OUTPUT_OPTIONS = [
     Option(("--out",), None, "directory for figures, trajectory.csv and solution.json", "no files"),
-    Option(("--json",), None, "print one JSON object (status, t, x, u, Hd, ..., scenario)", None,
-           {"action": "store_true", "default": False}),
+    Option(("--json",), None, "print one JSON object (status, outcome, certificate, t, x, u, storage, "
+           "storage_name, ..., scenario)", None, {"action": "store_true", "default": False}),
+    Option(("--strict",), None, "exit with status 4 when the verdict is not 'converged' or the certificate "
+           "is violated", None, {"action": "store_true", "default": False}),
 ]
 
 
@@ -32,8 +44,12 @@ def run(args) -> int:
 
     from ..fileio import atomic_write_text, json_default
 
+    from ..outcome import run_summary
+
     realised = scenario_from_args(args).realise()
     sol = realised.simulate()
+    summary = run_summary(sol, realised.controller, realised.plant)
+    outcome, certificate = summary["outcome"], summary["certificate"]
     scenario = realised.scenario.to_dict()
     files = []
     if args.out:
@@ -44,17 +60,29 @@ def run(args) -> int:
         sol.to_csv(csv_path)
         files = [csv_path] + plot_solution(sol, args.out)
         atomic_write_text(os.path.join(args.out, "solution.json"),
-                          json.dumps(dict(sol.to_dict(), scenario=scenario), allow_nan=False, default=json_default))
+                          json.dumps(dict(sol.to_dict(), outcome=outcome, certificate=certificate, scenario=scenario),
+                                     allow_nan=False, default=json_default))
     if args.json:
         out = sol.to_dict()
+        out["outcome"] = outcome
+        out["certificate"] = certificate
         out["scenario"] = scenario
         out["files"] = files
         sys.stdout.write(json.dumps(out, allow_nan=False, default=json_default) + "\n")
     else:
-        print(f"{sol.system} / {sol.controller}: {sol.status.label} ({sol.message})")
+        print(f"{sol.system} / {sol.controller}: {summary['text']}")
+        print(f"  solver: {sol.status.label} ({sol.message})")
+        if certificate.get("certificate_holds") is False or certificate.get("certificate_holds") is None:
+            print(f"  {'FLAG: ' if certificate.get('violated_from') is not None else ''}{certificate.get('message')}")
+        for note in certificate.get("notes", []):
+            print(f"  note: {note}")
         print(f"  final state {dict(zip(sol.columns, np.round(sol.x[-1], 6).tolist()))}")
-        print(f"  storage {sol.Hd[0]:.6g} -> {sol.Hd[-1]:.6g}; {sol.steps} steps "
+        print(f"  storage {sol.storage_name} {sol.Hd[0]:.6g} -> {sol.Hd[-1]:.6g}; {sol.steps} steps "
               f"({sol.options.solver}, rtol {sol.options.rtol:g}, atol {sol.options.atol:g})")
         for f in files:
             print(f"  wrote {f}")
-    return 0 if sol.success else 3
+    if not sol.success:
+        return 3
+    if args.strict and (outcome["verdict"] != "converged" or certificate.get("certificate_holds") is False):
+        return 4
+    return 0
