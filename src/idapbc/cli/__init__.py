@@ -15,10 +15,10 @@ import sys
 from typing import Sequence
 
 from ..errors import IDAPBCError
-from . import reproduce, simulate, sweep, verify
+from . import reproduce, robustness, simulate, sweep, verify
 from .options import ArgumentParser, HelpFormatter, report_error
 
-COMMANDS = (verify, simulate, reproduce, sweep)
+COMMANDS = (verify, simulate, reproduce, sweep, robustness)
 
 
 def build_parser() -> ArgumentParser:
@@ -31,7 +31,7 @@ def build_parser() -> ArgumentParser:
                         help="print the version and the cache directory, then exit")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
-                                help="verify | simulate | reproduce | sweep (see 'idapbc COMMAND --help')")
+                                help="verify | simulate | reproduce | sweep | robustness (see 'idapbc COMMAND --help')")
     for module in COMMANDS:
         module.register(sub)
     return parser

@@ -1,9 +1,22 @@
-"""``idapbc verify SYSTEM``: check an IDA-PBC design (matching equations, equilibrium)."""
+"""``idapbc verify SYSTEM``: check an IDA-PBC design (matching equations, equilibrium).
+
+Besides the local checks (eqs. 5-10), a global analysis of Vd finds every critical point of
+Vd in a box by a multi-start root search on grad Vd and classifies it by its Hessian; when
+another minimum has Vd <= Vd(q_e), or Vd is lower on the box boundary, the report warns that
+q_e is only a local minimum (``vd_analysis`` in --json; docs/outcomes.md).  Default box:
+|q_i - q_e,i| <= 4 pi for angles, <= 10 for other coordinates.
+"""
 
 from __future__ import annotations
 
+import math
+
 from .. import defaults as D
+from ..errors import SimulationInputError
 from .options import HelpFormatter, Option, add_options
+
+#: Check of design.verify whose line the global analysis qualifies.
+LOCAL_MIN_CHECK = "Vd strict minimum at q_e"
 
 OPTIONS = [
     Option(("--json",), None, "print one JSON object instead of text", None, {"action": "store_true", "default": False}),
@@ -11,7 +24,66 @@ OPTIONS = [
     Option(("--samples",), "samples", "random states for the numerical residual checks", D.VERIFY_SAMPLES,
            {"type": int, "default": D.VERIFY_SAMPLES}),
     Option(("--seed",), "seed", "seed of the random states", D.SEED, {"type": int, "default": D.SEED}),
+    Option(("--box",), None, "search box of the global Vd analysis, NAME=LO:HI per coordinate, comma-separated "
+           "(e.g. q1=-12:12,q2=-12:12); coordinates not named keep the default", "|q_i - q_e,i| <= 4 pi for "
+           "angles, <= 10 otherwise", {"metavar": "NAME=LO:HI,..."}),
+    Option(("--box-scale",), None, "multiply the default box half-widths by this factor", 1.0,
+           {"type": float, "metavar": "F"}),
+    Option(("--starts",), None, "Sobol starts of the multi-start root search on grad Vd (plus a 17-per-axis "
+           "grid for n <= 3)", 1024, {"type": int, "metavar": "N"}),
+    Option(("--no-vd-analysis",), None, "skip the global analysis of Vd", None,
+           {"action": "store_true", "default": False}),
 ]
+
+
+def parse_box(design, text: str | None, scale: float | None) -> tuple:
+    """The search box from --box / --box-scale (default :func:`default_box`)."""
+    from ..design.critical_points import ANGLE_HALF_WIDTH, LINEAR_HALF_WIDTH, default_box
+
+    s = design.system
+    scale = 1.0 if scale is None else float(scale)
+    if not (math.isfinite(scale) and scale > 0):
+        raise SimulationInputError(f"--box-scale: must be a positive number, got {scale}")
+    box = list(default_box(design, [scale * (ANGLE_HALF_WIDTH if a else LINEAR_HALF_WIDTH) for a in s.angles]))
+    names = [v.name for v in s.q]
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        name, sep, rng = item.partition("=")
+        name = name.strip()
+        if not sep or name not in names:
+            raise SimulationInputError(f"--box: expected NAME=LO:HI with NAME one of {', '.join(names)}, "
+                                       f"got {item!r}")
+        try:
+            lo, hi = (float(v) for v in rng.split(":"))
+        except ValueError:
+            raise SimulationInputError(f"--box: {name}: expected LO:HI (two numbers), got {rng!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
+            raise SimulationInputError(f"--box: {name}: need finite LO < HI, got {rng!r}")
+        box[names.index(name)] = (lo, hi)
+    return tuple(box)
+
+
+def qualify_local_minimum(report, analysis):
+    """The report with the "Vd strict minimum at q_e" line saying, when Vd has a lower
+    minimum (or is lower on the box boundary), that q_e is only a local minimum."""
+    from dataclasses import replace
+
+    from ..design.verification import VerificationReport
+
+    if analysis is None or analysis.global_minimum_at_target:
+        return report
+    lower = analysis.lower_minima
+    if lower:
+        where = "; ".join("q = (" + ", ".join(f"{v:.4f}" for v in p.q) + f") with Vd = {p.Vd:.6g}" for p in lower)
+        extra = (f"ONLY A LOCAL MINIMUM: {len(lower)} lower minimum(s) of Vd in the box "
+                 f"(Vd(q_e) = {analysis.Vd_qe:.6g}): {where}")
+    else:
+        extra = (f"ONLY A LOCAL MINIMUM: Vd on the box boundary reaches {analysis.box_min['Vd']:.6g} < "
+                 f"Vd(q_e) = {analysis.Vd_qe:.6g} (Vd may be unbounded below)")
+    checks = tuple(replace(c, detail="; ".join(d for d in (c.detail, extra) if d)) if c.name == LOCAL_MIN_CHECK
+                   else c for c in report.checks)
+    return VerificationReport(report.subject, checks)
 
 
 def register(sub) -> None:
@@ -34,6 +106,15 @@ def run(args) -> int:
     scenario = Scenario.from_model_file(args.system) if is_model_file(args.system) else Scenario(args.system)
     name, _, design, _ = scenario.load_system()
     report = design.verify(samples=args.samples, seed=args.seed)
+    analysis = None
+    if not args.no_vd_analysis:
+        from ..design.critical_points import analyse_vd
+
+        starts = 1024 if args.starts is None else args.starts
+        if starts < 1:
+            raise SimulationInputError(f"--starts: must be a positive integer, got {starts}")
+        analysis = analyse_vd(design, parse_box(design, args.box, args.box_scale), starts=starts)
+        report = qualify_local_minimum(report, analysis)
     constants = design.constant_values()
     printed = dict(design.printed)
     single = design.system.m == 1
@@ -47,9 +128,13 @@ def run(args) -> int:
             {"system": name, "design": design.name, "passed": report.passed, "scenario": scenario.to_dict(),
              "samples": args.samples, "seed": args.seed, "constants": constants, "printed": printed,
              "parameters": design.values(), "residuals": residuals, "checks": report.to_dict()["checks"],
-             "control_law": law}, allow_nan=False, default=json_default) + "\n")
+             "control_law": law, "vd_analysis": None if analysis is None else analysis.to_dict(),
+             "warnings": [] if analysis is None else list(analysis.warnings)}, allow_nan=False, default=json_default) + "\n")
         return 0 if report.passed else 1
     print(report.format())
+    if analysis is not None:
+        print("\nglobal analysis of Vd (eq. 5 asks only for a local minimum at q_e):")
+        print(analysis.format())
     if constants:
         print("\nderived constants (printed value in brackets where the paper prints one):")
         for k, v in constants.items():
