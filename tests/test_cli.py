@@ -186,7 +186,7 @@ def test_every_simulate_option_is_documented_and_honoured(tmp_path):
     parser = build_parser()
     checked = set()
     # covered elsewhere: --scenario (test_scenario), --out and --json (the tests above)
-    elsewhere = {"--scenario", "--out", "--json"}
+    elsewhere = {"--scenario", "--out", "--json", "--strict"}  # --strict: tests/test_cli_outcome.py
     for opt in cmd.options():
         assert opt.help.strip(), opt.flag
         if opt.flag in elsewhere:

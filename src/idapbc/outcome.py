@@ -130,13 +130,39 @@ def slowest_mode(eigs: Sequence[complex] | None, zero_rtol: float = ZERO_EIG_RTO
             "structural_zeros": int(ev.size - keep.size)}
 
 
-def _critical_info(design, q, vd_values: Mapping[str, float] | None) -> dict:
-    from .design.critical_points import critical_point_at
+_vd_cache: dict = {}
 
-    info = critical_point_at(design, q, vd_values)
-    return {"Vd": info["Vd"], "Vd_minus_Vd_qe": info["Vd_minus_Vd_qe"], "grad_Vd_norm": info["grad_norm"],
-            "newton_step": info["newton_step"], "hessian_eigenvalues": info["hessian_eigenvalues"],
-            "critical_kind": info["kind"]}
+
+def _vd_fns(design, vd_values: Mapping[str, float] | None):
+    """``vd_functions`` of the design, built once per design and values (a sweep classifies
+    many rest points; lambdifying Vd, its gradient and Hessian each time would dominate)."""
+    from .design.critical_points import vd_functions
+
+    key = (id(design), tuple(sorted((vd_values or {}).items())))
+    hit = _vd_cache.get(key)
+    if hit is not None and hit[0] is design:
+        return hit[1]
+    fns = vd_functions(design, vd_values)[:3]
+    vqe = fns[0](np.asarray(design.q_e, float))
+    _vd_cache[key] = (design, (*fns, vqe))
+    return _vd_cache[key][1]
+
+
+def _critical_info(design, q, vd_values: Mapping[str, float] | None) -> dict:
+    """As :func:`idapbc.design.critical_points.critical_point_at`, with cached functions."""
+    from .design.critical_points import classify_hessian
+
+    f, g, h, vqe = _vd_fns(design, vd_values)
+    q = np.asarray(q, dtype=float)
+    grad, H = g(q), h(q)
+    eig = np.linalg.eigvalsh((H + H.T) / 2)
+    try:
+        step = float(np.linalg.norm(np.linalg.solve(H, grad)))
+    except np.linalg.LinAlgError:
+        step = math.inf
+    vd = f(q)
+    return {"Vd": vd, "Vd_minus_Vd_qe": vd - vqe, "grad_Vd_norm": float(np.linalg.norm(grad)),
+            "newton_step": step, "hessian_eigenvalues": eig.tolist(), "critical_kind": classify_hessian(eig)}
 
 
 def classify(t, x, storage, q_e, angles, *, status="success", design=None, jacobian_eigs=None,

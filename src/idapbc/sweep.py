@@ -359,7 +359,10 @@ def compute_chunk(spec: SweepSpec, ctx: SweepContext, index: int, x0s, xi0s, par
         chunk_size=spec.chunk_size,
         varying=[r.name for r in spec.params])
     m = sol.metrics(tol=spec.tol, band=spec.band)
-    out = {"index": np.int64(index), "digest": np.str_(spec.digest()), "sample": np.arange(lo, hi),
+    from .outcome import VERDICTS, outcomes_for_batch
+
+    verdicts = outcomes_for_batch(sol, ctx.controller, tol=spec.tol)["verdicts"]
+    out = {"verdict": np.array([VERDICTS.index(v) for v in verdicts], dtype=np.int64),"index": np.int64(index), "digest": np.str_(spec.digest()), "sample": np.arange(lo, hi),
            "codes": sol.codes.astype(np.int64), "t_final": sol.t_final, "steps": sol.steps, "y_end": sol.y_end,
            "y_t1": sol.y[:, -1], "x0": np.concatenate([sol.x0, sol.xi0], axis=1), "params": sol.params,
            "theta": sol.theta}
@@ -449,16 +452,23 @@ def _percentiles(values: np.ndarray) -> dict:
 
 
 def summarize(results: Mapping[str, np.ndarray], spec: SweepSpec, ctx: SweepContext) -> dict:
-    """Success rates and percentiles (settling time, estimate error, final error, |u|max)."""
+    """Verdict tally (:mod:`idapbc.outcome`), success rates and percentiles (settling time,
+    estimate error, final error, |u|max)."""
     from .simulate import _CODES
 
     codes = results["codes"]
     N = int(codes.size)
     converged = results["metric_converged"].astype(bool)
     counts = {s.label: int(np.sum(codes == i)) for i, s in enumerate(_CODES) if np.any(codes == i)}
+    extra = {}
+    if "verdict" in results:  # chunks written before the verdicts (issue 10) have none
+        from .outcome import VERDICTS
+
+        v = np.asarray(results["verdict"])
+        extra["verdicts"] = {name: int(np.sum(v == i)) for i, name in enumerate(VERDICTS) if np.any(v == i)}
     return {
         "scenario": spec.scenario, "system": spec.system, "controller": spec.controller, "samples": N, "seed": spec.seed, "grid": spec.grid,
-        "swept": spec.swept_names, "status_counts": counts,
+        "swept": spec.swept_names, **extra, "status_counts": counts,
         "success_rate": float(converged.mean()),
         "integration_success_rate": float(np.mean(codes == 0)),
         "convergence": f"|q(t1) - q_e| <= {spec.tol:g} (angles modulo 2 pi) and |p(t1)| <= {spec.tol:g}",
@@ -475,6 +485,9 @@ def format_summary(summary: Mapping) -> str:
     lines = [f"sweep {summary['system']} / {summary['controller']}: {summary['samples']} samples "
              f"({'grid' if summary['grid'] else 'seed ' + str(summary['seed'])}; swept: "
              f"{', '.join(summary['swept']) or 'nothing'})",
+             *([f"  verdicts: " + ", ".join(f"{k} {v} ({100 * v / max(summary['samples'], 1):.1f}%)"
+                                            for k, v in summary["verdicts"].items())
+                + " (docs/outcomes.md)"] if "verdicts" in summary else []),
              f"  success rate {100 * summary['success_rate']:.1f}% (converged: {summary['convergence']})",
              f"  integration success {100 * summary['integration_success_rate']:.1f}%; statuses "
              + ", ".join(f"{k} {v}" for k, v in summary["status_counts"].items())]
@@ -509,7 +522,35 @@ def plot_sweep(directory: str, results: Mapping[str, np.ndarray], spec: SweepSpe
     if len(x0_swept) >= 2:
         a, b = x0_swept[:2]
         path = os.path.join(directory, f"basin_{a}_{b}.png")
-        files.append(plot_map(results[f"swept_{a}"], results[f"swept_{b}"], success.astype(float), path,
-                              xlabel=f"{a}(0)", ylabel=f"{b}(0)", title=f"{title}: basin of attraction",
-                              cbar="converged"))
+        if "verdict" in results:
+            files.append(plot_verdict_map(results[f"swept_{a}"], results[f"swept_{b}"], results["verdict"], path,
+                                          xlabel=f"{a}(0)", ylabel=f"{b}(0)",
+                                          title=f"{title}: basin of attraction (outcome verdicts)"))
+        else:
+            files.append(plot_map(results[f"swept_{a}"], results[f"swept_{b}"], success.astype(float), path,
+                                  xlabel=f"{a}(0)", ylabel=f"{b}(0)", title=f"{title}: basin of attraction",
+                                  cbar="converged"))
     return files
+
+
+#: Colour of each verdict in the basin maps.
+VERDICT_COLOURS = {"converged": "tab:green", "settled_elsewhere": "tab:orange", "diverging": "tab:red",
+                   "oscillating": "tab:purple", "not_settled": "tab:olive", "failed": "black"}
+
+
+def plot_verdict_map(x, y, codes, path: str, *, xlabel: str, ylabel: str, title: str) -> str:
+    """Scatter map of the outcome verdicts (codes into :data:`idapbc.outcome.VERDICTS`)."""
+    from .outcome import VERDICTS
+    from .plotting import save_figure, subplots
+
+    x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes)
+    fig, ax = subplots(figsize=(5.5, 4.5))
+    for i, name in enumerate(VERDICTS):
+        sel = codes == i
+        if np.any(sel):
+            ax.scatter(x[sel], y[sel], s=12, color=VERDICT_COLOURS[name], label=f"{name} ({int(sel.sum())})")
+    ax.legend(loc="best", fontsize=7)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    return save_figure(fig, path)
