@@ -50,13 +50,13 @@ def test_simulate_disk_ida_pbc_with_friction_diverges(capsys):
     cert = data["certificate"]
     assert cert["certificate_holds"] is False and cert["message"].startswith("certificate violated from t =")
     assert any("no sign" in n for n in cert["notes"])
-    code, out, _ = run(capsys, *argv)
-    assert code == 0  # a finished solve; the verdict is in the output
+    # Without --strict a finished solve exits 0 (the verdict is in the output; the JSON run
+    # above); --strict makes a verdict other than converged exit 4.
+    code, out, _ = run(capsys, *argv, "--strict")
+    assert code == 4
     lines = out.splitlines()
     assert lines[0].split(": ")[1] == "diverging" and lines[1].startswith("  solver: success")
     assert any("certificate violated from t =" in ln and "storage rose by" in ln for ln in lines)
-    assert main(list(argv) + ["--strict"]) == 4
-    capsys.readouterr()
 
 
 def test_simulate_disk_adaptive_friction_does_not_diverge(capsys):
@@ -115,11 +115,12 @@ def _independent_vd(design):
     return (sp.lambdify(q, Vd, "numpy"), sp.lambdify(q, grad, "numpy"), sp.lambdify(q, hess, "numpy"))
 
 
-@pytest.mark.slow
 def test_verify_acrobot_lists_the_lower_minimum_and_warns(capsys):
+    """The Done-when of issue 10 (with 256 Sobol starts plus the 17 x 17 grid, to stay cheap;
+    the default 1024 in the slow test below)."""
     from idapbc import zoo
 
-    data = run_json(capsys, "verify", "acrobot")
+    data = run_json(capsys, "verify", "acrobot", "--starts", "256")
     va = data["vd_analysis"]
     lower = [p for p in va["lower_minima"] if np.allclose(p["q"], [-5.955, 9.601], atol=0.01)]
     assert len(lower) == 1 and data["warnings"]
@@ -129,7 +130,11 @@ def test_verify_acrobot_lists_the_lower_minimum_and_warns(capsys):
     assert f(*qm) - f(0.0, 0.0) == pytest.approx(lower[0]["Vd_minus_Vd_qe"], rel=1e-9) and f(*qm) < f(0.0, 0.0)
     check = next(c for c in data["checks"] if c["name"] == "Vd strict minimum at q_e")
     assert check["passed"] and "ONLY A LOCAL MINIMUM" in check["detail"]
-    code, out, _ = run(capsys, "verify", "acrobot", "--starts", "256")
+
+
+@pytest.mark.slow
+def test_verify_acrobot_text_says_the_minimum_is_only_local(capsys):
+    code, out, _ = run(capsys, "verify", "acrobot")
     line = next(ln for ln in out.splitlines() if "Vd strict minimum at q_e" in ln)
     assert code == 0 and "ONLY A LOCAL MINIMUM" in line and "-5.9551, 9.6012" in line
     assert "WARNING: another minimum of Vd" in out
@@ -165,7 +170,7 @@ def _independent_disk_field():
 
     design = zoo.get("disk-on-disk").design()
     s = design.system
-    q, p = sp.Matrix(s.q), sp.Matrix(s.p)
+    p = sp.Matrix(s.p)
     r = sp.Symbol("r_friction")
     M, G, V = design.numeric(s.M), design.numeric(s.G), design.numeric(s.V)
     Md, Kv, J2, Vd = design.numeric(design.Md), design.numeric(design.Kv), design.numeric(design.J2), \
@@ -243,6 +248,31 @@ def test_sweep_tallies_verdicts(tmp_path, capsys):
         assert z["verdict"].shape == z["sample"].shape
 
 
+def test_plot_sweep_colours_basin_maps_by_verdict(tmp_path, monkeypatch):
+    """With verdicts in the results, plot_sweep's basin map is the verdict map of every sample."""
+    import idapbc.sweep as sw
+    from idapbc.outcome import VERDICTS
+    from idapbc.scenario import Scenario
+
+    spec = sw.SweepSpec(Scenario("acrobot"), n=9, grid=True,
+                        x0_ranges=(sw.parse_range("q1=-1:1", "x"), sw.parse_range("q2=-1:1", "x")))
+    vals = spec.sample()
+    codes = np.array([VERDICTS.index(v) for v in ["converged"] * 5 + ["diverging"] * 3 + ["settled_elsewhere"]])
+    results = {"swept_q1": vals["q1"], "swept_q2": vals["q2"], "verdict": codes, "metric_converged": codes == 0}
+    seen = {}
+    real = sw.plot_verdict_map
+
+    def spy(x, y, c, path, **kw):
+        seen["codes"] = np.asarray(c)
+        return real(x, y, c, path, **kw)
+
+    monkeypatch.setattr(sw, "plot_verdict_map", spy)
+    files = sw.plot_sweep(str(tmp_path), results, spec, None)
+    assert str(tmp_path / "basin_q1_q2.png") in files and os.path.getsize(tmp_path / "basin_q1_q2.png") > 0
+    np.testing.assert_array_equal(seen["codes"], codes)
+
+
+@pytest.mark.slow
 def test_basin_sweep_colours_by_verdict(tmp_path, capsys):
     out = str(tmp_path / "basin")
     code = main(["sweep", "acrobot", "--controller", "ida-pbc", "--x0-range", "q1=-0.3:0.3", "--x0-range",

@@ -485,7 +485,7 @@ def format_summary(summary: Mapping) -> str:
     lines = [f"sweep {summary['system']} / {summary['controller']}: {summary['samples']} samples "
              f"({'grid' if summary['grid'] else 'seed ' + str(summary['seed'])}; swept: "
              f"{', '.join(summary['swept']) or 'nothing'})",
-             *([f"  verdicts: " + ", ".join(f"{k} {v} ({100 * v / max(summary['samples'], 1):.1f}%)"
+             *(["  verdicts: " + ", ".join(f"{k} {v} ({100 * v / max(summary['samples'], 1):.1f}%)"
                                             for k, v in summary["verdicts"].items())
                 + " (docs/outcomes.md)"] if "verdicts" in summary else []),
              f"  success rate {100 * summary['success_rate']:.1f}% (converged: {summary['convergence']})",
