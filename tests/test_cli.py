@@ -61,7 +61,8 @@ def test_simulate_adaptive_friction_json(capsys):
     x = np.array(data["x"])
     assert x.shape == (51, 5) and data["columns"][-1] == "friction_hat"
     assert x[0, 4] == 0.0 and x[-1, 4] != 0.0
-    assert np.all(np.diff(data["Hd"]) <= 1e-7 * abs(data["Hd"][0]))
+    assert data["storage_name"] == "H_z" and "Hd" not in data
+    assert np.all(np.diff(data["storage"]) <= 1e-7 * abs(data["storage"][0]))
 
 
 def test_simulate_disk_on_disk_adaptive_json(capsys):
@@ -185,7 +186,7 @@ def test_every_simulate_option_is_documented_and_honoured(tmp_path):
     parser = build_parser()
     checked = set()
     # covered elsewhere: --scenario (test_scenario), --out and --json (the tests above)
-    elsewhere = {"--scenario", "--out", "--json"}
+    elsewhere = {"--scenario", "--out", "--json", "--strict"}  # --strict: tests/test_cli_outcome.py
     for opt in cmd.options():
         assert opt.help.strip(), opt.flag
         if opt.flag in elsewhere:
