@@ -28,11 +28,6 @@ RESIDUAL_TOL = 1e-9
 
 #: Convergence: |q(t1) - q_e| (angles wrapped) and |p(t1)| both below this.
 CONVERGENCE_TOL = 1e-2
-#: The paper experiments' convergence band at their figures' horizon (t1 = 20 s for the Acrobot,
-#: where |q - q_e| is still 0.03-0.04 rad while it is ~1e-8 at 100 s): a separate, documented
-#: definition, printed in their reports; CONVERGENCE_TOL there would call every Acrobot case
-#: unconverged at 20 s.
-EXPERIMENT_CONVERGENCE_TOL = 0.05
 #: Settling band on |q - q_e| for settling times.
 SETTLING_BAND = 0.05
 #: Relative band (of the initial error) for the experiments' settling times.

@@ -1,57 +1,139 @@
 """Figures, drawn on :class:`matplotlib.figure.Figure` objects without pyplot: no backend is
-selected and no global matplotlib state changes; nothing is ever shown on screen."""
+selected and no global matplotlib state changes; nothing is ever shown on screen.
+
+Every figure is written twice: a PNG at :data:`DPI` (embedded in the HTML report) and a
+vector copy (:data:`VECTOR_FORMAT`) beside it.  Line styles carry one meaning in every figure
+(:data:`ROLE_STYLES`).
+"""
 
 from __future__ import annotations
 
 import os
+import re
 from typing import Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
 
-#: Line styles of the paper's figures: dashed blue, dash-dot red, solid black, then more.
-STYLES = [dict(color="tab:blue", ls="--"), dict(color="tab:red", ls="-."), dict(color="black", ls="-"),
-          dict(color="tab:green", ls=":"), dict(color="tab:purple", ls="-"), dict(color="tab:orange", ls="--")]
+#: Resolution of the PNG copies, and the vector format written beside each PNG.
+DPI = 200
+VECTOR_FORMAT = "pdf"
+
+#: One legend style per role, the same in every figure of the library and the reports.
+ROLE_STYLES: dict[str, dict] = {
+    "classical": dict(color="tab:blue", ls="--", lw=1.4),        # classical IDA-PBC (with friction / as-is)
+    "adaptive": dict(color="black", ls="-", lw=1.4),             # the paper's adaptive law of that figure
+    "fixed": dict(color="tab:red", ls="-.", lw=1.4),             # a fixed (wrong) estimate
+    "exact": dict(color="tab:green", ls="-", lw=1.2),            # classical IDA-PBC with the exact parameter
+    "nominal": dict(color="tab:purple", ls=(0, (5, 1, 1, 1)), lw=1.2),  # classical IDA-PBC, no friction
+    "other": dict(color="tab:orange", ls=(0, (1, 1)), lw=1.4),   # a second adaptive law (Prop. 2)
+    "true": dict(color="gray", ls=":", lw=1.2),                  # true parameter value / q_e (reference line)
+}
+#: The roles in the order :data:`STYLES` lists them (for callers that index styles by position).
+STYLES = [ROLE_STYLES[k] for k in ("classical", "fixed", "adaptive", "exact", "other", "nominal")]
+
+
+def style(role: str) -> dict:
+    """The line style of a role of :data:`ROLE_STYLES` (KeyError names the known roles)."""
+    try:
+        return dict(ROLE_STYLES[role])
+    except KeyError:
+        raise KeyError(f"unknown line role {role!r}; known: {', '.join(ROLE_STYLES)}") from None
 
 
 def subplots(nrows: int = 1, ncols: int = 1, *, figsize=(7, 3), **kw):
     """``(Figure, axes)`` as :func:`matplotlib.pyplot.subplots` returns them, without pyplot."""
-    fig = Figure(figsize=figsize)
+    fig = Figure(figsize=figsize, layout="constrained")
     return fig, fig.subplots(nrows, ncols, **kw)
 
 
+def vector_path(path: str) -> str:
+    """The vector copy written beside the PNG ``path``."""
+    return os.path.splitext(path)[0] + "." + VECTOR_FORMAT
+
+
 def save_figure(fig, path: str) -> str:
+    """Write ``fig`` as a PNG at :data:`DPI` to ``path`` and a vector copy beside it; returns ``path``."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    os.replace(tmp, path)
+    for target, fmt, dpi in ((path, "png", DPI), (vector_path(path), VECTOR_FORMAT, None)):
+        tmp = target + ".tmp." + fmt
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=fmt)
+        os.replace(tmp, target)
     return path
+
+
+def reference_line(ax, value: float, label: str | None = None) -> None:
+    """A horizontal reference (q_e, or a true parameter) in the ``true`` style."""
+    ax.axhline(value, label=label, **style("true"))
 
 
 def plot_series(cases: Sequence[tuple[str, object]], attr: str, path: str, *, title: str,
                 ylabels: Sequence[str], scale: float = 1.0, references: Sequence[float | None] | None = None,
-                reference_label: str = "true value", styles: Sequence[dict] | None = None) -> str:
-    """One subplot per column of ``sol.<attr>`` (q, p, u or xi), one line per case."""
+                reference_label: str = "true value", styles: Sequence[dict] | None = None,
+                roles: Sequence[str] | None = None, inset: tuple[float, float] | None = None,
+                storage: str | None = None) -> str:
+    """One subplot per column of ``sol.<attr>`` (q, p, u or xi), one line per case.
+
+    ``roles`` picks each case's style from :data:`ROLE_STYLES` (else ``styles``, else
+    :data:`STYLES` by position); ``references`` draws a reference line per subplot (q_e or a true
+    value); ``inset = (t0, t1)`` splits each row: a narrow panel zoomed on that time window (a
+    crowded swing-up) beside the whole run; ``storage`` (an axis label) adds a last subplot with
+    the closed-loop storage ``sol.Hd``.
+    """
+    if roles is not None:
+        styles = [style(r) for r in roles]
     styles = list(styles) if styles is not None else STYLES
     first = getattr(cases[0][1], attr)
     ncol = first.shape[1] if first.ndim == 2 else 1
-    fig, axes = subplots(ncol, 1, figsize=(7, 2.4 * ncol + 0.6), sharex=True, squeeze=False)
-    for k, (label, sol) in enumerate(cases):
-        data = getattr(sol, attr)
-        data = data.reshape(data.shape[0], -1)
+    nrow = ncol + (1 if storage else 0)
+    if inset is None:
+        fig, axes = subplots(nrow, 1, figsize=(7, 2.4 * nrow + 0.6), sharex=True, squeeze=False)
+        panels = [axes[:, 0]]
+    else:
+        fig, axes = subplots(nrow, 2, figsize=(9, 2.4 * nrow + 0.6), sharex="col", sharey="row", squeeze=False,
+                             gridspec_kw={"width_ratios": [1, 2]})
+        panels = [axes[:, 0], axes[:, 1]]
+    for col in panels:
         for j in range(ncol):
-            if j < data.shape[1]:
-                axes[j, 0].plot(sol.t, data[:, j] * scale, label=label, **styles[k % len(styles)])
-    for j in range(ncol):
-        ax = axes[j, 0]
-        ax.set_ylabel(ylabels[j] if j < len(ylabels) else f"{attr}{j + 1}")
-        ax.grid(True, alpha=0.3)
-        if references is not None and j < len(references) and references[j] is not None:
-            ax.axhline(references[j] * scale, color="gray", lw=1.0, ls=":", label=reference_label)
-    axes[0, 0].set_title(title)
-    axes[-1, 0].set_xlabel("t [s]")
-    axes[0, 0].legend(loc="best", fontsize=8)
+            ax = col[j]
+            for k, (label, sol) in enumerate(cases):
+                data = getattr(sol, attr)
+                data = data.reshape(data.shape[0], -1)
+                if j < data.shape[1]:
+                    ax.plot(sol.t, data[:, j] * scale, label=label, **styles[k % len(styles)])
+            ax.grid(True, alpha=0.3)
+            if references is not None and j < len(references) and references[j] is not None:
+                reference_line(ax, references[j] * scale, reference_label)
+        if storage:
+            ax = col[ncol]
+            for k, (label, sol) in enumerate(cases):
+                ax.plot(sol.t, sol.Hd, label=label, **styles[k % len(styles)])
+            ax.grid(True, alpha=0.3)
+        col[-1].set_xlabel("$t$ [s]")
+    for j in range(nrow):
+        axes[j, 0].set_ylabel(storage if j == ncol else ylabels[j] if j < len(ylabels) else f"{attr}{j + 1}")
+    if inset is not None:
+        axes[0, 0].set_xlim(*inset)
+        axes[0, 0].set_title(f"swing-up, ${inset[0]:g} \\leq t \\leq {inset[1]:g}$ s", fontsize=9)
+        axes[0, 1].set_title("whole run", fontsize=9)
+        fig.suptitle(title)
+        axes[0, 1].legend(loc="upper right", fontsize=8)
+    else:
+        axes[0, 0].set_title(title)
+        axes[0, 0].legend(loc="best", fontsize=8)
     return save_figure(fig, path)
+
+
+def math_label(name: str) -> str:
+    """``q1`` -> ``$q_{1}$``, ``r_hat`` -> ``$\\hat{r}$``: a mathtext label for a variable name."""
+    m = re.fullmatch(r"([A-Za-z]+)_?(\d+)", name)
+    if m:
+        return f"${m.group(1)}_{{{m.group(2)}}}$"
+    m = re.fullmatch(r"([A-Za-z]+?)(\d*)_hat", name)
+    if m:
+        sym = "\\" + m.group(1) if m.group(1) in ("theta", "zeta", "gamma") else m.group(1)
+        return f"$\\hat{{{sym}}}" + (f"_{{{m.group(2)}}}$" if m.group(2) else "$")
+    return name
 
 
 def plot_solution(sol, directory: str, prefix: str = "") -> list[str]:
@@ -59,22 +141,22 @@ def plot_solution(sol, directory: str, prefix: str = "") -> list[str]:
     case = [(sol.controller, sol)]
     out = [
         plot_series(case, "q", os.path.join(directory, f"{prefix}coordinates.png"), title=f"{sol.system}: coordinates",
-                    ylabels=[f"{n} [rad]" for n in sol.coordinate_names]),
+                    ylabels=[math_label(n) for n in sol.coordinate_names]),
         plot_series(case, "p", os.path.join(directory, f"{prefix}momenta.png"), title=f"{sol.system}: momenta",
-                    ylabels=list(sol.momentum_names)),
+                    ylabels=[math_label(n) for n in sol.momentum_names]),
         plot_series(case, "u", os.path.join(directory, f"{prefix}input.png"), title=f"{sol.system}: control input",
-                    ylabels=[f"u{i + 1}" for i in range(sol.u.shape[1])]),
+                    ylabels=[f"$u_{i + 1}$" for i in range(sol.u.shape[1])]),
     ]
     fig, ax = subplots(figsize=(7, 3))
-    ax.plot(sol.t, sol.Hd, color="black", label="closed-loop storage (Hd / H_z)")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("storage")
+    ax.plot(sol.t, sol.Hd, label="closed-loop storage ($H_d$ or $H_z$)", **style("adaptive"))
+    ax.set_xlabel("$t$ [s]")
+    ax.set_ylabel("storage [J]")
     ax.grid(True, alpha=0.3)
     ax.legend()
     out.append(save_figure(fig, os.path.join(directory, f"{prefix}storage.png")))
     if sol.xi.shape[1]:
         out.append(plot_series(case, "xi", os.path.join(directory, f"{prefix}estimates.png"),
-                               title=f"{sol.system}: controller states", ylabels=list(sol.state_names)))
+                               title=f"{sol.system}: controller states", ylabels=[math_label(n) for n in sol.state_names]))
     return out
 
 

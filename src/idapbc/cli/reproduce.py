@@ -34,16 +34,15 @@ def run(args) -> int:
 
         payload = disk_on_disk.run(args.out, quick=args.quick)
     else:
-        from ..experiments.report import run_all
+        from ..experiments.report import claim_lines, run_all
 
         summary = run_all(args.out, quick=args.quick, reading=args.reading)
         print(f"wrote {os.path.join(args.out, 'report.md')} and report.html "
               f"({summary['metadata']['wall_time_s']} s)")
-        for name in ("acrobot", "disk-on-disk"):
-            print(f"  {name}: " + ", ".join(summary[name]))
+        print("\n".join(claim_lines(summary)))
         return 0
     print(f"wrote {os.path.join(args.out, 'report.md')}, metrics.json and figures "
           f"({payload['metadata']['wall_time_s']} s)")
     for c in payload["claims"]:
-        print(f"  [{c['verdict']}] {c['statement']}")
+        print(f"  {c['id']:<42} {c['short']:<52} {c['verdict']}")
     return 0

@@ -17,10 +17,20 @@ from .. import metrics as M
 from ..fileio import atomic_write_text, json_default
 from ..simulate import Solution, simulate
 
-#: A trajectory counts as converged when its final coordinate error (angles modulo 2 pi)
-#: and its final momentum are both below this (rad, and momentum units); see
-#: :data:`idapbc.defaults.EXPERIMENT_CONVERGENCE_TOL` for why it is not the library's.
-CONVERGED_TOL = D.EXPERIMENT_CONVERGENCE_TOL
+#: The one convergence tolerance (the library's): final |q - q_e| (angles wrapped) and |p| below
+#: it.  Asymptotic claims are judged on the long-horizon runs with the outcome verdict
+#: (:func:`idapbc.outcome.outcome_for`), which uses the same tolerance.
+CONVERGED_TOL = D.CONVERGENCE_TOL
+
+#: How the reports define the settling time (printed in them).
+SETTLING_DEFINITION = (
+    "settling time: the first time after which |q - q_e| (Euclidean, angles wrapped to [-pi, pi)) stays "
+    f"within {100 * D.SETTLING_BAND_FRACTION:g} % of its initial value until the end of the run; "
+    "\"> T\" when the run of length T never settles so")
+
+#: How the reports name the storage function of each controller.
+STORAGE_NAMES = {"ida-pbc": "Hd (eq. 4)", "adaptive-friction": "H_z (eq. 22)", "adaptive-potential": "Hd_a (Prop. 2)",
+                 "adaptive-potential-st": "H_z (eq. 47)"}
 
 
 @dataclass
@@ -41,6 +51,8 @@ class Case:
     xi0: Sequence[float] | None = None
     theta_true: Sequence[float] | None = None
     note: str = ""
+    #: Line role of :data:`idapbc.plotting.ROLE_STYLES` (the same style in every figure).
+    role: str = "adaptive"
 
     @classmethod
     def from_scenario(cls, key: str, label: str, scenario, **kw) -> "Case":
@@ -84,6 +96,12 @@ class Claim:
     measured: str
     verdict: str  # reproduced | not reproduced | partly
     why: str
+    #: Stable identifier (``acrobot.prop1.states-converge``) and a short form of the statement.
+    id: str = ""
+    short: str = ""
+    #: The horizon (s) whose run the verdict judges, and that run's outcome verdict.
+    horizon: float | None = None
+    outcome: str | None = None
 
 
 def run_case(case: Case, *, samples: int, rtol: float = D.RTOL, atol: float = D.ATOL,
@@ -104,21 +122,27 @@ def solver_prose(solver: dict) -> str:
 
 
 def case_metrics(sol: Solution, q_e, angles, *, theta_true=None,
-                 band_fraction: float = D.SETTLING_BAND_FRACTION) -> dict:
-    """The per-case metrics of the issue: final error, settling time, overshoot, int u^2,
-    max |u|, final estimate and the storage-monotonicity check."""
+                 band_fraction: float = D.SETTLING_BAND_FRACTION, controller=None, plant=None) -> dict:
+    """The per-case metrics of the issue: outcome verdict, final error, settling time
+    (:data:`SETTLING_DEFINITION`), int u^2, max |u|, final estimate and the storage check.
+
+    With ``controller`` the run's outcome verdict (:func:`idapbc.outcome.outcome_for`) is added.
+    No overshoot: for a swing-up that starts at q1 = pi the side of the initial offset is
+    undefined (wrapping makes it +-pi), so "past the target" has no meaning there.
+    """
     err = M.error_norm(sol.q, q_e, angles)
     band = band_fraction * max(float(err[0]), 1e-12) if err[0] > 0 else band_fraction
     out = {
         "status": sol.status.label,
+        "t1": float(sol.t[-1]),
         "final_error": float(err[-1]),
         "final_momentum": float(np.linalg.norm(sol.p[-1])),
         "final_q": sol.q[-1].tolist(),
         "settling_time": _num(M.settling_time(sol.t, err, band)),
         "settling_band": band,
-        "overshoot": M.overshoot(sol.q, q_e, angles).tolist(),
         "control_energy": float(M.control_energy(sol.t, sol.u)),
         "max_abs_u": float(M.max_abs_input(sol.u)),
+        "storage_name": STORAGE_NAMES.get(getattr(controller, "key", ""), "closed-loop storage"),
         "storage_initial": float(sol.Hd[0]),
         "storage_final": float(sol.Hd[-1]),
         "storage_max_increase": float(M.max_increase(sol.Hd)),
@@ -127,6 +151,13 @@ def case_metrics(sol: Solution, q_e, angles, *, theta_true=None,
         "convergence_tol": CONVERGED_TOL,
         "steps": sol.steps,
     }
+    if controller is not None:
+        from ..outcome import outcome_for
+
+        o = outcome_for(sol, controller, plant=plant)
+        out["verdict"] = o.verdict
+        out["outcome"] = o.to_dict()
+        out["outcome_text"] = o.format()
     if sol.xi.shape[1]:
         out["final_estimate"] = sol.xi[-1].tolist()
         if theta_true is not None:
@@ -165,12 +196,38 @@ def md_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 
 def claims_table(claims: Sequence[Claim | dict]) -> str:
-    """Markdown claims table from Claim objects or their dicts."""
+    """Markdown claims table from Claim objects or their dicts (id, verdict, horizon and the
+    run's outcome verdict included)."""
     rows = []
     for c in claims:
         d = c if isinstance(c, dict) else c.__dict__
-        rows.append([d["statement"], d["where"], d["measured"], f"**{d['verdict']}**", d["why"]])
-    return md_table(["paper statement", "where", "measured", "verdict", "why"], rows)
+        judged = "-" if d.get("horizon") is None else f"{d['horizon']:g} s"
+        if d.get("outcome"):
+            judged += f" ({d['outcome']})"
+        rows.append([f"`{d.get('id', '')}`", d["statement"], d["where"], d["measured"], judged,
+                     f"**{d['verdict']}**", d["why"]])
+    return md_table(["id", "paper statement", "where", "measured", "run judged (outcome)", "verdict", "why"], rows)
+
+
+def tally(claims: Sequence[Claim | dict]) -> dict:
+    """Count of verdicts over the claims."""
+    out: dict[str, int] = {}
+    for c in claims:
+        v = (c if isinstance(c, dict) else c.__dict__)["verdict"]
+        out[v] = out.get(v, 0) + 1
+    return out
+
+
+def settling_text(ts, t1) -> str:
+    """A settling time for a table: the value, or ``> T`` when the run never settled."""
+    return f"> {t1:g}" if ts is None else f"{ts:.4g}"
+
+
+def progress_step(progress, text: str) -> None:
+    """Advance a progress bar (tqdm) by one step, showing ``text``; nothing without one."""
+    if progress is not None:
+        progress.set_postfix_str(text, refresh=False)
+        progress.update(1)
 
 
 def run_metadata(started: float, *, solver: dict, seeds: dict | None = None) -> dict:

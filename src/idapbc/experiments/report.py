@@ -7,11 +7,12 @@ import html
 import importlib.resources
 import os
 import re
+import sys
 import time
 
 from ..fileio import atomic_write_text
 from . import acrobot, disk_on_disk
-from .common import claims_table, run_metadata, solver_prose, write_json
+from .common import claims_table, progress_step, run_metadata, sanitize, solver_prose, tally, write_json
 
 
 def paper_notes() -> str:
@@ -22,19 +23,60 @@ def paper_notes() -> str:
         return "(paper notes not found in this installation)"
 
 
-def run_all(out_dir: str, *, quick: bool = False, reading: str = "plant-half") -> dict:
+def _estimation_module():
+    """The estimation experiment (issue 12: DREM / concurrent estimators), if this install has it."""
+    try:
+        from . import estimation  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    return estimation if hasattr(estimation, "run") else None
+
+
+def claim_lines(summary: dict) -> list[str]:
+    """One line per claim: its id, the short claim and the verdict (for the CLI)."""
+    out = []
+    for name in summary["experiments"]:
+        for c in summary[name]["claims"]:
+            out.append(f"  {c['id']:<42} {c['short']:<52} {c['verdict']}")
+    return out
+
+
+def run_all(out_dir: str, *, quick: bool = False, reading: str = "plant-half", progress: bool = True) -> dict:
+    """Both experiments (and the estimation experiment where installed), the combined report
+    (report.md, report.html) and summary.json.  ``progress``: a tqdm bar on stderr."""
+    from tqdm.auto import tqdm
+
     started = time.time()
     os.makedirs(out_dir, exist_ok=True)
-    acro = acrobot.run(os.path.join(out_dir, "acrobot"), reading=reading, quick=quick)
-    disk = disk_on_disk.run(os.path.join(out_dir, "disk-on-disk"), quick=quick)
-    meta = run_metadata(started, solver=dict(acro["metadata"]["solver"]),
-                        seeds={"note": "both experiments are deterministic"})
-    md = combined_markdown(acro, disk, meta)
-    atomic_write_text(os.path.join(out_dir, "report.md"), md)
-    atomic_write_text(os.path.join(out_dir, "report.html"), markdown_to_html(md, out_dir, title="idapbc: reproduction"))
-    summary = {"acrobot": [c["verdict"] for c in acro["claims"]],
-               "disk-on-disk": [c["verdict"] for c in disk["claims"]], "metadata": meta}
-    write_json(os.path.join(out_dir, "summary.json"), summary)
+    # --- hook (issue 12): the estimation experiment's section, included when the module exists.
+    estimation = _estimation_module()
+    total = acrobot.STAGES + disk_on_disk.STAGES + 1 + (1 if estimation is not None else 0)
+    with tqdm(total=total, desc="reproduce", unit="stage", file=sys.stderr, disable=not progress,
+              leave=False) as bar:
+        acro = acrobot.run(os.path.join(out_dir, "acrobot"), reading=reading, quick=quick, progress=bar)
+        disk = disk_on_disk.run(os.path.join(out_dir, "disk-on-disk"), quick=quick, progress=bar)
+        est = None
+        if estimation is not None:
+            est = estimation.run(os.path.join(out_dir, "estimation"), quick=quick)
+            progress_step(bar, "estimation")
+        meta = run_metadata(started, solver=dict(acro["metadata"]["solver"]),
+                            seeds={"note": "the paper experiments are deterministic"})
+        md = combined_markdown(acro, disk, meta, estimation=est)
+        atomic_write_text(os.path.join(out_dir, "report.md"), md)
+        atomic_write_text(os.path.join(out_dir, "report.html"),
+                          markdown_to_html(md, out_dir, title="idapbc: reproduction"))
+        progress_step(bar, "report")
+    summary = {"experiments": ["acrobot", "disk-on-disk"], "metadata": meta, "quick": quick}
+    for name, payload in (("acrobot", acro), ("disk-on-disk", disk)):
+        summary[name] = {"claims": [{k: c[k] for k in ("id", "short", "statement", "where", "verdict", "horizon",
+                                                       "outcome")} for c in payload["claims"]],
+                         "tally": tally(payload["claims"])}
+    summary["disk-on-disk"]["parameter_checks"] = disk["parameter_checks"]
+    if est is not None:
+        summary["experiments"].append("estimation")
+        summary["estimation"] = {"claims": [{k: c.get(k) for k in ("id", "short", "statement", "where", "verdict")}
+                                            for c in est.get("claims", [])], "tally": tally(est.get("claims", []))}
+    write_json(os.path.join(out_dir, "summary.json"), sanitize(summary))
     return summary
 
 
@@ -42,7 +84,7 @@ def _prefix_images(md: str, prefix: str) -> str:
     return re.sub(r"!\[([^\]]*)\]\(([^)]+)\)", lambda m: f"![{m.group(1)}]({prefix}/{m.group(2)})", md)
 
 
-def combined_markdown(acro: dict, disk: dict, meta: dict) -> str:
+def combined_markdown(acro: dict, disk: dict, meta: dict, *, estimation: dict | None = None) -> str:
     a_md = acrobot.report_markdown(acro).replace("# ", "## ", 1)
     d_md = disk_on_disk.report_markdown(disk).replace("# ", "## ", 1)
     a_md = re.sub(r"^## (?!Acrobot)", "### ", a_md, flags=re.M)
@@ -60,11 +102,23 @@ def combined_markdown(acro: dict, disk: dict, meta: dict) -> str:
         "Seeds: none needed (deterministic scenarios).", "",
         "## Claims at a glance", "", "### Acrobot with friction (§6.2)", "", claims_table(acro["claims"]), "",
         "### Disk-on-disk with an uncertain potential (§7.2)", "", claims_table(disk["claims"]), "",
+        "Tally (claims only; parameter values such as theta = 0.0477 are checked separately): "
+        + "; ".join(f"{name}: " + ", ".join(f"{v} {k}" for k, v in tally(p["claims"]).items())
+                    for name, p in (("Acrobot", acro), ("disk-on-disk", disk))), "",
     ]
     notes = re.sub(r"^# ", "## ", paper_notes(), flags=re.M)
     notes = re.sub(r"^## (?!Paper)", "### ", notes, flags=re.M)
+    est_md = ""
+    if estimation is not None:  # hook (issue 12): the estimation experiment's own report section
+        est_md = estimation.get("report_markdown") or ""
+        if not est_md:
+            from . import estimation as _est  # type: ignore[attr-defined]
+
+            est_md = _est.report_markdown(estimation) if hasattr(_est, "report_markdown") else ""
+        est_md = re.sub(r"^# ", "## ", est_md, count=1, flags=re.M)
+        est_md = "\n\n" + _prefix_images(re.sub(r"^## (?!Estimation)", "### ", est_md, flags=re.M), "estimation")
     return "\n".join(head) + "\n" + _prefix_images(a_md, "acrobot") + "\n\n" + _prefix_images(d_md, "disk-on-disk") \
-        + "\n\n" + notes + "\n"
+        + est_md + "\n\n" + notes + "\n"
 
 
 # --------------------------------------------------------------------------- Markdown -> HTML
