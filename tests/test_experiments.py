@@ -178,6 +178,11 @@ def test_disk_metrics_and_verdicts(reproduced):
     assert (row["verdict"] == "not reproduced") == (p3l["verdict"] != "converged")
     for key in ("prop2", "prop3"):
         c = claims[f"disk.{key}.certificate"]
-        assert (c["verdict"] == "reproduced") == bool(cases[key]["certificate"]["certificate_holds"])
+        holds = [cases[key]["certificate"]["certificate_holds"]] + (
+            [cases[key]["certificate_far"]["certificate_holds"]] if "certificate_far" in cases[key] else [])
+        assert (c["verdict"] == "reproduced") == all(holds)
+        for cert in (cases[key]["certificate"], cases[key].get("certificate_far") or {}):
+            if cert.get("certificate_holds") is False:
+                assert cert["message"].startswith("certificate") and cert["storage_max_rise"] > 0
     assert not any("0.0477" in c["statement"] and "estimate" not in c["statement"] for c in data["claims"])
     assert data["parameter_checks"][0]["matches"] == (round(data["theta"], 4) == 0.0477)

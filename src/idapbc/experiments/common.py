@@ -213,7 +213,7 @@ def tally(claims: Sequence[Claim | dict]) -> dict:
     """Count of verdicts over the claims."""
     out: dict[str, int] = {}
     for c in claims:
-        v = (c if isinstance(c, dict) else c.__dict__)["verdict"]
+        v = (c if isinstance(c, dict) else c.__dict__).get("verdict", "no verdict")
         out[v] = out.get(v, 0) + 1
     return out
 

@@ -34,6 +34,8 @@ from .common import (CONVERGED_TOL, SETTLING_DEFINITION, Case, Claim, case_metri
                      write_json)
 
 X0 = (0.0, 0.1, 0.0, 0.0)
+#: A second initial condition for the certificate monitor of Prop. 3 (q0 = (pi/4, -pi/4), p0 = 0).
+CERT_X0 = (np.pi / 4, -np.pi / 4, 0.0, 0.0)
 THETA_PRINTED = 0.0477
 
 
@@ -202,6 +204,11 @@ def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int 
     metrics["prop3"]["psi4"] = psi4_monitor(ctrls["prop3"][0], long["prop3"])
     for key in ("prop2", "prop3"):
         metrics[key]["certificate"] = monitor_solution(long[key], ctrls[key][0], plant, series=False)
+    # A second start for Prop. 3's certificate: Psi4 < 0 lets H_z rise away from rest (issue 10).
+    c3, xi3, _ = ctrls["prop3"]
+    far = run_case(Case("prop3_far", "", plant, c3, CERT_X0, t1, xi0=xi3), samples=samples // 2 + 1)
+    metrics["prop3"]["certificate_far"] = dict(monitor_solution(far, c3, plant, series=False), x0=list(CERT_X0),
+                                               t1=t1)
     shown = [(c, sol) for c, sol in main if c.key in ("fixed", "prop3")]
     by_key = {c.key: (c, sol) for c, sol in main}
     deg = 180 / np.pi
@@ -219,7 +226,7 @@ def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int 
                              os.path.join(out_dir, "prop2_vs_prop3.png"), scale=deg,
                              title="Prop. 2 (no transformation) against Prop. 3", ylabels=["$q_1$ [deg]", "$q_2$ [deg]"],
                              roles=[by_key[k][0].role for k in ("prop3", "prop2")], references=q_e,
-                             reference_label="$q_e$", storage="storage $H_z$ [J]"),
+                             reference_label="$q_e$", storage="storage [J]: $H_z$ (Prop. 3), $H_d$ (Prop. 2)"),
         "reference": plot_series([(c.label, sol) for c, sol in main if c.key in ("exact", "fixed")], "q",
                                  os.path.join(out_dir, "exact_vs_fixed.png"), scale=deg,
                                  roles=[c.role for c, _ in main if c.key in ("exact", "fixed")],
@@ -428,12 +435,16 @@ def make_claims(metrics, ic_rows, gain_rows, friction, *, theta, t1, long_t1) ->
         horizon=long_t1, outcome=p2l["verdict"]))
     for key, prop in (("prop2", "Prop. 2"), ("prop3", "Prop. 3")):
         cert = metrics[key]["certificate"]
+        far = metrics[key].get("certificate_far")
+        holds = bool(cert["certificate_holds"]) and (far is None or bool(far["certificate_holds"]))
         claims.append(Claim(
             f"{prop}: the storage does not increase along the adaptive closed loop (its certificate)",
             f"{prop}, {cert.get('equation') or ''}",
-            f"monitor on the {long_t1:g} s run: {cert['message']}; measured vs claimed dH/dt mismatch "
-            f"{cert['claim_mismatch']:.2g}; smallest eigenvalue of sym(R) {cert['R_sym_min_eigenvalue']:.3g}",
-            "reproduced" if cert["certificate_holds"] else "not reproduced",
+            f"monitor on the {long_t1:g} s run from x0: {cert['message']}; measured vs claimed dH/dt mismatch "
+            f"{cert['claim_mismatch']:.2g}; smallest eigenvalue of sym(R) {cert['R_sym_min_eigenvalue']:.3g}"
+            + ("" if far is None else
+               f"; from q0 = (pi/4, -pi/4), {far['t1']:g} s: {far['message']}"),
+            "reproduced" if holds else "not reproduced",
             "measured dH/dt from the actual closed-loop field (idapbc.monitor)"
             + ("; Prop. 3's z3 block Gamma Psi4 Gamma is indefinite" if key == "prop3" else ""),
             id=f"disk.{key}.certificate", short=f"{prop} certificate dH/dt <= 0", horizon=long_t1))
@@ -514,7 +525,10 @@ def report_markdown(payload: dict) -> str:
                           [[cases[k]["label"], cases[k]["certificate"]["certificate_holds"],
                             cases[k]["certificate"]["message"], cases[k]["certificate"]["dHdt_measured_max"],
                             cases[k]["certificate"]["dHdt_claimed_max"], cases[k]["certificate"]["claim_mismatch"],
-                            cases[k]["certificate"]["R_sym_min_eigenvalue"]] for k in ("prop2", "prop3")]))
+                            cases[k]["certificate"]["R_sym_min_eigenvalue"]] for k in ("prop2", "prop3")]
+                          + [[cases["prop3"]["label"] + " from q0 = (pi/4, -pi/4)", far["certificate_holds"],
+                              far["message"], far["dHdt_measured_max"], far["dHdt_claimed_max"], far["claim_mismatch"],
+                              far["R_sym_min_eigenvalue"]] for far in [cases["prop3"]["certificate_far"]]]))
     mon = cases["prop3"]["psi4"]
     lines += ["", f"Prop. 3 condition Psi4 > 0 along the long run: negative on {100 * mon['fraction_negative']:.1f}% "
               f"of the samples, first at t = {mon['first_negative_t']}, min {mon['min']:.4g}, at the end "

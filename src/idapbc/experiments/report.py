@@ -37,7 +37,8 @@ def claim_lines(summary: dict) -> list[str]:
     out = []
     for name in summary["experiments"]:
         for c in summary[name]["claims"]:
-            out.append(f"  {c['id']:<42} {c['short']:<52} {c['verdict']}")
+            short = c.get("short") or str(c.get("statement", ""))[:50]
+            out.append(f"  {c.get('id') or '-':<42} {short:<52} {c.get('verdict', 'no verdict')}")
     return out
 
 
