@@ -42,3 +42,19 @@ def disk_design():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def reproduced(tmp_path_factory):
+    """One ``idapbc reproduce all --quick`` run shared by the report tests and the browser test."""
+    import contextlib
+    import io
+
+    from idapbc.cli import main
+
+    out = tmp_path_factory.mktemp("reproduce")
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["reproduce", "all", "--out", str(out), "--quick"]) == 0
+    (out / "stdout.txt").write_text(buf.getvalue())
+    return out

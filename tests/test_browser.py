@@ -45,16 +45,8 @@ def test_docs_site_as_a_reader_sees_it(site, shots):
     assert not problems, "\n".join(problems)
 
 
-def test_report_as_a_reader_sees_it(reproduced_report, shots):
-    page = reproduced_report / "report.html"
-    problems = check_page(page, reproduced_report, shots / "report")
+def test_report_as_a_reader_sees_it(reproduced, shots):
+    page = reproduced / "report.html"
+    problems = check_page(page, reproduced, shots / "report")
     assert not problems, "\n".join(problems)
 
-
-@pytest.fixture(scope="module")
-def reproduced_report(tmp_path_factory):
-    from idapbc.cli import main
-
-    out = tmp_path_factory.mktemp("reproduce-browser")
-    assert main(["reproduce", "all", "--out", str(out), "--quick"]) == 0
-    return out

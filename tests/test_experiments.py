@@ -3,9 +3,6 @@
 import json
 
 import numpy as np
-import pytest
-
-from idapbc.cli import main
 
 
 def test_cases_are_scenarios(acrobot_design, disk_design):
@@ -32,19 +29,6 @@ def test_cases_are_scenarios(acrobot_design, disk_design):
         assert again.controller.u.shape == case.controller.u.shape
         assert all(sp.simplify(a - b) == 0 for a, b in zip(again.controller.u, case.controller.u))
     assert with_scenario >= 6
-
-
-@pytest.fixture(scope="module")
-def reproduced(tmp_path_factory):
-    import contextlib
-    import io
-
-    out = tmp_path_factory.mktemp("reproduce")
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        assert main(["reproduce", "all", "--out", str(out), "--quick"]) == 0
-    (out / "stdout.txt").write_text(buf.getvalue())
-    return out
 
 
 VERDICTS = {"converged", "settled_elsewhere", "diverging", "oscillating", "not_settled"}
