@@ -119,9 +119,9 @@ def _subprocess_modules(argv):
     import sys
     from pathlib import Path
 
-    code = ("import sys\nfrom idapbc.cli import main\nrc = main(%r)\n"
+    code = (f"import sys\nfrom idapbc.cli import main\nrc = main({argv!r})\n"
             "print('MODULES', sorted(m for m in ('jax', 'sympy', 'matplotlib') if m in sys.modules))\n"
-            "sys.exit(rc)\n" % (argv,))
+            "sys.exit(rc)\n")
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     line = [x for x in r.stdout.splitlines() if x.startswith("MODULES")][-1]

@@ -17,9 +17,21 @@ import types
 from typing import Any
 
 from ._jax import configure, require_x64
-from .errors import (CertificationError, DesignError, DimensionError, ExpressionTypeError, GainError,
-                     IDAPBCError, MatchingError, ModelError, ModelFileError, ParameterError,
-                     ParametrisationError, SimulationInputError, SweepError)
+from .errors import (
+    CertificationError,
+    DesignError,
+    DimensionError,
+    ExpressionTypeError,
+    GainError,
+    IDAPBCError,
+    MatchingError,
+    ModelError,
+    ModelFileError,
+    ParameterError,
+    ParametrisationError,
+    SimulationInputError,
+    SweepError,
+)
 
 __version__ = "0.1.0"
 

@@ -859,7 +859,7 @@ class _Loader:
             printed.append((pname, float(value)))
         name = self.string(des, path, "name", f"IDA-PBC design for {system.name} ({self.source})")
         try:
-            return IDAPBCDesign(system, Md, Vd, Kv, J2, q_e, tuple(params), tuple(derived), tuple(printed),
+            return IDAPBCDesign(system, Md, Vd, Kv, J2, q_e or (), tuple(params), tuple(derived), tuple(printed),
                                 name=name)
         except IDAPBCError as exc:
             raise self.error(path, str(exc)) from None

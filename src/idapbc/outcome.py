@@ -25,8 +25,9 @@ finished.  :func:`classify` looks at the sampled trajectory and returns one verd
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

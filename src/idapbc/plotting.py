@@ -103,8 +103,9 @@ def plot_series(cases: Sequence[tuple[str, Any]], attr: str, path: str, *, title
                 if j < data.shape[1]:
                     ax.plot(sol.t, data[:, j] * scale, label=label, **styles[k % len(styles)])
             ax.grid(True, alpha=0.3)
-            if references is not None and j < len(references) and references[j] is not None:
-                reference_line(ax, references[j] * scale, reference_label)
+            ref = references[j] if references is not None and j < len(references) else None
+            if ref is not None:
+                reference_line(ax, ref * scale, reference_label)
         if storage:
             ax = col[ncol]
             for k, (label, sol) in enumerate(cases):

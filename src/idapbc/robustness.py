@@ -15,7 +15,8 @@ side of it.  Paper §1: "friction can destroy the stability of IDA-PBC".
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -271,7 +272,7 @@ def robustness(design_or_controller, plant_builder, param: str, lo: float, hi: f
         stable_v = crit - 0.5 * (crit - nominal) if crit != nominal else nominal
         unstable_v = crit + side * abs(crit - stable_v)
         unstable_v = min(max(unstable_v, lo), hi)
-        res = {}
+        res: dict[str, Any] = {}
         for name, v in (("stable_side", stable_v), ("unstable_side", unstable_v)):
             li = lin(v)
             res[name] = {"value": v, "max_real_part": li["max_real_part"],
@@ -308,7 +309,8 @@ def plot_eigenvalues(result: dict, *, ax=None):
 
 def format_robustness(result: dict) -> str:
     """Human-readable summary of :func:`robustness`, the verdict first."""
-    p, lo, hi = result["param"], *result["range"]
+    p = result["param"]
+    lo, hi = result["range"]
     head = f"{result['system']} / {result['controller']}, {p} in [{lo:.6g}, {hi:.6g}]"
     if result.get("critical") is None:
         return f"no loss of stability: {head}: {result.get('note', '')}"

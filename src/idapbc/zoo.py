@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import math
 
-from .registry import Derived, SystemEntry, register_system, system as _system, systems as _systems
+from .registry import Derived, SystemEntry, register_system
+from .registry import system as _system
+from .registry import systems as _systems
 
 register_system(
     "acrobot", title="Acrobot with friction (§6)", model="idapbc.systems.acrobot:acrobot",

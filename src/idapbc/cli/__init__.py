@@ -1,4 +1,4 @@
-"""Command-line interface: ``idapbc verify | simulate | reproduce | sweep | design``.
+"""idapbc: verified IDA-PBC and adaptive IDA-PBC for underactuated mechanical systems.
 
 One module per command; the options they share are declared once in :mod:`.options`.
 ``idapbc --help``, ``--version`` and argument errors import neither JAX, SymPy nor matplotlib
@@ -12,7 +12,7 @@ simulation with status 3.
 from __future__ import annotations
 
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from ..errors import IDAPBCError
 from . import design, reproduce, robustness, simulate, sweep, verify

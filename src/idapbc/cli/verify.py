@@ -9,6 +9,8 @@ q_e is only a local minimum (``vd_analysis`` in --json; docs/outcomes.md).  Defa
 
 from __future__ import annotations
 
+from typing import Any
+
 import math
 
 from .. import defaults as D
@@ -118,7 +120,7 @@ def run(args) -> int:
     constants = design.constant_values()
     printed = dict(design.printed)
     single = design.system.m == 1
-    law = {"u_es": str(design.numeric(design.u_es)[0] if single else design.numeric(design.u_es)),
+    law: dict[str, Any] = {"u_es": str(design.numeric(design.u_es)[0] if single else design.numeric(design.u_es)),
            "u_di": str(design.numeric(design.u_di)[0] if single else design.numeric(design.u_di)),
            "latex": {"u_es": sp.latex(design.u_es), "u_di": sp.latex(design.u_di), "Vd": sp.latex(design.Vd)}}
     residuals = {c.name: {"symbolic": c.symbolic, "numeric_worst": c.numeric_worst, "worst_state": c.worst_state,

@@ -14,7 +14,7 @@ characteristic coordinate ``z = q2 - asinh(sqrt(2) kappa q1 / sqrt(c0)) / sqrt(2
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -38,7 +38,7 @@ ZOO_INFO = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def ball_and_beam_design(system: MechanicalSystem | None = None, *, kappa: float = 1.0, c0: float = 1.0,
                          m0: float = 1.0, kp: float = 3.0, kv: float = 3.0) -> IDAPBCDesign:
     """Md(q1), J2(q, p) IDA-PBC of the ball-and-beam (module docstring)."""

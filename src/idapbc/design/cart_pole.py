@@ -25,7 +25,7 @@ J2 included).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import sympy as sp
@@ -68,7 +68,7 @@ class CartPoleDesign(IDAPBCDesign):
         return lo, hi
 
 
-@lru_cache(maxsize=None)
+@cache
 def cart_pole_design(system: MechanicalSystem | None = None, *, kappa: float = 0.1, m0: float = 1.0,
                      kp: float = 3.0, kv: float = 10.0) -> CartPoleDesign:
     """Md(q1), J2(q, p) IDA-PBC of the cart-pole (module docstring)."""

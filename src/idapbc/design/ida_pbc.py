@@ -82,7 +82,7 @@ class IDAPBCDesign:
     Vd: sp.Expr
     Kv: Matrix
     J2: Matrix | None = None
-    q_e: tuple | None = None
+    q_e: tuple = ()  # () or None: the origin
     parameters: tuple = ()
     constants: tuple = ()
     printed: tuple = ()
@@ -98,7 +98,8 @@ class IDAPBCDesign:
         object.__setattr__(self, "Kv", as_matrix(self.Kv, "Kv", (m, m)))
         J2 = Matrix.zeros(n, n) if self.J2 is None else as_matrix(self.J2, "J2", (n, n))
         object.__setattr__(self, "J2", J2)
-        q_e = (0.0,) * n if self.q_e is None else _numbers(self.q_e, "q_e")
+        q_e = (0.0,) * n if self.q_e is None or (isinstance(self.q_e, tuple) and not self.q_e) \
+            else _numbers(self.q_e, "q_e")
         if len(q_e) != n:
             raise DimensionError(f"q_e must have {n} entries, got {len(q_e)}")
         if not all(np.isfinite(q_e)):

@@ -17,7 +17,7 @@ closed loop at the upright is well damped; see docs/systems/inertia-wheel.md.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import sympy as sp
 
@@ -47,7 +47,7 @@ ZOO_INFO = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def inertia_wheel_design(system: MechanicalSystem | None = None, *, a1: float = 1.0, a2: float = 2.0,
                          a3: float = 4.8, kp: float = 0.01, kv: float = 10.0) -> IDAPBCDesign:
     """Constant-Md IDA-PBC of the inertia-wheel pendulum (module docstring).

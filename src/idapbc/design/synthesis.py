@@ -24,8 +24,8 @@ closed loop by simulation.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import sympy as sp
@@ -190,6 +190,7 @@ def tune_kv(design: IDAPBCDesign, grid: Sequence[float] = KV_GRID) -> tuple[floa
         rate = float(-eig.real.max())
         if best is None or rate > best[0] * (1 + 1e-9):
             best = (rate, kv, eig)
+    assert best is not None  # the grid is not empty
     return best[1], best[2]
 
 

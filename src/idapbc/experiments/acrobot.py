@@ -25,13 +25,28 @@ import time
 import numpy as np
 import sympy as sp
 
-from ..controllers import AdaptiveFriction, IDAPBC
+from ..controllers import IDAPBC, AdaptiveFriction
 from ..design.acrobot import acrobot_design
 from ..plotting import plot_series, reference_line, save_figure, style, subplots
 from ..systems.plant import Plant
-from .common import (CONVERGED_TOL, SETTLING_DEFINITION, Case, Claim, case_metrics, claims_table, md_table,
-                     oscillation_count, progress_step, run_case, run_metadata, sanitize, settling_text, solver_prose,
-                     solver_settings, write_json)
+from .common import (
+    CONVERGED_TOL,
+    SETTLING_DEFINITION,
+    Case,
+    Claim,
+    case_metrics,
+    claims_table,
+    md_table,
+    oscillation_count,
+    progress_step,
+    run_case,
+    run_metadata,
+    sanitize,
+    settling_text,
+    solver_prose,
+    solver_settings,
+    write_json,
+)
 
 R_TRUE = 2.0
 X0 = (np.pi, 0.0, 0.0, 0.0)
@@ -180,7 +195,7 @@ def run(out_dir: str, *, reading: str = "plant-half", t1: float = 20.0, long_t1:
     alt_sol = run_case(alt_case, samples=samples)
     alt = case_metrics(alt_sol, design.q_e, s.angles, theta_true=alt_case.theta_true, controller=alt_case.controller,
                        plant=alt_case.plant)
-    alt_t1 = alt_sol.t.searchsorted(t1)
+    alt_t1 = int(np.searchsorted(alt_sol.t, t1))
     progress_step(progress, f"acrobot: long runs ({long_t1:g} s)")
     metrics = {}
     for case, sol in results:
@@ -370,7 +385,7 @@ def report_markdown(payload: dict) -> str:
              "the side of the initial offset (and so \"past the target\") is undefined.", ""]
     rows = []
     T, TL = payload["t1"], payload["long_t1"]
-    for key, m in cases.items():
+    for _key, m in cases.items():
         lh = m["long_horizon"]
         rows.append([m["label"], m["status"], m["verdict"], m["final_error"], settling_text(m["settling_time"], T),
                      lh["verdict"], lh["final_error"], settling_text(lh["settling_time"], TL),

@@ -7,8 +7,9 @@ import json
 import platform
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -55,7 +56,7 @@ class Case:
     role: str = "adaptive"
 
     @classmethod
-    def from_scenario(cls, key: str, label: str, scenario, **kw) -> "Case":
+    def from_scenario(cls, key: str, label: str, scenario, **kw) -> Case:
         """A case built from a scenario (realised)."""
         r = scenario.realise()
         return cls(key, label, r.plant, r.controller, tuple(r.x0), r.t1, xi0=tuple(r.xi0), **kw)
@@ -84,7 +85,8 @@ class Case:
             gains[g.name] = g.coerce(value, ctrl.key)
         xi0 = None if self.xi0 is None else list(np.ravel(self.xi0))
         return Scenario(system.name, controller=ctrl.key, gains=gains, params=dict(self.plant.values),
-                        x0=list(self.x0), xi0=xi0, t1=float(self.t1), samples=samples)
+                        x0=tuple(self.x0), xi0=None if xi0 is None else tuple(xi0), t1=float(self.t1),
+                        samples=samples)
 
 
 @dataclass

@@ -21,17 +21,32 @@ from __future__ import annotations
 
 import os
 import time
+from typing import Any
 
 import numpy as np
 
-from ..controllers import AdaptivePotential, AdaptivePotentialST, IDAPBC
+from ..controllers import IDAPBC, AdaptivePotential, AdaptivePotentialST
 from ..controllers.gains import damping_matched_psi1_gain
 from ..design.disk_on_disk import disk_on_disk_design, uncertain_disk_on_disk
 from ..plotting import plot_series, reference_line, save_figure, style, subplots
 from ..systems.plant import Plant
-from .common import (CONVERGED_TOL, SETTLING_DEFINITION, Case, Claim, case_metrics, claims_table, md_table,
-                     progress_step, run_case, run_metadata, sanitize, settling_text, solver_prose, solver_settings,
-                     write_json)
+from .common import (
+    CONVERGED_TOL,
+    SETTLING_DEFINITION,
+    Case,
+    Claim,
+    case_metrics,
+    claims_table,
+    md_table,
+    progress_step,
+    run_case,
+    run_metadata,
+    sanitize,
+    settling_text,
+    solver_prose,
+    solver_settings,
+    write_json,
+)
 
 X0 = (0.0, 0.1, 0.0, 0.0)
 #: A second initial condition for the certificate monitor of Prop. 3 (q0 = (pi/4, -pi/4), p0 = 0).
@@ -321,7 +336,7 @@ def printed_inertia_variant(*, t1: float, long_t1: float, samples: int) -> dict:
     design = disk_on_disk_design(uncertain_disk_on_disk(inertia="printed"))
     plant = Plant.of(design.system)
     ctrls = controllers(design)
-    out = {"verification_passed": design.verify(samples=50).passed}
+    out: dict[str, Any] = {"verification_passed": design.verify(samples=50).passed}
     for key in ("fixed", "prop3"):
         c, xi0, label = ctrls[key]
         sol = run_case(Case(key, label, plant, c, X0, long_t1, xi0=xi0), samples=samples)
@@ -490,7 +505,7 @@ def report_markdown(payload: dict) -> str:
         f"{payload['t1']:g} s. The {payload['settling_definition']}.", ""]
     T, TL = payload["t1"], payload["long_t1"]
     rows = []
-    for key, m in cases.items():
+    for _key, m in cases.items():
         lh = m["long_horizon"]
         rows.append([m["label"], m["status"], m["verdict"], m["q1_deg_at_20s"], m["q1_deg_at_t1"], m["final_error"],
                      settling_text(m["settling_time"], T), lh["verdict"], lh["final_error"],

@@ -9,6 +9,7 @@ import os
 import re
 import sys
 import time
+from typing import Any
 
 from ..fileio import atomic_write_text
 from . import acrobot, disk_on_disk
@@ -67,7 +68,7 @@ def run_all(out_dir: str, *, quick: bool = False, reading: str = "plant-half", p
         atomic_write_text(os.path.join(out_dir, "report.html"),
                           markdown_to_html(md, out_dir, title="idapbc: reproduction"))
         progress_step(bar, "report")
-    summary = {"experiments": ["acrobot", "disk-on-disk"], "metadata": meta, "quick": quick}
+    summary: dict[str, Any] = {"experiments": ["acrobot", "disk-on-disk"], "metadata": meta, "quick": quick}
     for name, payload in (("acrobot", acro), ("disk-on-disk", disk)):
         summary[name] = {"claims": [{k: c[k] for k in ("id", "short", "statement", "where", "verdict", "horizon",
                                                        "outcome")} for c in payload["claims"]],
