@@ -367,12 +367,54 @@ def compute_chunk(spec: SweepSpec, ctx: SweepContext, index: int, x0s, xi0s, par
     return out
 
 
+#: Per worker process: spec digest -> (spec, context, x0s, xi0s, params), so that the chunks of
+#: one sweep landing on the same worker rebuild the plant and controller once.
+_WORKER_MEMO: dict[str, tuple] = {}
+
+
+def spec_from_dict(d: Mapping[str, Any]) -> SweepSpec:
+    """The :class:`SweepSpec` of :meth:`SweepSpec.to_dict` (plain JSON data)."""
+    d = dict(d)
+    d["params"] = tuple(Range(str(a), float(b), float(c)) for a, b, c in d.get("params", ()))
+    d["x0_ranges"] = tuple(Range(str(a), float(b), float(c)) for a, b, c in d.get("x0_ranges", ()))
+    return SweepSpec(**d)
+
+
+def compute_chunk_task(index: int, spec_dict: Mapping[str, Any], jax_cache: str | None = None) -> dict:
+    """One chunk as a Dask task: rebuild the sweep from plain data, compute chunk ``index``.
+
+    Runs in a worker process: configures JAX (64-bit floats; the persistent compilation
+    cache ``jax_cache`` when given), realises the spec's scenario once per process (memoised by
+    the spec digest) and calls the same :func:`compute_chunk` as an in-process sweep, so the
+    arrays are bit-identical.  Returns them to the client, which writes the chunk file.
+    """
+    spec = spec_from_dict(spec_dict)
+    key = spec.digest()
+    entry = _WORKER_MEMO.get(key)
+    if entry is None:
+        from . import configure
+
+        configure(x64=True, persistent_cache=jax_cache or None)
+        from .scenario import Scenario
+
+        ctx = SweepContext.from_realised(Scenario.from_dict(spec.scenario).realise())
+        entry = (spec, ctx, *sample_inputs(spec, ctx))
+        _WORKER_MEMO.clear()  # one sweep at a time per worker: drop older contexts
+        _WORKER_MEMO[key] = entry
+    spec, ctx, x0s, xi0s, params = entry
+    return compute_chunk(spec, ctx, int(index), x0s, xi0s, params)
+
+
 def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, *, resume: bool = False,
-              progress: bool = True, on_chunk: Callable[[int], None] | None = None) -> dict:
+              progress: bool = True, on_chunk: Callable[[int], None] | None = None,
+              scheduler: Any = None, jax_cache: str | None = None) -> dict:
     """Run (or resume) ``spec`` in ``directory``; returns the summary (also saved as summary.json).
 
     Without ``ctx`` the spec's scenario is realised first (:func:`realise_spec`), so the
-    manifest stores the scenario with every default filled in.
+    manifest stores the scenario with every default filled in.  ``scheduler`` (a string or
+    :class:`idapbc.scheduler.Scheduler`; default in process) runs the chunks as Dask tasks
+    (:func:`compute_chunk_task`); this process still writes every chunk file.  ``jax_cache``
+    is the persistent compilation cache directory the workers should use.
     """
     from ._jax import require_x64
 
@@ -392,9 +434,18 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
         sizes = [min(spec.total, (i + 1) * spec.chunk_size) - i * spec.chunk_size for i in range(spec.n_chunks)]
         bar = tqdm(total=spec.total, initial=sum(sizes[i] for i in done), unit="sim",
                    desc=f"sweep {spec.system}/{spec.controller}")
+    from .scheduler import Scheduler, map_unordered, parse_scheduler
+
+    sched = scheduler if isinstance(scheduler, Scheduler) else parse_scheduler(scheduler)
+    if sched.distributed:  # tasks get plain data only; chunks arrive in completion order
+        chunks = map_unordered(sched, compute_chunk_task, todo, spec.to_dict(), jax_cache)
+    else:
+        chunks = ((i, compute_chunk(spec, ctx, i, x0s, xi0s, params)) for i in todo)
     try:
-        for i in todo:
-            arrays = compute_chunk(spec, ctx, i, x0s, xi0s, params)
+        for i, arrays in chunks:
+            if str(arrays["digest"]) != spec.digest() or int(arrays["index"]) != i:
+                raise SweepError(f"scheduler: chunk {i} came back for another sweep or chunk; check that the "
+                                 "workers run the same idapbc version as this client")
             atomic_write_bytes(chunk_path(directory, i), _npz_bytes(arrays))
             _log(directory, f"computed chunk {i} pid {os.getpid()} at {time.time():.3f}")
             if bar is not None:
@@ -404,6 +455,9 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
             if delay:  # test aid: widen the window between two chunk files (kill/resume test)
                 time.sleep(delay)
     finally:
+        close = getattr(chunks, "close", None)
+        if close is not None:  # stops a Dask client / LocalCluster promptly on an error
+            close()
         if bar is not None:
             bar.close()
     elapsed = time.perf_counter() - started

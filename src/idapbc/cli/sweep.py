@@ -6,6 +6,11 @@ files, results.npz, summary.json and plots to --out.  Examples::
     idapbc sweep acrobot --controller ida-pbc --param friction=0:4 --n 2000 --out runs/friction
     idapbc sweep acrobot --x0-range q1=-3:3 --x0-range q2=-3:3 --grid --n 900 --out runs/basin
     idapbc sweep acrobot ... --out runs/friction --resume     # after an interruption
+    idapbc sweep acrobot ... --scheduler local:2              # chunks as tasks on 2 Dask workers
+
+--scheduler local:N starts an embedded Dask LocalCluster with N worker processes;
+--scheduler tcp://HOST:PORT uses a running Dask scheduler (needs: pip install 'idapbc[dask]';
+see docs/scale.md).  Results are bit-identical to the in-process default.
 
 Exit status: 0 when the sweep finished (whatever the success rate), 2 on bad input or a
 refused resume (``idapbc: error: ...``).
@@ -26,6 +31,9 @@ def register(sub) -> None:
     p.add_argument("system", nargs="?", default=None,
                    help="zoo name (acrobot, disk-on-disk) or a .toml model file (default: the --scenario's)")
     add_options(p, options())
+    p.add_argument("--scheduler", default=None, metavar="local:N|tcp://HOST:PORT",
+                   help="run the chunks as Dask tasks: an embedded LocalCluster of N workers, or an existing "
+                        "scheduler (default: in this process)")
     p.set_defaults(func=run)
 
 
@@ -53,14 +61,19 @@ def run(args) -> int:
 
     from ..fileio import json_default
 
+    from ..scheduler import parse_scheduler
+
+    scheduler = parse_scheduler(args.scheduler)  # a bad string fails before any heavy work
+    jax_cache = None
     if not args.no_cache:
         from .._jax import enable_persistent_cache
 
-        enable_persistent_cache()
+        jax_cache = enable_persistent_cache()
     from ..sweep import format_summary, run_sweep
 
     spec, ctx = build_spec(args)
-    summary = run_sweep(args.out, spec, ctx, resume=args.resume, progress=not args.no_progress)
+    summary = run_sweep(args.out, spec, ctx, resume=args.resume, progress=not args.no_progress,
+                        scheduler=scheduler, jax_cache=jax_cache)
     if args.json:
         sys.stdout.write(json.dumps(summary, allow_nan=False, default=json_default) + "\n")
     else:
