@@ -89,3 +89,45 @@ def test_a_design_round_trips_and_still_verifies():
     first = cache.cached("design", "disk", disk_on_disk_design)
     again = cache.cached("design", "disk", lambda: pytest.fail("should be a hit"))
     assert again is not first and again.verify().passed
+
+
+# ----------------------------------------------------------------------------- end to end (CLI)
+
+SIM = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.141592653589793,0,0,0", "--t1", "2", "--json"]
+
+
+def _cli(args, tmp_path):
+    """Run the CLI in a fresh process (a warm run must not lean on this process's memory)."""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, IDAPBC_CACHE_DIR=str(tmp_path), PYTHONPATH=os.pathsep.join(
+        [os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src"),
+         os.environ.get("PYTHONPATH", "")]))
+    env.pop("IDAPBC_NO_CACHE", None)
+    out = subprocess.run([sys.executable, "-m", "idapbc.cli", *args], capture_output=True, text=True, env=env,
+                         timeout=600)
+    return out.returncode, out.stdout, out.stderr
+
+
+def test_warm_cli_runs_match_cold_ones_and_damage_rebuilds(tmp_path):
+    """verify and simulate: a warm run (load) prints what a cold one (derive, store) printed; a corrupted
+    entry is rebuilt (and warned about), never loaded."""
+    import json
+
+    cold_v = _cli(["verify", "acrobot", "--json"], tmp_path)
+    cold_s = _cli(SIM, tmp_path)
+    assert cold_v[0] == 0 and cold_s[0] == 0, cold_v[2] + cold_s[2]
+    kinds = sorted(os.path.basename(p).split("-")[0] for p in _entries())
+    assert "design" in kinds and "verify" in kinds    # the design and its verification result were stored
+    warm_v = _cli(["verify", "acrobot", "--json"], tmp_path)
+    warm_s = _cli(SIM, tmp_path)
+    assert warm_v[1] == cold_v[1] and json.loads(warm_v[1])["passed"]
+    assert warm_s[1] == cold_s[1]
+    for path in _entries():  # flip a payload byte of every entry: each must be rebuilt, not loaded
+        data = bytearray(open(path, "rb").read())
+        data[-3] ^= 0xFF
+        open(path, "wb").write(bytes(data))
+    again_v = _cli(["verify", "acrobot", "--json"], tmp_path)
+    assert again_v[1] == cold_v[1] and "damaged entry" in again_v[2]
+    assert sorted(os.path.basename(p).split("-")[0] for p in _entries()) == kinds  # rewritten intact

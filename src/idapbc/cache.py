@@ -2,8 +2,8 @@
 
 Deriving a design with SymPy takes about a second; loading it back takes milliseconds.  Entries
 are keyed by a SHA-256 of everything that determines them (the caller's key parts: model content,
-design, gains) plus the library version, so a changed model or a new release never loads an old
-artefact.
+design, gains) plus the library version and a digest of the package's source files, so a changed
+model, a new release or an edited checkout never loads an old artefact.
 
 Location: ``$IDAPBC_CACHE_DIR/artefacts`` (default ``~/.cache/idapbc/artefacts``), created with
 mode 0700 because entries are pickles: only the user who wrote them should be able to write them.
@@ -29,10 +29,36 @@ _MAGIC = b"IDAPBC-CACHE-1\n"
 _DISABLED = False
 
 
+_SOURCE_DIGEST: str | None = None
+
+
+def source_digest() -> str:
+    """SHA-256 (16 hex) of the package's own source files (``*.py`` and model data).
+
+    Part of every key, so an edited checkout (same version number, new code) never loads an
+    artefact derived by the old code.  Computed once per process (a few milliseconds).
+    """
+    global _SOURCE_DIGEST
+    if _SOURCE_DIGEST is None:
+        root = os.path.dirname(os.path.abspath(__file__))
+        h = hashlib.sha256()
+        for base, dirs, files in os.walk(root):
+            dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+            for name in sorted(files):
+                if name.endswith((".py", ".toml", ".json")):
+                    path = os.path.join(base, name)
+                    h.update(os.path.relpath(path, root).encode() + b"\0")
+                    with open(path, "rb") as fh:
+                        h.update(hashlib.sha256(fh.read()).digest())
+        _SOURCE_DIGEST = h.hexdigest()[:16]
+    return _SOURCE_DIGEST
+
+
 def version() -> str:
+    """The library version and its source digest (see :func:`source_digest`)."""
     from . import __version__
 
-    return str(__version__)
+    return f"{__version__}+src.{source_digest()}"
 
 
 def cache_root() -> str:
@@ -139,6 +165,17 @@ def cached(kind: str, parts: Any, build: Callable[[], Any]) -> Any:
     obj = build()
     store(kind, key, obj)
     return obj
+
+
+def with_numeric_report(design: Any) -> Any:
+    """``design`` with its cached numerical report computed, so that the stored entry carries it
+    (every controller checks it on construction: ~0.5-1 s of lambdified residuals)."""
+    if design is not None and "numeric_report" in dir(type(design)):
+        try:
+            design.numeric_report
+        except Exception:  # noqa: BLE001 - a failing design still caches; its controller reports the failure
+            pass
+    return design
 
 
 def clear() -> int:

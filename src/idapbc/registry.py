@@ -157,8 +157,18 @@ class SystemEntry:
         return resolve(self.model_factory)()
 
     def design(self, **parameters):
-        """Its IDA-PBC design; ``parameters`` go to the design factory (e.g. ``kv=10``)."""
-        return resolve(self.design_factory)(**parameters)
+        """Its IDA-PBC design; ``parameters`` go to the design factory (e.g. ``kv=10``).
+
+        Served from the artefact cache (:mod:`idapbc.cache`) when an intact entry exists for this
+        system, factory, parameters and library source; otherwise derived and stored.
+        """
+        from . import cache
+
+        factory = self.design_factory
+        parts = {"system": self.name, "parameters": parameters,
+                 "factory": factory if isinstance(factory, str)
+                 else f"{getattr(factory, '__module__', '')}:{getattr(factory, '__qualname__', repr(factory))}"}
+        return cache.cached("design", parts, lambda: cache.with_numeric_report(resolve(factory)(**parameters)))
 
     def defaults_for(self, controller: str) -> dict:
         return dict(self.controller_defaults.get(controller, {}))

@@ -59,6 +59,13 @@ def _floats(name: str, value, *, allow_none: bool = True) -> tuple | None:
     return out
 
 
+def _with_report(bundle):
+    from .cache import with_numeric_report
+
+    with_numeric_report(bundle.design)
+    return bundle
+
+
 def is_model_file(system: str) -> bool:
     """Whether ``system`` names a model file rather than a registered system."""
     return system.endswith(".toml") or os.path.sep in system
@@ -221,7 +228,11 @@ class Scenario:
             if self.design_parameters:
                 raise SimulationInputError("design_parameters: a model file fixes its design in its [design] "
                                            "section; edit the file instead")
-            b = load_model(self.system)
+            from . import cache
+
+            # keyed by the file's content hash (and path: the bundle names its source)
+            b = cache.cached("model-file", {"sha256": now, "path": str(self.system)},
+                             lambda: _with_report(load_model(self.system)))
             if b.design is None:
                 raise SimulationInputError(f"system: {self.system}: the model file has no [design] section; "
                                            "add one to verify or simulate")

@@ -24,10 +24,12 @@ COMMANDS = (verify, simulate, reproduce, sweep)
 def build_parser() -> ArgumentParser:
     from .. import __version__
     from .._jax import default_cache_dir
+    from ..cache import artefact_dir
 
     parser = ArgumentParser(prog="idapbc", description=__doc__.split("\n\n")[0], formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version",
-                        version=f"idapbc {__version__} (JAX compilation cache: {default_cache_dir()})",
+                        version=f"idapbc {__version__} (JAX compilation cache: {default_cache_dir()}; "
+                                f"artefact cache: {artefact_dir()})",
                         help="print the version and the cache directory, then exit")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
@@ -44,9 +46,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help, --version, argument errors (already printed)
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
     try:
-        from .. import configure
+        import os
 
-        configure(x64=True)
+        from .. import cache, configure
+
+        # Equinox's default runtime checks add host callbacks, and JAX never writes a program with
+        # host callbacks to its persistent cache: every warm simulate would recompile (seconds).
+        # Our solves run with throw=False and report failures as status codes, so NaN mode loses
+        # no diagnosis; EQX_ON_ERROR=raise restores the checks.  Read when equinox is imported.
+        if "equinox" not in sys.modules:
+            os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+        # JAX's persistent compilation cache beside the artefact cache (off with --no-cache or
+        # IDAPBC_NO_CACHE=1), so a warm simulate/sweep skips XLA compilation
+        configure(x64=True, persistent_cache=cache.enabled() and not getattr(args, "no_cache", False))
         return int(args.func(args) or 0)
     except IDAPBCError as exc:
         return report_error(exc, args.debug)

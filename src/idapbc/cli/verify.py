@@ -32,21 +32,29 @@ def run(args) -> int:
     from ..scenario import Scenario, is_model_file
 
     scenario = Scenario.from_model_file(args.system) if is_model_file(args.system) else Scenario(args.system)
-    name, _, design, _ = scenario.load_system()
-    report = design.verify(samples=args.samples, seed=args.seed)
-    constants = design.constant_values()
-    printed = dict(design.printed)
-    single = design.system.m == 1
-    law = {"u_es": str(design.numeric(design.u_es)[0] if single else design.numeric(design.u_es)),
-           "u_di": str(design.numeric(design.u_di)[0] if single else design.numeric(design.u_di)),
-           "latex": {"u_es": sp.latex(design.u_es), "u_di": sp.latex(design.u_di), "Vd": sp.latex(design.Vd)}}
+    from .. import cache
+
+    name, _, design, sysdef = scenario.load_system()
+
+    def build():
+        report = design.verify(samples=args.samples, seed=args.seed)
+        single = design.system.m == 1
+        law = {"u_es": str(design.numeric(design.u_es)[0] if single else design.numeric(design.u_es)),
+               "u_di": str(design.numeric(design.u_di)[0] if single else design.numeric(design.u_di)),
+               "latex": {"u_es": sp.latex(design.u_es), "u_di": sp.latex(design.u_di), "Vd": sp.latex(design.Vd)}}
+        return report, design.constant_values(), dict(design.printed), law, design.values()
+
+    # the numeric report and printed law are cached beside the design (same key parts + samples, seed)
+    parts = {"system": name, "design_parameters": scenario.to_dict().get("design_parameters"),
+             "sha256": sysdef["hash"], "samples": args.samples, "seed": args.seed}
+    report, constants, printed, law, values = cache.cached("verify-result", parts, build)
     residuals = {c.name: {"symbolic": c.symbolic, "numeric_worst": c.numeric_worst, "worst_state": c.worst_state,
                           "passed": c.passed} for c in report.checks}
     if args.json:
         sys.stdout.write(json.dumps(
             {"system": name, "design": design.name, "passed": report.passed, "scenario": scenario.to_dict(),
              "samples": args.samples, "seed": args.seed, "constants": constants, "printed": printed,
-             "parameters": design.values(), "residuals": residuals, "checks": report.to_dict()["checks"],
+             "parameters": values, "residuals": residuals, "checks": report.to_dict()["checks"],
              "control_law": law}, allow_nan=False, default=json_default) + "\n")
         return 0 if report.passed else 1
     print(report.format())
@@ -56,7 +64,7 @@ def run(args) -> int:
             extra = f"  [printed {printed[k]}]" if k in printed else ""
             print(f"  {k:>15} = {v:.10g}{extra}")
     print("\nparameters used:")
-    for k, v in design.values().items():
+    for k, v in values.items():
         print(f"  {k:>15} = {v:.10g}")
     print("\ncontrol law (nominal values):")
     print(f"  u_es = {law['u_es']}")
