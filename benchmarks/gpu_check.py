@@ -20,15 +20,6 @@ import time
 
 import numpy as np
 
-import idapbc
-
-idapbc.configure()  # 64-bit floats, one CPU device per core
-import idapbc.batch as batch  # noqa: E402
-import jax  # noqa: E402
-from idapbc import Plant, Status, simulate, zoo  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
-from idapbc.simulate import SolverOptions  # noqa: E402
-
 
 def best(fn, repeats=2):
     out, t_best = None, float("inf")
@@ -40,10 +31,23 @@ def best(fn, repeats=2):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default=None)
-    ap.add_argument("--n", type=int, nargs="*", default=[1000, 10000, 100000])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=None, help="directory for gpu_check.json")
+    ap.add_argument("--n", type=int, nargs="*", default=[1000, 10000, 100000], help="batch sizes to time")
+    ap.add_argument("--dry-run", action="store_true",
+                    help="tiny sizes (N = 16), to check on a CPU that the script runs against this idapbc")
     a = ap.parse_args(argv)
+    if a.dry_run:
+        a.n = [16]
+    global batch, jax, Plant, Status, simulate, zoo, make_controller, SolverOptions
+    import idapbc
+
+    idapbc.configure()  # 64-bit floats, one CPU device per core; before any other JAX use
+    import jax
+    import idapbc.batch as batch
+    from idapbc import Plant, Status, simulate, zoo
+    from idapbc.controllers import make_controller
+    from idapbc.simulate import SolverOptions
     report = {"devices": [str(d) for d in jax.devices()], "platform": jax.devices()[0].platform,
               "jax": jax.__version__}
     print("devices:", report["devices"])

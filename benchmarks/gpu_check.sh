@@ -3,6 +3,7 @@
 #
 #   pip install -e . "jax[cuda12]"       # once, on the GPU machine
 #   OUT=/some/dir bash benchmarks/gpu_check.sh
+#   python benchmarks/gpu_check.py --dry-run    # on a CPU: checks the script against this idapbc
 #
 # Writes gpu_check.txt and gpu_check.json (and the sweep's summary.json / plots under sweep/)
 # to $OUT if set, else to benchmarks/build/gpu_check/.  Exit status 1 if the GPU results
