@@ -392,8 +392,12 @@ def compute_chunk_task(index: int, spec_dict: Mapping[str, Any], jax_cache: str 
     key = spec.digest()
     entry = _WORKER_MEMO.get(key)
     if entry is None:
+        import sys
+
         from . import configure
 
+        if "equinox" not in sys.modules:  # as the CLI: programs the persistent cache can store
+            os.environ.setdefault("EQX_ON_ERROR", "nan")
         configure(x64=True, persistent_cache=jax_cache or None)
         from .scenario import Scenario
 
