@@ -24,8 +24,8 @@ from typing import Any, Mapping
 from .errors import GainError, ModelError
 
 #: Gain types: ``float`` (a number), ``matrix`` (a number or a row-major matrix, nested lists),
-#: ``floats`` (a vector), ``mapping`` (NAME -> number), ``names`` (a tuple of names).
-GAIN_TYPES = ("float", "matrix", "floats", "mapping", "names")
+#: ``floats`` (a vector), ``mapping`` (NAME -> number), ``names`` (a tuple of names), ``bool``.
+GAIN_TYPES = ("float", "matrix", "floats", "mapping", "names", "bool")
 
 #: Modules that register controllers or systems, imported on the first lookup.
 BUILTIN_MODULES = ["idapbc.controllers", "idapbc.zoo"]
@@ -89,6 +89,8 @@ class Gain:
                 if not isinstance(value, Mapping):
                     raise TypeError("expected a mapping NAME -> number")
                 out = {str(k): _number(v) for k, v in value.items()}
+            elif self.type == "bool":
+                out = _boolean(value)
             else:  # names
                 out = [value] if isinstance(value, str) else [str(v) for v in _seq(value)]
         except (TypeError, ValueError) as exc:
@@ -103,6 +105,17 @@ def _number(v) -> float:
     if not math.isfinite(x):
         raise ValueError("must be finite")
     return x
+
+
+def _boolean(v) -> bool:
+    if isinstance(v, bool):
+        return v
+    text = str(v).strip().lower()
+    if text in ("1", "1.0", "true", "on", "yes"):
+        return True
+    if text in ("0", "0.0", "false", "off", "no"):
+        return False
+    raise ValueError("expected true/false (on/off, 1/0)")
 
 
 def _seq(v):
@@ -261,6 +274,70 @@ def cli_gains() -> dict[str, list[tuple[str, Gain]]]:
     """Command-line gains by flag: ``{"--gamma": [(controller key, Gain), ...]}``."""
     out: dict[str, list[tuple[str, Gain]]] = {}
     for key, entry in controllers().items():
+        for g in entry.gains:
+            if g.cli:
+                out.setdefault(g.cli_flag, []).append((key, g))
+    return out
+
+
+# --------------------------------------------------------------------------- estimators
+# An estimator is a third axis beside system and controller: ``--controller`` (Props. 1-3)
+# names the unknown (friction or potential parameters) and the paper's adaptive law;
+# ``--estimator`` replaces (mode ``ce``) or augments (mode ``composite``) that law with a
+# parameter estimator of idapbc.estimation.  Its gains are prefixed ``--est-`` on the command
+# line because ``--gamma`` is already the paper's adaptation gain.  docs/estimation.md.
+
+#: How an estimator is used: certainty equivalence, or the paper's law plus an estimation-error term.
+ESTIMATOR_MODES = ("ce", "composite")
+
+
+@dataclass(frozen=True)
+class EstimatorEntry:
+    """A registered estimator: its key, gains (:class:`Gain`), the controllers it can drive."""
+
+    key: str
+    gains: tuple[Gain, ...] = ()
+    doc: str = ""
+    controllers: tuple = ()
+
+    def gain(self, name: str) -> Gain:
+        for g in self.gains:
+            if g.name == name:
+                return g
+        raise GainError(f"the {self.key} estimator does not take {name}; it takes "
+                        f"{', '.join(g.name for g in self.gains) or 'no options'}")
+
+
+_ESTIMATORS: dict[str, EstimatorEntry] = {}
+
+
+def register_estimator(key: str, *, gains=(), doc: str = "", controllers=()) -> EstimatorEntry:
+    """Register an estimator by key with its gain schema; returns its entry."""
+    names = [g.name for g in gains]
+    if len(set(names)) != len(names):
+        raise GainError(f"estimator {key!r}: each gain may be declared once")
+    entry = EstimatorEntry(key, tuple(gains), doc, tuple(controllers))
+    _ESTIMATORS[key] = entry
+    return entry
+
+
+def estimators() -> dict[str, EstimatorEntry]:
+    """Every registered estimator by key."""
+    load_plugins()
+    return dict(_ESTIMATORS)
+
+
+def estimator(key: str) -> EstimatorEntry:
+    found = estimators()
+    if key not in found:
+        raise GainError(f"estimator: unknown estimator {key!r}; choose one of {', '.join(found)}")
+    return found[key]
+
+
+def cli_estimator_gains() -> dict[str, list[tuple[str, Gain]]]:
+    """Command-line estimator gains by flag: ``{"--est-lambda": [(estimator key, Gain), ...]}``."""
+    out: dict[str, list[tuple[str, Gain]]] = {}
+    for key, entry in estimators().items():
         for g in entry.gains:
             if g.cli:
                 out.setdefault(g.cli_flag, []).append((key, g))

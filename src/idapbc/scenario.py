@@ -25,6 +25,7 @@ from . import defaults as D
 from .errors import IDAPBCError, SimulationInputError
 
 FORMAT = 1
+_ESTIMATOR_FIELDS = ("estimator", "estimator_mode", "estimator_gains")
 
 
 def _freeze(v):
@@ -99,6 +100,11 @@ class Scenario:
     max_steps: int = D.MAX_STEPS
     samples: int = D.SAMPLES
     divergence: float = D.DIVERGENCE
+    # Parameter estimator driving the adaptive controller (issue 12, docs/estimation.md): None is the
+    # paper's law; a registered estimator key (gradient, drem, concurrent) with its mode and gains.
+    estimator: str | None = None
+    estimator_mode: str | None = None
+    estimator_gains: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
         if not isinstance(self.system, str) or not self.system:
@@ -134,6 +140,22 @@ class Scenario:
                 raise SimulationInputError(f"{name}: must be an integer >= {low}, got {value!r}")
         if not isinstance(self.solver, str):
             raise SimulationInputError(f"solver: expected a solver name, got {self.solver!r}")
+        self._check_estimator()
+
+    def _check_estimator(self):
+        from .registry import ESTIMATOR_MODES
+
+        if self.estimator is not None and (not isinstance(self.estimator, str) or not self.estimator):
+            raise SimulationInputError(f"estimator: expected an estimator key or None, got {self.estimator!r}")
+        if self.estimator_mode is not None and self.estimator_mode not in ESTIMATOR_MODES:
+            raise SimulationInputError(f"estimator_mode: expected one of {', '.join(ESTIMATOR_MODES)}, "
+                                       f"got {self.estimator_mode!r}")
+        if not isinstance(self.estimator_gains, Mapping):
+            raise SimulationInputError(f"estimator_gains: expected a mapping NAME -> value, got {self.estimator_gains!r}")
+        if self.estimator is None and (self.estimator_mode is not None or self.estimator_gains):
+            raise SimulationInputError("estimator: estimator_mode and estimator gains need an estimator "
+                                       "(gradient, drem or concurrent)")
+        object.__setattr__(self, "estimator_gains", _freeze(self.estimator_gains))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -153,6 +175,9 @@ class Scenario:
         """Plain JSON types (lists, dicts, numbers, strings, None)."""
         out = {"format": FORMAT}
         out.update({f.name: _thaw(getattr(self, f.name)) for f in fields(self)})
+        if self.estimator is None:  # runs without an estimator keep the files (and digests) they had
+            for name in _ESTIMATOR_FIELDS:
+                out.pop(name, None)
         return out
 
     def to_json(self, **kw) -> str:
@@ -271,7 +296,11 @@ class Scenario:
         gains = self.resolved_gains(design, sysdef["controller_defaults"], sysdef["uncertain"])
         kinds = {g.name: g.type for g in entry.gains}
         kwargs = {k: tuple(v) if kinds[k] == "names" else v for k, v in gains.items()}
-        ctrl = entry.cls(design, **kwargs)
+        est_gains, est_mode = {}, None
+        if self.estimator is not None:
+            ctrl, est_gains, est_mode = self._estimated(design, kwargs)
+        else:
+            ctrl = entry.cls(design, **kwargs)
         try:
             plant = Plant.of(model, values=dict(self.params), friction=self.friction if self.friction else 0.0,
                              joint_friction=self.joint_friction)
@@ -281,7 +310,13 @@ class Scenario:
         x0 = self.x0 if self.x0 is not None else tuple(float(v) for v in sysdef["x0"])
         if len(x0) != 2 * n:
             raise SimulationInputError(f"x0: needs {2 * n} numbers (q then p), got {len(x0)}")
-        xi0 = self.xi0 if self.xi0 is not None else tuple(float(v) for v in np.ravel(ctrl.default_xi0()))
+        if self.estimator is not None:
+            # xi0 may be the initial estimate alone (--theta-hat0): the filters start consistent with x0
+            th0 = self.xi0 if self.xi0 is not None and len(self.xi0) == len(ctrl.uncertain_symbols) else None
+            xi0 = tuple(float(v) for v in np.ravel(ctrl.default_xi0(x0, theta_hat0=th0))) \
+                if self.xi0 is None or th0 is not None else self.xi0
+        else:
+            xi0 = self.xi0 if self.xi0 is not None else tuple(float(v) for v in np.ravel(ctrl.default_xi0()))
         if len(xi0) != ctrl.n_states:
             raise SimulationInputError(f"xi0: needs {ctrl.n_states} numbers (the controller states "
                                        f"{', '.join(ctrl.state_names) or 'none'}), got {len(xi0)}")
@@ -289,10 +324,37 @@ class Scenario:
         friction = self.friction if self.friction is not None else (0.0,) * plant.system.m
         full = replace(self, gains=gains, x0=x0, xi0=xi0, t1=t1, friction=friction,
                        system_hash=sysdef["hash"])
+        if self.estimator is not None:
+            full = replace(full, estimator_mode=est_mode, estimator_gains=est_gains)
         options = {"samples": self.samples, "solver": self.solver, "rtol": self.rtol, "atol": self.atol,
                    "max_steps": self.max_steps, "divergence": self.divergence}
         return Realised(full, name, design, plant, ctrl, np.asarray(x0, dtype=float),
                         np.asarray(xi0, dtype=float), t1, options)
+
+    def _estimated(self, design, base_gains: dict):
+        """(controller, resolved estimator gains, mode) for a scenario with an estimator."""
+        from .controllers.estimated import BASES, build_estimated
+        from .registry import estimator as estimator_entry
+
+        if self.controller not in BASES:
+            raise SimulationInputError(f"estimator: an estimator drives an adaptive controller ({', '.join(BASES)}), "
+                                       f"not {self.controller!r}; choose one with --controller")
+        entry = estimator_entry(self.estimator)
+        mode = self.estimator_mode or "ce"
+        gains: dict[str, Any] = {g.name: g.coerce(g.default) for g in entry.gains if g.default is not None}
+        for k, v in self.estimator_gains.items():
+            g = entry.gain(k)
+            v = g.coerce(_thaw(v), f"estimator {self.estimator}")
+            if v is not None:
+                gains[k] = v
+        try:
+            ctrl = build_estimated(self.controller, design, base_gains, self.estimator, mode, gains)
+        except IDAPBCError as exc:
+            msg = str(exc)
+            raise type(exc)(msg if ":" in msg.split(" ")[0] else f"estimator: {msg}") from None
+        if "finite_time" in {g.name for g in entry.gains}:
+            gains["finite_time"] = bool(ctrl.finite_time)  # the resolved default, so a re-run is the same run
+        return ctrl, gains, mode
 
     def simulate(self):
         """Realise and simulate; returns ``(Solution, Realised)``."""
@@ -317,4 +379,28 @@ class Realised:
     def simulate(self):
         from .simulate import simulate
 
+        if getattr(self.controller, "estimator", None) == "concurrent":
+            # a recorded stack is a sampled memory: integrate between recording instants
+            from .estimation.stack import simulate_with_stack
+
+            opts = {k: v for k, v in self.options.items() if k != "samples"}
+            return simulate_with_stack(self.plant, self.controller, self.x0, self.t1, xi0=self.xi0, **opts)[0]
         return simulate(self.plant, self.controller, self.x0, self.t1, xi0=self.xi0, **self.options)
+
+    def estimation_summary(self, sol) -> dict | None:
+        """The estimator's outputs along ``sol`` (``EstimatedController.summary``) with the plant's true
+        values for the error columns, and the outcome verdict of the states; None without an estimator."""
+        if self.scenario.estimator is None:
+            return None
+        try:
+            true = [self.plant.value(n) for n in self.controller.uncertain_names]
+        except (IDAPBCError, KeyError):
+            true = None
+        out = self.controller.summary(sol, true)
+        try:
+            from .outcome import outcome_for
+
+            out["outcome"] = outcome_for(sol, self.controller, plant=self.plant).verdict
+        except ImportError:  # pragma: no cover - the outcome module is optional here
+            pass
+        return out

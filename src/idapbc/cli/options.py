@@ -63,6 +63,8 @@ def parse_gain(gain, raw):
         return matrix(raw, what)
     if gain.type == "names":
         return [s.strip() for s in raw.split(",") if s.strip()]
+    if gain.type == "bool":
+        return gain.coerce(raw)
     vals = floats(raw, what)
     if gain.type == "float":
         if len(vals) != 1:
@@ -133,6 +135,30 @@ def gain_options() -> list[Option]:
     return out
 
 
+def estimator_options() -> list[Option]:
+    """--estimator, --estimator-mode and one option per estimator gain (the estimator registry)."""
+    from ..registry import ESTIMATOR_MODES, cli_estimator_gains, estimators
+
+    entries = estimators()
+    text = ("parameter estimator driving the adaptive controller (--controller adaptive-friction | "
+            "adaptive-potential | adaptive-potential-st names the unknown): "
+            + "; ".join(f"{k} ({e.doc})" for k, e in entries.items()))
+    out = [Option(("--estimator",), "estimator", text, "none: the paper's adaptive law",
+                  {"metavar": "{" + ",".join(entries) + "}"}, ("drem",)),
+           Option(("--estimator-mode",), "estimator_mode", "how the estimate is used: ce (certainty equivalence: "
+                  "the base control law with the estimator's estimate) | composite (the paper's adaptive law plus "
+                  "k Gamma times the estimator's error term)", "ce", {"choices": ESTIMATOR_MODES},
+                  ("composite",))]
+    for flag, users in cli_estimator_gains().items():
+        g = users[0][1]
+        who = ", ".join(k for k, _ in users)
+        defaults = sorted({str(gg.default) for _, gg in users if gg.default is not None})
+        text = f"{g.doc}{' [' + g.constraint + ']' if g.constraint else ''}; estimators: {who}"
+        example = ("true",) if g.type == "bool" else ("3",)
+        out.append(Option((flag,), f"estimator_gains.{g.name}", text, ", ".join(defaults) or None, {}, example))
+    return out
+
+
 def controller_option() -> Option:
     from ..registry import controllers
 
@@ -148,6 +174,7 @@ def system_options(*, sweep: bool) -> list[Option]:
                "output; other options override its fields", None, {"metavar": "FILE"}),
         controller_option(),
         *gain_options(),
+        *estimator_options(),
         Option(("--friction",), "friction", "viscous friction r on the actuated joint(s) (R_f = G r G^T, eq. 13)",
                0.0, example=("1.5",)),
         Option(("--joint-friction",), "joint_friction", "diagonal joint friction d1,...,dn (unmatched on "
@@ -259,9 +286,45 @@ def scenario_from_args(args, *, sweep: bool = False):
         value = getattr(args, name)
         if value is not None:
             changes[name] = value
+    _estimator_changes(args, base, changes, sweep)
     if base is None:
         return Scenario(**changes)
     return base.replace(**changes)
+
+
+def _estimator_changes(args, base, changes: dict, sweep: bool) -> None:
+    """--estimator, --estimator-mode and the --est-* gains into ``changes``."""
+    from ..errors import GainError
+    from ..registry import cli_estimator_gains
+
+    est = getattr(args, "estimator", None)
+    if est is not None and est.lower() in ("none", "off"):
+        changes.update(estimator=None, estimator_mode=None, estimator_gains={})
+        est = None
+    elif est is not None and (base is None or est != base.estimator):
+        changes.update(estimator=est, estimator_gains={})
+    key = changes["estimator"] if "estimator" in changes else (base.estimator if base else None)
+    if getattr(args, "estimator_mode", None) is not None:
+        changes["estimator_mode"] = args.estimator_mode
+    gains = dict(changes.get("estimator_gains", base.estimator_gains if base else {}))
+    for flag, users in cli_estimator_gains().items():
+        raw = getattr(args, flag[2:].replace("-", "_"), None)
+        if raw is None:
+            continue
+        if key is None:
+            raise SimulationInputError(f"estimator: {flag} is a gain of an estimator; give --estimator too")
+        g = dict(users).get(key)
+        if g is None:
+            raise GainError(f"the {key} estimator does not take {users[0][1].name} ({flag}); it takes "
+                            f"{', '.join(gg.name for k, gg in users if k == key) or 'other gains'} "
+                            f"(see 'idapbc simulate --help')")
+        gains[g.name] = parse_gain(g, raw)
+    if gains != dict(base.estimator_gains if base else {}):
+        changes["estimator_gains"] = gains
+    if sweep and key == "concurrent":
+        raise SimulationInputError("estimator: sweep cannot run the concurrent estimator (its recorded stack is a "
+                                   "sampled memory the batch integrator does not update); use --estimator drem or "
+                                   "gradient, or idapbc simulate per run")
 
 
 # --------------------------------------------------------------------------- errors
@@ -273,11 +336,19 @@ FIELD_FLAGS = {"system": "system", "controller": "--controller", "friction": "--
                "samples": "--samples", "scenario": "--scenario", "system_hash": "system",
                "x0_ranges": "--x0-range", "n": "--n", "seed": "--seed", "grid": "--grid",
                "chunk_size": "--chunk-size", "tol": "--tol", "band": "--band", "out": "--out",
-               "resume": "--resume", "format": "--scenario", "design_parameters": "--scenario"}
+               "resume": "--resume", "format": "--scenario", "design_parameters": "--scenario",
+               "estimator": "--estimator", "estimator_mode": "--estimator-mode", "estimator_gains": "--scenario"}
 _PREFIX = re.compile(r"^([A-Za-z0-9_./]+): ")
 
 
 def flag_of(name: str) -> str | None:
+    if name.startswith("estimator_gains."):
+        from ..registry import cli_estimator_gains
+
+        for flag, users in cli_estimator_gains().items():
+            if any(g.name == name[16:] for _, g in users):
+                return flag
+        return None
     if name.startswith("gains."):
         from ..registry import cli_gains
 

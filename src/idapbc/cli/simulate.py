@@ -45,9 +45,12 @@ def run(args) -> int:
         files = [csv_path] + plot_solution(sol, args.out)
         atomic_write_text(os.path.join(args.out, "solution.json"),
                           json.dumps(dict(sol.to_dict(), scenario=scenario), allow_nan=False, default=json_default))
+    estimation = realised.estimation_summary(sol)  # None without --estimator
     if args.json:
         out = sol.to_dict()
         out["scenario"] = scenario
+        if estimation is not None:
+            out["estimation"] = estimation
         out["files"] = files
         sys.stdout.write(json.dumps(out, allow_nan=False, default=json_default) + "\n")
     else:
@@ -55,6 +58,10 @@ def run(args) -> int:
         print(f"  final state {dict(zip(sol.columns, np.round(sol.x[-1], 6).tolist()))}")
         print(f"  storage {sol.Hd[0]:.6g} -> {sol.Hd[-1]:.6g}; {sol.steps} steps "
               f"({sol.options.solver}, rtol {sol.options.rtol:g}, atol {sol.options.atol:g})")
+        if estimation is not None:
+            print(f"  {estimation['estimator']} ({estimation['mode']}) estimate of {', '.join(estimation['unknowns'])}: "
+                  f"{estimation['estimate_initial']} -> {estimation['estimate_final']} (true {estimation.get('true')}); "
+                  f"max |{estimation['excitation']}| {estimation['excitation_max_abs']:.3g}")
         for f in files:
             print(f"  wrote {f}")
     return 0 if sol.success else 3

@@ -10,7 +10,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from ..registry import Gain, controller as _entry, controllers as _controllers, register_controller
+from ..registry import Gain, controller as _entry, controllers as _controllers, register_controller, \
+    register_estimator
 
 _GAMMA = Gain("gamma", "matrix", 1.0, "adaptation gain Gamma (a number or a row-major matrix)", "spd")
 _PSI1 = Gain("psi1_gain", "matrix", None, "K1 of Psi1 = G K1 G^T M^-1 (default 0)", "psd", flag="psi1")
@@ -32,6 +33,36 @@ register_controller("adaptive-potential-st", "idapbc.controllers.adaptive_potent
                              cli=False), _PSI1, _PSI1_EXPLICIT,
     Gain("psi2_gain", "matrix", None, "Xi2 of Psi2 = G Xi2 (Prop. 3; default 0)", flag="psi2")),
     doc="adaptive potential estimation with state transformation (Prop. 3)")
+
+# Estimators of idapbc.estimation (docs/estimation.md), driving the adaptive controllers above.
+# The schema mirrors controllers.estimated.ESTIMATOR_GAINS (test_estimation_cli checks they agree);
+# flags carry "est-" because --gamma is the paper's adaptation gain.
+_ESTIMATED_BASES = ("adaptive-friction", "adaptive-potential", "adaptive-potential-st")
+_EST_COMMON = (
+    Gain("eps", "float", 1e-6, "regressor normalisation floor: m^2 = eps + |Phi_f|^2 (below it: no excitation)",
+         "positive", flag="est-eps"),
+    Gain("lam", "float", 5.0, "bandwidth lambda [rad/s] of the filters lambda/(s + lambda) of q, p, u",
+         "positive", flag="est-lambda"),
+    Gain("gamma", "float", 1.0, "estimator gain (rate of the normalised error dynamics)", "positive",
+         flag="est-gamma"),
+    Gain("composite_gain", "float", 1.0, "k of the composite update (--estimator-mode composite)",
+         "nonnegative", flag="est-composite-gain"),
+)
+register_estimator("gradient", gains=_EST_COMMON, controllers=_ESTIMATED_BASES,
+                   doc="normalised gradient on the filtered regression (the paper's kind; needs persistent excitation)")
+register_estimator("drem", gains=_EST_COMMON + (
+    Gain("a", "float", 1.0, "forgetting rate of Kreisselmeier's extension Phi_e' = -a Phi_e + phi phi^T",
+         "positive", flag="est-a"),
+    Gain("mu", "float", 0.05, "finite-time DREM: use theta_FT once w <= 1 - mu", "in (0, 1)", flag="est-mu"),
+    Gain("finite_time", "bool", None, "drive the controller with the finite-time estimate (default: on in ce "
+         "mode, off in composite)", "ce mode only", flag="est-finite-time"),
+), controllers=_ESTIMATED_BASES, doc="DREM: Kreisselmeier extension, adjugate mixing, decoupled (finite-time) updates")
+register_estimator("concurrent", gains=_EST_COMMON + (
+    Gain("stack_size", "float", 20, "recorded points kept (lambda_min-maximising rule)", "integer >= unknowns",
+         flag="est-stack-size"),
+    Gain("record_every", "float", 0.1, "stack sampling period [s] (a sampled memory: simulate only, not sweep)",
+         "positive", flag="est-record-every"),
+), controllers=_ESTIMATED_BASES, doc="concurrent learning with a recorded-data stack")
 
 #: Classes importable from this package (loaded on first access).
 _CLASSES = {"Controller": ".base", "ClosedLoopPCH": ".base", "IDAPBC": ".classical",

@@ -171,9 +171,12 @@ class EstimatedController(Controller):
             return self.theta_hat0
         return np.asarray(self._base.default_xi0(), dtype=float)
 
-    def default_xi0(self, x0=None) -> np.ndarray:
-        """Initial xi; pass ``x0`` for filters consistent with a nonzero initial momentum."""
-        th0 = self.theta0()
+    def default_xi0(self, x0=None, theta_hat0=None) -> np.ndarray:
+        """Initial xi; pass ``x0`` for filters consistent with a nonzero initial momentum, and
+        ``theta_hat0`` for another initial estimate than the controller's."""
+        th0 = self.theta0() if theta_hat0 is None else np.atleast_1d(np.asarray(theta_hat0, dtype=float))
+        if th0.size != self._est.n_theta:
+            raise GainError(f"theta_hat0 must be {self._est.n_theta} numbers, got {th0.size}")
         own = list(th0) if self.mode == "composite" else []
         return np.asarray(own + self._est.default_state(th0, x0), dtype=float)
 
@@ -362,6 +365,38 @@ class EstimatedController(Controller):
             out["estimate"] = sol.xi[:, :self._est.n_theta]
         return out
 
+    def summary(self, sol, true=None, rel: float = 0.01) -> dict:
+        """JSON-ready estimation outputs of a run: the estimate driving the controller (the
+        finite-time one where used) at the start and end, the excitation signal's largest
+        magnitude and, given the true values (reporting only: the estimator never sees them),
+        the relative error and the time from which the estimate stays within ``rel``."""
+        o = self.outputs(sol)
+        used = o["finite_time_estimate"] if self.finite_time else o["estimate"]
+        exc = np.asarray(o[self._est.excitation_name], dtype=float)
+        out = {"estimator": self.estimator, "mode": self.mode, "finite_time": bool(self.finite_time),
+               "unknowns": list(self.uncertain_names), "estimate_initial": used[0].tolist(),
+               "estimate_final": used[-1].tolist(), "excitation": self._est.excitation_name,
+               "excitation_max_abs": float(np.nanmax(np.abs(exc))) if exc.size else 0.0,
+               "excitation_final": exc[-1].tolist()}
+        if self.finite_time:
+            out["drem_estimate_final"] = o["estimate"][-1].tolist()
+        if true is not None:
+            tv = np.atleast_1d(np.asarray(true, dtype=float))
+            out["true"] = tv.tolist()
+            out["relative_error"] = (np.abs(used[-1] - tv) / np.maximum(np.abs(tv), 1e-300)).tolist()
+            out["within_1pct_from" if rel == 0.01 else f"within_{rel:g}_from"] = [
+                _within(sol.t, used[:, i], tv[i], rel) for i in range(tv.size)]
+        return out
+
+
+def _within(t, est, true, rel):
+    """First time after which ``|est - true| <= rel |true|`` for good (None if not at the end)."""
+    ok = np.abs(est - true) <= rel * abs(true)
+    if not ok[-1]:
+        return None
+    bad = np.nonzero(~ok)[0]
+    return float(t[bad[-1] + 1]) if bad.size else float(t[0])
+
 
 # ---------------------------------------------------------------------- registration
 _COMMON = {
@@ -412,3 +447,32 @@ def make_estimated_controller(kind: str, base_controller_key: str, design, estim
     if bad:
         raise GainError(f"the {estimator} estimator does not take {', '.join(bad)}; it takes {', '.join(sorted(allowed))}")
     return EstimatedController(design, base=base_controller_key, mode=kind, estimator=estimator, **gains)
+
+
+#: Base-controller gains (registry names) -> EstimatedController keywords.
+_BASE_GAIN_MAP = {"gamma": "adaptation_gain", "psi1_gain": "psi1_gain", "uncertain": "uncertain",
+                  "theta_hat0": "theta_hat0"}
+
+
+def build_estimated(base_controller_key: str, design, base_gains: dict, estimator: str, mode: str,
+                    estimator_gains: dict) -> EstimatedController:
+    """The controller a scenario with an estimator describes: the registered base controller's gains
+    (``gamma`` is the paper's Gamma, ``adaptation_gain`` here) plus the estimator's registered gains.
+    Base gains the estimated controller cannot honour (an explicit Psi1, Prop. 3's Psi2) are refused."""
+    kw = {}
+    for k, v in base_gains.items():
+        if v is None:
+            continue
+        if k not in _BASE_GAIN_MAP:
+            raise GainError(f"estimator: {base_controller_key} with --estimator {estimator} does not support the "
+                            f"gain {k} (only {', '.join(_BASE_GAIN_MAP)}); drop it or run without --estimator")
+        if k == "psi1_gain" and base_controller_key == "adaptive-potential-st" and mode == "ce":
+            continue  # the CE law is Prop. 2's (eq. 35): the system's default Psi1 of Prop. 3 does not enter
+        kw[_BASE_GAIN_MAP[k]] = v
+    eg = dict(estimator_gains)
+    if "stack_size" in eg and eg["stack_size"] is not None:
+        n = float(eg["stack_size"])
+        if not n.is_integer():
+            raise GainError(f"estimator_gains.stack_size: must be an integer, got {eg['stack_size']!r}")
+        eg["stack_size"] = int(n)
+    return make_estimated_controller(mode, base_controller_key, design, estimator=estimator, **kw, **eg)
