@@ -168,6 +168,11 @@ def _base_args(option):
 
     if option.flag == "--believe":  # its example believes the disk-on-disk's theta
         return ["disk-on-disk"]
+    if option.field and option.field.startswith("estimator"):  # an estimator drives an adaptive controller
+        est = [] if option.field == "estimator" else ["--estimator", next(
+            k for k, e in registry.estimators().items() if any(g.name == option.field[16:] for g in e.gains))
+            if option.field.startswith("estimator_gains.") else "drem"]
+        return ["acrobot", "--controller", "adaptive-friction", *est]
     if option.field and option.field.startswith("gains."):
         key = next(k for k, e in registry.controllers().items() if any(g.name == option.field[6:] for g in e.gains))
         return [_system_for(key), "--controller", key]

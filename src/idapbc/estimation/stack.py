@@ -92,11 +92,14 @@ def simulate_with_stack(plant, controller, x0, t1: float, *, xi0=None, samples_p
 
 
 def _join(parts: list[Solution]) -> Solution:
-    from dataclasses import replace
+    from dataclasses import fields, replace
 
     keep = [np.ones(p.t.size, bool) for p in parts]
     for k in range(1, len(parts)):
         keep[k][0] = False  # the first sample repeats the previous segment's last (before the stack write)
-    cat = {f: np.concatenate([getattr(p, f)[m] for p, m in zip(parts, keep)]) for f in ("t", "q", "p", "xi", "u", "H", "Hd")}
     last = parts[-1]
+    # every per-sample array field (t, y = (q, p, xi), u, H, the storage...), whatever its name
+    timed = [f.name for f in fields(last) if isinstance(getattr(last, f.name), np.ndarray)
+             and getattr(last, f.name).ndim >= 1 and getattr(last, f.name).shape[0] == last.t.size]
+    cat = {f: np.concatenate([getattr(p, f)[m] for p, m in zip(parts, keep)]) for f in timed}
     return replace(last, steps=int(sum(p.steps for p in parts)), **cat)
