@@ -62,7 +62,7 @@ def _within(t, est, true, rel=0.01):
 
 def _row(label, sol, est, exc, true, q_e, angles):
     err = float(M.error_norm(sol.q[-1:], q_e, angles)[0]) if sol.success else float("nan")
-    return {"estimator": label, "status": sol.status.value, "final_estimate": float(est[-1]),
+    return {"estimator": label, "status": "success" if sol.success else sol.status.label, "final_estimate": float(est[-1]),
             "relative_error": float(abs(est[-1] - true) / abs(true)), "within_1pct_from": _within(sol.t, est, true),
             "final_state_error": err, "final_momentum": float(np.linalg.norm(sol.p[-1])),
             "converged": bool(sol.success and M.converged(sol.q[-1], sol.p[-1], q_e, angles, CONVERGED_TOL)),
@@ -94,16 +94,17 @@ def _figure(title, curves, true, path, exc_label="excitation"):
 
 def _scenario(name, design, base, plant, x0, t1, true, q_e, angles, samples, out_dir, theta_hat0=None,
               variants=VARIANTS):
-    rows, curves = [], []
+    rows, curves, ctrls = [], [], {}
     for est, mode, ft in variants:
         ctrl = EstimatedController(design, base=base, mode=mode, estimator=est, finite_time=ft, theta_hat0=theta_hat0)
+        ctrls[(est, mode, ft)] = ctrl
         sol, e, exc, _ = _run(plant, ctrl, x0, t1, samples)
         rows.append(_row(_label(est, mode, ft), sol, e, exc, true, q_e, angles))
         curves.append((_label(est, mode, ft), sol.t, e, exc))
     figs = _figure(f"{name}: estimate (top); excitation (bottom): |Delta| (DREM),\n"
                    "det(phi phi^T) (gradient), lambda_min(S) (concurrent)", curves, true,
                    os.path.join(out_dir, f"estimation_{name}"))
-    return rows, figs
+    return rows, figs, ctrls
 
 
 def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=None, quick=False):
@@ -113,7 +114,7 @@ def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=N
     floor = regressor_noise_floor(ref.estimator_object.regression, NoiseModel(**NOISE), design.q_e, ref.subs())
     cases = [("drem", True, 1e-6), ("drem", False, 1e-6), ("gradient", False, 1e-6), ("drem", True, floor),
              ("gradient", False, floor)]
-    for est, ft, eps in (cases[::3] if quick else cases):
+    for est, ft, eps in (cases[3:4] if quick else cases):
         finals = []
         for seed in seeds:
             ctrl = EstimatedController(design, base=base, estimator=est, finite_time=ft, theta_hat0=theta_hat0,
@@ -127,8 +128,25 @@ def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=N
     return out
 
 
-def _no_excitation(design, base, plant, q_e, t1, true, samples, theta_hat0=None):
-    ctrl = EstimatedController(design, base=base, estimator="drem", finite_time=True, theta_hat0=theta_hat0)
+def _paper_law(design, base, plant, x0, t1, true, q_e, angles, samples, theta_hat0=None):
+    """The paper's own adaptive law (Prop. 1 / Prop. 2) from the same start: its final estimate."""
+    if base == "adaptive-friction":
+        from ..controllers.adaptive_friction import AdaptiveFriction
+
+        ctrl = AdaptiveFriction(design)
+    else:
+        from ..controllers.adaptive_potential import AdaptivePotential
+
+        ctrl = AdaptivePotential(design, theta_hat0=theta_hat0)
+    sol = simulate(plant, ctrl, x0, t1, samples=samples)
+    est = sol.xi[:, 0]
+    return _row(f"paper's law ({'Prop. 1' if base == 'adaptive-friction' else 'Prop. 2'})", sol, est,
+                np.zeros_like(est), true, q_e, angles)
+
+
+def _no_excitation(design, base, plant, q_e, t1, true, samples, theta_hat0=None, ctrl=None):
+    if ctrl is None:  # the finite-time DREM controller (pass the scenario's own to reuse its compiled loop)
+        ctrl = EstimatedController(design, base=base, estimator="drem", finite_time=True, theta_hat0=theta_hat0)
     x0 = list(q_e) + [0.0] * len(q_e)
     sol, e, exc, _ = _run(plant, ctrl, x0, t1, samples)
     return {"x0": x0, "final_estimate": float(e[-1]), "initial_estimate": float(e[0]), "true": true,
@@ -146,16 +164,17 @@ def run(out_dir: str, quick: bool = False) -> dict:
     dp = Plant.of(dd.system)
     theta = float(dp.value("theta"))
     t_a, t_d = 20.0, (30.0 if quick else 60.0)
-    variants = VARIANTS[:3] if quick else VARIANTS
+    # quick: the default (finite-time DREM) and the paper's kind (gradient); the full run has all five
+    variants = [VARIANTS[2], VARIANTS[0]] if quick else VARIANTS
     res: dict = {"settings": {"acrobot": {"x0": list(ACROBOT_X0), "r": R_TRUE, "r_hat0": 0.0, "t1": t_a},
                               "disk_on_disk": {"x0": list(DISK_X0), "theta": theta, "theta_hat0": theta / 2, "t1": t_d},
                               "noise": NOISE | {"band_rad_s": [5.0, 50.0], "modes": 8}, "quick": quick,
                               "gains": "library defaults: eps=1e-6, lam=5, gamma=1, a=1, mu=0.05"}}
     figs = []
-    res["acrobot"], f = _scenario("acrobot", ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, ad.q_e,
+    res["acrobot"], f, ca = _scenario("acrobot", ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, ad.q_e,
                                   ad.system.angles, 401, out_dir, variants=variants)
     figs += f
-    res["disk_on_disk"], f = _scenario("disk_on_disk", dd, "adaptive-potential", dp, DISK_X0, t_d, theta, dd.q_e,
+    res["disk_on_disk"], f, cd = _scenario("disk_on_disk", dd, "adaptive-potential", dp, DISK_X0, t_d, theta, dd.q_e,
                                        dd.system.angles, 601, out_dir, theta_hat0=[theta / 2], variants=variants)
     figs += f
     res["noise"] = {
@@ -163,33 +182,102 @@ def run(out_dir: str, quick: bool = False) -> dict:
         "disk_on_disk": _noise_study(dd, "adaptive-potential", dp, DISK_X0, t_d, theta, seeds, 201,
                                      theta_hat0=[theta / 2], quick=quick),
     }
+    res["paper_law"] = {
+        "acrobot": _paper_law(ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, ad.q_e, ad.system.angles, 401),
+        "disk_on_disk": _paper_law(dd, "adaptive-potential", dp, DISK_X0, t_d, theta, dd.q_e, dd.system.angles, 601,
+                                   theta_hat0=[theta / 2]),
+    }
     res["no_excitation"] = {
-        "acrobot": _no_excitation(ad, "adaptive-friction", ap, ad.q_e, 10.0, R_TRUE, 101),
-        "disk_on_disk": _no_excitation(dd, "adaptive-potential", dp, dd.q_e, 10.0, theta, 101, theta_hat0=[theta / 2]),
+        "acrobot": _no_excitation(ad, "adaptive-friction", ap, ad.q_e, 10.0, R_TRUE, 401,
+                                  ctrl=ca.get(("drem", "ce", True))),
+        "disk_on_disk": _no_excitation(dd, "adaptive-potential", dp, dd.q_e, 10.0, theta, 601, theta_hat0=[theta / 2],
+                                       ctrl=cd.get(("drem", "ce", True))),
     }
     res["figures"] = [os.path.basename(p) for p in figs]
     res["claims"] = claims(res)
     res["elapsed_s"] = time.time() - started
     write_json(os.path.join(out_dir, "metrics.json"), res)
-    atomic_write_text(os.path.join(out_dir, "estimation.md"), report_markdown(res))
+    md = report_markdown(res)
+    atomic_write_text(os.path.join(out_dir, "estimation.md"), md)
+    res["markdown"] = md
     return res
 
 
+def _slug(text: str) -> str:
+    return "-".join("".join(c if c.isalnum() else " " for c in text.lower()).split())
+
+
 def claims(res: dict) -> list[dict]:
+    """Claims rows ``{id, statement, where, measured, verdict, why, estimator}`` (the report's format).
+
+    "The estimate converges to the true value": the paper's laws (Props. 1, 2) and each idapbc
+    estimator; then the noise study (bias within 1%) and the no-excitation run (no learning)."""
     out = []
-    for sysname, tl, true in (("acrobot", 20.0, R_TRUE), ("disk_on_disk", res["settings"]["disk_on_disk"]["t1"],
-                                                            res["settings"]["disk_on_disk"]["theta"])):
-        for row in res[sysname]:
+    for sysname, true in (("acrobot", R_TRUE), ("disk_on_disk", res["settings"]["disk_on_disk"]["theta"])):
+        tl = res["settings"][sysname]["t1"]
+        sym = "r_hat -> r" if sysname == "acrobot" else "theta_hat -> theta"
+        statement = (f"{sysname}: the estimate converges to the true value ({sym} = {true:.6g}, within 1% by "
+                     f"t1 = {tl:g} s" + (", states converged)" if sysname == "acrobot" else ")"))
+        rows = ([res["paper_law"][sysname]] if "paper_law" in res else []) + list(res[sysname])
+        for row in rows:
+            paper = row["estimator"].startswith("paper")
             ok = row["within_1pct_from"] is not None and row["within_1pct_from"] <= tl and row["status"] == "success"
             conv = row["converged"]
-            out.append({"statement": f"{sysname}: the estimate converges to the true value (within 1% by t1 = {tl:g} s)"
-                        + (", states converged" if sysname == "acrobot" else ""),
-                        "estimator": row["estimator"],
-                        "measured": f"final {row['final_estimate']:.6g} (true {true:.6g}, rel. error "
-                                    f"{row['relative_error']:.2e}), within 1% from t = {row['within_1pct_from']}, "
-                                    f"state converged: {conv}",
-                        "verdict": "reproduced" if ok and (conv or sysname != "acrobot") else "not reproduced"})
+            good = ok and (conv or sysname != "acrobot")
+            if paper:
+                why = ("regulation gives no persistent excitation: (q_e, 0, any estimate) is an equilibrium, so the "
+                       "estimate stops wherever the transient leaves it")
+            elif good:
+                why = ("the transient excites the regressor over an interval; finite-time DREM needs only gamma int "
+                       "Delta^2 >= -ln(1 - mu), concurrent learning keeps the informative points"
+                       if ("finite-time" in row["estimator"] or "concurrent" in row["estimator"]) else
+                       "the excitation lasts long enough for the exponential error decay")
+            elif not ok:
+                why = ("interval excitation only: e(t) = e(0) exp(-gamma int Delta^2) keeps a fraction of the initial "
+                       "error once the regressor dies" if "drem" in row["estimator"] else
+                       "the regressor dies with the motion before the error has decayed")
+            else:
+                why = f"estimate within 1%, but the states are not converged at t1 (error {row['final_state_error']:.3g})"
+            out.append({
+                "id": f"estimation-{_slug(sysname)}-{_slug(row['estimator'])}",
+                "statement": statement,
+                "where": ("paper Prop. 1, eq. 21 (r_hat -> r)" if sysname == "acrobot" else
+                          "paper Prop. 2, eq. 36 (theta_hat -> theta)") if paper else
+                         "issue 12; idapbc.estimation (docs/estimation.md §3)",
+                "estimator": row["estimator"],
+                "measured": f"{row['estimator']}: final {row['final_estimate']:.6g} (true {true:.6g}, rel. error "
+                            f"{row['relative_error']:.2e}), within 1% from t = {_fmt_t(row['within_1pct_from'])}, "
+                            f"final state error {row['final_state_error']:.3g} (converged: {conv})",
+                "verdict": "reproduced" if good else "not reproduced",
+                "why": why})
+        noise = res.get("noise", {}).get(sysname, {})
+        if noise:
+            best = min(noise.items(), key=lambda kv: abs(kv[1]["relative_bias"]))
+            within = abs(best[1]["relative_bias"]) <= 0.01
+            out.append({"id": f"estimation-{_slug(sysname)}-noise", "statement":
+                        f"{sysname}: under measurement noise (RMS {NOISE['sigma_q']:g} on q and p) the estimate is "
+                        "unbiased to 1%", "where": "issue 12 (noise study)", "estimator": best[0],
+                        "measured": f"best of {len(noise)} settings, {best[0]}: bias {100 * best[1]['relative_bias']:+.2f}%, "
+                                    f"spread {100 * best[1]['spread_std'] / true:.2f}% over seeds {best[1]['seeds']}",
+                        "verdict": "reproduced" if within else "not reproduced",
+                        "why": "errors in variables: the same noisy p enters y and phi; eps at the regressor's noise "
+                               "floor stops learning from noise" + ("" if within else
+                                                                    "; the regressor is only a few times that floor")})
+        ne = res.get("no_excitation", {}).get(sysname)
+        if ne:
+            still = ne["max_abs_Delta"] == 0.0 and ne["final_estimate"] == ne["initial_estimate"]
+            out.append({"id": f"estimation-{_slug(sysname)}-no-excitation", "statement":
+                        f"{sysname}: at rest at q_e nothing is learnt (no excitation, Delta = 0)",
+                        "where": "issue 12 (identifiability)", "estimator": "drem finite-time (CE)",
+                        "measured": f"estimate {ne['initial_estimate']:.6g} -> {ne['final_estimate']:.6g} (true "
+                                    f"{ne['true']:.6g}), max |Delta| = {ne['max_abs_Delta']:.3g}",
+                        "verdict": "reproduced" if still else "not reproduced",
+                        "why": "the regressor vanishes at rest (G^T M^-1 p = 0 for friction, F(q_e) = 0 for theta)"})
     return out
+
+
+def _fmt_t(t):
+    return "never" if t is None else f"{t:.3g} s"
 
 
 def report_markdown(res: dict) -> str:
@@ -213,6 +301,12 @@ def report_markdown(res: dict) -> str:
         lines += ["", f"No excitation (at rest at q_e): estimate {ne['initial_estimate']:.6g} -> {ne['final_estimate']:.6g} "
                   f"(true {ne['true']:.6g}); max |Delta| = {ne['max_abs_Delta']:.3g}: the regressor vanishes at rest "
                   "(Phi = 0 at p = 0 for friction, F(q_e) = 0 for theta), so Delta stays 0 and nothing is learnt.", ""]
-    lines += ["### Claims", "", md_table(["statement", "estimator", "measured", "verdict"],
-                                         [[c["statement"], c["estimator"], c["measured"], c["verdict"]] for c in res["claims"]]), ""]
+    if "paper_law" in res:
+        lines += ["### The paper's adaptive laws from the same starts", "",
+                  md_table(["system", "law", "final estimate", "rel. error", "within 1% from [s]", "converged"],
+                           [[k, r["estimator"], r["final_estimate"], r["relative_error"], r["within_1pct_from"],
+                             r["converged"]] for k, r in res["paper_law"].items()]), ""]
+    lines += ["### Claims", "", md_table(["id", "statement", "where", "measured", "verdict", "why"],
+                                         [[c["id"], c["statement"], c["where"], c["measured"], f"**{c['verdict']}**",
+                                           c["why"]] for c in res["claims"]]), ""]
     return "\n".join(lines)
