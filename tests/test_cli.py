@@ -202,7 +202,7 @@ def test_every_simulate_option_is_documented_and_honoured(tmp_path):
         a = scenario_from_args(parser.parse_args(base)).realise().scenario
         b = scenario_from_args(parser.parse_args(base + [opt.flag, *opt.example])).realise().scenario
         assert a != b, f"{opt.flag} {opt.example} did not change the realised scenario"
-        changed = {k for k, v in b.to_dict().items() if a.to_dict()[k] != v}
+        changed = {k for k, v in b.to_dict().items() if a.to_dict().get(k) != v}
         assert opt.field.split(".")[0] in changed, (opt.flag, changed)
         checked.add(opt.flag)
     assert {"--gamma", "--psi1", "--psi2", "--believe", "--rtol", "--x0", "--param"} <= checked

@@ -154,7 +154,8 @@ def estimator_options() -> list[Option]:
         who = ", ".join(k for k, _ in users)
         defaults = sorted({str(gg.default) for _, gg in users if gg.default is not None})
         text = f"{g.doc}{' [' + g.constraint + ']' if g.constraint else ''}; estimators: {who}"
-        example = ("true",) if g.type == "bool" else ("3",)
+        # a value other than the default, valid for the gain (the option test changes each one)
+        example = ("false",) if g.type == "bool" else ("0.5",) if g.constraint == "in (0, 1)" else ("3",)
         out.append(Option((flag,), f"estimator_gains.{g.name}", text, ", ".join(defaults) or None, {}, example))
     return out
 
