@@ -169,4 +169,8 @@ def test_sweep_with_drem(tmp_path, capsys):
     out = _run_json(capsys, ["sweep", "acrobot", "--controller", "adaptive-friction", "--estimator", "drem",
                              "--x0", f"{PI},0,0,0", "--param", "friction=1:3", "--n", "3", "--t1", "10",
                              "--out", str(tmp_path / "sw"), "--no-progress", "--json"])
-    assert out
+    assert out["status_counts"] == {"success": 3}
+    z = np.load(tmp_path / "sw" / "results.npz", allow_pickle=True)
+    col = 4 + Scenario.from_dict(out["scenario"]).realise().controller.state_names.index("friction_hat")
+    # each sample's DREM estimate follows its own (swept) plant friction
+    assert np.all(np.abs(z["y_t1"][:, col] - z["swept_friction"]) <= 0.01 * z["swept_friction"])
