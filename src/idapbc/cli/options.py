@@ -143,6 +143,7 @@ def estimator_options() -> list[Option]:
     text = ("parameter estimator driving the adaptive controller (--controller adaptive-friction | "
             "adaptive-potential | adaptive-potential-st names the unknown): "
             + "; ".join(f"{k} ({e.doc})" for k, e in entries.items()))
+    text += "; 'none' drops the estimator of a --scenario file"
     out = [Option(("--estimator",), "estimator", text, "none: the paper's adaptive law",
                   {"metavar": "{" + ",".join(entries) + "}"}, ("drem",)),
            Option(("--estimator-mode",), "estimator_mode", "how the estimate is used: ce (certainty equivalence: "
