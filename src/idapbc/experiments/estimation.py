@@ -153,8 +153,12 @@ def _no_excitation(design, base, plant, q_e, t1, true, samples, theta_hat0=None,
             "max_abs_Delta": float(np.max(np.abs(exc))), "status": sol.status.value}
 
 
-def run(out_dir: str, quick: bool = False) -> dict:
-    """Run the study, write figures, ``metrics.json`` and ``estimation.md`` into ``out_dir``."""
+def run(out_dir: str, quick: bool = False, link_prefix: str = "") -> dict:
+    """Run the study, write figures, ``metrics.json`` and ``estimation.md`` into ``out_dir``.
+
+    Returns the numbers plus ``claims`` (rows: id, statement, where, measured, verdict, why),
+    ``figures`` (names in ``out_dir``) and ``markdown``, the report section, whose figure links are
+    ``link_prefix + name`` (e.g. ``"estimation/"`` when the report sits one directory above)."""
     started = time.time()
     os.makedirs(out_dir, exist_ok=True)
     seeds = (0, 1) if quick else (0, 1, 2, 3)
@@ -197,9 +201,8 @@ def run(out_dir: str, quick: bool = False) -> dict:
     res["claims"] = claims(res)
     res["elapsed_s"] = time.time() - started
     write_json(os.path.join(out_dir, "metrics.json"), res)
-    md = report_markdown(res)
-    atomic_write_text(os.path.join(out_dir, "estimation.md"), md)
-    res["markdown"] = md
+    atomic_write_text(os.path.join(out_dir, "estimation.md"), report_markdown(res))
+    res["markdown"] = report_markdown(res, link_prefix)
     return res
 
 
@@ -280,7 +283,7 @@ def _fmt_t(t):
     return "never" if t is None else f"{t:.3g} s"
 
 
-def report_markdown(res: dict) -> str:
+def report_markdown(res: dict, link_prefix: str = "") -> str:
     s = res["settings"]
     lines = ["## Estimates that converge (DREM, gradient, concurrent learning)", "",
              f"Gains: {s['gains']} (the same for every scenario). Noise model: band-limited sum of 8 sinusoids "
@@ -290,6 +293,9 @@ def report_markdown(res: dict) -> str:
                            ("disk_on_disk", f"Disk-on-disk, theta = {s['disk_on_disk']['theta']:.7g}, x0 = "
                             f"{tuple(s['disk_on_disk']['x0'])}, theta_hat(0) = theta/2, t1 = {s['disk_on_disk']['t1']:g} s")):
         lines += [f"### {title}", ""]
+        png = f"estimation_{sysname}.png"
+        if png in res.get("figures", []):
+            lines += [f"![{sysname}: estimate against the true value, excitation beneath]({link_prefix}{png})", ""]
         rows = [[r["estimator"], r["status"], r["final_estimate"], r["relative_error"], r["within_1pct_from"],
                  r["final_state_error"], r["converged"], r["peak_excitation"]] for r in res[sysname]]
         lines.append(md_table(["estimator", "status", "final estimate", "rel. error", "within 1% from [s]",
