@@ -169,6 +169,11 @@ def _base_args(option):
 
     if option.flag == "--believe":  # its example believes the disk-on-disk's theta
         return ["disk-on-disk"]
+    if option.field and option.field.startswith("estimator"):  # an estimator drives an adaptive controller
+        est = [] if option.field == "estimator" else ["--estimator", next(
+            k for k, e in registry.estimators().items() if any(g.name == option.field[16:] for g in e.gains))
+            if option.field.startswith("estimator_gains.") else "drem"]
+        return ["acrobot", "--controller", "adaptive-friction", *est]
     if option.field and option.field.startswith("gains."):
         key = next(k for k, e in registry.controllers().items() if any(g.name == option.field[6:] for g in e.gains))
         return [_system_for(key), "--controller", key]
@@ -198,7 +203,7 @@ def test_every_simulate_option_is_documented_and_honoured(tmp_path):
         a = scenario_from_args(parser.parse_args(base)).realise().scenario
         b = scenario_from_args(parser.parse_args(base + [opt.flag, *opt.example])).realise().scenario
         assert a != b, f"{opt.flag} {opt.example} did not change the realised scenario"
-        changed = {k for k, v in b.to_dict().items() if a.to_dict()[k] != v}
+        changed = {k for k, v in b.to_dict().items() if a.to_dict().get(k) != v}
         assert opt.field.split(".")[0] in changed, (opt.flag, changed)
         checked.add(opt.flag)
     assert {"--gamma", "--psi1", "--psi2", "--believe", "--rtol", "--x0", "--param"} <= checked
