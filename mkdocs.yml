@@ -43,6 +43,7 @@ nav:
       - Extending idapbc: extending.md
       - Did it work? Outcomes: outcomes.md
       - Real machines: machines.md
+      - "Scale: caches and Dask": scale.md
       - Input safety: input-safety.md
       - Reliability: reliability.md
   - Systems:
@@ -53,5 +54,6 @@ nav:
   - Theory:
       - Adaptive friction (Prop. 1): adaptive-friction.md
       - Adaptive potential (Props. 2, 3): adaptive-potential.md
+      - Estimators that converge: estimation.md
       - Paper notes: paper-notes.md
   - API reference: api.md
