@@ -236,7 +236,8 @@ class BatchSolution(Result):
             status=Status(int(self.codes[i])), message=self.message(i), t_final=float(self.t_final[i]),
             steps=int(self.steps[i]), coordinate_names=self.coordinate_names, momentum_names=self.momentum_names,
             state_names=self.state_names, system=self.system, controller=self.controller,
-            options=self.options, plant_values=dict(zip(self.parameter_names, self.params[i].tolist())))
+            options=self.options, plant_values=dict(zip(self.parameter_names, self.params[i].tolist())),
+            u_max=self.u_max)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: per-sample status labels, end times, steps and plant parameters, plus
@@ -508,4 +509,4 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
         uncertain_names=tuple(controller.uncertain_names), coordinate_names=tuple(s.name for s in system.q),
         momentum_names=tuple(s.name for s in system.p), state_names=tuple(controller.state_names),
         q_e=tuple(design.q_e), angles=tuple(system.angles), system=system.name, controller=controller.key,
-        options=opts, engine=engine, wall_time=wall)
+        options=opts, engine=engine, wall_time=wall, u_max=plant.u_max)

@@ -65,7 +65,7 @@ def closed_loop_expressions(plant: Plant, controller: Controller) -> tuple[list,
     model = controller.system
     u_num, xi_num = controller.numeric_laws()
     rename = {ms: ps for ms, ps in zip(tuple(model.q) + tuple(model.p), tuple(system.q) + tuple(system.p))}
-    u = [e.xreplace(rename) for e in u_num]
+    u = plant.saturate([e.xreplace(rename) for e in u_num])  # actuator limits act on the plant only
     xi_dot = [e.xreplace(rename) for e in xi_num]
     field_ = plant.field.xreplace(dict(zip(plant.u_symbols, u)))
     args = list(system.q) + list(system.p) + list(controller.state_symbols) + list(plant.parameter_symbols)
@@ -140,7 +140,7 @@ def fused_field(plant: Plant | MechanicalSystem, controller: Controller,
         raise ParameterError(f"plant of {system.name!r} has no parameter(s) {sorted(unknown)}")
     varying = tuple(names) if varying is None else tuple(v for v in names if v in set(varying))
     fixed = tuple((nm, float(v)) for nm, v in plant.values if nm not in varying)
-    return _fields.get(controller, (system, varying, fixed),
+    return _fields.get(controller, (system, varying, fixed, plant.u_max),
                        lambda: _build_field(plant, controller, varying, fixed))
 
 
@@ -227,7 +227,7 @@ def compile_loop(plant: Plant | MechanicalSystem, controller: Controller) -> Com
     """Compile (memoised) the closed loop of ``controller`` on ``plant``'s structure."""
     plant = _as_plant(plant)
     _check_compatible(plant.system, controller)
-    return _loops.get(controller, plant.system, lambda: _build_loop(plant, controller))
+    return _loops.get(controller, (plant.system, plant.u_max), lambda: _build_loop(plant, controller))
 
 
 def _build_loop(plant: Plant, controller: Controller) -> CompiledLoop:
@@ -249,7 +249,8 @@ def _build_loop(plant: Plant, controller: Controller) -> CompiledLoop:
 
     u_num, _ = controller.numeric_laws()
     # The controller's expressions use the model's q, p symbols; the plant shares names.
-    u_fn = jax_function([model.q, model.p, xi], u_num)
+    # ``control`` is the applied (saturated) input, as in the field.
+    u_fn = jax_function([model.q, model.p, xi], Matrix(plant.saturate(list(u_num))))
     energy_fn = jax_function([system.q, system.p, plant.parameter_symbols], system.H)
     theta_syms = controller.uncertain_symbols
     storage_fn = jax_function([model.q, model.p, xi, theta_syms], controller.numeric_storage())

@@ -90,6 +90,40 @@ def decode(code, y_end, rhs_end) -> np.ndarray:
     return code
 
 
+def input_metrics(t, u, u_max=None) -> dict[str, Any]:
+    """Input metrics of sampled inputs ``u`` (time on axis -2, inputs on -1):
+
+    * ``peak_abs_u``: ``max |u_i|`` over samples and inputs;
+    * ``rms_u``: ``sqrt(int |u|^2 dt / (t1 - t0))`` (trapezoidal, |u| the Euclidean norm);
+    * ``saturated_fraction``: fraction of samples at which some input sits at its limit
+      (``|u_i| >= u_max_i``; 0 without limits), the samples being equally spaced in time;
+    * ``u_max``: the limits (``None``: unlimited).
+
+    NaN samples (after a failure) are left out; a run with none left gives NaN.
+    """
+    t = np.asarray(t, dtype=float)
+    u = np.asarray(u, dtype=float)
+    ok = np.all(np.isfinite(u), axis=-1)
+    if u.ndim != 2:
+        raise ValueError("input_metrics takes one trajectory (u of shape (T, m))")
+    if not ok.any():
+        return {"peak_abs_u": float("nan"), "rms_u": float("nan"), "saturated_fraction": float("nan"),
+                "u_max": None if u_max is None else list(u_max)}
+    tt, uu = t[ok], u[ok]
+    sq = np.sum(uu ** 2, axis=-1)
+    span = tt[-1] - tt[0]
+    trap = np.trapezoid if hasattr(np, "trapezoid") else np.trapz
+    rms = float(np.sqrt(trap(sq, tt) / span)) if span > 0 else float(np.sqrt(sq[0]))
+    if u_max is None:
+        sat = 0.0
+    else:
+        lim = np.asarray(u_max, dtype=float)
+        # the clip returns the limit exactly; the margin covers the last bit of rounding
+        sat = float(np.mean(np.any(np.abs(uu) >= lim * (1 - 1e-12), axis=-1)))
+    return {"peak_abs_u": float(np.max(np.abs(uu))), "rms_u": rms, "saturated_fraction": sat,
+            "u_max": None if u_max is None else list(u_max)}
+
+
 def worst_component(y_end: np.ndarray, names) -> str:
     """Name of the largest (or first non-finite) component of an end state, for the advice."""
     mags = np.where(np.isfinite(y_end), np.abs(y_end), np.inf)
@@ -113,6 +147,7 @@ class Result:
     system: str
     controller: str
     options: Any
+    u_max: tuple | None = None  # the plant's torque limits (None: unlimited)
 
     @property
     def n(self) -> int:
@@ -142,6 +177,10 @@ class Result:
     def _options_dict(self) -> dict:
         o = self.options
         return {"solver": o.solver, "rtol": o.rtol, "atol": o.atol, "max_steps": o.max_steps}
+
+    def input_metrics(self) -> dict[str, Any]:
+        """Peak |u|, RMS u and the fraction of time saturated (see :func:`input_metrics`)."""
+        return input_metrics(self.t, self.u, self.u_max)
 
     def _common_dict(self) -> dict[str, Any]:
         return {"system": self.system, "controller": self.controller, "columns": self.columns,

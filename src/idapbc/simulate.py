@@ -175,7 +175,7 @@ class Solution(Result):
         """JSON-ready dict: the CLI contract (status, t, x, u, Hd) plus metadata."""
         return jsonable({"status": self.status.label, "message": self.message, "t_final": self.t_final,
                          **self._common_dict(), "steps": self.steps, "options": self._options_dict(),
-                         "plant": self.plant_values})
+                         "plant": self.plant_values, "inputs": self.input_metrics()})
 
     def to_csv(self, path: str | os.PathLike) -> None:
         """Write t, states, inputs and energies as CSV (atomically)."""
@@ -278,4 +278,5 @@ def _solution(out: dict, plant: Plant, controller: Controller, loop: CompiledLoo
         Hd=np.asarray(out["Hd"], dtype=float), status=status, message=status.advice(t_final, opts, worst),
         t_final=t_final, steps=int(out["steps"]), coordinate_names=tuple(v.name for v in s.q),
         momentum_names=tuple(v.name for v in s.p), state_names=controller.state_names,
-        system=s.name, controller=controller.key, options=opts, plant_values=plant.value_dict())
+        system=s.name, controller=controller.key, options=opts, plant_values=plant.value_dict(),
+        u_max=plant.u_max)

@@ -54,6 +54,18 @@ def _floats(value, what: str) -> np.ndarray:
     return arr
 
 
+def _limits(value, m: int) -> tuple:
+    """Validated per-input torque limits (finite or inf, > 0), length ``m``."""
+    arr = _floats(value, "u_max")
+    if arr.size == 1 and m > 1:
+        arr = np.repeat(arr, m)
+    if arr.size != m:
+        raise DimensionError(f"u_max must be one number or {m} (one per input), got {arr.size}")
+    if np.any(np.isnan(arr)) or np.any(arr <= 0):
+        raise ParameterError(f"u_max must be > 0 (inf: no limit), got {arr.tolist()}; pass None for no limit")
+    return tuple(float(v) for v in arr)
+
+
 @dataclass(frozen=True)
 class Plant:
     """A :class:`MechanicalSystem` with true parameter values and friction (eq. 12-13).
@@ -63,12 +75,23 @@ class Plant:
 
     system: MechanicalSystem
     values: tuple  # ((name, value), ...) for every plant parameter, in order
+    u_max: tuple | None = None  # per-input torque limit; None: no saturation
+
+    def __post_init__(self):
+        if self.u_max is not None:
+            object.__setattr__(self, "u_max", _limits(self.u_max, self.system.m))
 
     @classmethod
     def of(cls, system: MechanicalSystem, *, values: Mapping[str, float] | None = None,
            friction: float | Sequence[float] = 0.0,
-           joint_friction: Sequence[float] | None = None) -> "Plant":
+           joint_friction: Sequence[float] | None = None,
+           u_max: float | Sequence[float] | None = None) -> "Plant":
         """Plant of ``system`` with ``values`` overriding nominal parameters.
+
+        ``u_max`` (a scalar for every input, or one value per input; ``None``: unlimited) is
+        the actuator limit: the applied input is ``clip(u, -u_max, u_max)``.  Where the clip
+        is active the closed loop is no longer eq. 4 and the design's certificate
+        (Hd non-increasing) does not hold.
 
         ``friction`` is the matched friction r (scalar when m = 1) of eq. 13; ``joint_friction``
         gives the diagonal friction of each coordinate (length n).  Friction values can also
@@ -106,7 +129,7 @@ class Plant:
         for prm in params:
             val = values.get(prm.name, prm.value)
             resolved.append((prm.name, check_value(prm.name, val, prm.kind)))
-        plant = cls(system, tuple(resolved))
+        plant = cls(system, tuple(resolved), u_max)
         if any(k in system.parameter_names for k in values):
             # True values may make M indefinite (e.g. c3^2 > c1 c2 for the Acrobot): refuse them.
             system.check_inertia(samples=32, values={k: v for k, v in values.items() if k in system.parameter_names})
@@ -146,7 +169,11 @@ class Plant:
         """Copy with some parameter values changed (friction included)."""
         current = self.value_dict()
         current.update(values)
-        return Plant.of(self.system, values=current)
+        return Plant.of(self.system, values=current, u_max=self.u_max)
+
+    def with_u_max(self, u_max: float | Sequence[float] | None) -> "Plant":
+        """Copy with another torque limit (``None``: unlimited)."""
+        return Plant(self.system, self.values, u_max)
 
     @property
     def friction(self) -> np.ndarray:
@@ -177,3 +204,10 @@ class Plant:
     def field(self) -> Matrix:
         """Symbolic open-loop field (eq. 12) in x, u and the plant parameter symbols."""
         return self.system.vector_field(self.u_symbols, self.R_f)
+
+    def saturate(self, u: Sequence[sp.Expr]) -> list:
+        """``clip(u_i, -u_max_i, u_max_i)`` as SymPy expressions (``u`` unchanged without limits)."""
+        if self.u_max is None:
+            return list(u)
+        return [e if not np.isfinite(U) else sp.Min(sp.Float(U), sp.Max(sp.Float(-U), e))
+                for e, U in zip(u, self.u_max)]
