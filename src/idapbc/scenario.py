@@ -90,6 +90,10 @@ class Scenario:
     params: Mapping[str, float] = field(default_factory=dict)
     friction: tuple | None = None
     joint_friction: tuple | None = None
+    u_max: tuple | None = None
+    sample_period: float | None = None
+    noise_std: float = 0.0
+    noise_seed: int = D.SEED
     x0: tuple | None = None
     xi0: tuple | None = None
     t1: float | None = None
@@ -117,6 +121,27 @@ class Scenario:
         object.__setattr__(self, "params", _freeze({k: float(v) for k, v in self.params.items()}))
         for name in ("friction", "joint_friction", "x0", "xi0"):
             object.__setattr__(self, name, _floats(name, getattr(self, name)))
+        if self.u_max is not None:
+            if isinstance(self.u_max, (int, float)) and not isinstance(self.u_max, bool):
+                object.__setattr__(self, "u_max", (self.u_max,))
+            try:
+                lim = tuple(float(v) for v in self.u_max)
+            except (TypeError, ValueError):
+                raise SimulationInputError(f"u_max: expected a number or a list of numbers, got {self.u_max!r}") from None
+            if not all(v > 0 for v in lim):  # inf allowed (no limit on that input), NaN refused
+                raise SimulationInputError(f"u_max: every limit must be > 0, got {list(lim)}")
+            object.__setattr__(self, "u_max", lim)
+        if self.sample_period is not None:
+            T = self.sample_period
+            if isinstance(T, bool) or not isinstance(T, (int, float)) or not math.isfinite(T) or T <= 0:
+                raise SimulationInputError(f"sample_period: must be a finite number > 0, got {T!r}")
+            object.__setattr__(self, "sample_period", float(T))
+        if isinstance(self.noise_std, bool) or not isinstance(self.noise_std, (int, float)) \
+                or not math.isfinite(self.noise_std) or self.noise_std < 0:
+            raise SimulationInputError(f"noise_std: must be a finite number >= 0, got {self.noise_std!r}")
+        object.__setattr__(self, "noise_std", float(self.noise_std))
+        if isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int) or self.noise_seed < 0:
+            raise SimulationInputError(f"noise_seed: must be an integer >= 0, got {self.noise_seed!r}")
         if self.t1 is not None:
             if isinstance(self.t1, bool) or not isinstance(self.t1, (int, float)) or not math.isfinite(self.t1) \
                     or self.t1 <= 0:
@@ -274,9 +299,9 @@ class Scenario:
         ctrl = entry.cls(design, **kwargs)
         try:
             plant = Plant.of(model, values=dict(self.params), friction=self.friction if self.friction else 0.0,
-                             joint_friction=self.joint_friction)
+                             joint_friction=self.joint_friction, u_max=self.u_max)
         except IDAPBCError as exc:
-            raise type(exc)(f"friction/joint_friction/params: {exc}") from None
+            raise type(exc)(f"friction/joint_friction/params/u_max: {exc}") from None
         n = plant.system.n
         x0 = self.x0 if self.x0 is not None else tuple(float(v) for v in sysdef["x0"])
         if len(x0) != 2 * n:
@@ -291,6 +316,10 @@ class Scenario:
                        system_hash=sysdef["hash"])
         options = {"samples": self.samples, "solver": self.solver, "rtol": self.rtol, "atol": self.atol,
                    "max_steps": self.max_steps, "divergence": self.divergence}
+        if self.sample_period is not None:
+            options["sample_period"] = self.sample_period
+        if self.noise_std > 0:
+            options["noise"] = {"std": self.noise_std, "seed": self.noise_seed}
         return Realised(full, name, design, plant, ctrl, np.asarray(x0, dtype=float),
                         np.asarray(xi0, dtype=float), t1, options)
 

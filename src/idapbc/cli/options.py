@@ -152,6 +152,8 @@ def system_options(*, sweep: bool) -> list[Option]:
                0.0, example=("1.5",)),
         Option(("--joint-friction",), "joint_friction", "diagonal joint friction d1,...,dn (unmatched on "
                "unactuated joints)", "0 on every joint", example=("0.1,0.2",)),
+        Option(("--u-max",), "u_max", "torque limit(s): u = clip(u, -U, U), one value or one per input "
+               "(the design's certificate does not hold while saturated)", "no limit", example=("150",)),
         Option(("--x0",), "x0", "initial state q1,...,qn,p1,...,pn", "the system's", example=("3,0,0,0",)),
         Option(("--xi0",), "xi0", "initial controller state", "the controller's", example=("0.5",)),
         Option(("--t1",), "t1", "final time [s]", "the system's", {"type": float}, ("3",)),
@@ -164,6 +166,12 @@ def system_options(*, sweep: bool) -> list[Option]:
     else:
         opts.append(Option(("--param",), "params", "true plant parameter value NAME=VALUE; repeatable",
                            "nominal values", {"action": "append", "metavar": "NAME=VALUE"}, ("c1=2.5",)))
+        opts.append(Option(("--sample-period",), "sample_period", "run the controller at this period [s] with "
+                           "zero-order hold", "continuous", {"type": float}, ("0.01",)))
+        opts.append(Option(("--noise-std",), "noise_std", "std of the Gaussian noise added to the measured (q, p)",
+                           0.0, {"type": float}, ("0.001",)))
+        opts.append(Option(("--noise-seed",), "noise_seed", "seed of the measurement noise", D.SEED,
+                           {"type": int}, ("3",)))
         opts.append(Option(("--theta-hat0",), "xi0", "initial estimate (alias of --xi0)", "the controller's",
                            example=("0.5",)))
     return opts
@@ -245,6 +253,8 @@ def scenario_from_args(args, *, sweep: bool = False):
         changes["joint_friction"] = floats(args.joint_friction, "joint_friction")
     if not sweep and args.param:
         changes["params"] = dict(base.params if base else {}, **assignments(args.param, "params"))
+    if getattr(args, "u_max", None) is not None:
+        changes["u_max"] = floats(args.u_max, "u_max")
     if args.x0 is not None:
         changes["x0"] = floats(args.x0, "x0")
     xi0 = args.xi0
@@ -255,8 +265,9 @@ def scenario_from_args(args, *, sweep: bool = False):
         xi0 = theta
     if xi0 is not None:
         changes["xi0"] = floats(xi0, "xi0")
-    for name in ("t1", "solver", "rtol", "atol", "max_steps", "samples"):
-        value = getattr(args, name)
+    for name in ("t1", "solver", "rtol", "atol", "max_steps", "samples", "sample_period", "noise_std",
+                 "noise_seed"):
+        value = getattr(args, name, None)
         if value is not None:
             changes[name] = value
     if base is None:
@@ -273,7 +284,8 @@ FIELD_FLAGS = {"system": "system", "controller": "--controller", "friction": "--
                "samples": "--samples", "scenario": "--scenario", "system_hash": "system",
                "x0_ranges": "--x0-range", "n": "--n", "seed": "--seed", "grid": "--grid",
                "chunk_size": "--chunk-size", "tol": "--tol", "band": "--band", "out": "--out",
-               "resume": "--resume", "format": "--scenario", "design_parameters": "--scenario"}
+               "resume": "--resume", "u_max": "--u-max", "sample_period": "--sample-period",
+               "noise_std": "--noise-std", "noise_seed": "--noise-seed", "format": "--scenario", "design_parameters": "--scenario"}
 _PREFIX = re.compile(r"^([A-Za-z0-9_./]+): ")
 
 
