@@ -60,8 +60,33 @@ def _floats(name: str, value, *, allow_none: bool = True) -> tuple | None:
 
 
 def is_model_file(system: str) -> bool:
-    """Whether ``system`` names a model file rather than a registered system."""
-    return system.endswith(".toml") or os.path.sep in system
+    """Whether ``system`` names a model file (TOML or MJCF) rather than a registered system."""
+    return system.endswith((".toml", ".xml")) or os.path.sep in system
+
+
+def is_mjcf(system: str) -> bool:
+    """Whether ``system`` names a MuJoCo MJCF file (``.xml``)."""
+    return system.endswith(".xml")
+
+
+_MJCF: dict = {}
+
+
+def load_mjcf_cached(path: str, digest: str):
+    """The MuJoCo model of an MJCF file in the paper's Acrobot form (one load per content hash).
+
+    Only two-link chains actuated at the elbow have a design in the library (§6.1,
+    :func:`idapbc.plants.mujoco.as_acrobot`); anything else is refused naming what is missing.
+    """
+    key = (os.path.abspath(path), digest)
+    if key not in _MJCF:
+        try:
+            from .plants.mujoco import as_acrobot, load_mjcf
+        except ImportError:  # pragma: no cover - the extra is missing
+            raise SimulationInputError(f"system: {path} is an MJCF file, which needs MuJoCo: "
+                                       "pip install 'idapbc[mujoco]'") from None
+        _MJCF[key] = as_acrobot(load_mjcf(path))
+    return _MJCF[key]
 
 
 def file_hash(path: str) -> str:
@@ -235,6 +260,8 @@ class Scenario:
     # ------------------------------------------------------------------ building
     def load_system(self):
         """(name, model, design, run defaults) of the scenario's system."""
+        if is_mjcf(self.system):
+            return self._load_mjcf()
         if self.is_model_file:
             from .modelfile import load_model
 
@@ -262,6 +289,26 @@ class Scenario:
         return entry.name, entry.model(), design, {"x0": entry.x0, "t1": entry.t1, "uncertain": entry.uncertain,
                                                    "controller_defaults": entry.defaults_for(self.controller),
                                                    "hash": None}
+
+    def _load_mjcf(self):
+        import numpy as np
+
+        from .design.acrobot import acrobot_design
+        from .registry import system
+
+        now = file_hash(self.system)
+        if self.system_hash is not None and now != self.system_hash:
+            raise SimulationInputError(f"system_hash: the MJCF file {self.system} changed since this scenario was written")
+        mm = load_mjcf_cached(self.system, now)
+        design = acrobot_design(mm.system, **dict(self.design_parameters))
+        lim = mm.u_limits
+        u_max = tuple(float(v) for v in np.maximum(-lim[:, 0], lim[:, 1]))  # MuJoCo's ctrlrange x gear
+        joint = tuple(mm.plant.joint_friction.tolist())  # joint damping
+        entry = system("acrobot")  # the design is §6.1's: the Acrobot's defaults apply
+        return os.path.basename(self.system), mm.system, design, {
+            "x0": (math.pi, 0.0, 0.0, 0.0), "t1": 40.0, "uncertain": entry.uncertain,
+            "controller_defaults": entry.defaults_for(self.controller), "hash": now,
+            "u_max": None if all(math.isinf(v) for v in u_max) else u_max, "joint_friction": joint}
 
     def resolved_gains(self, design, system_defaults: Mapping, uncertain: tuple) -> dict:
         """The gains that run: registered defaults, then the system's, then this scenario's."""
@@ -298,8 +345,10 @@ class Scenario:
         kwargs = {k: tuple(v) if kinds[k] == "names" else v for k, v in gains.items()}
         ctrl = entry.cls(design, **kwargs)
         try:
+            jf = self.joint_friction if self.joint_friction is not None else sysdef.get("joint_friction")
+            u_max = self.u_max if self.u_max is not None else sysdef.get("u_max")
             plant = Plant.of(model, values=dict(self.params), friction=self.friction if self.friction else 0.0,
-                             joint_friction=self.joint_friction, u_max=self.u_max)
+                             joint_friction=jf, u_max=u_max)
         except IDAPBCError as exc:
             raise type(exc)(f"friction/joint_friction/params/u_max: {exc}") from None
         n = plant.system.n
@@ -313,7 +362,9 @@ class Scenario:
         t1 = self.t1 if self.t1 is not None else float(sysdef["t1"])
         friction = self.friction if self.friction is not None else (0.0,) * plant.system.m
         full = replace(self, gains=gains, x0=x0, xi0=xi0, t1=t1, friction=friction,
-                       system_hash=sysdef["hash"])
+                       system_hash=sysdef["hash"], u_max=plant.u_max,
+                       joint_friction=self.joint_friction if self.joint_friction is not None
+                       else sysdef.get("joint_friction"))
         options = {"samples": self.samples, "solver": self.solver, "rtol": self.rtol, "atol": self.atol,
                    "max_steps": self.max_steps, "divergence": self.divergence}
         if self.sample_period is not None:

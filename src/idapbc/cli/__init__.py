@@ -15,10 +15,10 @@ import sys
 from typing import Sequence
 
 from ..errors import IDAPBCError
-from . import reproduce, simulate, sweep, verify
+from . import export, reproduce, simulate, sweep, verify
 from .options import ArgumentParser, HelpFormatter, report_error
 
-COMMANDS = (verify, simulate, reproduce, sweep)
+COMMANDS = (verify, simulate, reproduce, sweep, export)
 
 
 def build_parser() -> ArgumentParser:

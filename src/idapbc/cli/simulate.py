@@ -8,6 +8,9 @@ OUTPUT_OPTIONS = [
     Option(("--out",), None, "directory for figures, trajectory.csv and solution.json", "no files"),
     Option(("--json",), None, "print one JSON object (status, t, x, u, Hd, ..., scenario)", None,
            {"action": "store_true", "default": False}),
+    Option(("--plant",), None, "who steps the plant: model (the library's integrator) or mujoco (MuJoCo steps "
+           "an MJCF system; the controller runs at --sample-period or the MuJoCo timestep)", "model",
+           {"choices": ["model", "mujoco"], "default": "model"}),
 ]
 
 
@@ -33,6 +36,8 @@ def run(args) -> int:
     from ..fileio import atomic_write_text, json_default
 
     realised = scenario_from_args(args).realise()
+    if getattr(args, "plant", "model") == "mujoco":
+        return run_mujoco(args, realised)
     sol = realised.simulate()
     scenario = realised.scenario.to_dict()
     files = []
@@ -58,3 +63,44 @@ def run(args) -> int:
         for f in files:
             print(f"  wrote {f}")
     return 0 if sol.success else 3
+
+
+def run_mujoco(args, realised) -> int:
+    """``--plant mujoco``: MuJoCo steps the MJCF plant (:func:`idapbc.plants.mujoco.simulate_mujoco`)."""
+    import json
+    import sys
+
+    import numpy as np
+
+    from ..errors import SimulationInputError
+    from ..fileio import json_default, jsonable
+    from ..outcome import classify
+    from ..results import input_metrics
+    from ..scenario import file_hash, is_mjcf, load_mjcf_cached
+
+    sc = realised.scenario
+    if not is_mjcf(sc.system):
+        raise SimulationInputError(f"system: --plant mujoco needs an MJCF (.xml) system, got {sc.system!r}")
+    if sc.noise_std > 0 or sc.params or any(sc.friction or ()):
+        raise SimulationInputError("--plant: the MuJoCo plant takes its values from the MJCF; drop --param, "
+                                   "--friction and --noise-std")
+    from ..plants.mujoco import simulate_mujoco
+
+    mm = load_mjcf_cached(sc.system, file_hash(sc.system))
+    ms = simulate_mujoco(mm, realised.controller, realised.x0, realised.t1, dt=sc.sample_period, xi0=realised.xi0)
+    finite = bool(np.all(np.isfinite(ms.x)))
+    status = "success" if finite and ms.t[-1] >= realised.t1 - ms.dt else "nonfinite"
+    design = realised.controller.design
+    out = classify(ms.t, ms.x, ms.Hd, design.q_e, design.system.angles, status=status, design=design)
+    inputs = input_metrics(ms.t, ms.u, mm.plant.u_max if mm.plant.u_max else realised.plant.u_max)
+    inputs["saturated_fraction"] = ms.saturated  # MuJoCo clamps ctrl itself: counted per period
+    res = {"status": status, "plant": "mujoco", "system": realised.system_name,
+           "controller": realised.controller.key, "columns": ms.columns, "t": ms.t, "x": ms.x, "u": ms.u,
+           "u_commanded": ms.u_commanded, "H": ms.H, "Hd": ms.Hd, "inputs": inputs, "contacts": ms.contacts,
+           "sample_period": ms.dt, "outcome": out.to_dict(), "scenario": sc.to_dict()}
+    if args.json:
+        sys.stdout.write(json.dumps(jsonable(res), allow_nan=False, default=json_default) + "\n")
+    else:
+        print(f"{res['system']} / {res['controller']} on MuJoCo: {status}, verdict {out.verdict} "
+              f"(final error {out.final_error:.3g}); peak |u| {inputs['peak_abs_u']:.4g}; {ms.contacts} contact periods")
+    return 0 if status == "success" else 3
