@@ -87,7 +87,8 @@ def test_scenario_machine_fields_round_trip(acrobot):
 # --------------------------------------------------------------------------- sampled data and noise
 
 def test_sampled_loop_tends_to_the_continuous_one(acrobot):
-    """Zero-order hold: the distance to the continuous loop at t = 2 s shrinks with T (first order)."""
+    """Zero-order hold: the distance to the continuous loop at t = 2 s shrinks like T (measured:
+    0.88, 0.42, 0.21 for T = 8, 4, 2 ms, the momenta being the largest components)."""
     r = acrobot
     t1 = 2.0
     ref = idapbc.simulate(r.plant, r.controller, r.x0, t1)
@@ -100,8 +101,9 @@ def test_sampled_loop_tends_to_the_continuous_one(acrobot):
         u_law = np.asarray(r.controller.numeric()(sol.q[k], sol.p[k])[0])
         assert np.allclose(sol.u[k], u_law, rtol=1e-9, atol=1e-9)
         errs.append(np.abs(sol.y[-1] - ref.y[-1]).max())
-    assert errs[0] > errs[1] > errs[2] and errs[2] < 0.7 * errs[0], errs
-    assert errs[2] < 0.05, errs
+    # first order, to zero: halving T halves the distance (a loop tending to another limit
+    # would show a ratio towards 1)
+    assert 0.4 < errs[1] / errs[0] < 0.6 and 0.4 < errs[2] / errs[1] < 0.6, errs
 
 
 def test_noise_is_seeded_and_needs_a_sample_period(acrobot):
@@ -203,11 +205,13 @@ def test_simulate_mjcf_on_mujoco(tmp_path, capsys, monkeypatch):
     assert np.isclose(d["sample_period"], 0.002) and np.isclose(d["t"][-1], 3.0)
     u = np.asarray(d["u"])
     assert d["inputs"]["peak_abs_u"] == np.abs(u).max() <= d["scenario"]["u_max"][0]
-    # the same scenario on the library's plant starts the same way (the MJCF maps exactly)
+    # the same scenario on the library's plant agrees to 1% (issue 13; measured 0.7% at t = 1 s
+    # with the controller at the 2 ms MuJoCo timestep)
     code, out2, _ = run(capsys, "simulate", "robot.xml", "--t1", "3", "--samples", "4", "--json")
     ref = json.loads(out2)
     x_mj = np.asarray(d["x"])
     i1 = int(np.argmin(np.abs(np.asarray(d["t"]) - 1.0)))
-    assert code == 0 and np.abs(x_mj[i1, :2] - np.asarray(ref["x"])[1][:2]).max() < 0.02
+    q_ref = np.asarray(ref["x"])[1][:2]
+    assert code == 0 and np.abs(x_mj[i1, :2] - q_ref).max() < 0.01 * np.abs(q_ref).max()
     code, _, err = run(capsys, "simulate", "acrobot", "--plant", "mujoco")
     assert code == 2 and "MJCF" in err
