@@ -196,7 +196,7 @@ def test_verify_mjcf(tmp_path, capsys):
 
 
 def test_simulate_mjcf_on_mujoco(tmp_path, capsys, monkeypatch):
-    path = _robot(tmp_path)
+    _robot(tmp_path)
     monkeypatch.chdir(tmp_path)
     code, out, _ = run(capsys, "simulate", "robot.xml", "--plant", "mujoco", "--t1", "3", "--json")
     d = json.loads(out)

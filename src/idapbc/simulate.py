@@ -398,7 +398,7 @@ def simulate_sampled(plant: Plant, controller: Controller, start: np.ndarray, t0
     N = int(math.ceil((t1 - t0) / T - 1e-9))
     if N > 10_000_000:
         raise SimulationInputError(f"sample_period = {T:g} gives {N} periods over [{t0:g}, {t1:g}]; use a larger period")
-    n, k = plant.system.n, controller.n_states
+    n = plant.system.n
     loop = compile_loop(plant, controller)
     chunk, measure_u = _sampled_program(plant, controller, loop, opts)
     rng = np.random.default_rng(seed)
