@@ -184,8 +184,9 @@ def test_every_simulate_option_is_documented_and_honoured(tmp_path):
 
     parser = build_parser()
     checked = set()
-    # covered elsewhere: --scenario (test_scenario), --out and --json (the tests above)
-    elsewhere = {"--scenario", "--out", "--json"}
+    # covered elsewhere: --scenario (test_scenario), --out and --json (the tests above),
+    # --plant (test_machine_cli: it picks who steps the plant, not a scenario field)
+    elsewhere = {"--scenario", "--out", "--json", "--plant"}
     for opt in cmd.options():
         assert opt.help.strip(), opt.flag
         if opt.flag in elsewhere:
