@@ -31,7 +31,7 @@ def build_parser() -> ArgumentParser:
                         help="print the version and the cache directory, then exit")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
-                                help="verify | simulate | reproduce | sweep (see 'idapbc COMMAND --help')")
+                                help="verify | simulate | reproduce | sweep | export (see 'idapbc COMMAND --help')")
     for module in COMMANDS:
         module.register(sub)
     return parser
