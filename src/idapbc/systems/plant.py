@@ -209,5 +209,6 @@ class Plant:
         """``clip(u_i, -u_max_i, u_max_i)`` as SymPy expressions (``u`` unchanged without limits)."""
         if self.u_max is None:
             return list(u)
-        return [e if not np.isfinite(U) else sp.Min(sp.Float(U), sp.Max(sp.Float(-U), e))
+        # 17 digits: the printed limit is the float itself (15, SymPy's default, rounds it)
+        return [e if not np.isfinite(U) else sp.Min(sp.Float(U, 17), sp.Max(sp.Float(-U, 17), e))
                 for e, U in zip(u, self.u_max)]
