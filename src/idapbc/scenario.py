@@ -68,8 +68,33 @@ def _with_report(bundle):
 
 
 def is_model_file(system: str) -> bool:
-    """Whether ``system`` names a model file rather than a registered system."""
-    return system.endswith(".toml") or os.path.sep in system
+    """Whether ``system`` names a model file (TOML or MJCF) rather than a registered system."""
+    return system.endswith((".toml", ".xml")) or os.path.sep in system
+
+
+def is_mjcf(system: str) -> bool:
+    """Whether ``system`` names a MuJoCo MJCF file (``.xml``)."""
+    return system.endswith(".xml")
+
+
+_MJCF: dict = {}
+
+
+def load_mjcf_cached(path: str, digest: str):
+    """The MuJoCo model of an MJCF file in the paper's Acrobot form (one load per content hash).
+
+    Only two-link chains actuated at the elbow have a design in the library (§6.1,
+    :func:`idapbc.plants.mujoco.as_acrobot`); anything else is refused naming what is missing.
+    """
+    key = (os.path.abspath(path), digest)
+    if key not in _MJCF:
+        try:
+            from .plants.mujoco import as_acrobot, load_mjcf
+        except ImportError:  # pragma: no cover - the extra is missing
+            raise SimulationInputError(f"system: {path} is an MJCF file, which needs MuJoCo: "
+                                       "pip install 'idapbc[mujoco]'") from None
+        _MJCF[key] = as_acrobot(load_mjcf(path))
+    return _MJCF[key]
 
 
 def file_hash(path: str) -> str:
@@ -98,6 +123,10 @@ class Scenario:
     params: Mapping[str, float] = field(default_factory=dict)
     friction: tuple | None = None
     joint_friction: tuple | None = None
+    u_max: tuple | None = None
+    sample_period: float | None = None
+    noise_std: float = 0.0
+    noise_seed: int = D.SEED
     x0: tuple | None = None
     xi0: tuple | None = None
     t1: float | None = None
@@ -130,6 +159,27 @@ class Scenario:
         object.__setattr__(self, "params", _freeze({k: float(v) for k, v in self.params.items()}))
         for name in ("friction", "joint_friction", "x0", "xi0"):
             object.__setattr__(self, name, _floats(name, getattr(self, name)))
+        if self.u_max is not None:
+            if isinstance(self.u_max, (int, float)) and not isinstance(self.u_max, bool):
+                object.__setattr__(self, "u_max", (self.u_max,))
+            try:
+                lim = tuple(float(v) for v in self.u_max)
+            except (TypeError, ValueError):
+                raise SimulationInputError(f"u_max: expected a number or a list of numbers, got {self.u_max!r}") from None
+            if not all(v > 0 for v in lim):  # inf allowed (no limit on that input), NaN refused
+                raise SimulationInputError(f"u_max: every limit must be > 0, got {list(lim)}")
+            object.__setattr__(self, "u_max", lim)
+        if self.sample_period is not None:
+            T = self.sample_period
+            if isinstance(T, bool) or not isinstance(T, (int, float)) or not math.isfinite(T) or T <= 0:
+                raise SimulationInputError(f"sample_period: must be a finite number > 0, got {T!r}")
+            object.__setattr__(self, "sample_period", float(T))
+        if isinstance(self.noise_std, bool) or not isinstance(self.noise_std, (int, float)) \
+                or not math.isfinite(self.noise_std) or self.noise_std < 0:
+            raise SimulationInputError(f"noise_std: must be a finite number >= 0, got {self.noise_std!r}")
+        object.__setattr__(self, "noise_std", float(self.noise_std))
+        if isinstance(self.noise_seed, bool) or not isinstance(self.noise_seed, int) or self.noise_seed < 0:
+            raise SimulationInputError(f"noise_seed: must be an integer >= 0, got {self.noise_seed!r}")
         if self.t1 is not None:
             if isinstance(self.t1, bool) or not isinstance(self.t1, (int, float)) or not math.isfinite(self.t1) \
                     or self.t1 <= 0:
@@ -242,6 +292,8 @@ class Scenario:
     # ------------------------------------------------------------------ building
     def load_system(self):
         """(name, model, design, run defaults) of the scenario's system."""
+        if is_mjcf(self.system):
+            return self._load_mjcf()
         if self.is_model_file:
             from .modelfile import load_model
 
@@ -273,6 +325,26 @@ class Scenario:
         return entry.name, entry.model(), design, {"x0": entry.x0, "t1": entry.t1, "uncertain": entry.uncertain,
                                                    "controller_defaults": entry.defaults_for(self.controller),
                                                    "hash": None}
+
+    def _load_mjcf(self):
+        import numpy as np
+
+        from .design.acrobot import acrobot_design
+        from .registry import system
+
+        now = file_hash(self.system)
+        if self.system_hash is not None and now != self.system_hash:
+            raise SimulationInputError(f"system_hash: the MJCF file {self.system} changed since this scenario was written")
+        mm = load_mjcf_cached(self.system, now)
+        design = acrobot_design(mm.system, **dict(self.design_parameters))
+        lim = mm.u_limits
+        u_max = tuple(float(v) for v in np.maximum(-lim[:, 0], lim[:, 1]))  # MuJoCo's ctrlrange x gear
+        joint = tuple(mm.plant.joint_friction.tolist())  # joint damping
+        entry = system("acrobot")  # the design is §6.1's: the Acrobot's defaults apply
+        return os.path.basename(self.system), mm.system, design, {
+            "x0": (math.pi, 0.0, 0.0, 0.0), "t1": 40.0, "uncertain": entry.uncertain,
+            "controller_defaults": entry.defaults_for(self.controller), "hash": now,
+            "u_max": None if all(math.isinf(v) for v in u_max) else u_max, "joint_friction": joint}
 
     def resolved_gains(self, design, system_defaults: Mapping, uncertain: tuple) -> dict:
         """The gains that run: registered defaults, then the system's, then this scenario's."""
@@ -313,10 +385,12 @@ class Scenario:
         else:
             ctrl = entry.cls(design, **kwargs)
         try:
+            jf = self.joint_friction if self.joint_friction is not None else sysdef.get("joint_friction")
+            u_max = self.u_max if self.u_max is not None else sysdef.get("u_max")
             plant = Plant.of(model, values=dict(self.params), friction=self.friction if self.friction else 0.0,
-                             joint_friction=self.joint_friction)
+                             joint_friction=jf, u_max=u_max)
         except IDAPBCError as exc:
-            raise type(exc)(f"friction/joint_friction/params: {exc}") from None
+            raise type(exc)(f"friction/joint_friction/params/u_max: {exc}") from None
         n = plant.system.n
         x0 = self.x0 if self.x0 is not None else tuple(float(v) for v in sysdef["x0"])
         if len(x0) != 2 * n:
@@ -334,11 +408,17 @@ class Scenario:
         t1 = self.t1 if self.t1 is not None else float(sysdef["t1"])
         friction = self.friction if self.friction is not None else (0.0,) * plant.system.m
         full = replace(self, gains=gains, x0=x0, xi0=xi0, t1=t1, friction=friction,
-                       system_hash=sysdef["hash"])
+                       system_hash=sysdef["hash"], u_max=plant.u_max,
+                       joint_friction=self.joint_friction if self.joint_friction is not None
+                       else sysdef.get("joint_friction"))
         if self.estimator is not None:
             full = replace(full, estimator_mode=est_mode, estimator_gains=est_gains)
         options = {"samples": self.samples, "solver": self.solver, "rtol": self.rtol, "atol": self.atol,
                    "max_steps": self.max_steps, "divergence": self.divergence}
+        if self.sample_period is not None:
+            options["sample_period"] = self.sample_period
+        if self.noise_std > 0:
+            options["noise"] = {"std": self.noise_std, "seed": self.noise_seed}
         return Realised(full, name, design, plant, ctrl, np.asarray(x0, dtype=float),
                         np.asarray(xi0, dtype=float), t1, options)
 
