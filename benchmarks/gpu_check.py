@@ -44,6 +44,7 @@ def main(argv=None) -> int:
 
     idapbc.configure()  # 64-bit floats, one CPU device per core; before any other JAX use
     import jax
+
     import idapbc.batch as batch
     from idapbc import Plant, Status, simulate, zoo
     from idapbc.controllers import make_controller

@@ -34,9 +34,9 @@ def test_local_cluster_is_bit_identical_to_in_process(tmp_path):
 
 def test_worker_task_matches_compute_chunk(tmp_path):
     """The task function, given plain data only, rebuilds the sweep and returns the same chunk."""
-    from idapbc.cli.sweep import build_spec
-    from idapbc.cli.options import ArgumentParser  # noqa: F401  (the parser below builds the args)
     from idapbc.cli import build_parser
+    from idapbc.cli.options import ArgumentParser  # noqa: F401  (the parser below builds the args)
+    from idapbc.cli.sweep import build_spec
     from idapbc.sweep import _WORKER_MEMO, compute_chunk, compute_chunk_task, sample_inputs, spec_from_dict
 
     args = build_parser().parse_args(ARGS[:-2] + ["--out", str(tmp_path)])

@@ -14,8 +14,7 @@ if hasattr(idapbc, "configure"):
     idapbc.configure()
 jax.config.update("jax_enable_x64", True)
 
-from idapbc.controllers.estimated import (ESTIMATOR_GAINS, EstimatedController,  # noqa: E402
-                                          make_estimated_controller)
+from idapbc.controllers.estimated import ESTIMATOR_GAINS, EstimatedController, make_estimated_controller  # noqa: E402
 from idapbc.design.acrobot import acrobot_design  # noqa: E402
 from idapbc.design.disk_on_disk import disk_on_disk_design  # noqa: E402
 from idapbc.errors import CertificationError, GainError, ParameterError  # noqa: E402

@@ -25,18 +25,19 @@ from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec, SingleDeviceSharding
 
-from ._jax import require_x64
 from . import _lanes
 from . import defaults as D
 from . import metrics as _metrics
+from ._jax import require_x64
 from ._memo import Memo
 from ._pd import min_eigenvalue, sample_points
 from .compile import CompiledLoop, FusedField, _as_plant, closed_loop_expressions, compile_loop, fused_field

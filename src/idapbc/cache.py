@@ -23,7 +23,8 @@ import os
 import pickle
 import tempfile
 import warnings
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 _MAGIC = b"IDAPBC-CACHE-1\n"
 _DISABLED = False
@@ -172,7 +173,7 @@ def with_numeric_report(design: Any) -> Any:
     (every controller checks it on construction: ~0.5-1 s of lambdified residuals)."""
     if design is not None and "numeric_report" in dir(type(design)):
         try:
-            design.numeric_report
+            _ = design.numeric_report
         except Exception:  # noqa: BLE001 - a failing design still caches; its controller reports the failure
             pass
     return design

@@ -14,8 +14,8 @@ from __future__ import annotations
 import functools
 import hashlib
 import weakref
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import jax.numpy as jnp
 import numpy as np

@@ -15,7 +15,6 @@ import numpy as np
 
 from .fileio import jsonable
 
-
 #: Implicit solvers for stiff problems (the advice suggests one when another ran out of steps).
 STIFF_SOLVERS = ("kvaerno5",)
 
@@ -121,7 +120,7 @@ def input_metrics(t, u, u_max=None) -> dict[str, Any]:
     tt, uu = t[ok], u[ok]
     sq = np.sum(uu ** 2, axis=-1)
     span = tt[-1] - tt[0]
-    trap = np.trapezoid if hasattr(np, "trapezoid") else np.trapz
+    trap = getattr(np, "trapezoid", None) or np.trapz  # type: ignore[attr-defined]  # numpy < 2 names it trapz
     rms = float(np.sqrt(trap(sq, tt) / span)) if span > 0 else float(np.sqrt(sq[0]))
     if u_max is None:
         sat = 0.0

@@ -17,9 +17,10 @@ import hashlib
 import json
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any
 
 from . import defaults as D
 from .errors import IDAPBCError, SimulationInputError
@@ -216,7 +217,7 @@ class Scenario:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_model_file(cls, path: str, **kw) -> "Scenario":
+    def from_model_file(cls, path: str, **kw) -> Scenario:
         """A scenario on the model file ``path``, recording its content hash."""
         return cls(system=str(path), system_hash=file_hash(str(path)), **kw)
 
@@ -224,7 +225,7 @@ class Scenario:
     def is_model_file(self) -> bool:
         return is_model_file(self.system)
 
-    def replace(self, **changes) -> "Scenario":
+    def replace(self, **changes) -> Scenario:
         return replace(self, **changes)
 
     # ------------------------------------------------------------------ serialisation
@@ -241,7 +242,7 @@ class Scenario:
         return json.dumps(self.to_dict(), allow_nan=False, **kw)
 
     @classmethod
-    def from_dict(cls, data: Mapping) -> "Scenario":
+    def from_dict(cls, data: Mapping) -> Scenario:
         """Inverse of :meth:`to_dict`; missing keys take their defaults, unknown keys are refused."""
         if not isinstance(data, Mapping):
             raise SimulationInputError(f"scenario: expected a mapping, got {type(data).__name__}")
@@ -258,7 +259,7 @@ class Scenario:
         return cls(**data)
 
     @classmethod
-    def from_file(cls, path: str) -> "Scenario":
+    def from_file(cls, path: str) -> Scenario:
         """A scenario file (``.json`` or ``.toml``), or an earlier ``--json`` output with a
         ``scenario`` key."""
         path = str(path)
@@ -367,7 +368,7 @@ class Scenario:
                 out[k] = v
         return out
 
-    def realise(self) -> "Realised":
+    def realise(self) -> Realised:
         """Build (plant, controller, x0, xi0, t1, solver options); refuses a changed model file."""
         import numpy as np
 
@@ -430,6 +431,7 @@ class Scenario:
         if self.controller not in BASES:
             raise SimulationInputError(f"estimator: an estimator drives an adaptive controller ({', '.join(BASES)}), "
                                        f"not {self.controller!r}; choose one with --controller")
+        assert self.estimator is not None  # checked by the caller
         entry = estimator_entry(self.estimator)
         mode = self.estimator_mode or "ce"
         gains: dict[str, Any] = {g.name: g.coerce(g.default) for g in entry.gains if g.default is not None}

@@ -12,8 +12,9 @@ import csv
 import io
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import diffrax
 import jax
@@ -21,8 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ._jax import require_x64
 from . import defaults as D
+from ._jax import require_x64
 from ._memo import Memo
 from .compile import CompiledLoop, _as_plant, compile_loop  # noqa: F401  (_as_plant re-exported)
 from .controllers.base import Controller
@@ -62,7 +63,7 @@ class SolverOptions:
     samples: int = D.SAMPLES
     dt0: float = D.DT0
 
-    def validate(self) -> "SolverOptions":
+    def validate(self) -> SolverOptions:
         if self.solver not in SOLVERS:
             raise SimulationInputError(f"solver must be one of {sorted(SOLVERS)}, got {self.solver!r}")
         for name in ("rtol", "atol", "dt0"):

@@ -26,9 +26,10 @@ import os
 import socket
 import time
 import warnings
+from collections.abc import Callable, Mapping
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -239,7 +240,7 @@ class SweepSpec:
 
 def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    np.savez(buf, **dict(arrays))  # type: ignore[arg-type]  # numpy stub: savez(**arrays) reads as allow_pickle
     return buf.getvalue()
 
 
@@ -513,7 +514,7 @@ class SweepContext:
     q_e: tuple = ()
 
     @classmethod
-    def from_realised(cls, r) -> "SweepContext":
+    def from_realised(cls, r) -> SweepContext:
         """The context of a realised scenario (:meth:`idapbc.scenario.Scenario.realise`)."""
         names = tuple(s.name for s in r.plant.system.x) + tuple(r.controller.state_names)
         return cls(r.plant, r.controller, np.asarray(r.x0, dtype=float), np.asarray(r.xi0, dtype=float).ravel(),
@@ -567,7 +568,7 @@ def compute_chunk(spec: SweepSpec, ctx: SweepContext, index: int, x0s, xi0s, par
     from .outcome import VERDICTS, outcomes_for_batch
 
     verdicts = outcomes_for_batch(sol, ctx.controller, tol=spec.tol)["verdicts"]
-    out = {"verdict": np.array([VERDICTS.index(v) for v in verdicts], dtype=np.int64),"index": np.int64(index), "digest": np.str_(spec.digest()), "sample": np.arange(lo, hi),
+    out: dict[str, Any] = {"verdict": np.array([VERDICTS.index(v) for v in verdicts], dtype=np.int64), "index": np.int64(index), "digest": np.str_(spec.digest()), "sample": np.arange(lo, hi),
            "codes": sol.codes.astype(np.int64), "t_final": sol.t_final, "steps": sol.steps, "y_end": sol.y_end,
            "y_t1": sol.y[:, -1], "x0": np.concatenate([sol.x0, sol.xi0], axis=1), "params": sol.params,
            "theta": sol.theta}

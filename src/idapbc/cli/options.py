@@ -12,13 +12,14 @@ import argparse
 import math
 import re
 import sys
-from dataclasses import dataclass, field
-from typing import Any, Sequence
+from collections.abc import Sequence
+from dataclasses import dataclass
+from dataclasses import field as dc_field
+from typing import Any
 
 from .. import defaults as D
 from ..errors import IDAPBCError, SimulationInputError
 from ..fileio import check_memory, safe_text
-
 
 # --------------------------------------------------------------------------- parsing helpers
 
@@ -109,7 +110,7 @@ class Option:
     field: str | None
     help: str
     default: Any = None
-    kwargs: dict = field(default_factory=dict)
+    kwargs: dict = dc_field(default_factory=dict)
     example: tuple = ()
 
     @property
@@ -414,7 +415,7 @@ def format_error(exc: BaseException) -> str:
         parts = m.group(1).split("/")
         flags = [flag_of(p) for p in parts]
         if all(flags):
-            msg = "/".join(dict.fromkeys(flags)) + ": " + msg[m.end():]
+            msg = "/".join(dict.fromkeys(f for f in flags if f)) + ": " + msg[m.end():]
     return msg
 
 

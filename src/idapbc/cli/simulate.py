@@ -46,7 +46,6 @@ def run(args) -> int:
     import numpy as np
 
     from ..fileio import atomic_write_text, json_default, safe_text
-
     from ..outcome import run_summary
 
     realised = scenario_from_args(args).realise()

@@ -60,7 +60,6 @@ def run(args) -> int:
     import sys
 
     from ..fileio import json_default, safe_text
-
     from ..scheduler import parse_scheduler
 
     scheduler = parse_scheduler(args.scheduler)  # a bad string fails before any heavy work

@@ -9,8 +9,6 @@ q_e is only a local minimum (``vd_analysis`` in --json; docs/outcomes.md).  Defa
 
 from __future__ import annotations
 
-from typing import Any
-
 import math
 
 from .. import defaults as D

@@ -18,9 +18,10 @@ single PCH system on the whole state, and the report says so.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import sympy as sp
@@ -63,6 +64,10 @@ class EstimatedController(Controller):
     noise: :class:`NoiseModel` on the estimator's measured q, p (None: noise-free).
     stack_size, record_every: concurrent learning stack (see estimation.stack).
     """
+
+    if TYPE_CHECKING:  # set in __post_init__ (not dataclass fields)
+        _base: Any
+        _est: Any
 
     design: IDAPBCDesign
     base: str = "adaptive-friction"
@@ -168,7 +173,7 @@ class EstimatedController(Controller):
 
     def theta0(self) -> np.ndarray:
         if self.theta_hat0 is not None:
-            return self.theta_hat0
+            return np.asarray(self.theta_hat0, dtype=float)
         return np.asarray(self._base.default_xi0(), dtype=float)
 
     def default_xi0(self, x0=None, theta_hat0=None) -> np.ndarray:

@@ -22,9 +22,9 @@ docs/estimation.md and checked symbolically by :meth:`FilteredRegression.residua
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
 
 import sympy as sp
 

@@ -16,6 +16,8 @@ memory, which a single ODE solve cannot represent).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..errors import SimulationInputError
@@ -66,10 +68,11 @@ def simulate_with_stack(plant, controller, x0, t1: float, *, xi0=None, samples_p
     dt = est.record_every
     t, x, xi = 0.0, np.asarray(x0, float), np.asarray(controller.default_xi0() if xi0 is None else xi0, float)
     stack: list = []
-    parts, hist = [], {"t": [], "lambda_min": [], "size": []}
+    parts: list = []
+    hist: dict[str, list] = {"t": [], "lambda_min": [], "size": []}
     while t < t1 - 1e-12:
         t_next = min(t + dt, t1)
-        sol = simulate(plant, controller, x, t_next, xi0=xi, t0=t, samples=samples_per_segment, **kw)
+        sol = simulate(plant, controller, list(x), t_next, xi0=list(xi), t0=t, samples=samples_per_segment, **kw)
         parts.append(sol)
         if not sol.success:
             break
@@ -101,5 +104,5 @@ def _join(parts: list[Solution]) -> Solution:
     # every per-sample array field (t, y = (q, p, xi), u, H, the storage...), whatever its name
     timed = [f.name for f in fields(last) if isinstance(getattr(last, f.name), np.ndarray)
              and getattr(last, f.name).ndim >= 1 and getattr(last, f.name).shape[0] == last.t.size]
-    cat = {f: np.concatenate([getattr(p, f)[m] for p, m in zip(parts, keep)]) for f in timed}
+    cat: dict[str, Any] = {f: np.concatenate([getattr(p, f)[m] for p, m in zip(parts, keep)]) for f in timed}
     return replace(last, steps=int(sum(p.steps for p in parts)), **cat)

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from .. import metrics as M
 from ..controllers.estimated import EstimatedController
 from ..design.acrobot import acrobot_design
 from ..design.disk_on_disk import disk_on_disk_design
@@ -26,7 +27,6 @@ from ..fileio import atomic_write_text
 from ..simulate import simulate
 from ..systems.plant import Plant
 from .common import CONVERGED_TOL, md_table, write_json
-from .. import metrics as M
 
 R_TRUE = 2.0
 ACROBOT_X0 = (np.pi, 0.0, 0.0, 0.0)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -75,7 +76,7 @@ class Plant:
 
     system: MechanicalSystem
     values: tuple  # ((name, value), ...) for every plant parameter, in order
-    u_max: tuple | None = None  # per-input torque limit; None: no saturation
+    u_max: Any = None  # per-input torque limit (a tuple after __post_init__); None: no saturation
 
     def __post_init__(self):
         if self.u_max is not None:
@@ -171,7 +172,7 @@ class Plant:
         current.update(values)
         return Plant.of(self.system, values=current, u_max=self.u_max)
 
-    def with_u_max(self, u_max: float | Sequence[float] | None) -> "Plant":
+    def with_u_max(self, u_max: float | Sequence[float] | None) -> Plant:
         """Copy with another torque limit (``None``: unlimited)."""
         return Plant(self.system, self.values, u_max)
 
