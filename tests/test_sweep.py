@@ -56,7 +56,7 @@ def test_sweep_outputs_and_refused_resume(tmp_path, capsys):
     assert set(summary["status_counts"]) <= {"success", "max_steps", "diverged", "nonfinite"}
     assert 0.0 <= summary["success_rate"] <= summary["integration_success_rate"] <= 1.0
     assert summary["settling_time"]["count"] > 0
-    for name in ("success_vs_friction.png", "success_vs_q1.png", "basin_q1_q2.png", "results.npz"):
+    for name in ("outcome_vs_friction.png", "outcome_vs_q1.png", "basin_q1_q2.png", "results.npz"):
         assert os.path.getsize(os.path.join(out, name)) > 0
     res = np.load(os.path.join(out, "results.npz"))
     assert res["codes"].shape == (27,) and res["x0"].shape == (27, 4)

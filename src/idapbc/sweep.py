@@ -769,31 +769,75 @@ def format_summary(summary: Mapping) -> str:
     return "\n".join(lines)
 
 
+def _axis_label(name: str, ctx: SweepContext | None) -> str:
+    """A swept quantity's axis label with its unit (plant parameters carry units; states are q or p)."""
+    from .plotting import math_label
+
+    unit = None
+    plant = getattr(ctx, "plant", None)
+    for prm in getattr(plant, "parameters", ()) or ():
+        if prm.name == name:
+            unit = prm.unit
+    label = math_label(name) if not name.startswith("friction") else name.replace("_", " ")
+    return f"{label} [{unit}]" if unit and unit != "1" else label
+
+
 def plot_sweep(directory: str, results: Mapping[str, np.ndarray], spec: SweepSpec, ctx: SweepContext) -> list[str]:
-    """Success rate against each swept quantity; a basin map over the first two swept initial states."""
-    from .plotting import plot_binned_rate, plot_map
+    """Final error and settling time against each swept quantity, coloured by outcome verdict;
+    a basin map over the first two swept initial states."""
+    from .plotting import plot_map
 
     files = []
     success = results["metric_converged"].astype(bool)
     title = f"{spec.system} / {spec.controller}"
     for name in spec.swept_names:
-        path = os.path.join(directory, f"success_vs_{name}.png")
-        files.append(plot_binned_rate(results[f"swept_{name}"], success, path, xlabel=name,
-                                      title=f"{title}: success rate against {name}",
-                                      bins=min(20, max(2, spec.grid_points if spec.grid else 20))))
+        path = os.path.join(directory, f"outcome_vs_{name}.png")
+        files.append(plot_outcome_vs(results[f"swept_{name}"], results, path, xlabel=_axis_label(name, ctx),
+                                     title=f"{title}: outcome against {name}", tol=spec.tol, band=spec.band))
     x0_swept = [r.name for r in spec.x0_ranges if r.swept]
     if len(x0_swept) >= 2:
         a, b = x0_swept[:2]
         path = os.path.join(directory, f"basin_{a}_{b}.png")
         if "verdict" in results:
             files.append(plot_verdict_map(results[f"swept_{a}"], results[f"swept_{b}"], results["verdict"], path,
-                                          xlabel=f"{a}(0)", ylabel=f"{b}(0)",
+                                          xlabel=_axis_label(a, ctx) + "(0)", ylabel=_axis_label(b, ctx) + "(0)",
                                           title=f"{title}: basin of attraction (outcome verdicts)"))
         else:
             files.append(plot_map(results[f"swept_{a}"], results[f"swept_{b}"], success.astype(float), path,
                                   xlabel=f"{a}(0)", ylabel=f"{b}(0)", title=f"{title}: basin of attraction",
                                   cbar="converged"))
     return files
+
+
+def plot_outcome_vs(x, results: Mapping[str, np.ndarray], path: str, *, xlabel: str, title: str, tol: float,
+                    band: float) -> str:
+    """Two panels against a swept quantity: final error |q(t1) - q_e| (log scale, the convergence
+    tolerance drawn) and settling time (band on |q - q_e|), each sample coloured by its verdict."""
+    from .outcome import VERDICTS
+    from .plotting import save_figure, subplots
+
+    x = np.asarray(x, float)
+    err = np.asarray(results["metric_final_error"], float)
+    settle = np.asarray(results.get("metric_settling_time", np.full(x.shape, np.nan)), float)
+    codes = np.asarray(results["verdict"]) if "verdict" in results else None
+    fig, (a1, a2) = subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
+    groups = [(name, codes == i) for i, name in enumerate(VERDICTS)] if codes is not None else [("all", np.ones(x.shape, bool))]
+    for name, sel in groups:
+        if not np.any(sel):
+            continue
+        colour = VERDICT_COLOURS.get(name, "black")
+        a1.scatter(x[sel], np.maximum(err[sel], 1e-16), s=10, color=colour, label=f"{name} ({int(sel.sum())})")
+        a2.scatter(x[sel], settle[sel], s=10, color=colour)
+    a1.axhline(tol, color="gray", ls=":", lw=1.0, label=f"tolerance {tol:g}")
+    a1.set_yscale("log")
+    a1.set_ylabel(r"final error $|q(t_1) - q_e|$ [rad or m]")
+    a1.legend(loc="best", fontsize=7)
+    a1.set_title(title)
+    a2.set_ylabel(f"settling time [s] (band {band:g})")
+    a2.set_xlabel(xlabel)
+    for ax in (a1, a2):
+        ax.grid(True, alpha=0.3)
+    return save_figure(fig, path)
 
 
 #: Colour of each verdict in the basin maps.
