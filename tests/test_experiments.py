@@ -170,3 +170,20 @@ def test_disk_metrics_and_verdicts(reproduced):
                 assert cert["message"].startswith("certificate") and cert["storage_max_rise"] > 0
     assert not any("0.0477" in c["statement"] and "estimate" not in c["statement"] for c in data["claims"])
     assert data["parameter_checks"][0]["matches"] == (round(data["theta"], 4) == 0.0477)
+
+
+def test_torque_limited_swing_up_is_reported(reproduced):
+    data = json.loads((reproduced / "acrobot" / "metrics.json").read_text())
+    tq = data["torque_limits"]
+    bound = tq["bound"]
+    for run in tq["bounded"].values():
+        assert run["peak_abs_u"] <= bound * (1 + 1e-12)     # the saturation is honoured
+    best = tq["search"]["best"]
+    assert best is not None and best["verdict"] == "converged"
+    paper = tq["search"]["trials"][0]
+    assert best["peak_abs_u"] <= paper["peak_abs_u"]       # the search never picks a larger peak
+    # The report states the verdict each gain set actually got under the bound.
+    md = (reproduced / "acrobot" / "report.md").read_text()
+    assert "## Torque limits (not in the paper)" in md
+    for run in tq["bounded"].values():
+        assert run["verdict"] in md

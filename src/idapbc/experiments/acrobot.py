@@ -170,6 +170,41 @@ def gamma_large_case(design, *, samples: int) -> dict:
             "certificate_holds": mon["certificate_holds"], "certificate": mon["message"]}
 
 
+#: A stated torque bound [N m] for the bounded swing-up (not in the paper, which needs ~240 N m):
+#: above the smallest bound the gain search reached (77.0 N m, docs/machines.md).
+TORQUE_BOUND = 80.0
+TORQUE_T1 = 40.0
+
+
+def torque_limit_study(design, *, quick: bool) -> dict:
+    """Issue 13: the swing-up's peak torque with the paper's gains, a gain search for a smaller
+    peak (``idapbc.torque.search_gains`` over ``acrobot_candidates(seed=0, count=8)``; ``quick``
+    runs only the paper's gains and the set the full search picks, index 5), and both gain sets
+    under ``|u| <= TORQUE_BOUND`` (saturation in the plant)."""
+    from ..outcome import outcome_for
+    from ..simulate import simulate
+    from ..torque import acrobot_candidates, search_gains
+
+    s = design.system
+    cands = acrobot_candidates(0, 8)
+    if quick:
+        cands = [cands[0], cands[5]]
+    search = search_gains(design, Plant.of(s), X0, TORQUE_T1, cands, samples=4001)
+    best = search.best.setting if search.best is not None else None
+    bounded = Plant.of(s, u_max=TORQUE_BOUND)
+    runs = {}
+    for name, gains in (("paper", cands[0]), ("searched", best)):
+        if gains is None:
+            continue
+        ctrl = IDAPBC(design, model_values=dict(gains))
+        sol = simulate(bounded, ctrl, X0, TORQUE_T1, samples=4001)
+        out = outcome_for(sol, ctrl, plant=bounded, linearise=False)
+        m = sol.input_metrics()
+        runs[name] = {"gains": dict(gains), "verdict": out.verdict, "final_error": float(out.final_error),
+                      "peak_abs_u": m["peak_abs_u"], "saturated_fraction": m["saturated_fraction"]}
+    return {"bound": TORQUE_BOUND, "t1": TORQUE_T1, "quick": quick, "search": search.to_dict(), "bounded": runs}
+
+
 def run(out_dir: str, *, reading: str = "plant-half", t1: float = 20.0, long_t1: float = 100.0,
         samples: int = 2001, quick: bool = False, progress=None) -> dict:
     """Run the experiment; write figures, ``metrics.json`` and ``report.md`` into ``out_dir``.
@@ -236,6 +271,8 @@ def run(out_dir: str, *, reading: str = "plant-half", t1: float = 20.0, long_t1:
     stress = stress_unmatched(design, t1=t1, samples=samples // 2 + 1)
     margin = friction_margin(design, quick=quick)
     progress_step(progress, "acrobot: unmatched friction, friction margin")
+    torque = torque_limit_study(design, quick=quick)
+    progress_step(progress, "acrobot: torque limits")
     metrics["friction"]["other_reading"] = {
         "reading": other, "label": alt_case.label, "final_error_long": alt["final_error"],
         "error_at_t1": float(np.linalg.norm(alt_sol.q[min(alt_t1, len(alt_sol.t) - 1)])),
@@ -246,7 +283,7 @@ def run(out_dir: str, *, reading: str = "plant-half", t1: float = 20.0, long_t1:
     payload = sanitize({"experiment": "acrobot", "reading": reading, "x0": list(X0), "r": R_TRUE, "t1": t1,
                         "long_t1": long_t1, "convergence_tol": CONVERGED_TOL, "settling_definition": SETTLING_DEFINITION,
                         "cases": metrics, "estimate_study": study, "unmatched_friction": stress,
-                        "gamma_large": gamma20, "friction_margin": margin,
+                        "gamma_large": gamma20, "friction_margin": margin, "torque_limits": torque,
                         "claims": [c.__dict__ for c in claims], "figures": {k: os.path.basename(v) for k, v in figs.items()},
                         "constants": design.constant_values(), "metadata": meta})
     write_json(os.path.join(out_dir, "metrics.json"), payload)
@@ -257,7 +294,7 @@ def run(out_dir: str, *, reading: str = "plant-half", t1: float = 20.0, long_t1:
 
 
 #: Progress stages of :func:`run`.
-STAGES = 5
+STAGES = 6
 
 
 def make_claims(metrics: dict, study: dict, gamma20: dict, margin: dict, *, t1: float, long_t1: float,
@@ -433,6 +470,28 @@ def report_markdown(payload: dict) -> str:
                           [[r["controller"], r["friction_q1"], r["friction_q2_matched"], r["status"], r["final_error"],
                             r["verdict"], r["storage_nonincreasing"], r["final_estimate"]]
                            for r in payload["unmatched_friction"]]))
+    tq = payload.get("torque_limits")
+    if tq:
+        trials = tq["search"]["trials"]
+        paper_peak = trials[0]["peak_abs_u"] if trials else float("nan")
+        lines += ["", "## Torque limits (not in the paper)", "",
+                  f"The paper prints no torques. Its §6.2 swing-up (k0 = -350, ku = 10, kv = 12), re-run here "
+                  f"unsaturated for {tq['t1']:g} s with 4001 output samples, peaks at |u| = {paper_peak:.4g} N m. "
+                  "`idapbc.torque.search_gains` looks for gains with a smaller peak among "
+                  + ("the paper's and candidate 5 of `acrobot_candidates(seed=0, count=8)` (--quick; the full report "
+                     "searches all 8)" if tq["quick"] else "`acrobot_candidates(seed=0, count=8)`")
+                  + ", keeping only runs whose outcome verdict is converged; then both gain sets run with the "
+                  f"plant's input saturated at |u| <= {tq['bound']:g} N m (`Plant.of(..., u_max=...)`). "
+                  "While saturated the energy certificate does not hold.", ""]
+        lines.append(md_table(["gains (k0, ku, kv)", "verdict (unsaturated)", "peak |u| [N m]", "RMS u [N m]"],
+                              [[", ".join(f"{t['setting'][k]:.4g}" for k in ("k0", "ku", "kv")), t["verdict"],
+                                t["peak_abs_u"], t["rms_u"]] for t in trials]))
+        lines.append("")
+        lines.append(md_table([f"gains, |u| <= {tq['bound']:g} N m", "k0, ku, kv", "verdict", "final error [rad]",
+                               "peak |u| [N m]", "time saturated"],
+                              [[name, ", ".join(f"{r['gains'][k]:.4g}" for k in ("k0", "ku", "kv")), r["verdict"],
+                                r["final_error"], r["peak_abs_u"], f"{100 * r['saturated_fraction']:.1f}%"]
+                               for name, r in tq["bounded"].items()]))
     meta = payload["metadata"]
     lines += ["", "## Run", "", f"wall time {meta['wall_time_s']} s; JAX backend {meta['jax_backend']}; "
               + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()), ""]
