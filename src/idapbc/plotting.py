@@ -138,16 +138,40 @@ def math_label(name: str) -> str:
     return name
 
 
-def plot_solution(sol, directory: str, prefix: str = "") -> list[str]:
-    """Standard figures of one simulation: coordinates, momenta, inputs, energies, controller states."""
+def _units(system, n: int, m: int) -> tuple[list[str], list[str], list[str]]:
+    """Units of q, p and u: angles in rad (momenta kg m^2/s, torques N m), lengths in m (kg m/s, N).
+    Without the system (``None``) the units stay generic (SI)."""
+    if system is None:
+        return ["SI"] * n, ["SI"] * n, ["SI"] * m
+    angles = list(system.angles)
+    qu = ["rad" if a else "m" for a in angles]
+    pu = ["kg m$^2$/s" if a else "kg m/s" for a in angles]
+    import numpy as _np
+
+    G = _np.array(system.G.subs(system.nominal_subs()), dtype=float)
+    uu = []
+    for j in range(m):
+        acts = [angles[i] for i in range(n) if abs(G[i, j]) > 0]
+        uu.append("N m" if acts and all(acts) else "N" if acts and not any(acts) else "N m or N")
+    return qu, pu, uu
+
+
+def plot_solution(sol, directory: str, prefix: str = "", system=None, q_e=None) -> list[str]:
+    """Standard figures of one simulation: coordinates, momenta, inputs, energies, controller states.
+
+    ``system`` (the plant's :class:`MechanicalSystem`) gives the axes their units; ``q_e`` (the
+    target) and p = 0 are drawn as reference lines."""
     case = [(sol.controller, sol)]
+    qu, pu, uu = _units(system, len(sol.coordinate_names), sol.u.shape[1])
     out = [
         plot_series(case, "q", os.path.join(directory, f"{prefix}coordinates.png"), title=f"{sol.system}: coordinates",
-                    ylabels=[math_label(n) for n in sol.coordinate_names]),
+                    ylabels=[f"{math_label(n)} [{u}]" for n, u in zip(sol.coordinate_names, qu)],
+                    references=None if q_e is None else list(q_e), reference_label="$q_e$"),
         plot_series(case, "p", os.path.join(directory, f"{prefix}momenta.png"), title=f"{sol.system}: momenta",
-                    ylabels=[math_label(n) for n in sol.momentum_names]),
+                    ylabels=[f"{math_label(n)} [{u}]" for n, u in zip(sol.momentum_names, pu)],
+                    references=None if q_e is None else [0.0] * len(pu), reference_label="$p = 0$"),
         plot_series(case, "u", os.path.join(directory, f"{prefix}input.png"), title=f"{sol.system}: control input",
-                    ylabels=[f"$u_{i + 1}$" for i in range(sol.u.shape[1])]),
+                    ylabels=[f"$u_{{{i + 1}}}$ [{uu[i]}]" for i in range(sol.u.shape[1])]),
     ]
     fig, ax = subplots(figsize=(7, 3))
     ax.plot(sol.t, sol.Hd, label="closed-loop storage ($H_d$ or $H_z$)", **style("adaptive"))

@@ -62,7 +62,8 @@ def run(args) -> int:
         os.makedirs(args.out, exist_ok=True)
         csv_path = os.path.join(args.out, "trajectory.csv")
         sol.to_csv(csv_path)
-        files = [csv_path] + plot_solution(sol, args.out)
+        files = [csv_path] + plot_solution(sol, args.out, system=realised.plant.system,
+                                              q_e=realised.controller.design.q_e)
         atomic_write_text(os.path.join(args.out, "solution.json"),
                           json.dumps(dict(sol.to_dict(), outcome=outcome, certificate=certificate, scenario=scenario),
                                      allow_nan=False, default=json_default))
