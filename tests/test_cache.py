@@ -110,6 +110,7 @@ def _cli(args, tmp_path):
     return out.returncode, out.stdout, out.stderr
 
 
+@pytest.mark.slow  # five CLI processes (~30 s); the unit tests above corrupt entries too
 def test_warm_cli_runs_match_cold_ones_and_damage_rebuilds(tmp_path):
     """verify and simulate: a warm run (load) prints what a cold one (derive, store) printed; a corrupted
     entry is rebuilt (and warned about), never loaded."""

@@ -72,8 +72,9 @@ class Case:
             sys_entry = registry.system(system.name)
         except Exception:  # modified laws, or a model the registry does not hold
             return None
-        if not isinstance(ctrl, entry.cls) or ctrl.design is not sys_entry.design() \
-                or self.plant.system is not ctrl.design.system:
+        # Equal, not identical: the registry's design may come from the artefact cache.
+        if not isinstance(ctrl, entry.cls) or ctrl.design != sys_entry.design() \
+                or self.plant.system != ctrl.design.system:
             return None
         gains = {}
         for g in entry.gains:
