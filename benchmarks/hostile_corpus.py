@@ -132,6 +132,8 @@ def mf(name, text, expect="invalid", cmd="verify", note="") -> Case:
                expect, {"m.toml": text}, note=note)
 
 
+EXTENDED = "--extended" in sys.argv  # the larger corpus (521 cases, about 25 min on 2 busy cores)
+
 PAYLOADS = {
     "os.system": "__import__('os').system('touch MARKER')",
     "pathlib": "__import__('pathlib').Path('MARKER').touch() or 1",
@@ -180,7 +182,7 @@ def modelfile_cases() -> list[Case]:
     c.append(mf("nesting/vd-exp-tower", two(Vd='Vd = "k*(q1**2+q2**2)/2 + exp(exp(exp(exp(exp(exp(q1))))))"'),
                 "either"))
     # --- huge integers
-    for nd in (101, 400, 5000, 20000):
+    for nd in ((101, 400, 5000, 20000) if EXTENDED else (400, 5000)):
         big = "1" + "0" * (nd - 1)
         c.append(mf(f"hugeint/param-value-{nd}d", TWO.replace("value = 5.0", f"value = {big}")))
         c.append(mf(f"hugeint/x0-{nd}d", two(x0=f"x0 = [{big}, 0, 0, 0]"), cmd="simulate"))
@@ -246,7 +248,8 @@ def modelfile_cases() -> list[Case]:
     for nm in ("u1", "u2", "friction", "friction_q1", "friction_hat", "theta_hat", "k_hat", "t", "z1",
                "lambda_1"):
         c.append(mf(f"reserved/parameter-{nm}", TWO + f"[parameters.{nm}]\nvalue = 1.0\n"))
-        c.append(mf(f"reserved/design-parameter-{nm}", TWO + f"[design.parameters.{nm}]\nvalue = 1.0\n"))
+        if EXTENDED or nm in ("u1", "friction", "theta_hat"):
+            c.append(mf(f"reserved/design-parameter-{nm}", TWO + f"[design.parameters.{nm}]\nvalue = 1.0\n"))
     for nm in ("u1", "friction", "t", "theta_hat"):
         c.append(mf(f"reserved/coordinate-{nm}", TWO.replace('"q1", "q2"]', f'"{nm}", "q2"]')
                     .replace("q1", nm)))
@@ -303,6 +306,8 @@ def modelfile_cases() -> list[Case]:
             if slot in ("x0", "t1", "printed", "homogeneous", "kind", "coordinate") and pn not in ("os.system", "pathlib"):
                 continue
             if slot not in ("Vd", "inertia", "derived") and pn not in ("os.system", "pathlib", "subclasses", "eval"):
+                continue
+            if not EXTENDED and slot not in ("Vd", "inertia") and pn not in ("os.system", "pathlib"):
                 continue
             c.append(mf(f"payload/{slot}-{pn}", make(p), cmd="simulate" if slot in ("x0", "t1") else "verify"))
     # harmless slots: a payload as the system name / a description is just text (valid, no marker)
@@ -401,6 +406,8 @@ def cli_cases() -> list[Case]:
             "--friction": None, "--joint-friction": None, "--sample-period": None, "--noise-std": None,
             "--seed": None}
     values = {"nan": "invalid", "inf": "invalid", "-1": "invalid", "abc": "invalid", "1" + "0" * 400: "invalid"}
+    if not EXTENDED:
+        values = {"nan": "invalid", "-1": "invalid", "1" + "0" * 400: "invalid"}
     for opt in opts:
         for val, exp in values.items():
             if opt == "--u-max" and val in ("inf", "1e999"):
@@ -643,7 +650,17 @@ def api_cases() -> list[Case]:
 
 
 def all_cases() -> list[Case]:
-    return modelfile_cases() + path_cases() + cli_cases() + sweep_cases() + api_cases()
+    cases = modelfile_cases() + path_cases() + cli_cases() + sweep_cases() + api_cases()
+    if EXTENDED:
+        return cases
+    # the default corpus: two cases in three of each class larger than 12 (valid controls always kept)
+    out, seen = [], {}
+    sizes = {cl: sum(c.cls == cl for c in cases) for cl in {c.cls for c in cases}}
+    for c in cases:
+        i = seen[c.cls] = seen.get(c.cls, -1) + 1
+        if sizes[c.cls] <= 12 or i % 3 != 2 or "valid" in c.name:
+            out.append(c)
+    return out
 
 
 # ---------------------------------------------------------------- runner
@@ -781,6 +798,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="every 5th case only (a smoke run)")
     ap.add_argument("--only", default="", help="run cases whose class/name contains this text")
     ap.add_argument("--jobs", type=int, default=2, help="parallel cases (default 2)")
+    ap.add_argument("--extended", action="store_true", help="the larger corpus (521 cases)")
     ap.add_argument("--list", action="store_true", help="list the cases and exit")
     ap.add_argument("--keep", action="store_true", help="keep each case's directory")
     ap.add_argument("--json", default="", help="also write every result to this JSON file")

@@ -270,3 +270,28 @@ def test_a_failing_design_prints_its_failed_check_on_one_safe_line(tmp_path, cap
     assert main(["simulate", path, "--samples", "3"]) == 2
     line = one_error_line(capsys.readouterr().err)
     assert "Vd strict minimum" in line and "\\x1b" in line, line
+
+
+# Found by benchmarks/hostile_corpus.py (docs/reliability.md): the scenario's model-file hash read
+# FIFOs and devices before the loader's regular-file check; simulate --out and verify's options.
+def test_model_file_hash_refuses_fifos_and_devices(tmp_path):
+    import pytest as _pytest
+
+    from idapbc.errors import IDAPBCError
+    from idapbc.scenario import file_hash
+
+    fifo = tmp_path / "m.toml"
+    os.mkfifo(fifo)
+    for path in (fifo, "/dev/zero"):
+        with _pytest.raises(IDAPBCError, match="not a regular file"):
+            file_hash(str(path))
+
+
+def test_simulate_out_and_verify_options_are_one_line_errors(capsys):
+    from idapbc.cli import main
+
+    assert main(["simulate", "cart-pole", "--t1", "0.1", "--out", "/dev/null"]) == 2
+    assert main(["verify", "cart-pole", "--seed", "-1", "--no-vd-analysis"]) == 2
+    assert main(["verify", "cart-pole", "--starts", "10000000000000"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("idapbc: error:") for line in err)

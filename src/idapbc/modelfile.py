@@ -657,7 +657,11 @@ class _Loader:
             number = float(sp.N(expr.xreplace(subs)))
         except (TypeError, ValueError, ArithmeticError):
             number = None
-        shown = str(expr) if len(str(expr)) <= 60 else "the expression"
+        try:
+            text = str(expr)
+        except ValueError:  # an integer of more than 4300 digits cannot even be printed
+            text = "an expression with a huge integer"
+        shown = text if len(text) <= 60 else "the expression"
         if number is None or not math.isfinite(number):
             raise self.error(path, f"{shown} does not evaluate to a finite real number (a float of at most "
                              "about 1e308)", detail=detail)

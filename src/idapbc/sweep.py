@@ -817,7 +817,7 @@ def plot_outcome_vs(x, results: Mapping[str, np.ndarray], path: str, *, xlabel: 
     from .plotting import save_figure, subplots
 
     x = np.asarray(x, float)
-    err = np.asarray(results["metric_final_error"], float)
+    err = np.asarray(results.get("metric_final_error", np.full(x.shape, np.nan)), float)
     settle = np.asarray(results.get("metric_settling_time", np.full(x.shape, np.nan)), float)
     codes = np.asarray(results["verdict"]) if "verdict" in results else None
     fig, (a1, a2) = subplots(2, 1, figsize=(6.5, 5.5), sharex=True)

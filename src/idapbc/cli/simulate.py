@@ -57,9 +57,15 @@ def run(args) -> int:
     scenario = realised.scenario.to_dict()
     files = []
     if args.out:
+        from ..errors import OutputError
         from ..plotting import plot_solution
 
-        os.makedirs(args.out, exist_ok=True)
+        try:
+            os.makedirs(args.out, exist_ok=True)
+        except OSError as exc:  # a file, a dangling symlink or a device in the way
+            raise OutputError(f"--out: cannot use {args.out!r} as the output directory ({exc.strerror or exc})") from None
+        if not os.path.isdir(args.out):
+            raise OutputError(f"--out: {args.out!r} is not a directory")
         csv_path = os.path.join(args.out, "trajectory.csv")
         sol.to_csv(csv_path)
         files = [csv_path] + plot_solution(sol, args.out, system=realised.plant.system,

@@ -109,6 +109,8 @@ def run(args) -> int:
     name, _, design, sysdef = scenario.load_system()
 
     def build():
+        if args.seed < 0:
+            raise SimulationInputError(f"--seed: must be a non-negative integer, got {args.seed}")
         report = design.verify(samples=args.samples, seed=args.seed)
         single = design.system.m == 1
         law = {"u_es": str(design.numeric(design.u_es)[0] if single else design.numeric(design.u_es)),
@@ -125,8 +127,8 @@ def run(args) -> int:
         from ..design.critical_points import analyse_vd
 
         starts = 1024 if args.starts is None else args.starts
-        if starts < 1:
-            raise SimulationInputError(f"--starts: must be a positive integer, got {starts}")
+        if not 1 <= starts <= 1_000_000:
+            raise SimulationInputError(f"--starts: must be an integer in [1, 1000000], got {starts}")
         analysis = analyse_vd(design, parse_box(design, args.box, args.box_scale), starts=starts)
         report = qualify_local_minimum(report, analysis)
     residuals = {c.name: {"symbolic": c.symbolic, "numeric_worst": c.numeric_worst, "worst_state": c.worst_state,
