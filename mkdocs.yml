@@ -46,6 +46,7 @@ nav:
       - "Scale: caches and Dask": scale.md
       - Input safety: input-safety.md
       - Reliability: reliability.md
+      - Hostile-input corpus: hostile-corpus.md
   - Systems:
       - Inertia-wheel pendulum: systems/inertia-wheel.md
       - Cart-pole: systems/cart-pole.md
