@@ -6,7 +6,6 @@ import os
 import re
 import shutil
 import subprocess
-from functools import cache
 
 import numpy as np
 import pytest
@@ -16,10 +15,9 @@ import idapbc
 if hasattr(idapbc, "configure"):
     idapbc.configure()
 
-from idapbc import zoo  # noqa: E402
 from idapbc.codegen import export_c  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
 from idapbc.symbolic import numpy_function  # noqa: E402
+from zoo_controllers import zoo_controller
 
 CC = shutil.which("cc")
 CASES = [("acrobot", "ida-pbc"), ("acrobot", "adaptive-friction"), ("disk-on-disk", "ida-pbc"),
@@ -37,13 +35,6 @@ void batch(int count, const double *Q, const double *P, const double *XI, double
 """
 
 
-@cache
-def zoo_controller(system: str, name: str):
-    entry = zoo.get(system)
-    opts = dict(zoo.defaults(system, name))
-    if name.startswith("adaptive-potential"):
-        opts["uncertain"] = entry.uncertain
-    return make_controller(name, entry.design(), **opts)
 
 
 @pytest.mark.skipif(CC is None, reason="no system C compiler (cc)")

@@ -5,7 +5,6 @@ states; discrete(dt) is closed around a SciPy plant with a zero-order hold and c
 with ``simulate()`` as dt -> 0.
 """
 
-from functools import cache
 
 import numpy as np
 import pytest
@@ -20,23 +19,15 @@ else:  # pragma: no cover - older layout
 
     jax.config.update("jax_enable_x64", True)
 
-from idapbc import zoo  # noqa: E402
 from idapbc.codegen import c_compiler  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
 from idapbc.errors import SimulationInputError  # noqa: E402
+from zoo_controllers import zoo_controller
 
 CASES = [("acrobot", "ida-pbc"), ("acrobot", "adaptive-friction"), ("disk-on-disk", "ida-pbc"),
          ("disk-on-disk", "adaptive-potential"), ("disk-on-disk", "adaptive-potential-st")]
 BACKENDS = ["python"] + (["c"] if c_compiler() else [])
 
 
-@cache
-def zoo_controller(system: str, name: str):
-    entry = zoo.get(system)
-    opts = dict(zoo.defaults(system, name))
-    if name.startswith("adaptive-potential"):
-        opts["uncertain"] = entry.uncertain
-    return make_controller(name, entry.design(), **opts)
 
 
 def _random_state(ctrl, rng):
