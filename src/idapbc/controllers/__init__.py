@@ -51,6 +51,9 @@ _EST_COMMON = (
          "positive", flag="est-eps"),
     Gain("lam", "float", 5.0, "bandwidth lambda [rad/s] of the filters lambda/(s + lambda) of q, p, u",
          "positive", flag="est-lambda"),
+    Gain("filter_order", "float", 1, "order k of the filters (lambda/(s + lambda))^k; k >= 2 keeps the measured p "
+         "out of y (only its filters enter): less p noise in the regression (docs/estimation.md §2.1)",
+         "integer in 1..4", flag="est-filter-order"),
     Gain("gamma", "float", 1.0, "estimator gain (rate of the normalised error dynamics)", "positive",
          flag="est-gamma"),
     Gain("composite_gain", "float", 1.0, "k of the composite update (--estimator-mode composite)",

@@ -55,6 +55,8 @@ class EstimatedController(Controller):
     estimator: ``gradient``, ``drem`` or ``concurrent``.
     eps: normalisation floor of the regressor (``m^2 = eps + |Phi_f|^2``; None: no normalisation).
     lam: filter bandwidth lambda of ``lambda / (s + lambda)`` (rad/s).
+    filter_order: k, filter every signal by ``(lambda / (s + lambda))^k`` (k >= 2: no direct
+        feedthrough of the measured p into y; docs/estimation.md §2.1).
     gamma: estimator gain.  a: DREM extension forgetting rate.  mu: DREM finite-time threshold.
     finite_time: (CE with DREM) drive the controller with the finite-time estimate; default (None):
         True for CE with DREM (the variant that converges under interval excitation), else False.
@@ -77,6 +79,7 @@ class EstimatedController(Controller):
     lam: float = 5.0
     gamma: float = 1.0
     a: float = 1.0
+    filter_order: int = 1
     mu: float = 0.05
     finite_time: bool | None = None
     composite_gain: float = 1.0
@@ -123,8 +126,9 @@ class EstimatedController(Controller):
             kw |= {"a": self.a, "mu": self.mu}
         if self.estimator == "concurrent":
             kw |= {"stack_size": self.stack_size, "record_every": self.record_every}
-        est = ESTIMATORS[self.estimator](FilteredRegression(reg, self.lam), **kw)
+        est = ESTIMATORS[self.estimator](FilteredRegression(reg, self.lam, order=self.filter_order), **kw)
         object.__setattr__(self, "_est", est)
+        object.__setattr__(self, "filter_order", est.filtered.order)
         try:
             k = float(self.composite_gain)
         except (TypeError, ValueError):
@@ -186,7 +190,8 @@ class EstimatedController(Controller):
         return np.asarray(own + self._est.default_state(th0, x0), dtype=float)
 
     def gain_values(self):
-        return {"mode": self.mode, "estimator": self.estimator, "eps": self.eps, "lam": self.lam, "gamma": self._est.gamma,
+        return {"mode": self.mode, "estimator": self.estimator, "eps": self.eps, "lam": self.lam, "filter_order": self.filter_order,
+                "gamma": self._est.gamma,
                 "a": self.a, "mu": self.mu, "finite_time": self.finite_time,
                 "composite_gain": self.composite_gain, "base": self._base.gain_values(),
                 "noise": None if self.noise is None else vars(self.noise)}
@@ -262,12 +267,13 @@ class EstimatedController(Controller):
         rng = np.random.default_rng(seed + 1)
         idx = {v: 2 * n + i for i, v in enumerate(self.state_symbols)}
         th = X[:, -nt:]
-        Phi_f = np.stack([X[:, idx[v]] for v in e.filtered.Phi_f], axis=1).reshape(-1, n, nt)
+        fr = e.filtered
+        Phis = [np.stack([X[:, idx[v]] for v in P], axis=1).reshape(-1, n, nt) for P in fr.Phi_stages]
         p = X[:, n:2 * n]
-        pf = np.stack([X[:, idx[v]] for v in e.filtered.p_f], axis=1)
-        af = e.filtered.lam * (p - pf) - np.einsum("kij,kj->ki", Phi_f, th)
-        for j, v in enumerate(e.filtered.a_f):
-            X[:, idx[v]] = af[:, j]
+        pss = [np.stack([X[:, idx[v]] for v in P], axis=1) for P in fr.p_stages]
+        for A, af in zip(fr.a_stages, fr.manifold_a_stages(p, pss, Phis, th)):
+            for j, v in enumerate(A):
+                X[:, idx[v]] = af[:, j]
         if self.estimator in ("drem", "concurrent"):
             A = rng.normal(size=(X.shape[0], nt, nt))
             P = np.einsum("kij,klj->kil", A, A)
@@ -331,9 +337,15 @@ class EstimatedController(Controller):
                                 numeric_worst=float(rel[w]), numeric_scale=float(sc[w]), detail=detail))
 
         th = Matrix(theta)
-        eps = Matrix(e.filtered.y - e.filtered.Phi_f * th)
-        add("filter residual eps' = -lambda eps", "estimation.md §2", deriv(eps) + e.filtered.lam * eps,
-            Matrix.vstack(deriv(eps), eps * e.filtered.lam), X, "relative, at random states")
+        eps_stages = e.filtered.stage_residuals(th)
+        eps = eps_stages[-1]
+        lam_f = e.filtered.lam
+        prev = [Matrix.zeros(s.n, 1)] + eps_stages[:-1]
+        d_eps = Matrix.vstack(*[deriv(ej) for ej in eps_stages])
+        add("filter residual eps' = -lambda eps" + ("" if len(eps_stages) == 1 else
+            " (per stage: eps_j' = -lambda eps_j + lambda eps_{j-1})"), "estimation.md §2",
+            d_eps + lam_f * Matrix.vstack(*eps_stages) - lam_f * Matrix.vstack(*prev),
+            Matrix.vstack(d_eps, Matrix.vstack(*eps_stages) * lam_f), X, "relative, at random states")
         if self.estimator == "drem":
             E = Matrix(e.Y_e - e.Phi_e * th)
             add("extension error E' = -a E + phi eps", "estimation.md §3",
@@ -427,6 +439,8 @@ def _within(t, est, true, rel):
 _COMMON = {
     "eps": (float, 1e-6, "> 0 or None", "normalisation floor: m^2 = eps + |Phi_f|^2; |Phi_f|^2 << eps is no excitation"),
     "lam": (float, 5.0, "> 0", "bandwidth lambda [rad/s] of the filters lambda/(s + lambda) of q, p, u"),
+    "filter_order": (int, 1, "integer in 1..4", "order k of the filters (lambda/(s + lambda))^k; k >= 2 keeps the "
+                     "measured p out of y (only its filters enter): less p noise in the regression"),
     "gamma": (float, 1.0, "> 0", "estimator gain (rate of the normalised error dynamics)"),
     "noise": (NoiseModel, None, "NoiseModel or None", "measurement noise on the estimator's q, p (Python only)"),
     # the command line's spelling of a NoiseModel (registry gains --est-noise-q/-p/-seed)

@@ -18,6 +18,8 @@ term by the stable LTI filter ``H(s) = lambda / (s + lambda)`` and using ``H[p']
 where ``Phi_f`` is n x nt, i.e. the regressor of the text is ``phi = Phi_f^T`` (nt x n).  Along any
 trajectory the residual ``eps = y - Phi_f vartheta`` obeys ``eps' = -lambda eps`` (derived in
 docs/estimation.md and checked symbolically by :meth:`FilteredRegression.residual_dynamics`).
+``order=k`` filters by ``H^k`` instead (a chain of k stages), which removes the direct
+feedthrough of the measured p into y for k >= 2 (docs/estimation.md §2.1).
 """
 
 from __future__ import annotations
@@ -128,46 +130,99 @@ def _positive(name: str, value) -> float:
     return v
 
 
+#: Largest supported filter order (the states grow as order * n * (2 + l)).
+MAX_FILTER_ORDER = 4
+
+
+def _order(value) -> int:
+    try:
+        ok = float(value).is_integer() and not isinstance(value, bool)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or not (1 <= int(float(value)) <= MAX_FILTER_ORDER):
+        raise GainError(f"filter_order must be an integer in 1..{MAX_FILTER_ORDER} (1: lambda/(s + lambda), "
+                        f"2: lambda^2/(s + lambda)^2, ...), got {value!r}")
+    return int(float(value))
+
+
 @dataclass(frozen=True, eq=False)
 class FilteredRegression:
     """The filtered, acceleration-free regression ``y = Phi_f vartheta`` (module docstring).
 
-    States (in this order): ``p_f`` (n), ``a_f`` (n), ``Phi_f`` (n x nt, row-major).
+    ``order`` k: every signal is filtered by ``H_k = (lambda / (s + lambda))^k``, a chain of k
+    identical first-order stages ``x_j' = lambda (x_{j-1} - x_j)`` (``x_0`` the raw signal).  Then
+    ``H_k[p'] = lambda (x_{k-1} - x_k)`` for the chain of p (exact from consistent starts), so
+
+        y = lambda (p_{k-1} - p_f) - a_f = Phi_f vartheta,    p_f = p_k,  a_f = a_k,  Phi_f = Phi_k
+
+    and for k >= 2 the measured p enters y only through the filter states (no direct feedthrough:
+    the p noise reaches y through ``lambda^k s / (s + lambda)^k``, gain ~ lambda^k / omega^(k-1) above
+    lambda, instead of ~lambda for k = 1; docs/estimation.md §2.1).
+
+    States (in this order): the k stages of p (n each), of a (n each), of Phi (n x nt each,
+    row-major), first stage first; the last stage carries the names ``pf_*``, ``af_*``, ``phif_*``.
     """
 
     regression: Regression
     lam: float = 5.0
     prefix: str = ""
+    order: int = 1
 
     def __post_init__(self):
         object.__setattr__(self, "lam", _positive("lam (filter bandwidth lambda)", self.lam))
+        object.__setattr__(self, "order", _order(self.order))
 
     @property
     def system(self):
         return self.regression.system
 
+    def _stage_tag(self, j: int) -> str:
+        return "" if j == self.order else str(j)
+
+    @cached_property
+    def p_stages(self) -> tuple:
+        """``(p_1, ..., p_k)``: the chain of p's filters (``p_k = p_f``)."""
+        return tuple(Matrix([sp.Symbol(f"{self.prefix}pf{self._stage_tag(j)}_{p.name}", real=True)
+                             for p in self.system.p]) for j in range(1, self.order + 1))
+
+    @cached_property
+    def a_stages(self) -> tuple:
+        return tuple(Matrix([sp.Symbol(f"{self.prefix}af{self._stage_tag(j)}_{i + 1}", real=True)
+                             for i in range(self.system.n)]) for j in range(1, self.order + 1))
+
+    @cached_property
+    def Phi_stages(self) -> tuple:
+        n, nt = self.system.n, self.regression.n_theta
+        return tuple(Matrix(n, nt, [sp.Symbol(f"{self.prefix}phif{self._stage_tag(j)}_{i + 1}_{c + 1}", real=True)
+                                    for i in range(n) for c in range(nt)]) for j in range(1, self.order + 1))
+
     @cached_property
     def p_f(self) -> Matrix:
-        return Matrix([sp.Symbol(f"{self.prefix}pf_{p.name}", real=True) for p in self.system.p])
+        return self.p_stages[-1]
 
     @cached_property
     def a_f(self) -> Matrix:
-        return Matrix([sp.Symbol(f"{self.prefix}af_{i + 1}", real=True) for i in range(self.system.n)])
+        return self.a_stages[-1]
 
     @cached_property
     def Phi_f(self) -> Matrix:
-        n, nt = self.system.n, self.regression.n_theta
-        return Matrix(n, nt, [sp.Symbol(f"{self.prefix}phif_{i + 1}_{j + 1}", real=True)
-                             for i in range(n) for j in range(nt)])
+        return self.Phi_stages[-1]
 
     @cached_property
     def states(self) -> tuple:
-        return tuple(self.p_f) + tuple(self.a_f) + tuple(self.Phi_f)
+        out: tuple = ()
+        for stages in (self.p_stages, self.a_stages, self.Phi_stages):
+            for m in stages:
+                out += tuple(m)
+        return out
+
+    def _p_before_last(self, p: Matrix) -> Matrix:
+        return Matrix(p) if self.order == 1 else self.p_stages[-2]
 
     @cached_property
     def y(self) -> Matrix:
-        """``lambda (p - p_f) - a_f`` (n x 1), with the measured p (see :meth:`rates`)."""
-        return Matrix(self.lam * (Matrix(self.system.p) - self.p_f) - self.a_f)
+        """``lambda (p_{k-1} - p_f) - a_f`` (n x 1), ``p_0`` the measured p (see :meth:`rates`)."""
+        return self.y_measured(Matrix(self.system.p))
 
     @property
     def phi(self) -> Matrix:
@@ -184,17 +239,33 @@ class FilteredRegression:
         a = r.a.xreplace(dict(zip(r.u_symbols, u))).xreplace(meas)
         Phi = r.Phi.xreplace(meas)
         lam = self.lam
-        dp = lam * (p_m - self.p_f)
-        da = lam * (a - self.a_f)
-        dPhi = lam * (Phi - self.Phi_f)
-        return Matrix.vstack(Matrix(dp), Matrix(da), Matrix(list(dPhi)))
+        parts = []
+        for raw, stages in ((Matrix(p_m), self.p_stages), (Matrix(a), self.a_stages), (Matrix(Phi), self.Phi_stages)):
+            prev = raw
+            for st in stages:
+                parts.append(Matrix(list(lam * (prev - st))))
+                prev = st
+        return Matrix.vstack(*parts)
 
     def y_measured(self, p_meas: Matrix) -> Matrix:
-        return Matrix(self.lam * (p_meas - self.p_f) - self.a_f)
+        """``y`` with ``p_meas`` as the raw p; for order >= 2 it does not enter (only its filters do)."""
+        return Matrix(self.lam * (self._p_before_last(p_meas) - self.p_f) - self.a_f)
+
+    def stage_residuals(self, theta=None) -> list:
+        """``eps_j = lambda (p_{j-1} - p_j) - a_j - Phi_j vartheta`` for j = 1..k (``p_0`` the true p);
+        ``eps_k = y - Phi_f vartheta``.  Along the noise-free plant ``eps_1' = -lambda eps_1`` and
+        ``eps_j' = -lambda eps_j + lambda eps_{j-1}`` (docs/estimation.md §2.1)."""
+        th = Matrix(list(self.regression.theta) if theta is None else list(theta))
+        out, prev = [], Matrix(self.system.p)
+        for ps, as_, Ps in zip(self.p_stages, self.a_stages, self.Phi_stages):
+            out.append(Matrix(self.lam * (prev - ps) - as_ - Ps * th))
+            prev = ps
+        return out
 
     def residual_dynamics(self, u: Sequence[sp.Expr] | None = None) -> Matrix:
-        """``eps' + lambda eps`` along the plant with friction/potential parameters symbolic and no
-        noise, ``eps = y - Phi_f vartheta``: must vanish identically (acceleration-free claim)."""
+        """``eps_j' + lambda eps_j - lambda eps_{j-1}`` (``eps_0 = 0``; order 1: ``eps' + lambda eps``)
+        along the plant with friction/potential parameters symbolic and no noise: must vanish
+        identically (acceleration-free claim)."""
         s, r = self.system, self.regression
         u = Matrix(list(r.u_symbols) if u is None else list(u))
         plant = Plant.of(s)
@@ -202,12 +273,26 @@ class FilteredRegression:
         rates = self.rates(u)
         xs = list(s.x) + list(self.states)
         xdot = list(field) + list(rates)
-        eps = Matrix(self.y - self.Phi_f * Matrix(r.theta))
-        deps = Matrix([sum(sp.diff(e, v) * d for v, d in zip(xs, xdot)) for e in eps])
-        return Matrix(deps + self.lam * eps)
+        out, prev = [], Matrix.zeros(s.n, 1)
+        for eps in self.stage_residuals():
+            deps = Matrix([sum(sp.diff(e, v) * d for v, d in zip(xs, xdot)) for e in eps])
+            out.append(Matrix(deps + self.lam * eps - self.lam * prev))
+            prev = eps
+        return Matrix.vstack(*out)
 
     def consistent_state(self, q0, p0) -> list:
-        """Filter state at t0 for which the residual vanishes from the start: ``p_f = p(0)``,
-        ``a_f = 0``, ``Phi_f = 0`` (any other start adds ``eps(0) e^{-lambda t}``)."""
-        n, nt = self.system.n, self.regression.n_theta
-        return [float(v) for v in p0] + [0.0] * n + [0.0] * (n * nt)
+        """Filter state at t0 for which every stage residual vanishes from the start: every p stage
+        at ``p(0)``, a and Phi stages 0 (any other start adds a decaying ``(s + lambda)^-k`` transient)."""
+        n, nt, k = self.system.n, self.regression.n_theta, self.order
+        return [float(v) for v in p0] * k + [0.0] * (k * n) + [0.0] * (k * n * nt)
+
+    def manifold_a_stages(self, p, p_stages, Phi_stages, theta) -> list:
+        """Numeric a-stage values that put given filter states on the manifold {eps_j = 0}: rows are
+        samples; ``p`` (N, n), ``p_stages`` k arrays (N, n), ``Phi_stages`` k arrays (N, n, nt), ``theta`` (N, nt)."""
+        import numpy as np
+
+        out, prev = [], p
+        for ps, Ps in zip(p_stages, Phi_stages):
+            out.append(self.lam * (prev - ps) - np.einsum("kij,kj->ki", Ps, theta))
+            prev = ps
+        return out
