@@ -297,3 +297,90 @@ def test_noise_level_study_without_noise_is_exact():
     (r,) = noise_levels(sigmas=(0.0,), seeds=(0, 1), lams=(5.0,), t1=4.0, samples=41, extra=())
     assert r["eps"] == 1e-6 and len(r["rel_final"]) == 2
     assert max(abs(v) for v in r["rel_final"]) < 1e-8 and abs(r["mean"]) < 1e-8
+
+
+# ---------------------------------------------------------------- higher-order filters (docs/estimation.md §2.1)
+def test_higher_order_filter_residuals_vanish_symbolically(acro, disk):
+    """Per stage eps_j' = -lambda eps_j + lambda eps_{j-1}: order 2 on the Acrobot's friction regression
+    (p route) and the disk-on-disk's theta regression with the momentum taken from q."""
+    for design, base, kw in ((acro, "adaptive-friction", {}), (disk, "adaptive-potential", {"q_momentum": True})):
+        f = EstimatedController(design, base=base, estimator="gradient", filter_order=2, **kw).estimator_object.filtered
+        assert f.order == 2 and len(f.states) == 2 * (2 * design.system.n + design.system.n * 1)
+        assert all(sp.simplify(sp.expand(e)) == 0 for e in f.residual_dynamics())
+        # for order >= 2 the raw measured p does not enter y (no direct feedthrough of its noise)
+        assert not any(f.y.has(p) for p in design.system.p)
+
+
+def test_higher_order_filters_converge_and_follow_the_plant(acro, disk):
+    """Noise-free: order 2 (Acrobot, p route) and momentum from q (disk-on-disk) still give the exact
+    finite-time estimate, for two different true values the estimator is not told."""
+    c = EstimatedController(acro, base="adaptive-friction", estimator="drem", filter_order=2)
+    for r in (2.0, 3.0):
+        sol = simulate(Plant.of(acro.system, friction=r), c, X0_ACRO, 6.0, samples=61)
+        assert sol.success and abs(c.outputs(sol)["finite_time_estimate"][-1, 0] - r) <= 0.01 * r
+    c = EstimatedController(disk, base="adaptive-potential", estimator="drem", filter_order=2, q_momentum=True)
+    theta = Plant.of(disk.system).value("theta")
+    for true in (theta, 1.5 * theta):
+        sol = simulate(Plant.of(disk.system, values={"theta": true}), c, X0_DISK, 8.0, samples=41,
+                       xi0=c.default_xi0(x0=X0_DISK))
+        ft = c.outputs(sol)["finite_time_estimate"][:, 0]
+        assert sol.success and abs(ft[-1] - true) <= 0.01 * true and abs(ft[0] - theta / 2) < 1e-12
+
+
+def test_q_momentum_and_filter_order_refuse_what_they_cannot_do(acro, disk):
+    from idapbc.errors import ParametrisationError
+
+    with pytest.raises(ParametrisationError, match="constant inertia"):
+        EstimatedController(acro, base="adaptive-friction", filter_order=2, q_momentum=True)
+    with pytest.raises(GainError, match="filter_order >= 2"):
+        EstimatedController(disk, base="adaptive-potential", q_momentum=True)
+    for bad in (0, 1.5, 9, "two"):
+        with pytest.raises(GainError, match="filter_order"):
+            EstimatedController(disk, base="adaptive-potential", filter_order=bad)
+    c = make_estimated_controller("ce", "adaptive-potential", disk, filter_order=2.0, q_momentum=True)
+    assert c.filter_order == 2 and c.q_momentum is True and c.gain_values()["filter_order"] == 2
+
+
+def _noisy_disk_runs(disk, seeds, t1, **kw):
+    """Final relative FT-DREM error and the RMS of the regression residual y - Phi_f theta (row 2) along
+    noisy disk-on-disk runs (noise RMS 1e-3 on q and p, eps at the noise floor, as the noise study)."""
+    from idapbc.estimation.noise import regressor_noise_floor
+
+    theta = float(Plant.of(disk.system).value("theta"))
+    ref = EstimatedController(disk, base="adaptive-potential")
+    finals, resid = [], []
+    for seed in seeds:
+        nm = NoiseModel(sigma_q=1e-3, sigma_p=1e-3, seed=seed)
+        eps = max(regressor_noise_floor(ref.estimator_object.regression, nm, disk.q_e, ref.subs()), 1e-6)
+        c = EstimatedController(disk, base="adaptive-potential", noise=nm, eps=eps, **kw)
+        sol = simulate(Plant.of(disk.system), c, X0_DISK, t1, samples=20 * int(t1) + 1, xi0=c.default_xi0(x0=X0_DISK))
+        assert sol.success
+        e = c.estimator_object
+        xs = [list(disk.system.q), list(disk.system.p), list(c.state_symbols)]
+        f = numpy_function(xs, Matrix(e.filtered.y_measured(e.measured[1], e.measured[0])
+                                      - e.filtered.Phi_f * theta).subs(c.subs()))
+        r = np.asarray(f(sol.q, sol.p, sol.xi)).reshape(sol.t.size, -1)[:, 1]
+        resid.append(float(np.sqrt(np.mean(r ** 2))))
+        finals.append(float(c.outputs(sol)["finite_time_estimate"][-1, 0] / theta - 1))
+    return np.asarray(finals), np.asarray(resid)
+
+
+def test_second_order_filter_lowers_the_noise_in_the_regression(disk):
+    """Measured property of §2.1: along the same noisy run the regression residual's RMS (the noise that
+    reaches y - Phi_f theta) is lower with filter order 2 than with order 1, and lower again with the
+    momentum taken from q (no p noise at all)."""
+    _, r1 = _noisy_disk_runs(disk, (0,), 4.0)
+    _, r2 = _noisy_disk_runs(disk, (0,), 4.0, filter_order=2)
+    _, rq = _noisy_disk_runs(disk, (0,), 4.0, filter_order=2, q_momentum=True)
+    assert r2[0] < r1[0] and rq[0] < r2[0]
+
+
+@pytest.mark.slow
+def test_q_momentum_cuts_the_noise_induced_spread(disk):
+    """Over a few noise seeds the finite-time estimate's RMS error and spread drop with the momentum from q
+    compared with the first-order filter of p (the property the noise study measures)."""
+    seeds = (0, 1, 2, 3)
+    f1, _ = _noisy_disk_runs(disk, seeds, 30.0)
+    fq, _ = _noisy_disk_runs(disk, seeds, 30.0, filter_order=2, q_momentum=True)
+    assert np.sqrt(np.mean(fq ** 2)) < np.sqrt(np.mean(f1 ** 2))
+    assert np.std(fq) < np.std(f1)

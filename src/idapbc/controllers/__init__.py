@@ -54,6 +54,9 @@ _EST_COMMON = (
     Gain("filter_order", "float", 1, "order k of the filters (lambda/(s + lambda))^k; k >= 2 keeps the measured p "
          "out of y (only its filters enter): less p noise in the regression (docs/estimation.md §2.1)",
          "integer in 1..4", flag="est-filter-order"),
+    Gain("q_momentum", "bool", False, "take the momentum in y from the measured q (p = d/dt (M q)) instead of the "
+         "measured p: no p noise (constant M, p-free regression, --est-filter-order >= 2)",
+         "constant M only", flag="est-q-momentum"),
     Gain("gamma", "float", 1.0, "estimator gain (rate of the normalised error dynamics)", "positive",
          flag="est-gamma"),
     Gain("composite_gain", "float", 1.0, "k of the composite update (--estimator-mode composite)",

@@ -57,6 +57,8 @@ class EstimatedController(Controller):
     lam: filter bandwidth lambda of ``lambda / (s + lambda)`` (rad/s).
     filter_order: k, filter every signal by ``(lambda / (s + lambda))^k`` (k >= 2: no direct
         feedthrough of the measured p into y; docs/estimation.md §2.1).
+    q_momentum: take the momentum in y from the measured q (``p = d/dt (M q)``: constant M and a p-free
+        regression only, filter_order >= 2) instead of the measured p (docs/estimation.md §2.1).
     gamma: estimator gain.  a: DREM extension forgetting rate.  mu: DREM finite-time threshold.
     finite_time: (CE with DREM) drive the controller with the finite-time estimate; default (None):
         True for CE with DREM (the variant that converges under interval excitation), else False.
@@ -80,6 +82,7 @@ class EstimatedController(Controller):
     gamma: float = 1.0
     a: float = 1.0
     filter_order: int = 1
+    q_momentum: bool = False
     mu: float = 0.05
     finite_time: bool | None = None
     composite_gain: float = 1.0
@@ -126,7 +129,11 @@ class EstimatedController(Controller):
             kw |= {"a": self.a, "mu": self.mu}
         if self.estimator == "concurrent":
             kw |= {"stack_size": self.stack_size, "record_every": self.record_every}
-        est = ESTIMATORS[self.estimator](FilteredRegression(reg, self.lam, order=self.filter_order), **kw)
+        if not isinstance(self.q_momentum, (bool, np.bool_)):
+            raise GainError(f"q_momentum must be True or False, got {self.q_momentum!r}")
+        object.__setattr__(self, "q_momentum", bool(self.q_momentum))
+        filt = FilteredRegression(reg, self.lam, order=self.filter_order, momentum="q" if self.q_momentum else "p")
+        est = ESTIMATORS[self.estimator](filt, **kw)
         object.__setattr__(self, "_est", est)
         object.__setattr__(self, "filter_order", est.filtered.order)
         try:
@@ -190,7 +197,8 @@ class EstimatedController(Controller):
         return np.asarray(own + self._est.default_state(th0, x0), dtype=float)
 
     def gain_values(self):
-        return {"mode": self.mode, "estimator": self.estimator, "eps": self.eps, "lam": self.lam, "filter_order": self.filter_order,
+        return {"mode": self.mode, "estimator": self.estimator, "eps": self.eps, "lam": self.lam,
+                "filter_order": self.filter_order, "q_momentum": self.q_momentum,
                 "gamma": self._est.gamma,
                 "a": self.a, "mu": self.mu, "finite_time": self.finite_time,
                 "composite_gain": self.composite_gain, "base": self._base.gain_values(),
@@ -268,10 +276,12 @@ class EstimatedController(Controller):
         idx = {v: 2 * n + i for i, v in enumerate(self.state_symbols)}
         th = X[:, -nt:]
         fr = e.filtered
-        Phis = [np.stack([X[:, idx[v]] for v in P], axis=1).reshape(-1, n, nt) for P in fr.Phi_stages]
-        p = X[:, n:2 * n]
-        pss = [np.stack([X[:, idx[v]] for v in P], axis=1) for P in fr.p_stages]
-        for A, af in zip(fr.a_stages, fr.manifold_a_stages(p, pss, Phis, th)):
+        # a_j = lambda (P_{j-1} - P_j) - Phi_j theta depends on momentum and Phi stages only
+        xs = list(s.x) + list(self.state_symbols)
+        tsym = list(self.uncertain_symbols)
+        for A, expr in zip(fr.a_stages, fr.manifold_a(tsym)):
+            f = numpy_function([xs, tsym], Matrix(expr).subs(self.subs()))
+            af = np.asarray(f(X[:, :len(xs)], th)).reshape(X.shape[0], -1)
             for j, v in enumerate(A):
                 X[:, idx[v]] = af[:, j]
         if self.estimator in ("drem", "concurrent"):
@@ -439,6 +449,8 @@ def _within(t, est, true, rel):
 _COMMON = {
     "eps": (float, 1e-6, "> 0 or None", "normalisation floor: m^2 = eps + |Phi_f|^2; |Phi_f|^2 << eps is no excitation"),
     "lam": (float, 5.0, "> 0", "bandwidth lambda [rad/s] of the filters lambda/(s + lambda) of q, p, u"),
+    "q_momentum": (bool, False, "constant M, p-free regression, filter_order >= 2",
+                   "take the momentum in y from the measured q (p = d/dt (M q)) instead of the measured p"),
     "filter_order": (int, 1, "integer in 1..4", "order k of the filters (lambda/(s + lambda))^k; k >= 2 keeps the "
                      "measured p out of y (only its filters enter): less p noise in the regression"),
     "gamma": (float, 1.0, "> 0", "estimator gain (rate of the normalised error dynamics)"),

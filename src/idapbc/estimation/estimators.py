@@ -102,7 +102,7 @@ class Estimator:
     @cached_property
     def y(self) -> Matrix:
         """Normalised measured output ``y / m``."""
-        return Matrix(self.filtered.y_measured(self.measured[1]) / sp.sqrt(self.m2))
+        return Matrix(self.filtered.y_measured(self.measured[1], self.measured[0]) / sp.sqrt(self.m2))
 
     @cached_property
     def Phi_f(self) -> Matrix:
@@ -163,7 +163,8 @@ class Estimator:
         p0 = np.zeros(s.n) if x0 is None else np.asarray(x0[s.n:2 * s.n], float)
         if self.noise is not None:
             nq, np_ = self.noise.values(0.0, s.n)
-            q0, p0 = q0 + nq, p0 + np_
+            # momentum from q: p is not measured, its filters start from x0's p (the stated initial condition)
+            q0, p0 = q0 + nq, (p0 if self.filtered.momentum == "q" else p0 + np_)
         out = self.filtered.consistent_state(q0, p0) + [0.0] * len(self.extension_states())
         if self.own_estimate:
             out += [float(v) for v in theta0]

@@ -130,6 +130,9 @@ def _positive(name: str, value) -> float:
     return v
 
 
+#: Sources of the momentum in y: the measured p, or p = M q' from the measured q (constant M only).
+MOMENTUM_SOURCES = ("p", "q")
+
 #: Largest supported filter order (the states grow as order * n * (2 + l)).
 MAX_FILTER_ORDER = 4
 
@@ -167,10 +170,24 @@ class FilteredRegression:
     lam: float = 5.0
     prefix: str = ""
     order: int = 1
+    momentum: str = "p"
 
     def __post_init__(self):
         object.__setattr__(self, "lam", _positive("lam (filter bandwidth lambda)", self.lam))
         object.__setattr__(self, "order", _order(self.order))
+        if self.momentum not in MOMENTUM_SOURCES:
+            raise GainError(f"momentum must be 'p' (filter the measured p) or 'q' (p = M q' from the measured q), "
+                            f"got {self.momentum!r}")
+        if self.momentum == "q":
+            s, r = self.system, self.regression
+            if self.order < 2:
+                raise GainError("q_momentum (momentum='q') needs filter_order >= 2: H_k[p'] = M s^2 H_k[q] is proper only for k >= 2")
+            if any(sp.simplify(e).free_symbols & set(s.q) for e in s.M):
+                raise ParametrisationError(f"q_momentum (momentum='q') needs a constant inertia matrix (p = M q' = d/dt (M q)); "
+                                           f"{s.name}'s M depends on q: use q_momentum=False")
+            if r.a.has(*s.p) or r.Phi.has(*s.p):
+                raise ParametrisationError("q_momentum (momentum='q') needs a regression free of p (a, Phi in q and u only); "
+                                           "this one has p in a or Phi (e.g. friction): use q_momentum=False")
 
     @property
     def system(self):
@@ -181,9 +198,24 @@ class FilteredRegression:
 
     @cached_property
     def p_stages(self) -> tuple:
-        """``(p_1, ..., p_k)``: the chain of p's filters (``p_k = p_f``)."""
-        return tuple(Matrix([sp.Symbol(f"{self.prefix}pf{self._stage_tag(j)}_{p.name}", real=True)
+        """The chain's states: ``(p_1, ..., p_k)``, p's filters (``p_k = p_f``); for ``momentum='q'``
+        the filters ``z_j`` of ``z = M q`` instead (see :attr:`momentum_stages`)."""
+        tag = "pf" if self.momentum == "p" else "zf"
+        return tuple(Matrix([sp.Symbol(f"{self.prefix}{tag}{self._stage_tag(j)}_{p.name}", real=True)
                              for p in self.system.p]) for j in range(1, self.order + 1))
+
+    @cached_property
+    def momentum_stages(self) -> tuple:
+        """``H_j[p]`` for j = 1..k in terms of the states: ``p_j`` (momentum 'p'), or
+        ``lambda (z_{j-1} - z_j)`` with ``z_0 = M q`` (momentum 'q': ``p = d/dt (M q)`` for constant M),
+        which obey the same chain ``P_j' = lambda (P_{j-1} - P_j)``, ``P_0 = p`` (docs/estimation.md §2.1)."""
+        if self.momentum == "p":
+            return self.p_stages
+        return tuple(self._q_momentum(Matrix(self.system.q)))
+
+    def _q_momentum(self, q_meas: Matrix) -> list:
+        z = [Matrix(self.system.M * q_meas)] + list(self.p_stages)
+        return [Matrix(self.lam * (z[j - 1] - z[j])) for j in range(1, self.order + 1)]
 
     @cached_property
     def a_stages(self) -> tuple:
@@ -219,6 +251,11 @@ class FilteredRegression:
     def _p_before_last(self, p: Matrix) -> Matrix:
         return Matrix(p) if self.order == 1 else self.p_stages[-2]
 
+    @property
+    def p_last(self) -> Matrix:
+        """``H_k[p]`` (the last momentum stage)."""
+        return self.momentum_stages[-1]
+
     @cached_property
     def y(self) -> Matrix:
         """``lambda (p_{k-1} - p_f) - a_f`` (n x 1), ``p_0`` the measured p (see :meth:`rates`)."""
@@ -240,15 +277,21 @@ class FilteredRegression:
         Phi = r.Phi.xreplace(meas)
         lam = self.lam
         parts = []
-        for raw, stages in ((Matrix(p_m), self.p_stages), (Matrix(a), self.a_stages), (Matrix(Phi), self.Phi_stages)):
+        first = Matrix(p_m) if self.momentum == "p" else Matrix(s.M * q_m)
+        for raw, stages in ((first, self.p_stages), (Matrix(a), self.a_stages), (Matrix(Phi), self.Phi_stages)):
             prev = raw
             for st in stages:
                 parts.append(Matrix(list(lam * (prev - st))))
                 prev = st
         return Matrix.vstack(*parts)
 
-    def y_measured(self, p_meas: Matrix) -> Matrix:
-        """``y`` with ``p_meas`` as the raw p; for order >= 2 it does not enter (only its filters do)."""
+    def y_measured(self, p_meas: Matrix, q_meas: Matrix | None = None) -> Matrix:
+        """``y`` with ``p_meas`` as the raw p; for order >= 2 it does not enter (only its filters do).
+        For momentum 'q', ``y = lambda (P_{k-1} - P_k) - a_f`` with the q chain (``q_meas``, for
+        k = 2 the raw measured q enters through ``P_1``)."""
+        if self.momentum == "q":
+            P = self._q_momentum(Matrix(self.system.q) if q_meas is None else q_meas)
+            return Matrix(self.lam * (P[-2] - P[-1]) - self.a_f)
         return Matrix(self.lam * (self._p_before_last(p_meas) - self.p_f) - self.a_f)
 
     def stage_residuals(self, theta=None) -> list:
@@ -257,7 +300,7 @@ class FilteredRegression:
         ``eps_j' = -lambda eps_j + lambda eps_{j-1}`` (docs/estimation.md §2.1)."""
         th = Matrix(list(self.regression.theta) if theta is None else list(theta))
         out, prev = [], Matrix(self.system.p)
-        for ps, as_, Ps in zip(self.p_stages, self.a_stages, self.Phi_stages):
+        for ps, as_, Ps in zip(self.momentum_stages, self.a_stages, self.Phi_stages):
             out.append(Matrix(self.lam * (prev - ps) - as_ - Ps * th))
             prev = ps
         return out
@@ -284,15 +327,29 @@ class FilteredRegression:
         """Filter state at t0 for which every stage residual vanishes from the start: every p stage
         at ``p(0)``, a and Phi stages 0 (any other start adds a decaying ``(s + lambda)^-k`` transient)."""
         n, nt, k = self.system.n, self.regression.n_theta, self.order
+        if self.momentum == "q":  # z_j(0) = M q(0) - j p(0) / lambda gives P_j(0) = p(0)
+            import numpy as np
+
+            M = np.array(self.system.M.subs(self._values()), dtype=float)
+            z0 = M @ np.asarray(q0, float)
+            chain = [v for j in range(1, k + 1) for v in (z0 - j * np.asarray(p0, float) / self.lam)]
+            return [float(v) for v in chain] + [0.0] * (k * n) + [0.0] * (k * n * nt)
         return [float(v) for v in p0] * k + [0.0] * (k * n) + [0.0] * (k * n * nt)
 
-    def manifold_a_stages(self, p, p_stages, Phi_stages, theta) -> list:
-        """Numeric a-stage values that put given filter states on the manifold {eps_j = 0}: rows are
-        samples; ``p`` (N, n), ``p_stages`` k arrays (N, n), ``Phi_stages`` k arrays (N, n, nt), ``theta`` (N, nt)."""
-        import numpy as np
+    def _values(self) -> dict:
+        from ..systems.plant import Plant
 
-        out, prev = [], p
-        for ps, Ps in zip(p_stages, Phi_stages):
-            out.append(self.lam * (prev - ps) - np.einsum("kij,kj->ki", Ps, theta))
-            prev = ps
+        pl = Plant.of(self.system)
+        return {self.system.symbol(nm): pl.value(nm) for nm in self.system.parameter_names
+                if self.system.symbol(nm) in self.system.M.free_symbols}
+
+    def manifold_a(self, theta=None) -> list:
+        """Symbolic a-stage values ``a_j = lambda (P_{j-1} - P_j) - Phi_j vartheta`` (``P_0 = p``) that put
+        the filter states on the manifold {eps_j = 0} (each depends on momentum and Phi stages only)."""
+        th = Matrix(list(self.regression.theta) if theta is None else list(theta))
+        out, prev = [], Matrix(self.system.p)
+        for P, Ps in zip(self.momentum_stages, self.Phi_stages):
+            out.append(Matrix(self.lam * (prev - P) - Ps * th))
+            prev = P
         return out
+

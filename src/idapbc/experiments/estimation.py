@@ -21,6 +21,7 @@ from .. import metrics as M
 from ..controllers.estimated import EstimatedController
 from ..design.acrobot import acrobot_design
 from ..design.disk_on_disk import disk_on_disk_design
+from ..errors import GainError
 from ..estimation.noise import NoiseModel, regressor_noise_floor
 from ..estimation.stack import simulate_with_stack
 from ..fileio import atomic_write_text
@@ -121,47 +122,71 @@ def _scenario(name, design, base, plant, x0, t1, true, q_e, angles, samples, out
     return rows, figs, ctrls
 
 
+def _filter_label(order: int, q_momentum: bool) -> str:
+    return ("first-order filter" if order == 1 else f"filter order {order}") + (", momentum from q" if q_momentum else "")
+
+
+def _q_momentum_ok(design) -> bool:
+    """Whether this design's regression admits ``q_momentum`` (constant M, p-free regression)."""
+    from ..errors import ParametrisationError
+
+    try:
+        EstimatedController(design, base="adaptive-potential", filter_order=2, q_momentum=True)
+    except (ParametrisationError, GainError):
+        return False
+    return True
+
+
 def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=None, quick=False):
-    """Default eps (1e-6) and eps at the regressor's noise floor (``regressor_noise_floor``)."""
+    """Default eps (1e-6) and eps at the regressor's noise floor (``regressor_noise_floor``), first-order
+    filters; then, at the floor, the second-order filter (``filter_order=2``) and, where the regression
+    allows it (constant M, no p in a or Phi), the momentum taken from q (``q_momentum``; §2.1)."""
     out = {}
     ref = EstimatedController(design, base=base, theta_hat0=theta_hat0)
     floor = regressor_noise_floor(ref.estimator_object.regression, NoiseModel(**NOISE), design.q_e, ref.subs())
-    cases = [("drem", True, 1e-6), ("drem", False, 1e-6), ("gradient", False, 1e-6), ("drem", True, floor),
-             ("gradient", False, floor)]
-    for est, ft, eps in (cases[3:4] if quick else cases):
+    cases = [("drem", True, 1e-6, 1, False), ("drem", False, 1e-6, 1, False), ("gradient", False, 1e-6, 1, False),
+             ("drem", True, floor, 1, False), ("gradient", False, floor, 1, False), ("drem", True, floor, 2, False)]
+    if base != "adaptive-friction" and _q_momentum_ok(design):
+        cases.append(("drem", True, floor, 2, True))
+    for est, ft, eps, order, qm in ([c for c in cases if c[2] == floor and c[0] == "drem"] if quick else cases):
         finals = []
         for seed in seeds:
             ctrl = EstimatedController(design, base=base, estimator=est, finite_time=ft, theta_hat0=theta_hat0,
-                                       noise=NoiseModel(seed=seed, **NOISE), eps=eps)
+                                       noise=NoiseModel(seed=seed, **NOISE), eps=eps, filter_order=order, q_momentum=qm)
             sol, e, _, _ = _run(plant, ctrl, x0, t1, samples)
             finals.append(float(e[-1]) if sol.success else float("nan"))
         f = np.asarray(finals)
-        out[_label(est, "ce", ft) + f", eps = {eps:.3g}"] = {"eps": eps, "finals": finals, "bias": float(np.nanmean(f) - true),
-                                      "relative_bias": float((np.nanmean(f) - true) / true),
-                                      "spread_std": float(np.nanstd(f)), "seeds": list(seeds)}
+        key = _label(est, "ce", ft) + f", eps = {eps:.3g}" + ("" if order == 1 and not qm else
+                                                              f", {_filter_label(order, qm)}")
+        out[key] = {"eps": eps, "filter_order": order, "q_momentum": qm, "finals": finals,
+                    "bias": float(np.nanmean(f) - true), "relative_bias": float((np.nanmean(f) - true) / true),
+                    "spread_std": float(np.nanstd(f)), "seeds": list(seeds),
+                    "sigma_q": NOISE["sigma_q"], "sigma_p": NOISE["sigma_p"]}
     return out
 
 
 def noise_levels(sigmas=(3e-4, 1e-3, 3e-3), seeds=tuple(range(8)), lams=(5.0, 1.0), t1=60.0, samples=601,
-                 extra=((1e-3, 0.0, 5.0), (0.0, 1e-3, 5.0)), mu=0.05):
+                 extra=((1e-3, 0.0, 5.0), (0.0, 1e-3, 5.0)), mu=0.05, filters=((1, False),)):
     """Disk-on-disk, finite-time DREM (CE), theta_hat(0) = theta/2: the final relative estimate error
     over ``seeds`` for each noise RMS sigma (on q and p alike) and filter bandwidth lambda, with eps
     at the regressor's noise floor (``regressor_noise_floor``, at least the default 1e-6); ``extra``:
     (sigma_q, sigma_p, lambda) cases that attribute the error to the q or the p channel; ``mu``: the
     finite-time threshold (0.5 bounds the noise amplification 1/(1 - w) by 2; docs/estimation.md §8.2).
+    ``filters``: (filter_order, q_momentum) pairs, each run on every case (docs/estimation.md §2.1).
     Each entry: mean (the bias), std over seeds (ddof 1), its standard error, RMS, and the values."""
     dd = disk_on_disk_design()
     dp = Plant.of(dd.system)
     theta = float(dp.value("theta"))
     ref = EstimatedController(dd, base="adaptive-potential", theta_hat0=[theta / 2])
     out = []
-    for sq, sp_, lam in [(s_, s_, lam) for s_ in sigmas for lam in lams] + list(extra):
+    cases = [(s_, s_, lam) for s_ in sigmas for lam in lams] + list(extra)
+    for (sq, sp_, lam), (order, qm) in [(c, f) for f in filters for c in cases]:
         rel, rel_drem, w_end = [], [], []
         for seed in seeds:
             nm = NoiseModel(sigma_q=sq, sigma_p=sp_, seed=seed)
             eps = max(regressor_noise_floor(ref.estimator_object.regression, nm, dd.q_e, ref.subs()), 1e-6)
             c = EstimatedController(dd, base="adaptive-potential", theta_hat0=[theta / 2], noise=nm, eps=eps, lam=lam,
-                                    mu=mu)
+                                    mu=mu, filter_order=order, q_momentum=qm)
             sol = simulate(dp, c, DISK_X0, t1, samples=samples, xi0=c.default_xi0(x0=DISK_X0))
             o = c.outputs(sol)
             ok = sol.success
@@ -171,7 +196,8 @@ def noise_levels(sigmas=(3e-4, 1e-3, 3e-3), seeds=tuple(range(8)), lams=(5.0, 1.
             w_end.append(float(sol.xi[-1, c.state_symbols.index(c.estimator_object.w[0])]) if ok else float("nan"))
         f = np.asarray(rel)
         sd = float(np.nanstd(f, ddof=1)) if f.size > 1 else float("nan")
-        out.append({"sigma_q": sq, "sigma_p": sp_, "lam": lam, "mu": mu, "eps": eps, "seeds": list(seeds), "rel_final": rel,
+        out.append({"sigma_q": sq, "sigma_p": sp_, "lam": lam, "mu": mu, "eps": eps, "filter_order": order,
+                    "q_momentum": qm, "seeds": list(seeds), "rel_final": rel,
                     "rel_drem_final": rel_drem, "w_final": w_end, "mean": float(np.nanmean(f)), "std": sd,
                     "se": sd / np.sqrt(np.sum(np.isfinite(f))), "rms": float(np.sqrt(np.nanmean(f ** 2)))})
     return out
@@ -207,6 +233,33 @@ def _references(design, plant, x0, t1, true, q_e, angles, samples):
     out.append(_row("plain IDA-PBC (friction uncompensated)", sol, np.full(sol.t.shape, np.nan), np.zeros(sol.t.shape),
                     true, q_e, angles))
     return out
+
+
+def _long_horizon(design, plant, x0, t1, true, q_e, angles, samples, ctrl=None, tol=CONVERGED_TOL):
+    """The done-when's Acrobot start run for longer (``t1`` > 20 s): the finite-time DREM loop (``ctrl``,
+    the scenario's own if given) and the loop with the friction known (Prop. 1's CE law with r_hat = r from
+    t = 0), the state error at 20 s / t1 and the time from which it stays <= tol; plus the slowest
+    eigenvalue of the known-friction loop (= frictionless IDA-PBC with the paper's gains, linearised at
+    q_e: ``robustness.linearise``) and the time ``20 + ln(err(20) / tol) / |lambda|`` that mode predicts."""
+    from ..controllers.classical import IDAPBC
+    from ..robustness import linearise
+
+    if ctrl is None:
+        ctrl = EstimatedController(design, base="adaptive-friction", estimator="drem", finite_time=True)
+    known = EstimatedController(design, base="adaptive-friction", estimator="drem", theta_hat0=[true])
+    eig = np.asarray(linearise(IDAPBC(design), Plant.of(design.system))["eigenvalues"], dtype=complex)
+    slow = float(eig.real[np.argmax(eig.real)])
+    rows = []
+    for label, c in (("drem finite-time (CE), r_hat(0) = 0", ctrl), ("known friction: Prop. 1 law with r_hat = r", known)):
+        sol, e, _, _ = _run(plant, c, x0, t1, samples)
+        err = np.maximum(M.error_norm(sol.q, q_e, angles), np.linalg.norm(sol.p, axis=1))
+        e20 = float(np.interp(20.0, sol.t, err))
+        rows.append({"loop": label, "t1": t1, "status": "success" if sol.success else sol.status.label,
+                     "err_20": e20, "err_t1": float(err[-1]), "settled_from": _settle(sol, q_e, angles, tol),
+                     "final_estimate": float(e[-1]),
+                     "predicted_settle": 20.0 + float(np.log(max(e20, tol) / tol)) / abs(slow) if slow < 0 else None})
+    return {"t1": t1, "tol": tol, "slowest_eigenvalue": slow, "time_constant": 1.0 / abs(slow) if slow < 0 else None,
+            "eigenvalues": [[float(v.real), float(v.imag)] for v in eig], "rows": rows}
 
 
 def _no_excitation(design, base, plant, q_e, t1, true, samples, theta_hat0=None, ctrl=None):
@@ -257,14 +310,17 @@ def run(out_dir: str, quick: bool = False, link_prefix: str = "") -> dict:
                                    theta_hat0=[theta / 2]),
     }
     res["references"] = {"acrobot": _references(ad, ap, ACROBOT_X0, t_a, R_TRUE, ad.q_e, ad.system.angles, 401)}
+    res["long_horizon"] = {"acrobot": _long_horizon(ad, ap, ACROBOT_X0, 40.0, R_TRUE, ad.q_e, ad.system.angles, 4001,
+                                                    ctrl=ca.get(("drem", "ce", True)))}
     res["no_excitation"] = {
         "acrobot": _no_excitation(ad, "adaptive-friction", ap, ad.q_e, 10.0, R_TRUE, 401,
                                   ctrl=ca.get(("drem", "ce", True))),
         "disk_on_disk": _no_excitation(dd, "adaptive-potential", dp, dd.q_e, 10.0, theta, 601, theta_hat0=[theta / 2],
                                        ctrl=cd.get(("drem", "ce", True))),
     }
-    if not quick:  # bias and spread against the noise level and lambda (docs/estimation.md §8)
-        res["noise_levels"] = noise_levels()
+    if not quick:  # bias and spread against the noise level and lambda (docs/estimation.md §8), then the filters of §2.1
+        res["noise_levels"] = noise_levels() + noise_levels(lams=(5.0,), extra=((0.0, 1e-3, 5.0),),
+                                                            filters=((2, False), (2, True)))
     res["figures"] = [os.path.basename(p) for p in figs]
     res["claims"] = claims(res)
     res["elapsed_s"] = time.time() - started
@@ -340,6 +396,16 @@ def claims(res: dict) -> list[dict]:
                                   "; but the p noise enters y = lambda (p - p_f) - a_f at about the size of the signal "
                                   "Phi_f theta (SNR ~ 1): a seed-to-seed spread with a heavy tail, not an "
                                   "errors-in-variables bias (q-only noise: -0.1%; docs/estimation.md §8.2)")})
+            for key, v in noise.items():
+                if v.get("filter_order", 1) == 1 and not v.get("q_momentum"):
+                    continue
+                out.append(_noise_row(sysname, key, v, true, f"estimation-{_slug(sysname)}-noise-{_slug(_filter_label(v['filter_order'], v['q_momentum']))}"))
+        if sysname == "disk_on_disk":
+            for r in res.get("noise_levels", []):
+                out.append(_noise_level_row(r))
+        lh = res.get("long_horizon", {}).get(sysname)
+        if lh:
+            out.append(_long_horizon_claim(sysname, lh))
         ne = res.get("no_excitation", {}).get(sysname)
         if ne:
             still = ne["max_abs_Delta"] == 0.0 and ne["final_estimate"] == ne["initial_estimate"]
@@ -351,6 +417,66 @@ def claims(res: dict) -> list[dict]:
                         "verdict": "reproduced" if still else "not reproduced",
                         "why": "the regressor vanishes at rest (G^T M^-1 p = 0 for friction, F(q_e) = 0 for theta)"})
     return out
+
+
+def _noise_row(sysname, key, v, true, rid) -> dict:
+    """Claims row of one noise-study setting (its noise size, filter and eps stated)."""
+    n = len(v["seeds"])
+    rel_sd = v["spread_std"] / true
+    within = abs(v["relative_bias"]) <= 0.01
+    return {"id": rid, "statement": f"{sysname}: under band-limited (5-50 rad/s) measurement noise of RMS "
+            f"{v['sigma_q']:g} rad on q and {v['sigma_p']:g} on p, with the {_filter_label(v['filter_order'], v['q_momentum'])}, "
+            "the estimate is unbiased to 1%", "where": "issue 12 (noise study); docs/estimation.md §2.1",
+            "estimator": key,
+            "measured": f"{key}: bias {100 * v['relative_bias']:+.2f}%, spread {100 * rel_sd:.2f}% over seeds "
+                        f"{v['seeds']} (std. error of the bias ~{100 * rel_sd / np.sqrt(max(n, 1)):.2g}%)",
+            "verdict": "reproduced" if within else "not reproduced",
+            "why": ("momentum from q: p = d/dt (M q) with constant M, so the p noise does not enter the regression at all"
+                    if v["q_momentum"] else
+                    "the second-order filter removes p's direct feedthrough into y, but the estimate's error comes from "
+                    "the noise near the bottom of its band (~lambda), which both filters pass (docs/estimation.md §2.1)")
+            + ("" if within else "; not within 1% under this noise")}
+
+
+def _noise_level_row(r) -> dict:
+    """Claims row of one ``noise_levels`` entry (noise size, lambda, filter stated)."""
+    fl = _filter_label(r.get("filter_order", 1), r.get("q_momentum", False))
+    ok = abs(r["mean"]) <= 0.01
+    return {"id": f"estimation-disk-on-disk-noise-level-q{r['sigma_q']:g}-p{r['sigma_p']:g}-lam{r['lam']:g}-"
+                  + _slug(fl),
+            "statement": f"disk_on_disk: under band-limited (5-50 rad/s) noise of RMS {r['sigma_q']:g} rad on q and "
+                         f"{r['sigma_p']:g} on p (lambda = {r['lam']:g} rad/s, {fl}, eps at the noise floor "
+                         f"{r['eps']:.2g}) the finite-time DREM estimate is unbiased to 1%",
+            "where": "issue 12 (noise study); docs/estimation.md §8.2", "estimator": "drem finite-time (CE)",
+            "measured": f"mean rel. error {100 * r['mean']:+.2f}% (std. error {100 * r['se']:.2g}%), std over seeds "
+                        f"{100 * r['std']:.2f}%, RMS {100 * r['rms']:.2f}% (n = {len(r['seeds'])} seeds)",
+            "verdict": "reproduced" if ok else "not reproduced",
+            "why": "noise-free momentum path (p from q)" if r.get("q_momentum") else
+                   ("the p noise in y near lambda, the finite-time amplification 1/(1 - w) and the CE loop "
+                    "(docs/estimation.md §8.2)" if not ok else "within 1% at this noise level")}
+
+
+def _long_horizon_claim(sysname, lh) -> dict:
+    """The done-when's states claim over a longer horizon (additional row; the 20 s row stays)."""
+    main, known = lh["rows"][0], lh["rows"][1]
+    ok = (main["settled_from"] is not None and known["settled_from"] is not None
+          and main["settled_from"] <= known["settled_from"] + 1.0)
+
+    def d(r):
+        return (f"{r['loop']}: err(20 s) {r['err_20']:.3g}, err({lh['t1']:g} s) {r['err_t1']:.2g}, within "
+                f"{lh['tol']:g} from t = {_fmt_t(r['settled_from'])} (slowest-mode prediction "
+                f"{_fmt_t(r['predicted_settle'])})")
+    return {"id": f"estimation-{_slug(sysname)}-states-converged-{lh['t1']:g}s", "statement":
+            f"{sysname}: run to t1 = {lh['t1']:g} s, the states with the estimator converge to within {lh['tol']:g} "
+            "no more than 1 s after the same loop with the friction known (the paper's gains)",
+            "where": "issue 12 (done-when 1, longer horizon)", "estimator": main["loop"],
+            "measured": "; ".join(d(r) for r in (main, known)) + f"; known-friction loop's slowest eigenvalue "
+                        f"{lh['slowest_eigenvalue']:.3f} s^-1 (time constant {lh['time_constant']:.2f} s)",
+            "verdict": "reproduced" if ok else "not reproduced",
+            "why": (f"the paper's gains settle the Acrobot from (pi, 0, 0, 0) with time constant {lh['time_constant']:.2f} s: "
+                    f"err(20 s) = {known['err_20']:.3g} even with the friction known, so 0.01 is reached only at "
+                    f"{_fmt_t(known['settled_from'])}; the estimator adds {_fmt_t((main['settled_from'] or float('nan')) - (known['settled_from'] or float('nan')))}"
+                    " (its own 0.7 s transient). Gains and tolerance unchanged.")}
 
 
 def _states_claim(sysname, res, refs) -> dict:
@@ -367,9 +493,8 @@ def _states_claim(sysname, res, refs) -> dict:
 
     why = ("the estimate is exact from t = " + _fmt_t(main["within_1pct_from"]) + ", and the loop with the friction "
            "known (Prop. 1's law with r_hat = r from t = 0) is itself not within the tolerance at t1: the paper's gains "
-           "settle the Acrobot from (pi, 0, 0, 0) more slowly than that (known-friction loop: slowest mode "
-           "-0.18 s^-1, within 0.01 from about 27 s; docs/estimation.md §8.1); the estimator adds only its own short "
-           "transient") if not conv and         known["outcome"] != "converged" else ("the estimator's transient delays convergence: the known-friction loop "
+           "settle the Acrobot from (pi, 0, 0, 0) more slowly than that (" + _slow_text(res, sysname) + "; docs/estimation.md "
+           "§8.1); the estimator adds only its own short transient") if not conv and         known["outcome"] != "converged" else ("the estimator's transient delays convergence: the known-friction loop "
                                               "converges" if not conv else "states converged at t1")
     return {"id": f"estimation-{_slug(sysname)}-states-converged", "statement":
             f"{sysname}: with the estimator the states converge (|q - q_e|, |p| <= {CONVERGED_TOL:g}, the outcome "
@@ -378,8 +503,18 @@ def _states_claim(sysname, res, refs) -> dict:
             "verdict": "reproduced" if conv else "not reproduced", "why": why}
 
 
+def _slow_text(res, sysname) -> str:
+    lh = res.get("long_horizon", {}).get(sysname)
+    if not lh:
+        return "see the longer-horizon row"
+    k = lh["rows"][1]
+    return (f"known-friction loop: slowest eigenvalue {lh['slowest_eigenvalue']:.3f} s^-1, time constant "
+            f"{lh['time_constant']:.2f} s, within {lh['tol']:g} from t = {_fmt_t(k['settled_from'])} in a "
+            f"{lh['t1']:g} s run")
+
+
 def _fmt_t(t):
-    return "never" if t is None else f"{t:.3g} s"
+    return "never" if t is None or (isinstance(t, float) and np.isnan(t)) else f"{t:.3g} s"
 
 
 def report_markdown(res: dict, link_prefix: str = "") -> str:
@@ -388,6 +523,7 @@ def report_markdown(res: dict, link_prefix: str = "") -> str:
              f"Gains: {s['gains']} (the same for every scenario). Noise model: band-limited sum of 8 sinusoids "
              f"per channel in 5-50 rad/s, RMS {NOISE['sigma_q']:g} rad on q and {NOISE['sigma_p']:g} on p, on the "
              "estimator's inputs only (docs/estimation.md §6).", ""]
+    true_of = {"acrobot": s["acrobot"]["r"], "disk_on_disk": s["disk_on_disk"]["theta"]}
     for sysname, title in (("acrobot", f"Acrobot, r = {s['acrobot']['r']:g}, x0 = (pi, 0, 0, 0), t1 = {s['acrobot']['t1']:g} s"),
                            ("disk_on_disk", f"Disk-on-disk, theta = {s['disk_on_disk']['theta']:.7g}, x0 = "
                             f"{tuple(s['disk_on_disk']['x0'])}, theta_hat(0) = theta/2, t1 = {s['disk_on_disk']['t1']:g} s")):
@@ -402,8 +538,21 @@ def report_markdown(res: dict, link_prefix: str = "") -> str:
                                "final state error", f"outcome (tol {CONVERGED_TOL:g})",
                                f"within {CONVERGED_TOL:g} from [s]", "peak excitation"], rows))
         lines += ["", f"Noise study (seeds {res['noise'][sysname][next(iter(res['noise'][sysname]))]['seeds']}):", ""]
-        rows = [[k, v["bias"], v["relative_bias"], v["spread_std"]] for k, v in res["noise"][sysname].items()]
-        lines.append(md_table(["estimator", "bias", "relative bias", "spread (std)"], rows))
+        rows = [[k, v.get("sigma_q", NOISE["sigma_q"]), v.get("sigma_p", NOISE["sigma_p"]), v["bias"],
+                 v["relative_bias"], v["spread_std"], v["spread_std"] / true_of[sysname]]
+                for k, v in res["noise"][sysname].items()]
+        lines.append(md_table(["estimator, eps, filter", "noise RMS on q [rad]", "noise RMS on p", "bias",
+                               "relative bias", "spread (std)", "relative spread"], rows))
+        lh = res.get("long_horizon", {}).get(sysname)
+        if lh:
+            lines += ["", f"Longer horizon (t1 = {lh['t1']:g} s; the 20 s rows above stay the done-when): state error "
+                      f"max(|q - q_e|, |p|); the known-friction loop's slowest eigenvalue is "
+                      f"{lh['slowest_eigenvalue']:.3f} s^-1 (time constant {lh['time_constant']:.2f} s), paper's gains "
+                      "unchanged:", "",
+                      md_table(["loop", "err at 20 s", f"err at {lh['t1']:g} s", f"within {lh['tol']:g} from [s]",
+                                "slowest-mode prediction [s]", "final estimate"],
+                               [[r["loop"], r["err_20"], r["err_t1"], r["settled_from"], r["predicted_settle"],
+                                 r["final_estimate"]] for r in lh["rows"]])]
         ne = res["no_excitation"][sysname]
         lines += ["", f"No excitation (at rest at q_e): estimate {ne['initial_estimate']:.6g} -> {ne['final_estimate']:.6g} "
                   f"(true {ne['true']:.6g}); max |Delta| = {ne['max_abs_Delta']:.3g}: the regressor vanishes at rest "
@@ -411,10 +560,11 @@ def report_markdown(res: dict, link_prefix: str = "") -> str:
     if res.get("noise_levels"):
         lines += ["### Disk-on-disk: final estimate error against the noise level (finite-time DREM, eps at the "
                   "noise floor)", "",
-                  md_table(["sigma_q", "sigma_p", "lambda [rad/s]", "eps", "mean rel. error (bias)", "std over seeds",
-                            "std. error of the mean", "RMS", "seeds"],
-                           [[r["sigma_q"], r["sigma_p"], r["lam"], r["eps"], r["mean"], r["std"], r["se"], r["rms"],
-                             len(r["seeds"])] for r in res["noise_levels"]]), ""]
+                  md_table(["sigma_q", "sigma_p", "lambda [rad/s]", "filter", "eps", "mean rel. error (bias)",
+                            "std over seeds", "std. error of the mean", "RMS", "seeds"],
+                           [[r["sigma_q"], r["sigma_p"], r["lam"],
+                             _filter_label(r.get("filter_order", 1), r.get("q_momentum", False)), r["eps"], r["mean"],
+                             r["std"], r["se"], r["rms"], len(r["seeds"])] for r in res["noise_levels"]]), ""]
     if "paper_law" in res:
         lines += ["### The paper's adaptive laws from the same starts", "",
                   md_table(["system", "law", "final estimate", "rel. error", "within 1% from [s]", "converged"],
