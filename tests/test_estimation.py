@@ -369,9 +369,9 @@ def test_second_order_filter_lowers_the_noise_in_the_regression(disk):
     """Measured property of §2.1: along the same noisy run the regression residual's RMS (the noise that
     reaches y - Phi_f theta) is lower with filter order 2 than with order 1, and lower again with the
     momentum taken from q (no p noise at all)."""
-    _, r1 = _noisy_disk_runs(disk, (0,), 4.0)
-    _, r2 = _noisy_disk_runs(disk, (0,), 4.0, filter_order=2)
-    _, rq = _noisy_disk_runs(disk, (0,), 4.0, filter_order=2, q_momentum=True)
+    _, r1 = _noisy_disk_runs(disk, (0,), 2.0)
+    _, r2 = _noisy_disk_runs(disk, (0,), 2.0, filter_order=2)
+    _, rq = _noisy_disk_runs(disk, (0,), 2.0, filter_order=2, q_momentum=True)
     assert r2[0] < r1[0] and rq[0] < r2[0]
 
 

@@ -382,12 +382,13 @@ def claims(res: dict) -> list[dict]:
             out.append(_states_claim(sysname, res, refs))
         noise = res.get("noise", {}).get(sysname, {})
         if noise:
-            best = min(noise.items(), key=lambda kv: abs(kv[1]["relative_bias"]))
+            first = {k: v for k, v in noise.items() if v.get("filter_order", 1) == 1 and not v.get("q_momentum")}
+            best = min(first.items(), key=lambda kv: abs(kv[1]["relative_bias"]))  # first-order filters of p
             within = abs(best[1]["relative_bias"]) <= 0.01
             out.append({"id": f"estimation-{_slug(sysname)}-noise", "statement":
-                        f"{sysname}: under measurement noise (RMS {NOISE['sigma_q']:g} on q and p) the estimate is "
-                        "unbiased to 1%", "where": "issue 12 (noise study)", "estimator": best[0],
-                        "measured": f"best of {len(noise)} settings, {best[0]}: bias {100 * best[1]['relative_bias']:+.2f}%, "
+                        f"{sysname}: under band-limited (5-50 rad/s) measurement noise of RMS {NOISE['sigma_q']:g} rad on q "
+                        f"and {NOISE['sigma_p']:g} on p, with first-order filters, the estimate is unbiased to 1%", "where": "issue 12 (noise study)", "estimator": best[0],
+                        "measured": f"best of {len(first)} first-order settings, {best[0]}: bias {100 * best[1]['relative_bias']:+.2f}%, "
                                     f"spread {100 * best[1]['spread_std'] / true:.2f}% over seeds {best[1]['seeds']} "
                                     f"(std. error of the bias ~{100 * best[1]['spread_std'] / true / np.sqrt(len(best[1]['seeds'])):.2g}%)",
                         "verdict": "reproduced" if within else "not reproduced",
@@ -395,7 +396,7 @@ def claims(res: dict) -> list[dict]:
                                + ("" if within else "; not within 1% under this noise" if sysname != "disk_on_disk" else
                                   "; but the p noise enters y = lambda (p - p_f) - a_f at about the size of the signal "
                                   "Phi_f theta (SNR ~ 1): a seed-to-seed spread with a heavy tail, not an "
-                                  "errors-in-variables bias (q-only noise: -0.1%; docs/estimation.md §8.2)")})
+                                  "errors-in-variables bias (q-only noise: -0.1%; docs/estimation.md §8.2); see the momentum-from-q row")})
             for key, v in noise.items():
                 if v.get("filter_order", 1) == 1 and not v.get("q_momentum"):
                     continue
