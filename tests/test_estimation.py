@@ -201,6 +201,13 @@ def test_experiment_quick_run_writes_its_outputs(tmp_path):
     ft = next(r for r in res["acrobot"] if "finite-time" in r["estimator"])
     assert (row["verdict"] == "reproduced") == (ft["outcome"] == "converged")
     assert len(data["references"]["acrobot"]) == 2
+    # the 20 s states row stays; the longer horizon is an additional row with computed times
+    lh = next(c for c in res["claims"] if c["id"] == "estimation-acrobot-states-converged-40s")
+    assert "slowest eigenvalue" in lh["measured"] and res["long_horizon"]["acrobot"]["slowest_eigenvalue"] < 0
+    # every noise row states the noise size; the filter variants have their own rows
+    noise_rows = [c for c in res["claims"] if "-noise" in c["id"]]
+    assert len(noise_rows) >= 4 and all("RMS" in c["statement"] for c in noise_rows)
+    assert any("momentum from q" in c["statement"] for c in noise_rows)
 
 
 # ---------------------------------------------------------------------- follow-up (sweep stats, noise gains, claims)
@@ -384,3 +391,29 @@ def test_q_momentum_cuts_the_noise_induced_spread(disk):
     fq, _ = _noisy_disk_runs(disk, seeds, 30.0, filter_order=2, q_momentum=True)
     assert np.sqrt(np.mean(fq ** 2)) < np.sqrt(np.mean(f1 ** 2))
     assert np.std(fq) < np.std(f1)
+
+
+def test_noise_and_longer_horizon_claim_rows_state_their_sizes():
+    """The claims rows of the noise settings and noise_levels name the noise RMS (and the filter); the
+    longer-horizon row is judged on the settle times against the known-friction loop, not on a typed number."""
+    from idapbc.experiments.estimation import _long_horizon_claim, _noise_level_row, _noise_row
+
+    v = {"sigma_q": 1e-3, "sigma_p": 2e-3, "filter_order": 2, "q_momentum": True, "relative_bias": -0.003,
+         "spread_std": 0.0002, "seeds": [0, 1]}
+    row = _noise_row("disk_on_disk", "k", v, 0.05, "rid")
+    assert "0.001 rad on q" in row["statement"] and "0.002 on p" in row["statement"] and "momentum from q" in row["statement"]
+    assert row["verdict"] == "reproduced"
+    assert _noise_row("disk_on_disk", "k", v | {"relative_bias": 0.02}, 0.05, "rid")["verdict"] == "not reproduced"
+    lv = {"sigma_q": 3e-4, "sigma_p": 3e-4, "lam": 5.0, "eps": 1e-5, "mean": 0.02, "se": 0.01, "std": 0.03,
+          "rms": 0.04, "seeds": [0, 1, 2]}
+    r = _noise_level_row(lv)
+    assert "0.0003 rad on q" in r["statement"] and r["verdict"] == "not reproduced"
+
+    def lh(t_main, t_known):
+        rows = [{"loop": loop, "err_20": 0.037, "err_t1": 1e-3, "settled_from": t, "predicted_settle": 27.0}
+                for loop, t in (("drem", t_main), ("known", t_known))]
+        return {"t1": 40.0, "tol": 0.01, "slowest_eigenvalue": -0.181, "time_constant": 5.52, "rows": rows}
+    assert _long_horizon_claim("acrobot", lh(27.2, 27.0))["verdict"] == "reproduced"
+    assert _long_horizon_claim("acrobot", lh(29.0, 27.0))["verdict"] == "not reproduced"
+    assert _long_horizon_claim("acrobot", lh(None, 27.0))["verdict"] == "not reproduced"
+    assert "5.52 s" in _long_horizon_claim("acrobot", lh(27.2, 27.0))["why"]

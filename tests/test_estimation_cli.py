@@ -136,6 +136,10 @@ def test_scenario_round_trip_and_rerun(tmp_path, capsys):
      "sweep cannot run the concurrent estimator"),
     (["simulate", "acrobot", "--controller", "adaptive-friction", "--estimator", "drem", "--est-noise-q", "1e-3",
       "--est-noise-seed", "0.5"], "noise_seed"),
+    (["simulate", "acrobot", "--controller", "adaptive-friction", "--estimator", "drem", "--est-filter-order", "0"],
+     "filter_order"),
+    (["simulate", "acrobot", "--controller", "adaptive-friction", "--estimator", "drem", "--est-filter-order", "2",
+      "--est-q-momentum", "on"], "constant inertia"),
 ])
 def test_bad_estimator_input_is_one_line(capsys, argv, needle):
     assert needle in _error(capsys, argv)
@@ -145,7 +149,8 @@ def test_help_lists_the_estimators_and_their_gains(capsys):
     assert main(["simulate", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     for needle in ("--estimator {gradient,drem,concurrent}", "--estimator-mode", "--est-lambda", "(default: 5.0)",
-                   "--est-stack-size", "--est-finite-time", "--est-noise-q", "--est-noise-p", "--est-noise-seed"):
+                   "--est-stack-size", "--est-finite-time", "--est-noise-q", "--est-noise-p", "--est-noise-seed",
+                   "--est-filter-order", "--est-q-momentum"):
         assert needle in text, needle
 
 

@@ -1,4 +1,4 @@
-"""``idapbc reproduce acrobot | disk-on-disk | zoo | all``: the paper's experiments and the zoo systems
+"""``idapbc reproduce acrobot | disk-on-disk | zoo | estimation | all``: the paper's experiments and the zoo systems
 (figures, metrics, report)."""
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ OPTIONS = [
 def register(sub) -> None:
     p = sub.add_parser("reproduce", help="reproduce the paper's experiments (figures, metrics, report)",
                        description=__doc__, formatter_class=HelpFormatter)
-    p.add_argument("experiment", choices=["acrobot", "disk-on-disk", "zoo", "all"],
-                   help="which experiment (zoo: the issue-11 systems, one figure each; all: every experiment "
-                   "and the combined report)")
+    p.add_argument("experiment", choices=["acrobot", "disk-on-disk", "zoo", "estimation", "all"],
+                   help="which experiment (zoo: the issue-11 systems, one figure each; estimation: the issue-12 "
+                   "estimators (DREM, gradient, concurrent); all: every experiment and the combined report)")
     add_options(p, OPTIONS)
     p.set_defaults(func=run)
 
@@ -38,6 +38,14 @@ def run(args) -> int:
         from ..experiments import zoo
 
         payload = zoo.run(args.out, quick=args.quick)
+    elif args.experiment == "estimation":
+        from ..experiments import estimation
+
+        res = estimation.run(args.out, quick=args.quick)
+        print(f"wrote {os.path.join(args.out, 'estimation.md')}, metrics.json and figures ({res['elapsed_s']:.0f} s)")
+        for c in res["claims"]:
+            print(f"  {c['id']:<64} {c['verdict']}")
+        return 0
     else:
         from ..experiments.report import claim_lines, run_all
 
