@@ -43,10 +43,11 @@ def _label(est, mode, ft):
 
 
 def _run(plant, ctrl, x0, t1, samples):
+    xi0 = ctrl.default_xi0(x0=x0)  # filters consistent with x0 (the momentum-from-q chain starts at M q(0))
     if ctrl.estimator == "concurrent":
-        sol, hist = simulate_with_stack(plant, ctrl, x0, t1)
+        sol, hist = simulate_with_stack(plant, ctrl, x0, t1, xi0=xi0)
     else:
-        sol, hist = simulate(plant, ctrl, x0, t1, samples=samples), None
+        sol, hist = simulate(plant, ctrl, x0, t1, samples=samples, xi0=xi0), None
     out = ctrl.outputs(sol)
     est = out["finite_time_estimate"] if ctrl.finite_time else out["estimate"]
     return sol, est[:, 0], out[ctrl.estimator_object.excitation_name][:, 0], hist
