@@ -372,10 +372,44 @@ def _noisy_disk_runs(disk, seeds, t1, **kw):
     return np.asarray(finals), np.asarray(resid)
 
 
+def _filter_noise_rms(disk, order, q_momentum, t1=4.0):
+    """RMS over [1, t1] s of the residual y - Phi_f theta (row 2) of FilteredRegression's own rates and y,
+    driven by measurement noise alone (plant at rest at q_e, u = 0), integrated with SciPy."""
+    from idapbc.estimation.regression import FilteredRegression
+
+    s = disk.system
+    reg = build_regression(s, potential=["theta"])
+    f = FilteredRegression(reg, 5.0, order=order, momentum="q" if q_momentum else "p")
+    tau = sp.Symbol("tau", real=True)
+    nq, np_ = NoiseModel(sigma_q=1e-3, sigma_p=1e-3, seed=0).signals(tau, s.n)
+    q_m, p_m = Matrix(Matrix(s.q) + nq), Matrix(Matrix(s.p) + np_)
+    at_rest = {v: 0 for v in list(s.q) + list(s.p)} | {t: Plant.of(s).value(t.name) for t in s.M.free_symbols}
+    theta = Plant.of(s).value("theta")
+    rates = f.rates(Matrix.zeros(s.m, 1), q_m, p_m).xreplace(at_rest)
+    resid = Matrix(f.y_measured(p_m, q_m) - f.Phi_f * theta).xreplace(at_rest)
+    rhs = numpy_function([[tau], list(f.states)], rates)
+    res = numpy_function([[tau], list(f.states)], resid)
+    x0 = np.asarray(f.consistent_state([0.0, 0.0], [0.0, 0.0]))
+    sol = solve_ivp(lambda t, x: np.asarray(rhs([t], x), float).ravel(), (0.0, t1), x0, rtol=1e-8, atol=1e-12,
+                    t_eval=np.linspace(1.0, t1, 601), method="DOP853")
+    r = np.array([np.asarray(res([t], x), float).ravel()[1] for t, x in zip(sol.t, sol.y.T)])
+    return float(np.sqrt(np.mean(r ** 2)))
+
+
 def test_second_order_filter_lowers_the_noise_in_the_regression(disk):
-    """Measured property of §2.1: along the same noisy run the regression residual's RMS (the noise that
-    reaches y - Phi_f theta) is lower with filter order 2 than with order 1, and lower again with the
-    momentum taken from q (no p noise at all)."""
+    """Measured property of §2.1: the noise that reaches the regression residual y - Phi_f theta is lower
+    with filter order 2 than with order 1 (no direct feedthrough of p), and lower again with the momentum
+    taken from q (no p at all); each at least by the factor the filters' gains over the band predict
+    to within a margin (order 2 vs 1: RMS gain 1.23 / 4.8, asserted only as < 1/2)."""
+    r1 = _filter_noise_rms(disk, 1, False)
+    r2 = _filter_noise_rms(disk, 2, False)
+    rq = _filter_noise_rms(disk, 2, True)
+    assert r2 < 0.5 * r1 and rq < 0.5 * r2
+
+
+@pytest.mark.slow
+def test_second_order_filter_lowers_the_noise_along_the_closed_loop(disk):
+    """The same property along noisy closed-loop runs (the estimator's own y, Phi_f, simulate())."""
     _, r1 = _noisy_disk_runs(disk, (0,), 2.0)
     _, r2 = _noisy_disk_runs(disk, (0,), 2.0, filter_order=2)
     _, rq = _noisy_disk_runs(disk, (0,), 2.0, filter_order=2, q_momentum=True)
