@@ -127,7 +127,7 @@ def _filter_label(order: int, q_momentum: bool) -> str:
     return ("first-order filter" if order == 1 else f"filter order {order}") + (", momentum from q" if q_momentum else "")
 
 
-def _q_momentum_ok(design) -> bool:
+def _q_momentum_ok(design):
     """Whether this design's regression admits ``q_momentum`` (constant M, p-free regression)."""
     from ..errors import ParametrisationError
 
