@@ -149,7 +149,9 @@ def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=N
              ("drem", True, floor, 1, False), ("gradient", False, floor, 1, False), ("drem", True, floor, 2, False)]
     if base != "adaptive-friction" and _q_momentum_ok(design):
         cases.append(("drem", True, floor, 2, True))
-    for est, ft, eps, order, qm in ([c for c in cases if c[2] == floor and c[0] == "drem"] if quick else cases):
+    # quick: finite-time DREM at the floor, first-order and (where it applies) momentum from q
+    quick_cases = [c for c in cases if c[2] == floor and c[0] == "drem" and (c[3] == 1 or c[4])]
+    for est, ft, eps, order, qm in (quick_cases if quick else cases):
         finals = []
         for seed in seeds:
             ctrl = EstimatedController(design, base=base, estimator=est, finite_time=ft, theta_hat0=theta_hat0,
@@ -311,7 +313,8 @@ def run(out_dir: str, quick: bool = False, link_prefix: str = "") -> dict:
                                    theta_hat0=[theta / 2]),
     }
     res["references"] = {"acrobot": _references(ad, ap, ACROBOT_X0, t_a, R_TRUE, ad.q_e, ad.system.angles, 401)}
-    res["long_horizon"] = {"acrobot": _long_horizon(ad, ap, ACROBOT_X0, 40.0, R_TRUE, ad.q_e, ad.system.angles, 4001,
+    res["long_horizon"] = {"acrobot": _long_horizon(ad, ap, ACROBOT_X0, 40.0, R_TRUE, ad.q_e, ad.system.angles,
+                                                    801 if quick else 4001,
                                                     ctrl=ca.get(("drem", "ce", True)))}
     res["no_excitation"] = {
         "acrobot": _no_excitation(ad, "adaptive-friction", ap, ad.q_e, 10.0, R_TRUE, 401,
