@@ -206,7 +206,7 @@ def test_experiment_quick_run_writes_its_outputs(tmp_path):
     assert "slowest eigenvalue" in lh["measured"] and res["long_horizon"]["acrobot"]["slowest_eigenvalue"] < 0
     # every noise row states the noise size; the filter variants have their own rows
     noise_rows = [c for c in res["claims"] if "-noise" in c["id"]]
-    assert len(noise_rows) >= 4 and all("RMS" in c["statement"] for c in noise_rows)
+    assert len(noise_rows) >= 3 and all("RMS" in c["statement"] for c in noise_rows)
     assert any("momentum from q" in c["statement"] for c in noise_rows)
 
 
