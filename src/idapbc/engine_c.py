@@ -784,10 +784,9 @@ def sweep_context(plan: Plan):
     return SweepContext(_PlantInfo(plan), None, plan.start[:n2].copy(), plan.start[n2:].copy(), names, plan.q_e)
 
 
-def compute_chunk(plan: Plan, spec, ctx, index: int, x0s, xi0s, params) -> dict:
-    """:func:`idapbc.sweep.compute_chunk` on the C engine: the same arrays, from the plan's loop."""
-    from .outcome import VERDICTS, verdicts_batch
-    from .solution import BatchSolution, batch_parameters, solver_options
+def _integrate(plan: Plan, spec, ctx, index: int, x0s, xi0s, params) -> tuple:
+    """The C integration of chunk ``index`` (releases the GIL): what :func:`_finish` needs."""
+    from .solution import batch_parameters, solver_options
 
     lo = index * spec.chunk_size
     hi = min(spec.total, lo + spec.chunk_size)
@@ -795,19 +794,28 @@ def compute_chunk(plan: Plan, spec, ctx, index: int, x0s, xi0s, params) -> dict:
     opts = solver_options(0.0, spec.t1, solver=spec.solver, rtol=spec.rtol, atol=spec.atol,
                           max_steps=spec.max_steps, divergence=spec.divergence, samples=spec.samples)
     X0, XI = np.ascontiguousarray(x0s[sl]), np.ascontiguousarray(xi0s[sl])
-    N = hi - lo
-    P = batch_parameters(ctx.plant, {k: v[sl] for k, v in params.items()}, N)
+    P = batch_parameters(ctx.plant, {k: v[sl] for k, v in params.items()}, hi - lo)
     names = ctx.plant.parameter_names
+    pv = np.ascontiguousarray(P[:, [names.index(v) for v in plan.loop.varying]])
+    out = plan.loop.run(np.concatenate([X0, XI], axis=1), pv, 0.0, spec.t1, opts)
+    return index, lo, hi, opts, X0, XI, P, pv, out
+
+
+def _finish(plan: Plan, spec, integrated: tuple) -> dict:
+    """Outputs (u, H, Hd), metrics and verdicts of an integrated chunk: its arrays."""
+    from .outcome import VERDICTS, verdicts_batch
+    from .solution import BatchSolution
+
+    index, lo, hi, opts, X0, XI, P, pv, out = integrated
+    N = hi - lo
     loop = plan.loop
-    pv = np.ascontiguousarray(P[:, [names.index(v) for v in loop.varying]])
-    out = loop.run(np.concatenate([X0, XI], axis=1), pv, 0.0, spec.t1, opts)
     arr = batch_arrays(loop, out, pv)
     meta = plan.meta
     sol = BatchSolution(
         t=np.linspace(0.0, spec.t1, opts.samples), y=arr["y"], u=arr["u"], H=arr["H"], Hd=arr["Hd"],
         codes=arr["codes"], t_final=out["t_end"].copy(), steps=out["steps"].astype(np.int64),
         y_end=out["y_end"].copy(), x0=X0, xi0=XI, params=P,
-        theta=arr["theta"] if plan.uncertain_names else np.zeros((N, 0)), parameter_names=names,
+        theta=arr["theta"] if plan.uncertain_names else np.zeros((N, 0)), parameter_names=plan.plant_info["names"],
         uncertain_names=plan.uncertain_names, coordinate_names=meta["coordinate_names"],
         momentum_names=meta["momentum_names"], state_names=meta["state_names"], q_e=plan.q_e, angles=plan.angles,
         system=meta["system"], controller=meta["controller"], options=opts, engine="c", u_max=meta["u_max"])
@@ -824,3 +832,46 @@ def compute_chunk(plan: Plan, spec, ctx, index: int, x0s, xi0s, params) -> dict:
                            "params": sol.params, "theta": sol.theta}
     res.update({f"metric_{k}": np.asarray(v) for k, v in m.items()})
     return res
+
+
+def compute_chunk(plan: Plan, spec, ctx, index: int, x0s, xi0s, params) -> dict:
+    """:func:`idapbc.sweep.compute_chunk` on the C engine: the same arrays, from the plan's loop."""
+    return _finish(plan, spec, _integrate(plan, spec, ctx, index, x0s, xi0s, params))
+
+
+def iterate_chunks(plan: Plan, spec, ctx, todo, x0s, xi0s, params):
+    """``(index, arrays)`` of each chunk in ``todo``, as :func:`compute_chunk` gives them, with
+    the next chunk's integration running in a thread while this one's outputs, metrics and
+    verdicts (single-threaded NumPy) are computed and written: the C call releases the GIL,
+    so the second core is not left idle.  Each chunk's arrays are the same as alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    todo = list(todo)
+    if not todo:
+        return
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="idapbc-c-chunk")
+    try:
+        pending = pool.submit(_integrate, plan, spec, ctx, todo[0], x0s, xi0s, params)
+        for k in range(len(todo)):
+            integrated = pending.result()
+            if k + 1 < len(todo):
+                pending = pool.submit(_integrate, plan, spec, ctx, todo[k + 1], x0s, xi0s, params)
+            yield todo[k], _finish(plan, spec, integrated)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+class ChunkEngine:
+    """The C engine's ``compute`` for :func:`idapbc.sweep.run_sweep`: callable as
+    :func:`compute_chunk`, and :meth:`iterate` pipelines the chunks (:func:`iterate_chunks`)."""
+
+    engine = "c"
+
+    def __init__(self, plan: Plan):
+        self.plan = plan
+
+    def __call__(self, spec, ctx, index, x0s, xi0s, params) -> dict:
+        return compute_chunk(self.plan, spec, ctx, index, x0s, xi0s, params)
+
+    def iterate(self, spec, ctx, todo, x0s, xi0s, params):
+        return iterate_chunks(self.plan, spec, ctx, todo, x0s, xi0s, params)

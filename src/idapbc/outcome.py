@@ -354,25 +354,29 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
     idx = np.flatnonzero(rest & ~converged)
     if idx.size:
         yy, SS = y[idx], S[idx]
-        q, p = yy[..., :n], yy[..., n:2 * n]
+        half = T // 2
+        q3, q4 = int(0.5 * T), int(0.75 * T)
+        # classify's tests read q and p from w0 (or q3) on, and the distance at 0, T/2 and the end
+        # only: the same formulas on those samples (elementwise, so identical values)
+        lo = min(w0, q3)
+        q, p = yy[:, lo:, :n], yy[:, lo:, n:2 * n]
         with np.errstate(invalid="ignore"):
             eq = np.linalg.norm(_metrics.coordinate_error(q, q_e, angles), axis=-1)
             ep = np.linalg.norm(p, axis=-1)
             err = np.maximum(eq, ep)
-            drift = np.max(np.linalg.norm(q[:, w0:] - q[:, -1:], axis=-1), axis=1)
-            at_rest = (np.max(ep[:, w0:], axis=1) <= tol) & (drift <= tol)
+            drift = np.max(np.linalg.norm(q[:, w0 - lo:] - q[:, -1:], axis=-1), axis=1)
+            at_rest = (np.max(ep[:, w0 - lo:], axis=1) <= tol) & (drift <= tol)
             elsewhere = at_rest & ~(eq[:, -1] <= tol)  # a rest point away from q_e: Vd decides (classify)
             max_rise = np.max(SS - np.fmin.accumulate(SS, axis=1), axis=1)
-            dist = np.linalg.norm(np.concatenate([q - q_e, p], axis=-1), axis=-1)
-            half = T // 2
+            picks = yy[:, [0, half, T - 1], :2 * n]
+            dist = np.linalg.norm(np.concatenate([picks[..., :n] - q_e, picks[..., n:]], axis=-1), axis=-1)
             s_growth = (SS[:, -1] - SS[:, 0]) / np.maximum(np.abs(SS[:, 0]), 1e-300)
-            d_growth = dist[:, -1] / np.maximum(dist[:, 0], tol)
+            d_growth = dist[:, 2] / np.maximum(dist[:, 0], tol)
             rose = max_rise > 1e-6 * np.maximum(np.max(np.abs(SS), axis=1), 1e-300)
             growing = ((s_growth > GROWTH_FACTOR) & (SS[:, -1] > SS[:, half])) | \
-                (rose & (d_growth > GROWTH_FACTOR) & (dist[:, -1] > dist[:, half]))
-            q3, q4 = int(0.5 * T), int(0.75 * T)
-            env3 = np.max(err[:, q3:q4], axis=1) if q4 > q3 else err[:, -1]
-            env4 = np.max(err[:, q4:], axis=1)
+                (rose & (d_growth > GROWTH_FACTOR) & (dist[:, 2] > dist[:, 1]))
+            env3 = np.max(err[:, q3 - lo:q4 - lo], axis=1) if q4 > q3 else err[:, -1]
+            env4 = np.max(err[:, q4 - lo:], axis=1)
             ratio = np.where(env3 > 0, env4 / np.where(env3 > 0, env3, 1.0), np.inf)
         verdict = np.where(growing, "diverging", np.where((ratio >= OSCILLATION_RATIO) & ~at_rest, "oscillating",
                                                           "not_settled")).astype(object)

@@ -214,3 +214,144 @@ def plot_binned_rate(values, success, path: str, *, xlabel: str, title: str, bin
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     return save_figure(fig, path)
+
+
+# --------------------------------------------------------------------------- sweep figures
+
+#: Above this many samples a sweep figure draws a per-cell image instead of one marker per
+#: sample: the cost no longer grows with N, and the per-sample values stay in results.npz.
+DENSITY_MIN = 1000
+#: Most cells per axis of a sweep figure's image (a grid with at most this many values per axis
+#: gets one cell per value: no information is lost).
+MAX_CELLS = 240
+
+
+def fixed_figure(figsize, *, left: float = 0.8, right: float = 0.15, top: float = 0.55, bottom: float = 0.55):
+    """A :class:`~matplotlib.figure.Figure` with fixed margins in inches: no layout engine and
+    no ``bbox_inches='tight'`` pass, so each save draws the figure once (cheap sweep figures)."""
+    fig = Figure(figsize=figsize)
+    w, h = figsize
+    fig.subplots_adjust(left=left / w, right=1 - right / w, top=1 - top / h, bottom=bottom / h)
+    return fig
+
+
+def save_fixed(fig, path: str) -> str:
+    """:func:`save_figure` for a :func:`fixed_figure` (the same PNG and vector copy, one draw each)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    for target, fmt, dpi in ((path, "png", DPI), (vector_path(path), VECTOR_FORMAT, None)):
+        tmp = target + ".tmp." + fmt
+        fig.savefig(tmp, dpi=dpi, format=fmt)
+        os.replace(tmp, target)
+    return path
+
+
+def cell_edges(values, lo: float | None = None, hi: float | None = None, cells: int = 120) -> np.ndarray:
+    """Edges of the image cells along one axis of finite ``values``: midpoints between the
+    distinct values when there are at most :data:`MAX_CELLS` of them (a grid: one cell per
+    value), else ``cells`` equal cells over [lo, hi] (default: the values' range)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return np.array([0.0, 1.0])
+    u = np.unique(v)
+    if u.size <= MAX_CELLS and (u.size < v.size or u.size <= 60):
+        if u.size == 1:
+            return np.array([u[0] - 0.5, u[0] + 0.5])
+        mid = (u[:-1] + u[1:]) / 2
+        return np.concatenate([[u[0] - (mid[0] - u[0])], mid, [u[-1] + (u[-1] - mid[-1])]])
+    lo = float(u[0]) if lo is None else lo
+    hi = float(u[-1]) if hi is None else hi
+    if not hi > lo:
+        return np.array([lo - 0.5, lo + 0.5])
+    return np.linspace(lo, hi, int(cells) + 1)
+
+
+def category_image(x, y, codes, colours: Sequence, xedges, yedges) -> np.ndarray:
+    """An RGBA image ``(ny, nx, 4)`` of categorised samples: each cell's colour is the mix of its
+    samples' category colours weighted by their counts, its opacity grows with the number of
+    samples (log scale, 0.35 for one sample, 1 for the fullest cell); empty cells are
+    transparent.  Samples with a non-finite x or y are left out (the caller says how many)."""
+    from matplotlib.colors import to_rgb
+
+    x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes, np.int64)
+    keep = np.isfinite(x) & np.isfinite(y)
+    x, y, codes = x[keep], y[keep], codes[keep]
+    nx, ny, K = len(xedges) - 1, len(yedges) - 1, len(colours)
+    ix = np.clip(np.searchsorted(xedges, x, side="right") - 1, 0, nx - 1)
+    iy = np.clip(np.searchsorted(yedges, y, side="right") - 1, 0, ny - 1)
+    counts = np.bincount((iy * nx + ix) * K + codes, minlength=nx * ny * K).reshape(ny * nx, K)
+    total = counts.sum(axis=1)
+    rgb = counts @ np.array([to_rgb(c) for c in colours]) / np.maximum(total, 1)[:, None]
+    top = np.log1p(total.max() - 1) if total.size and total.max() > 1 else 1.0
+    alpha = np.where(total > 0, 0.35 + 0.65 * np.log1p(np.maximum(total - 1, 0)) / top, 0.0)
+    return np.concatenate([rgb, alpha[:, None]], axis=1).reshape(ny, nx, 4)
+
+
+def draw_categories(ax, x, y, codes, names: Sequence[str], colours: Sequence, *, xedges=None, yedges=None,
+                    marker_size: float = 10) -> list:
+    """Samples ``(x, y)`` coloured by category ``codes`` (indices into ``names``/``colours``) on
+    ``ax``: one marker per sample up to :data:`DENSITY_MIN` samples, else a
+    :func:`category_image` (size-independent); both rasterized in the vector copy.  Returns
+    legend handles ``name (count)`` for the categories present."""
+    from matplotlib.patches import Patch
+
+    x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes, np.int64)
+    handles = []
+    dense = x.size > DENSITY_MIN
+    if dense:
+        xedges = cell_edges(x) if xedges is None else xedges
+        yedges = cell_edges(y) if yedges is None else yedges
+        img = category_image(x, y, codes, colours, xedges, yedges)
+        # a mesh, not imshow: its cells stay exact on a log axis
+        ax.pcolormesh(xedges, yedges, img, shading="flat", rasterized=True, linewidth=0)
+    for i, (name, colour) in enumerate(zip(names, colours)):
+        sel = codes == i
+        if not np.any(sel):
+            continue
+        if not dense:
+            ax.scatter(x[sel], y[sel], s=marker_size, color=colour, rasterized=True)
+        handles.append(Patch(color=colour, label=f"{name} ({int(sel.sum())})"))
+    return handles
+
+
+
+
+_SUB = str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉")
+_SUP = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+def plain_label(name: str) -> str:
+    """``q1`` -> ``q₁``: :func:`math_label` in Unicode, without mathtext (whose parser costs
+    about 0.3 s to build on first use: the sweep figures avoid it)."""
+    import re as _re
+
+    m = _re.fullmatch(r"([A-Za-z]+)_?(\d+)", name)
+    if m:
+        return m.group(1) + m.group(2).translate(_SUB)
+    m = _re.fullmatch(r"([A-Za-z]+?)(\d*)_hat", name)
+    if m:
+        return m.group(1) + "̂" + m.group(2).translate(_SUB)
+    return name
+
+
+def power_of_ten(v: float, _pos=None) -> str:
+    """A log-axis tick label in Unicode (``4×10⁻²``), without mathtext."""
+    if not (np.isfinite(v) and v > 0):
+        return ""
+    k = int(np.floor(np.log10(v) + 1e-9))
+    m = v / 10.0 ** k
+    e = f"10{str(k).translate(_SUP)}"
+    return e if abs(m - 1) < 1e-6 else f"{m:.2g}×{e}"
+
+
+def log_axis(ax, lo: float, hi: float) -> None:
+    """A log y axis over [lo, hi] with Unicode tick labels: decades, 1-2-5 ticks under two
+    decades, 1...9 under one."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    ax.set_yscale("log")
+    ax.set_ylim(lo, hi)
+    subs = tuple(float(k) for k in range(1, 10)) if hi / lo < 10 else (1.0, 2.0, 5.0) if hi / lo < 100 else (1.0,)
+    ax.yaxis.set_major_locator(LogLocator(base=10, subs=subs))
+    ax.yaxis.set_major_formatter(FuncFormatter(power_of_ten))
+    ax.yaxis.set_minor_formatter(NullFormatter())

@@ -618,6 +618,26 @@ def compute_chunk_task(index: int, spec_dict: Mapping[str, Any], jax_cache: str 
     return compute_chunk(spec, ctx, int(index), x0s, xi0s, params)
 
 
+def _prefetch_figures():
+    """Import matplotlib for the figures (about 0.5 s on the 2-core VM) in a thread while the
+    chunks run: the C engine's calls release the GIL, and a chunk's Python work leaves the
+    second core idle.  Errors are left for :func:`plot_sweep` to raise."""
+    import threading
+
+    def work():
+        try:
+            import matplotlib.backends.backend_agg  # noqa: F401
+            import matplotlib.backends.backend_pdf  # noqa: F401
+
+            from . import plotting  # noqa: F401
+        except Exception:  # noqa: BLE001 - plot_sweep imports again and reports
+            pass
+
+    thread = threading.Thread(target=work, name="idapbc-import-matplotlib", daemon=True)
+    thread.start()
+    return thread
+
+
 @_locked
 def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, *, resume: bool = False,
               progress: bool = True, on_chunk: Callable[[int], None] | None = None,
@@ -644,6 +664,7 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     done = finished_chunks(directory, spec) if resume else set()
     todo = [i for i in range(spec.n_chunks) if i not in done]
     delay = float(os.environ.get("IDAPBC_SWEEP_CHUNK_DELAY", "0") or 0)
+    prefetch = _prefetch_figures() if spec.swept_names else None
     started = time.perf_counter()
     bar = None
     if progress:
@@ -657,6 +678,8 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     sched = scheduler if isinstance(scheduler, Scheduler) else parse_scheduler(scheduler)
     if sched.distributed:  # tasks get plain data only; chunks arrive in completion order
         chunks = map_unordered(sched, compute_chunk_task, todo, spec.to_dict(), jax_cache)
+    elif hasattr(compute, "iterate"):  # the C engine: the next chunk integrates while this one is written
+        chunks = compute.iterate(spec, ctx, todo, x0s, xi0s, params)
     else:
         chunks = ((i, (compute or compute_chunk)(spec, ctx, i, x0s, xi0s, params)) for i in todo)
     try:
@@ -678,6 +701,8 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
             close()
         if bar is not None:
             bar.close()
+        if prefetch is not None:  # never leave a thread importing at interpreter exit
+            prefetch.join()
     elapsed = time.perf_counter() - started
     results = load_results(directory, spec)
     from .estimation.summary import sweep_arrays  # final estimates vs true values (issue 12)
@@ -788,14 +813,14 @@ def format_summary(summary: Mapping) -> str:
 
 def _axis_label(name: str, ctx: SweepContext | None) -> str:
     """A swept quantity's axis label with its unit (plant parameters carry units; states are q or p)."""
-    from .plotting import math_label
+    from .plotting import plain_label
 
     unit = None
     plant = getattr(ctx, "plant", None)
     for prm in getattr(plant, "parameters", ()) or ():
         if prm.name == name:
             unit = prm.unit
-    label = math_label(name) if not name.startswith("friction") else name.replace("_", " ")
+    label = plain_label(name) if not name.startswith("friction") else name.replace("_", " ")
     return f"{label} [{unit}]" if unit and unit != "1" else label
 
 
@@ -829,33 +854,47 @@ def plot_sweep(directory: str, results: Mapping[str, np.ndarray], spec: SweepSpe
 def plot_outcome_vs(x, results: Mapping[str, np.ndarray], path: str, *, xlabel: str, title: str, tol: float,
                     band: float) -> str:
     """Two panels against a swept quantity: final error |q(t1) - q_e| (log scale, the convergence
-    tolerance drawn) and settling time (band on |q - q_e|), each sample coloured by its verdict."""
+    tolerance drawn) and settling time (band on |q - q_e|), each sample coloured by its verdict.
+
+    Up to :data:`idapbc.plotting.DENSITY_MIN` samples one marker each; above, an image whose
+    cells mix the verdict colours of their samples (opacity: how many), so the figure's cost
+    does not grow with N (the per-sample values are in results.npz)."""
     from .outcome import VERDICTS
-    from .plotting import save_figure, subplots
+    from .plotting import draw_categories, fixed_figure, log_axis, save_fixed
 
     x = np.asarray(x, float)
     err = np.asarray(results.get("metric_final_error", np.full(x.shape, np.nan)), float)
     settle = np.asarray(results.get("metric_settling_time", np.full(x.shape, np.nan)), float)
-    codes = np.asarray(results["verdict"]) if "verdict" in results else None
-    fig, (a1, a2) = subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
-    groups = [(name, codes == i) for i, name in enumerate(VERDICTS)] if codes is not None else [("all", np.ones(x.shape, bool))]
-    for name, sel in groups:
-        if not np.any(sel):
-            continue
-        colour = VERDICT_COLOURS.get(name, "black")
-        a1.scatter(x[sel], np.maximum(err[sel], 1e-16), s=10, color=colour, label=f"{name} ({int(sel.sum())})",
-                    rasterized=True)  # thousands of points: raster in the PDF copy, axes and text stay vector
-        a2.scatter(x[sel], settle[sel], s=10, color=colour, rasterized=True)
-    a1.axhline(tol, color="gray", ls=":", lw=1.0, label=f"tolerance {tol:g}")
-    a1.set_yscale("log")
-    a1.set_ylabel(r"final error $|q(t_1) - q_e|$ [rad or m]")
-    a1.legend(loc="best", fontsize=7)
-    a1.set_title(title)
+    codes = np.asarray(results["verdict"], np.int64) if "verdict" in results else np.zeros(x.shape, np.int64)
+    names = list(VERDICTS) if "verdict" in results else ["all"]
+    colours = [VERDICT_COLOURS.get(nm, "black") for nm in names]
+    err = np.maximum(err, 1e-16)
+    fig = fixed_figure((6.5, 5.5), left=1.0, top=0.75)
+    a1, a2 = fig.subplots(2, 1, sharex=True)
+    fin = np.isfinite(err)
+    lo = float(min(err[fin].min(), tol)) if fin.any() else tol / 10
+    hi = float(max(err[fin].max(), tol)) if fin.any() else tol * 10
+    pad = (hi / lo) ** 0.04 if hi > lo else 2.0
+    handles = draw_categories(a1, x, err, codes, names, colours, yedges=np.geomspace(lo / pad, hi * pad, 121))
+    draw_categories(a2, x, settle, codes, names, colours)
+    log_axis(a1, lo / pad, hi * pad)
+    a1.axhline(tol, color="gray", ls=":", lw=1.0)
+    from matplotlib.lines import Line2D
+
+    handles.append(Line2D([], [], color="gray", ls=":", lw=1.0, label=f"tolerance {tol:g}"))
+    a1.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=4, fontsize=7, frameon=False,
+              borderaxespad=0.2, handlelength=1.2, columnspacing=1.0)
+    fig.suptitle(title, fontsize=10, y=1 - 0.12 / 5.5)
+    a1.set_ylabel("final error |q(t\u2081) \u2212 q\u2091| [rad or m]")  # Unicode: no mathtext parser
     a2.set_ylabel(f"settling time [s] (band {band:g})")
     a2.set_xlabel(xlabel)
-    for ax in (a1, a2):
+    for ax, v in ((a1, err), (a2, settle)):
         ax.grid(True, alpha=0.3)
-    return save_figure(fig, path)
+        missing = int(np.sum(~np.isfinite(v)))
+        if missing:
+            ax.text(0.99, 0.02, f"{missing} sample(s) without a finite value: not drawn", transform=ax.transAxes,
+                    ha="right", va="bottom", fontsize=7)
+    return save_fixed(fig, path)
 
 
 #: Colour of each verdict in the basin maps.
@@ -864,19 +903,20 @@ VERDICT_COLOURS = {"converged": "tab:green", "settled_elsewhere": "tab:orange", 
 
 
 def plot_verdict_map(x, y, codes, path: str, *, xlabel: str, ylabel: str, title: str) -> str:
-    """Scatter map of the outcome verdicts (codes into :data:`idapbc.outcome.VERDICTS`)."""
+    """Map of the outcome verdicts (codes into :data:`idapbc.outcome.VERDICTS`) over two swept
+    quantities: one marker per sample, or above :data:`idapbc.plotting.DENSITY_MIN` samples an
+    image (a grid: one cell per grid point, exact)."""
     from .outcome import VERDICTS
-    from .plotting import save_figure, subplots
+    from .plotting import draw_categories, fixed_figure, save_fixed
 
-    x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes)
-    fig, ax = subplots(figsize=(5.5, 4.5))
-    for i, name in enumerate(VERDICTS):
-        sel = codes == i
-        if np.any(sel):
-            ax.scatter(x[sel], y[sel], s=12, color=VERDICT_COLOURS[name], label=f"{name} ({int(sel.sum())})",
-                       rasterized=True)
-    ax.legend(loc="best", fontsize=7)
+    x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes, np.int64)
+    fig = fixed_figure((5.5, 5.0), left=0.9, top=0.8)
+    ax = fig.subplots()
+    handles = draw_categories(ax, x, y, codes, list(VERDICTS), [VERDICT_COLOURS[nm] for nm in VERDICTS],
+                              marker_size=12)
+    ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3, fontsize=7, frameon=False,
+              borderaxespad=0.2, handlelength=1.2, columnspacing=1.0)
+    fig.suptitle(title, fontsize=10, y=1 - 0.12 / 5.0)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    return save_figure(fig, path)
+    return save_fixed(fig, path)

@@ -79,8 +79,6 @@ def build_spec_c(args, engine: str):
     """``--engine c|auto``: (SweepSpec, SweepContext, compute) from the C engine's cached plan
     (no JAX, no SymPy when warm), or None when JAX should run the sweep (with a note if the C
     engine cannot build)."""
-    import functools
-
     from .. import engine_c
 
     if not engine_c.available():
@@ -97,8 +95,7 @@ def build_spec_c(args, engine: str):
     except engine_c.CEngineUnavailable as exc:
         engine_c.note_fallback(exc)
         return None
-    return (_spec(args, plan.scenario, params, x0_ranges), engine_c.sweep_context(plan),
-            functools.partial(engine_c.compute_chunk, plan))
+    return (_spec(args, plan.scenario, params, x0_ranges), engine_c.sweep_context(plan), engine_c.ChunkEngine(plan))
 
 
 def run(args) -> int:
