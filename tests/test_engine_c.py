@@ -178,6 +178,8 @@ def test_warm_cli_imports_no_jax_and_matches_jax_engine(cache_dir):
     with contextlib.redirect_stdout(buf):
         assert main([*CMD, *other, "--engine", "jax"]) == 0
     a, b = json.loads(buf.getvalue()), json.loads(out_warm)
+    assert (a.pop("engine"), b.pop("engine")) == ("jax", "c")  # the engine that ran is recorded
+    assert "engine_fallback" not in a and "engine_fallback" not in b
 
     def same(x, y, path="$"):
         if isinstance(x, dict):

@@ -269,8 +269,8 @@ def cell_edges(values, lo: float | None = None, hi: float | None = None, cells: 
 def category_image(x, y, codes, colours: Sequence, xedges, yedges) -> np.ndarray:
     """An RGBA image ``(ny, nx, 4)`` of categorised samples: each cell's colour is the mix of its
     samples' category colours weighted by their counts, its opacity grows with the number of
-    samples (log scale, 0.35 for one sample, 1 for the fullest cell); empty cells are
-    transparent.  Samples with a non-finite x or y are left out (the caller says how many)."""
+    samples (log scale, 0.35 for one sample, 1 for the fullest cell; 1 everywhere when no cell
+    holds more than one sample); empty cells are transparent.  Samples with a non-finite x or y are left out (the caller says how many)."""
     from matplotlib.colors import to_rgb
 
     x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes, np.int64)
@@ -282,8 +282,10 @@ def category_image(x, y, codes, colours: Sequence, xedges, yedges) -> np.ndarray
     counts = np.bincount((iy * nx + ix) * K + codes, minlength=nx * ny * K).reshape(ny * nx, K)
     total = counts.sum(axis=1)
     rgb = counts @ np.array([to_rgb(c) for c in colours]) / np.maximum(total, 1)[:, None]
-    top = np.log1p(total.max() - 1) if total.size and total.max() > 1 else 1.0
-    alpha = np.where(total > 0, 0.35 + 0.65 * np.log1p(np.maximum(total - 1, 0)) / top, 0.0)
+    if total.size and total.max() > 1:
+        alpha = np.where(total > 0, 0.35 + 0.65 * np.log1p(total - 1) / np.log1p(total.max() - 1), 0.0)
+    else:  # one sample per cell at most (a grid): full colour
+        alpha = (total > 0).astype(float)
     return np.concatenate([rgb, alpha[:, None]], axis=1).reshape(ny, nx, 4)
 
 

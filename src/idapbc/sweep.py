@@ -44,6 +44,8 @@ except ImportError:  # pragma: no cover - not POSIX: no lock
 
 #: Manifest format (2: the spec holds the full scenario; 3: chunks carry sha256 files).
 FORMAT = 3
+#: Engines a sweep's chunks can be computed with (``auto`` resolves to one of them first).
+ENGINES = ("jax", "c")
 #: Percentiles reported in the summary.
 PERCENTILES = (5, 25, 50, 75, 95)
 
@@ -94,7 +96,10 @@ class SweepSpec:
     filled in), so a resume compares what actually runs; ``params`` are plant parameter
     ranges; ``x0_ranges`` ranges of initial-state entries by name (``q1``, ``p2``, a
     controller state...), the others taken from the scenario's x0/xi0.  ``tol`` and ``band``
-    are the convergence tolerance and settling band of the metrics.
+    are the convergence tolerance and settling band of the metrics.  ``engine`` is the
+    integration engine that computes the chunks (``jax`` or ``c``, :mod:`idapbc.engine_c`): part
+    of the digest of a C sweep, so a resume never mixes chunks of two engines (a JAX spec's
+    dict leaves it out, so the digests of JAX sweeps are those of earlier versions).
     """
 
     scenario: Mapping[str, Any]
@@ -106,6 +111,7 @@ class SweepSpec:
     x0_ranges: tuple = ()
     tol: float = D.CONVERGENCE_TOL
     band: float = D.SETTLING_BAND
+    engine: str = "jax"
 
     def __post_init__(self):
         from .scenario import Scenario
@@ -131,6 +137,8 @@ class SweepSpec:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise SweepError(f"{name}: must be a finite number > 0, got {v!r}")
+        if self.engine not in ENGINES:
+            raise SweepError(f"engine: must be one of {', '.join(ENGINES)}, got {self.engine!r}")
         if self.grid and not self.swept_names:
             raise SweepError("grid: needs at least one swept range (NAME=LO:HI)")
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
@@ -215,6 +223,8 @@ class SweepSpec:
         d = asdict(self)
         d["params"] = [[r.name, r.lo, r.hi] for r in self.params]
         d["x0_ranges"] = [[r.name, r.lo, r.hi] for r in self.x0_ranges]
+        if d["engine"] == "jax":  # as before engines were recorded: the same digests
+            del d["engine"]
         return json.loads(json.dumps(d))  # plain JSON types, as read back from the manifest
 
     def digest(self) -> str:
@@ -353,24 +363,26 @@ def _chunk_files(directory: str) -> list[str]:
         return []
 
 
-def prepare_directory(directory: str, spec: SweepSpec, *, resume: bool) -> dict:
+def prepare_directory(directory: str, spec: SweepSpec, *, resume: bool, engine_note: str | None = None) -> dict:
     """Create or check ``directory``'s manifest; returns it.
 
     A resume (``resume=True``) must match the stored spec (the full scenario, with the model
     file's sha256) and package version exactly, else :class:`SweepError` says what differs.
     Without ``resume`` a directory holding chunk files is refused; a manifest without any
     chunk file (a start that failed before its first chunk) holds no results and is
-    replaced, so a corrected re-run is never blocked.
+    replaced, so a corrected re-run is never blocked.  The manifest records the engine
+    (``spec.engine``, with ``engine_note``: why ``--engine auto`` fell back to JAX).
     """
     directory = os.fspath(directory)
     with sweep_lock(directory):
-        return _prepare(directory, spec, resume)
+        return _prepare(directory, spec, resume, engine_note)
 
 
-def _prepare(directory: str, spec: SweepSpec, resume: bool) -> dict:
+def _prepare(directory: str, spec: SweepSpec, resume: bool, engine_note: str | None = None) -> dict:
     path = os.path.join(directory, "manifest.json")
     manifest = {"format": FORMAT, "spec": spec.to_dict(), "digest": spec.digest(), "seed": spec.seed,
-                "idapbc_version": _package_version(), "total": spec.total, "n_chunks": spec.n_chunks}
+                "idapbc_version": _package_version(), "total": spec.total, "n_chunks": spec.n_chunks,
+                "engine": spec.engine, **({"engine_fallback": engine_note} if engine_note else {})}
     chunks = _chunk_files(directory)
     fresh = "" if chunks else " (no chunk is finished: run without --resume to start afresh)"
     if os.path.lexists(path) and resume:
@@ -392,7 +404,8 @@ def _prepare(directory: str, spec: SweepSpec, resume: bool) -> dict:
                 f"resume: the model file {new_sc.get('system')} changed since the sweep in {directory} started "
                 f"(sha256 {str(old_sc.get('system_hash'))[:12]}..., now {str(new_sc.get('system_hash'))[:12]}...); "
                 f"restore the file or sweep into a new output directory{fresh}")
-        diffs = _spec_diff(old_spec, new_spec)
+        # a spec without "engine" is a JAX sweep (SweepSpec.to_dict leaves the default out)
+        diffs = _spec_diff({"engine": "jax", **old_spec}, {"engine": "jax", **new_spec})
         if stored.get("idapbc_version") != manifest["idapbc_version"]:
             diffs.append(f"idapbc_version: stored {stored.get('idapbc_version')!r}, now {manifest['idapbc_version']!r}")
         if stored.get("format") != FORMAT:
@@ -642,7 +655,7 @@ def _prefetch_figures():
 def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, *, resume: bool = False,
               progress: bool = True, on_chunk: Callable[[int], None] | None = None,
               scheduler: Any = None, jax_cache: str | None = None,
-              compute: Callable[..., dict] | None = None) -> dict:
+              compute: Callable[..., dict] | None = None, engine_note: str | None = None) -> dict:
     """Run (or resume) ``spec`` in ``directory``; returns the summary (also saved as summary.json).
 
     Without ``ctx`` the spec's scenario is realised first (:func:`realise_spec`), so the
@@ -651,15 +664,22 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     (:func:`compute_chunk_task`); this process still writes every chunk file.  ``jax_cache``
     is the persistent compilation cache directory the workers should use.  ``compute``
     replaces :func:`compute_chunk` in process (same signature and arrays: the C engine's
-    :func:`idapbc.engine_c.compute_chunk`, which needs no JAX).
+    :func:`idapbc.engine_c.compute_chunk`, which needs no JAX); its ``engine`` attribute (default
+    ``jax``) becomes the spec's ``engine``, recorded in the manifest and the summary with
+    ``engine_note`` (why ``--engine auto`` fell back to JAX, if it did).
     """
     if compute is None:
         from ._jax import require_x64
 
         require_x64("a sweep")
+    used = getattr(compute, "engine", "jax") if compute is not None else "jax"
+    if spec.engine != used:
+        from dataclasses import replace
+
+        spec = replace(spec, engine=used)
     if ctx is None:
         spec, ctx = realise_spec(spec)
-    manifest = prepare_directory(directory, spec, resume=resume)
+    manifest = prepare_directory(directory, spec, resume=resume, engine_note=engine_note)
     x0s, xi0s, params = sample_inputs(spec, ctx)
     done = finished_chunks(directory, spec) if resume else set()
     todo = [i for i in range(spec.n_chunks) if i not in done]
@@ -714,6 +734,9 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     summary["computed_chunks"] = len(todo)
     summary["wall_time_s"] = elapsed
     summary["idapbc_version"] = manifest.get("idapbc_version")
+    summary["engine"] = spec.engine
+    if engine_note:
+        summary["engine_fallback"] = engine_note
     summary["files"] = plot_sweep(directory, results, spec, ctx)
     atomic_write_bytes(os.path.join(directory, "summary.json"),
                        (json.dumps(summary, indent=2, allow_nan=False, default=json_default) + "\n").encode())
@@ -805,7 +828,8 @@ def format_summary(summary: Mapping) -> str:
         lines += format_lines(summary["estimation"])
     if "wall_time_s" in summary:
         lines.append(f"  {summary.get('computed_chunks', 0)} chunk(s) computed, {summary.get('resumed_chunks', 0)} "
-                     f"reused, {summary['wall_time_s']:.1f} s")
+                     f"reused, {summary['wall_time_s']:.1f} s"
+                     + (f" (engine {summary['engine']})" if "engine" in summary else ""))
     for f in summary.get("files", []):
         lines.append(f"  wrote {f}")
     return "\n".join(lines)
@@ -869,7 +893,7 @@ def plot_outcome_vs(x, results: Mapping[str, np.ndarray], path: str, *, xlabel: 
     names = list(VERDICTS) if "verdict" in results else ["all"]
     colours = [VERDICT_COLOURS.get(nm, "black") for nm in names]
     err = np.maximum(err, 1e-16)
-    fig = fixed_figure((6.5, 5.5), left=1.0, top=0.75)
+    fig = fixed_figure((6.5, 5.5), left=1.0, top=0.65)
     a1, a2 = fig.subplots(2, 1, sharex=True)
     fin = np.isfinite(err)
     lo = float(min(err[fin].min(), tol)) if fin.any() else tol / 10
@@ -910,7 +934,7 @@ def plot_verdict_map(x, y, codes, path: str, *, xlabel: str, ylabel: str, title:
     from .plotting import draw_categories, fixed_figure, save_fixed
 
     x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes, np.int64)
-    fig = fixed_figure((5.5, 5.0), left=0.9, top=0.8)
+    fig = fixed_figure((5.5, 5.0), left=0.9, top=0.65)
     ax = fig.subplots()
     handles = draw_categories(ax, x, y, codes, list(VERDICTS), [VERDICT_COLOURS[nm] for nm in VERDICTS],
                               marker_size=12)

@@ -270,6 +270,28 @@ def engine_option() -> Option:
                   "else jax)", "jax", {"choices": list(ENGINE_CHOICES), "default": "jax"})
 
 
+def c_engine(engine: str, build):
+    """``--engine c|auto`` of simulate and sweep: ``(build(), None)`` where the C engine runs
+    (``build`` makes the plan, :func:`idapbc.engine_c.cli_plan`), else ``(None, reason)``: JAX runs
+    instead, with the note printed when no compiler works; ``--engine c`` on a run the C engine
+    does not implement raises its one-line error (auto falls back silently)."""
+    from .. import engine_c
+
+    if not engine_c.available():
+        exc = engine_c.CEngineUnavailable("no C compiler found (set CC or install cc/gcc)")
+        engine_c.note_fallback(exc)
+        return None, str(exc)
+    try:
+        return build(), None
+    except engine_c.CEngineUnsupported as exc:
+        if engine == "c":
+            raise
+        return None, str(exc)
+    except engine_c.CEngineUnavailable as exc:
+        engine_c.note_fallback(exc)
+        return None, str(exc)
+
+
 def configure_jax(args) -> None:
     """The JAX set-up every command runs first (the C engine's warm path skips it)."""
     import os

@@ -16,6 +16,7 @@ from .options import (
     HelpFormatter,
     Option,
     add_options,
+    c_engine,
     configure_jax,
     engine_option,
     scenario_from_args,
@@ -49,8 +50,9 @@ def register(sub) -> None:
 def run(args) -> int:
     scenario = scenario_from_args(args)
     engine = getattr(args, "engine", "jax")
+    note = None
     if engine != "jax":
-        code = run_c(args, scenario, engine)
+        code, note = run_c(args, scenario, engine)
         if code is not None:
             return code
         configure_jax(args)  # the C engine does not apply (auto) or cannot build: JAX, as without --engine
@@ -62,37 +64,33 @@ def run(args) -> int:
 
     summary = run_summary(sol, realised.controller, realised.plant)
     return emit(args, sol, summary, realised.scenario.to_dict(), lambda: realised,
-                realised.estimation_summary(sol))  # None without --estimator
+                realised.estimation_summary(sol), engine=("jax", note))  # estimation: None without --estimator
 
 
-def run_c(args, scenario, engine: str) -> int | None:
-    """``--engine c|auto``: the run on the cached generated C (no JAX on a warm cache); None when
-    JAX should run it instead (auto and unsupported, or no working C compiler: with a note)."""
+def run_c(args, scenario, engine: str) -> tuple[int | None, str | None]:
+    """``--engine c|auto``: ``(exit status, None)`` of the run on the cached generated C (no JAX on
+    a warm cache), or ``(None, reason)`` when JAX should run it instead (auto and unsupported, or no
+    working C compiler: with a note; :func:`idapbc.cli.options.c_engine`)."""
     from .. import engine_c
 
     if getattr(args, "plant", "model") == "mujoco":
         if engine == "c":
             raise engine_c.CEngineUnsupported(f"plant: {engine_c._SUPPORTS}; use --engine jax")
-        return None
-    if not engine_c.available():
-        engine_c.note_fallback(engine_c.CEngineUnavailable("no C compiler found (set CC or install cc/gcc)"))
-        return None
-    try:
-        plan = engine_c.cli_plan(scenario)
-    except engine_c.CEngineUnsupported:
-        if engine == "c":
-            raise
-        return None
-    except engine_c.CEngineUnavailable as exc:
-        engine_c.note_fallback(exc)
-        return None
+        return None, "--plant mujoco: MuJoCo steps the plant"
+    plan, why = c_engine(engine, lambda: engine_c.cli_plan(scenario))
+    if plan is None:
+        return None, why
     sol, summary = engine_c.run_plan(plan)
-    return emit(args, sol, summary, plan.scenario, lambda: engine_c._realise(plan), None)
+    return emit(args, sol, summary, plan.scenario, lambda: engine_c._realise(plan), None, engine=("c", None)), None
 
 
-def emit(args, sol, summary, scenario: dict, realised, estimation) -> int:
+def emit(args, sol, summary, scenario: dict, realised, estimation, engine=("jax", None)) -> int:
     """Print (and with --out write) one run; the exit status.  ``realised()`` gives the realised
-    scenario (only --out needs it: the figures' units and q_e)."""
+    scenario (only --out needs it: the figures' units and q_e); ``engine`` is ``(the engine that
+    ran, why --engine c|auto fell back to JAX or None)``, recorded as ``engine`` (and
+    ``engine_fallback``) in the JSON."""
+    used, why = engine
+    recorded = {"engine": used, **({"engine_fallback": why} if why else {})}
     import json
     import os
     import sys
@@ -118,13 +116,14 @@ def emit(args, sol, summary, scenario: dict, realised, estimation) -> int:
         r = realised()
         files = [csv_path] + plot_solution(sol, args.out, system=r.plant.system, q_e=r.controller.design.q_e)
         atomic_write_text(os.path.join(args.out, "solution.json"),
-                          json.dumps(dict(sol.to_dict(), outcome=outcome, certificate=certificate, scenario=scenario),
-                                     allow_nan=False, default=json_default))
+                          json.dumps(dict(sol.to_dict(), outcome=outcome, certificate=certificate, scenario=scenario,
+                                          **recorded), allow_nan=False, default=json_default))
     if args.json:
         out = sol.to_dict()
         out["outcome"] = outcome
         out["certificate"] = certificate
         out["scenario"] = scenario
+        out.update(recorded)
         if estimation is not None:
             out["estimation"] = estimation
         out["files"] = files
@@ -138,7 +137,7 @@ def emit(args, sol, summary, scenario: dict, realised, estimation) -> int:
             print(safe_text(f"  note: {note}"))
         print(f"  final state {dict(zip(sol.columns, np.round(sol.x[-1], 6).tolist()))}")
         print(f"  storage {sol.storage_name} {sol.Hd[0]:.6g} -> {sol.Hd[-1]:.6g}; {sol.steps} steps "
-              f"({sol.options.solver}, rtol {sol.options.rtol:g}, atol {sol.options.atol:g})")
+              f"({sol.options.solver}, rtol {sol.options.rtol:g}, atol {sol.options.atol:g}; engine {used})")
         if estimation is not None:
             print(f"  {estimation['estimator']} ({estimation['mode']}) estimate of {', '.join(estimation['unknowns'])}: "
                   f"{estimation['estimate_initial']} -> {estimation['estimate_final']} (true {estimation.get('true')}); "

@@ -21,6 +21,7 @@ from __future__ import annotations
 from .options import (
     HelpFormatter,
     add_options,
+    c_engine,
     configure_jax,
     engine_option,
     scenario_from_args,
@@ -76,26 +77,18 @@ def build_spec(args):
 
 
 def build_spec_c(args, engine: str):
-    """``--engine c|auto``: (SweepSpec, SweepContext, compute) from the C engine's cached plan
-    (no JAX, no SymPy when warm), or None when JAX should run the sweep (with a note if the C
-    engine cannot build)."""
+    """``--engine c|auto``: ``((SweepSpec, SweepContext, compute), None)`` from the C engine's
+    cached plan (no JAX, no SymPy when warm), or ``(None, reason)`` when JAX should run the sweep
+    (:func:`idapbc.cli.options.c_engine`)."""
     from .. import engine_c
 
-    if not engine_c.available():
-        engine_c.note_fallback(engine_c.CEngineUnavailable("no C compiler found (set CC or install cc/gcc)"))
-        return None
-    scenario = scenario_from_args(args, sweep=True)
     params, x0_ranges = _ranges(args)
-    try:
-        plan = engine_c.cli_plan(scenario, varying=[r.name for r in params])
-    except engine_c.CEngineUnsupported:
-        if engine == "c":
-            raise
-        return None
-    except engine_c.CEngineUnavailable as exc:
-        engine_c.note_fallback(exc)
-        return None
-    return (_spec(args, plan.scenario, params, x0_ranges), engine_c.sweep_context(plan), engine_c.ChunkEngine(plan))
+    plan, why = c_engine(engine, lambda: engine_c.cli_plan(scenario_from_args(args, sweep=True),
+                                                            varying=[r.name for r in params]))
+    if plan is None:
+        return None, why
+    return (_spec(args, plan.scenario, params, x0_ranges), engine_c.sweep_context(plan),
+            engine_c.ChunkEngine(plan)), None
 
 
 def run(args) -> int:
@@ -108,7 +101,7 @@ def run(args) -> int:
 
     scheduler = parse_scheduler(args.scheduler)  # a bad string fails before any heavy work
     engine = getattr(args, "engine", "jax")
-    built = None
+    built = note = None
     if engine != "jax":
         if scheduler.distributed:
             if engine == "c":
@@ -116,8 +109,9 @@ def run(args) -> int:
 
                 raise CEngineUnsupported("scheduler: --engine c runs the chunks in this process; drop --scheduler "
                                          "or use --engine jax")
+            note = "--scheduler: the Dask workers run the JAX engine"
         else:
-            built = build_spec_c(args, engine)
+            built, note = build_spec_c(args, engine)
         if built is None:
             configure_jax(args)
     jax_cache = None
@@ -129,7 +123,7 @@ def run(args) -> int:
 
     spec, ctx, compute = built if built is not None else (*build_spec(args), None)
     summary = run_sweep(args.out, spec, ctx, resume=args.resume, progress=not args.no_progress,
-                        scheduler=scheduler, jax_cache=jax_cache, compute=compute)
+                        scheduler=scheduler, jax_cache=jax_cache, compute=compute, engine_note=note)
     if args.json:
         sys.stdout.write(json.dumps(summary, allow_nan=False, default=json_default) + "\n")
     else:
