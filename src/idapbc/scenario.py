@@ -23,6 +23,7 @@ from types import MappingProxyType
 from typing import Any
 
 from . import defaults as D
+from .checks import finite_positive, integer_at_least
 from .errors import IDAPBCError, SimulationInputError
 
 FORMAT = 1
@@ -195,16 +196,10 @@ class Scenario:
                     or self.t1 <= 0:
                 raise SimulationInputError(f"t1: must be a finite number > 0, got {self.t1!r}")
             object.__setattr__(self, "t1", float(self.t1))
-        for name in ("rtol", "atol", "divergence"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 \
-                    or not math.isfinite(value):
-                raise SimulationInputError(f"{name}: must be a finite number > 0, got {value!r}")
-            object.__setattr__(self, name, float(value))
+        for name in ("rtol", "atol", "divergence"):  # the checks SolverOptions.validate applies (idapbc.checks)
+            object.__setattr__(self, name, finite_positive(name, getattr(self, name)))
         for name, low in (("max_steps", 1), ("samples", 2)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise SimulationInputError(f"{name}: must be an integer >= {low}, got {value!r}")
+            object.__setattr__(self, name, integer_at_least(name, getattr(self, name), low))
         if not isinstance(self.solver, str):
             raise SimulationInputError(f"solver: expected a solver name, got {self.solver!r}")
         self._check_estimator()

@@ -19,6 +19,7 @@ import numpy as np
 
 from . import defaults as D
 from . import metrics as _metrics
+from .checks import finite_positive, integer_at_least
 from .errors import ModelError, ParameterError, SimulationInputError
 from .fileio import atomic_write_text, jsonable
 from .results import Result, Status, worst_component
@@ -46,16 +47,10 @@ class SolverOptions:
     def validate(self) -> SolverOptions:
         if self.solver not in SOLVER_NAMES:
             raise SimulationInputError(f"solver must be one of {sorted(SOLVER_NAMES)}, got {self.solver!r}")
-        for name in ("rtol", "atol", "dt0"):
-            val = getattr(self, name)
-            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
-                raise SimulationInputError(f"{name} must be a finite number > 0, got {val!r}")
-        if not (isinstance(self.max_steps, (int, np.integer)) and self.max_steps > 0):
-            raise SimulationInputError(f"max_steps must be a positive integer, got {self.max_steps!r}")
-        if not (isinstance(self.samples, (int, np.integer)) and not isinstance(self.samples, bool)) or self.samples < 2:
-            raise SimulationInputError(f"samples must be an integer >= 2, got {self.samples!r}")
-        if not (math.isfinite(self.divergence) and self.divergence > 0):
-            raise SimulationInputError(f"divergence must be a finite number > 0, got {self.divergence!r}")
+        for name in ("rtol", "atol", "dt0", "divergence"):
+            finite_positive(name, getattr(self, name), sep=" ")
+        integer_at_least("max_steps", self.max_steps, 1, sep=" ")
+        integer_at_least("samples", self.samples, 2, sep=" ")
         return self
 
 

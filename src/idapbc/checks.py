@@ -1,0 +1,29 @@
+"""Option checks shared by :mod:`idapbc.scenario` and :mod:`idapbc.solution`.
+
+Light on purpose (no NumPy arrays, JAX or SymPy): the C engine's warm path validates its
+options through :mod:`idapbc.solution` without importing either.  Errors are one-line
+:class:`idapbc.errors.SimulationInputError` naming the option.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+from .errors import SimulationInputError
+
+
+def finite_positive(name: str, value, *, sep: str = ": ") -> float:
+    """``value`` as a float when it is a finite real number > 0 (not a bool), else the one-line
+    error ``NAME: must be a finite number > 0, got VALUE`` (``sep`` joins name and text)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or not value > 0:
+        raise SimulationInputError(f"{name}{sep}must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def integer_at_least(name: str, value, low: int, *, sep: str = ": ") -> int:
+    """``value`` as an int when it is an integer (Python or NumPy, not a bool) >= ``low``, else
+    ``NAME: must be an integer >= LOW, got VALUE``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+        raise SimulationInputError(f"{name}{sep}must be an integer >= {low}, got {value!r}")
+    return int(value)
