@@ -261,3 +261,58 @@ def test_rest_point_check_without_sympy(acrobot):
         _close(he, h(q))
     for eig in ([1.0, 2.0], [-1.0, -3.0], [1.0, -1.0], [0.0, 1.0], [1e-12, 5.0], [-2e-9, 1.0]):
         assert engine_c._LazyDesign.classify_hessian(eig) == cp.classify_hessian(eig)
+
+
+def test_pipelined_chunks_equal_one_at_a_time(cache_dir):
+    """The sweep's pipeline (next chunk integrating in a thread) gives each chunk's arrays bit for
+    bit as compute_chunk alone does."""
+    from idapbc.scenario import Scenario
+    from idapbc.sweep import SweepSpec, parse_range, sample_inputs
+
+    plan = engine_c.cli_plan(Scenario("acrobot", controller="ida-pbc", t1=4.0, samples=21), varying=["friction"])
+    spec = SweepSpec(plan.scenario, n=20, chunk_size=7, params=(parse_range("friction=0:4", "p"),), engine="c")
+    ctx = engine_c.sweep_context(plan)
+    inputs = sample_inputs(spec, ctx)
+    piped = dict(engine_c.ChunkEngine(plan).iterate(spec, ctx, [2, 0, 1], *inputs))
+    assert sorted(piped) == [0, 1, 2]
+    for i in range(3):
+        alone = engine_c.compute_chunk(plan, spec, ctx, i, *inputs)
+        assert piped[i].keys() == alone.keys()
+        for k in alone:
+            np.testing.assert_array_equal(piped[i][k], alone[k])
+
+
+def test_sweep_records_engine_and_never_mixes_engines(cache_dir, tmp_path, capsys):
+    """manifest/summary record the engine; a C sweep's digest includes it, so resuming it with
+    --engine jax is refused, and a resume with --engine c recomputes only the missing chunk."""
+    from idapbc.cli import main
+
+    out = str(tmp_path / "c")
+    base = ["sweep", "acrobot", "--controller", "ida-pbc", "--param", "friction=0:4", "--n", "12", "--chunk-size",
+            "5", "--no-progress", "--samples", "21", "--t1", "4", "--out", out]
+    assert main([*base, "--engine", "c"]) == 0
+    assert "(engine c)" in capsys.readouterr().out
+    manifest = json.load(open(os.path.join(out, "manifest.json")))
+    summary = json.load(open(os.path.join(out, "summary.json")))
+    assert manifest["engine"] == summary["engine"] == manifest["spec"]["engine"] == "c"
+    first = dict(np.load(os.path.join(out, "results.npz")))
+    os.remove(os.path.join(out, "chunks", "chunk_00001.npz"))
+    assert main([*base, "--engine", "jax", "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot resume" in err and "engine: stored 'c', now 'jax'" in err
+    assert main([*base, "--engine", "c", "--resume"]) == 0
+    assert "1 chunk(s) computed, 2 reused" in capsys.readouterr().out
+    again = np.load(os.path.join(out, "results.npz"))
+    assert set(again.files) == set(first)
+    for k in first:
+        np.testing.assert_array_equal(again[k], first[k])
+
+
+def test_auto_records_the_fallback(cache_dir, capsys):
+    """--engine auto on a run the C engine does not implement: JAX runs, and the JSON says so and why."""
+    from idapbc.cli import main
+
+    assert main(["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "0.3,0,0,0", "--t1", "1", "--samples",
+                 "11", "--solver", "dopri8", "--engine", "auto", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["engine"] == "jax" and "dopri8" in out["engine_fallback"]

@@ -158,3 +158,43 @@ def test_cli_sweep_spec_holds_the_realised_scenario():
     assert sc.t1 == 100.0 and sc.x0 == (0.0, 0.1, 0.0, 0.0) and len(sc.xi0) == 1
     assert sc.gains["psi1_gain"] > 0 and list(sc.gains["uncertain"]) == ["theta"]  # registered defaults, resolved
     assert spec.tol == 1e-2 and ctx.controller.key == "adaptive-potential-st"
+
+
+def test_sweep_figure_cells_are_exact_on_a_grid_and_mix_by_count():
+    """The per-cell image of a large sweep: on a grid every sample has its own cell, in its
+    verdict's colour at full opacity; a shared cell mixes the colours by count."""
+    from matplotlib.colors import to_rgb
+
+    from idapbc.plotting import category_image, cell_edges
+
+    colours = ["tab:green", "tab:orange", "tab:red"]
+    a = np.linspace(-3, 3, 41)
+    X, Y = (m.ravel() for m in np.meshgrid(a, np.linspace(-1, 2, 37), indexing="ij"))
+    codes = (np.hypot(X, Y) > 1.5).astype(int) + (np.hypot(X, Y) > 2.5)
+    xe, ye = cell_edges(X), cell_edges(Y)
+    img = category_image(X, Y, codes, colours, xe, ye)
+    assert img.shape == (37, 41, 4) and np.all(img[..., 3] == 1.0)
+    ix, iy = np.searchsorted(xe, X) - 1, np.searchsorted(ye, Y) - 1
+    want = np.array([to_rgb(colours[c]) for c in codes])
+    np.testing.assert_allclose(img[iy, ix, :3], want, atol=1e-12)
+    # four samples in one cell (3 green, 1 red) and one alone: mixed by count, opacity by count
+    mix = category_image([0.1, 0.2, 0.3, 0.4, 5.0], [0.1, 0.2, 0.3, 0.4, 5.0], [0, 0, 0, 2, 1], colours,
+                         np.array([0.0, 1.0, 10.0]), np.array([0.0, 1.0, 10.0]))
+    np.testing.assert_allclose(mix[0, 0, :3], 0.75 * np.array(to_rgb(colours[0])) + 0.25 * np.array(to_rgb(colours[2])))
+    assert mix[0, 0, 3] == 1.0 and 0.3 < mix[1, 1, 3] < 1.0 and mix[0, 1, 3] == mix[1, 0, 3] == 0.0
+
+
+def test_large_sweep_figure_is_written_as_png_and_pdf(tmp_path):
+    from idapbc import plotting
+    from idapbc.outcome import VERDICTS
+    from idapbc.sweep import plot_outcome_vs
+
+    rng = np.random.default_rng(1)
+    n = plotting.DENSITY_MIN + 500
+    x = rng.uniform(0, 4, n)
+    res = {"metric_final_error": 10 ** rng.uniform(-6, 0, n), "metric_settling_time": np.where(x < 3, 5 + x, np.nan),
+           "verdict": np.where(x < 3, VERDICTS.index("converged"), VERDICTS.index("not_settled"))}
+    path = plot_outcome_vs(x, res, str(tmp_path / "outcome_vs_friction.png"), xlabel="friction [N m s/rad]",
+                           title="acrobot / ida-pbc", tol=1e-2, band=0.05)
+    assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "outcome_vs_friction.pdf").read_bytes()[:5] == b"%PDF-"

@@ -283,7 +283,7 @@ def category_image(x, y, codes, colours: Sequence, xedges, yedges) -> np.ndarray
     total = counts.sum(axis=1)
     rgb = counts @ np.array([to_rgb(c) for c in colours]) / np.maximum(total, 1)[:, None]
     if total.size and total.max() > 1:
-        alpha = np.where(total > 0, 0.35 + 0.65 * np.log1p(total - 1) / np.log1p(total.max() - 1), 0.0)
+        alpha = np.where(total > 0, 0.35 + 0.65 * np.log1p(np.maximum(total - 1, 0)) / np.log1p(total.max() - 1), 0.0)
     else:  # one sample per cell at most (a grid): full colour
         alpha = (total > 0).astype(float)
     return np.concatenate([rgb, alpha[:, None]], axis=1).reshape(ny, nx, 4)
