@@ -120,12 +120,15 @@ def main(argv=None) -> int:
     ap.add_argument("--scipy-k", type=int, default=10, help="trajectories for the SciPy per-trajectory time")
     ap.add_argument("--scale", type=int, nargs="*", default=[], help="sweep sizes against the C reference")
     ap.add_argument("--only-c", action="store_true", help="only the --engine c rows (and the baseline)")
+    ap.add_argument("--src", default=SRC, help="the idapbc source tree the commands run (default: this checkout's; "
+                    "another tree, e.g. a `git archive` of an older commit, gives a before/after in the same way)")
     a = ap.parse_args(argv)
     work = tempfile.mkdtemp(prefix="idapbc-commands-")
     base_py = os.path.join(work, "scipy_one_trajectory.py")
     scipy_script(base_py)
     cli = [sys.executable, "-m", "idapbc.cli"]
-    env0 = dict(os.environ, PYTHONPATH=os.pathsep.join([SRC, os.environ.get("PYTHONPATH", "")]))
+    env0 = dict(os.environ, PYTHONPATH=os.pathsep.join([os.path.abspath(a.src), os.environ.get("PYTHONPATH", "")]))
+    print(f"idapbc source: {os.path.abspath(a.src)}")
     env0.pop("IDAPBC_NO_CACHE", None)
     sweep = ["sweep", "acrobot", "--controller", "ida-pbc", "--param", "friction=0:4", "--n", str(a.sweep_n),
              "--no-progress", "--out", "{out}"]

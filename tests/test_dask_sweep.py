@@ -55,3 +55,24 @@ def test_bad_scheduler_is_one_line_error(tmp_path, capsys):
     assert main(ARGS + ["--scheduler", "local:zero", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "scheduler" in err[0] and "local:N" in err[0]
+
+
+def test_c_engine_on_a_local_cluster_is_bit_identical_to_in_process(tmp_path):
+    """--engine c with --scheduler local:2: each task carries the C plan; the workers' chunks are
+    byte-identical to the in-process C sweep's."""
+    from idapbc import engine_c
+
+    if engine_c.compiler() is None:
+        pytest.skip("no C compiler")
+    args = [a for a in ARGS if a != "--no-cache"] + ["--engine", "c"]
+    a, b = str(tmp_path / "inprocess"), str(tmp_path / "dask")
+    assert main(args + ["--out", a]) == 0
+    assert main(args + ["--scheduler", "local:2", "--out", b]) == 0
+    ra, rb = _results(a), _results(b)
+    assert sorted(ra) == sorted(rb) and ra["codes"].size == 400
+    for k in ra:
+        assert ra[k].dtype == rb[k].dtype and ra[k].tobytes() == rb[k].tobytes(), k
+    import json
+
+    assert json.load(open(os.path.join(b, "manifest.json")))["engine"] == "c"
+    assert len(open(os.path.join(b, "chunks.log")).read().splitlines()) == 4

@@ -875,3 +875,30 @@ class ChunkEngine:
 
     def iterate(self, spec, ctx, todo, x0s, xi0s, params):
         return iterate_chunks(self.plan, spec, ctx, todo, x0s, xi0s, params)
+
+    def task(self) -> tuple:
+        """``(function, extra arguments)`` of one chunk as a Dask task (:func:`compute_chunk_task`)."""
+        return compute_chunk_task, (self.plan,)
+
+
+#: Per worker process: (plan key, spec digest) -> (spec, context, x0s, xi0s, params).
+_WORKER_MEMO: dict = {}
+
+
+def compute_chunk_task(index: int, spec_dict, plan: Plan) -> dict:
+    """One chunk of a C sweep as a Dask task: the plan travels with the task (picklable: the
+    generated source, not the library), the worker loads or compiles the library (artefact
+    cache) and calls the same :func:`compute_chunk` as an in-process sweep, so the arrays are
+    bit-identical.  No JAX, no SymPy."""
+    from .sweep import sample_inputs, spec_from_dict
+
+    spec = spec_from_dict(spec_dict)
+    key = (plan.loop.key, spec.digest())
+    entry = _WORKER_MEMO.get(key)
+    if entry is None:
+        ctx = sweep_context(plan)
+        entry = (plan, ctx, *sample_inputs(spec, ctx))
+        _WORKER_MEMO.clear()  # one sweep at a time per worker
+        _WORKER_MEMO[key] = entry
+    plan, ctx, x0s, xi0s, params = entry
+    return compute_chunk(plan, spec, ctx, int(index), x0s, xi0s, params)

@@ -270,7 +270,8 @@ def category_image(x, y, codes, colours: Sequence, xedges, yedges) -> np.ndarray
     """An RGBA image ``(ny, nx, 4)`` of categorised samples: each cell's colour is the mix of its
     samples' category colours weighted by their counts, its opacity grows with the number of
     samples (log scale, 0.35 for one sample, 1 for the fullest cell; 1 everywhere when no cell
-    holds more than one sample); empty cells are transparent.  Samples with a non-finite x or y are left out (the caller says how many)."""
+    holds more than one sample); empty cells are transparent.  Samples with a non-finite x or y
+    are left out (the caller says how many)."""
     from matplotlib.colors import to_rgb
 
     x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes, np.int64)
@@ -283,7 +284,8 @@ def category_image(x, y, codes, colours: Sequence, xedges, yedges) -> np.ndarray
     total = counts.sum(axis=1)
     rgb = counts @ np.array([to_rgb(c) for c in colours]) / np.maximum(total, 1)[:, None]
     if total.size and total.max() > 1:
-        alpha = np.where(total > 0, 0.35 + 0.65 * np.log1p(np.maximum(total - 1, 0)) / np.log1p(total.max() - 1), 0.0)
+        fill = np.log1p(np.maximum(total - 1, 0)) / np.log1p(total.max() - 1)
+        alpha = np.where(total > 0, 0.35 + 0.65 * fill, 0.0)
     else:  # one sample per cell at most (a grid): full colour
         alpha = (total > 0).astype(float)
     return np.concatenate([rgb, alpha[:, None]], axis=1).reshape(ny, nx, 4)

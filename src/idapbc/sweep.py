@@ -696,8 +696,9 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     from .scheduler import Scheduler, map_unordered, parse_scheduler
 
     sched = scheduler if isinstance(scheduler, Scheduler) else parse_scheduler(scheduler)
-    if sched.distributed:  # tasks get plain data only; chunks arrive in completion order
-        chunks = map_unordered(sched, compute_chunk_task, todo, spec.to_dict(), jax_cache)
+    if sched.distributed:  # tasks get plain data (the C engine: and its plan); chunks arrive in completion order
+        task, extra = compute.task() if hasattr(compute, "task") else (compute_chunk_task, (jax_cache,))
+        chunks = map_unordered(sched, task, todo, spec.to_dict(), *extra)
     elif hasattr(compute, "iterate"):  # the C engine: the next chunk integrates while this one is written
         chunks = compute.iterate(spec, ctx, todo, x0s, xi0s, params)
     else:

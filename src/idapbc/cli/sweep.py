@@ -103,15 +103,7 @@ def run(args) -> int:
     engine = getattr(args, "engine", "jax")
     built = note = None
     if engine != "jax":
-        if scheduler.distributed:
-            if engine == "c":
-                from ..engine_c import CEngineUnsupported
-
-                raise CEngineUnsupported("scheduler: --engine c runs the chunks in this process; drop --scheduler "
-                                         "or use --engine jax")
-            note = "--scheduler: the Dask workers run the JAX engine"
-        else:
-            built, note = build_spec_c(args, engine)
+        built, note = build_spec_c(args, engine)  # with --scheduler the workers get the plan with each task
         if built is None:
             configure_jax(args)
     jax_cache = None
