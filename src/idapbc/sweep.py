@@ -44,6 +44,8 @@ except ImportError:  # pragma: no cover - not POSIX: no lock
 
 #: Manifest format (2: the spec holds the full scenario; 3: chunks carry sha256 files).
 FORMAT = 3
+#: Engines a sweep's chunks can be computed with (``auto`` resolves to one of them first).
+ENGINES = ("jax", "c")
 #: Percentiles reported in the summary.
 PERCENTILES = (5, 25, 50, 75, 95)
 
@@ -94,7 +96,10 @@ class SweepSpec:
     filled in), so a resume compares what actually runs; ``params`` are plant parameter
     ranges; ``x0_ranges`` ranges of initial-state entries by name (``q1``, ``p2``, a
     controller state...), the others taken from the scenario's x0/xi0.  ``tol`` and ``band``
-    are the convergence tolerance and settling band of the metrics.
+    are the convergence tolerance and settling band of the metrics.  ``engine`` is the
+    integration engine that computes the chunks (``jax`` or ``c``, :mod:`idapbc.engine_c`): part
+    of the digest of a C sweep, so a resume never mixes chunks of two engines (a JAX spec's
+    dict leaves it out, so the digests of JAX sweeps are those of earlier versions).
     """
 
     scenario: Mapping[str, Any]
@@ -106,6 +111,7 @@ class SweepSpec:
     x0_ranges: tuple = ()
     tol: float = D.CONVERGENCE_TOL
     band: float = D.SETTLING_BAND
+    engine: str = "jax"
 
     def __post_init__(self):
         from .scenario import Scenario
@@ -131,6 +137,8 @@ class SweepSpec:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise SweepError(f"{name}: must be a finite number > 0, got {v!r}")
+        if self.engine not in ENGINES:
+            raise SweepError(f"engine: must be one of {', '.join(ENGINES)}, got {self.engine!r}")
         if self.grid and not self.swept_names:
             raise SweepError("grid: needs at least one swept range (NAME=LO:HI)")
         if not isinstance(self.seed, (int, np.integer)) or isinstance(self.seed, bool) or self.seed < 0:
@@ -215,6 +223,8 @@ class SweepSpec:
         d = asdict(self)
         d["params"] = [[r.name, r.lo, r.hi] for r in self.params]
         d["x0_ranges"] = [[r.name, r.lo, r.hi] for r in self.x0_ranges]
+        if d["engine"] == "jax":  # as before engines were recorded: the same digests
+            del d["engine"]
         return json.loads(json.dumps(d))  # plain JSON types, as read back from the manifest
 
     def digest(self) -> str:
@@ -353,24 +363,26 @@ def _chunk_files(directory: str) -> list[str]:
         return []
 
 
-def prepare_directory(directory: str, spec: SweepSpec, *, resume: bool) -> dict:
+def prepare_directory(directory: str, spec: SweepSpec, *, resume: bool, engine_note: str | None = None) -> dict:
     """Create or check ``directory``'s manifest; returns it.
 
     A resume (``resume=True``) must match the stored spec (the full scenario, with the model
     file's sha256) and package version exactly, else :class:`SweepError` says what differs.
     Without ``resume`` a directory holding chunk files is refused; a manifest without any
     chunk file (a start that failed before its first chunk) holds no results and is
-    replaced, so a corrected re-run is never blocked.
+    replaced, so a corrected re-run is never blocked.  The manifest records the engine
+    (``spec.engine``, with ``engine_note``: why ``--engine auto`` fell back to JAX).
     """
     directory = os.fspath(directory)
     with sweep_lock(directory):
-        return _prepare(directory, spec, resume)
+        return _prepare(directory, spec, resume, engine_note)
 
 
-def _prepare(directory: str, spec: SweepSpec, resume: bool) -> dict:
+def _prepare(directory: str, spec: SweepSpec, resume: bool, engine_note: str | None = None) -> dict:
     path = os.path.join(directory, "manifest.json")
     manifest = {"format": FORMAT, "spec": spec.to_dict(), "digest": spec.digest(), "seed": spec.seed,
-                "idapbc_version": _package_version(), "total": spec.total, "n_chunks": spec.n_chunks}
+                "idapbc_version": _package_version(), "total": spec.total, "n_chunks": spec.n_chunks,
+                "engine": spec.engine, **({"engine_fallback": engine_note} if engine_note else {})}
     chunks = _chunk_files(directory)
     fresh = "" if chunks else " (no chunk is finished: run without --resume to start afresh)"
     if os.path.lexists(path) and resume:
@@ -392,7 +404,8 @@ def _prepare(directory: str, spec: SweepSpec, resume: bool) -> dict:
                 f"resume: the model file {new_sc.get('system')} changed since the sweep in {directory} started "
                 f"(sha256 {str(old_sc.get('system_hash'))[:12]}..., now {str(new_sc.get('system_hash'))[:12]}...); "
                 f"restore the file or sweep into a new output directory{fresh}")
-        diffs = _spec_diff(old_spec, new_spec)
+        # a spec without "engine" is a JAX sweep (SweepSpec.to_dict leaves the default out)
+        diffs = _spec_diff({"engine": "jax", **old_spec}, {"engine": "jax", **new_spec})
         if stored.get("idapbc_version") != manifest["idapbc_version"]:
             diffs.append(f"idapbc_version: stored {stored.get('idapbc_version')!r}, now {manifest['idapbc_version']!r}")
         if stored.get("format") != FORMAT:
@@ -618,11 +631,31 @@ def compute_chunk_task(index: int, spec_dict: Mapping[str, Any], jax_cache: str 
     return compute_chunk(spec, ctx, int(index), x0s, xi0s, params)
 
 
+def _prefetch_figures():
+    """Import matplotlib for the figures (about 0.5 s on the 2-core VM) in a thread while the
+    chunks run: the C engine's calls release the GIL, and a chunk's Python work leaves the
+    second core idle.  Errors are left for :func:`plot_sweep` to raise."""
+    import threading
+
+    def work():
+        try:
+            import matplotlib.backends.backend_agg  # noqa: F401
+            import matplotlib.backends.backend_pdf  # noqa: F401
+
+            from . import plotting  # noqa: F401
+        except Exception:  # noqa: BLE001 - plot_sweep imports again and reports
+            pass
+
+    thread = threading.Thread(target=work, name="idapbc-import-matplotlib", daemon=True)
+    thread.start()
+    return thread
+
+
 @_locked
 def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, *, resume: bool = False,
               progress: bool = True, on_chunk: Callable[[int], None] | None = None,
               scheduler: Any = None, jax_cache: str | None = None,
-              compute: Callable[..., dict] | None = None) -> dict:
+              compute: Callable[..., dict] | None = None, engine_note: str | None = None) -> dict:
     """Run (or resume) ``spec`` in ``directory``; returns the summary (also saved as summary.json).
 
     Without ``ctx`` the spec's scenario is realised first (:func:`realise_spec`), so the
@@ -631,19 +664,27 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     (:func:`compute_chunk_task`); this process still writes every chunk file.  ``jax_cache``
     is the persistent compilation cache directory the workers should use.  ``compute``
     replaces :func:`compute_chunk` in process (same signature and arrays: the C engine's
-    :func:`idapbc.engine_c.compute_chunk`, which needs no JAX).
+    :func:`idapbc.engine_c.compute_chunk`, which needs no JAX); its ``engine`` attribute (default
+    ``jax``) becomes the spec's ``engine``, recorded in the manifest and the summary with
+    ``engine_note`` (why ``--engine auto`` fell back to JAX, if it did).
     """
     if compute is None:
         from ._jax import require_x64
 
         require_x64("a sweep")
+    used = getattr(compute, "engine", "jax") if compute is not None else "jax"
+    if spec.engine != used:
+        from dataclasses import replace
+
+        spec = replace(spec, engine=used)
     if ctx is None:
         spec, ctx = realise_spec(spec)
-    manifest = prepare_directory(directory, spec, resume=resume)
+    manifest = prepare_directory(directory, spec, resume=resume, engine_note=engine_note)
     x0s, xi0s, params = sample_inputs(spec, ctx)
     done = finished_chunks(directory, spec) if resume else set()
     todo = [i for i in range(spec.n_chunks) if i not in done]
     delay = float(os.environ.get("IDAPBC_SWEEP_CHUNK_DELAY", "0") or 0)
+    prefetch = _prefetch_figures() if spec.swept_names else None
     started = time.perf_counter()
     bar = None
     if progress:
@@ -655,8 +696,11 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     from .scheduler import Scheduler, map_unordered, parse_scheduler
 
     sched = scheduler if isinstance(scheduler, Scheduler) else parse_scheduler(scheduler)
-    if sched.distributed:  # tasks get plain data only; chunks arrive in completion order
-        chunks = map_unordered(sched, compute_chunk_task, todo, spec.to_dict(), jax_cache)
+    if sched.distributed:  # tasks get plain data (the C engine: and its plan); chunks arrive in completion order
+        task, extra = compute.task() if hasattr(compute, "task") else (compute_chunk_task, (jax_cache,))
+        chunks = map_unordered(sched, task, todo, spec.to_dict(), *extra)
+    elif hasattr(compute, "iterate"):  # the C engine: the next chunk integrates while this one is written
+        chunks = compute.iterate(spec, ctx, todo, x0s, xi0s, params)
     else:
         chunks = ((i, (compute or compute_chunk)(spec, ctx, i, x0s, xi0s, params)) for i in todo)
     try:
@@ -678,6 +722,8 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
             close()
         if bar is not None:
             bar.close()
+        if prefetch is not None:  # never leave a thread importing at interpreter exit
+            prefetch.join()
     elapsed = time.perf_counter() - started
     results = load_results(directory, spec)
     from .estimation.summary import sweep_arrays  # final estimates vs true values (issue 12)
@@ -689,6 +735,9 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     summary["computed_chunks"] = len(todo)
     summary["wall_time_s"] = elapsed
     summary["idapbc_version"] = manifest.get("idapbc_version")
+    summary["engine"] = spec.engine
+    if engine_note:
+        summary["engine_fallback"] = engine_note
     summary["files"] = plot_sweep(directory, results, spec, ctx)
     atomic_write_bytes(os.path.join(directory, "summary.json"),
                        (json.dumps(summary, indent=2, allow_nan=False, default=json_default) + "\n").encode())
@@ -780,7 +829,8 @@ def format_summary(summary: Mapping) -> str:
         lines += format_lines(summary["estimation"])
     if "wall_time_s" in summary:
         lines.append(f"  {summary.get('computed_chunks', 0)} chunk(s) computed, {summary.get('resumed_chunks', 0)} "
-                     f"reused, {summary['wall_time_s']:.1f} s")
+                     f"reused, {summary['wall_time_s']:.1f} s"
+                     + (f" (engine {summary['engine']})" if "engine" in summary else ""))
     for f in summary.get("files", []):
         lines.append(f"  wrote {f}")
     return "\n".join(lines)
@@ -788,14 +838,14 @@ def format_summary(summary: Mapping) -> str:
 
 def _axis_label(name: str, ctx: SweepContext | None) -> str:
     """A swept quantity's axis label with its unit (plant parameters carry units; states are q or p)."""
-    from .plotting import math_label
+    from .plotting import plain_label
 
     unit = None
     plant = getattr(ctx, "plant", None)
     for prm in getattr(plant, "parameters", ()) or ():
         if prm.name == name:
             unit = prm.unit
-    label = math_label(name) if not name.startswith("friction") else name.replace("_", " ")
+    label = plain_label(name) if not name.startswith("friction") else name.replace("_", " ")
     return f"{label} [{unit}]" if unit and unit != "1" else label
 
 
@@ -829,33 +879,47 @@ def plot_sweep(directory: str, results: Mapping[str, np.ndarray], spec: SweepSpe
 def plot_outcome_vs(x, results: Mapping[str, np.ndarray], path: str, *, xlabel: str, title: str, tol: float,
                     band: float) -> str:
     """Two panels against a swept quantity: final error |q(t1) - q_e| (log scale, the convergence
-    tolerance drawn) and settling time (band on |q - q_e|), each sample coloured by its verdict."""
+    tolerance drawn) and settling time (band on |q - q_e|), each sample coloured by its verdict.
+
+    Up to :data:`idapbc.plotting.DENSITY_MIN` samples one marker each; above, an image whose
+    cells mix the verdict colours of their samples (opacity: how many), so the figure's cost
+    does not grow with N (the per-sample values are in results.npz)."""
     from .outcome import VERDICTS
-    from .plotting import save_figure, subplots
+    from .plotting import draw_categories, fixed_figure, log_axis, save_fixed
 
     x = np.asarray(x, float)
     err = np.asarray(results.get("metric_final_error", np.full(x.shape, np.nan)), float)
     settle = np.asarray(results.get("metric_settling_time", np.full(x.shape, np.nan)), float)
-    codes = np.asarray(results["verdict"]) if "verdict" in results else None
-    fig, (a1, a2) = subplots(2, 1, figsize=(6.5, 5.5), sharex=True)
-    groups = [(name, codes == i) for i, name in enumerate(VERDICTS)] if codes is not None else [("all", np.ones(x.shape, bool))]
-    for name, sel in groups:
-        if not np.any(sel):
-            continue
-        colour = VERDICT_COLOURS.get(name, "black")
-        a1.scatter(x[sel], np.maximum(err[sel], 1e-16), s=10, color=colour, label=f"{name} ({int(sel.sum())})",
-                    rasterized=True)  # thousands of points: raster in the PDF copy, axes and text stay vector
-        a2.scatter(x[sel], settle[sel], s=10, color=colour, rasterized=True)
-    a1.axhline(tol, color="gray", ls=":", lw=1.0, label=f"tolerance {tol:g}")
-    a1.set_yscale("log")
-    a1.set_ylabel(r"final error $|q(t_1) - q_e|$ [rad or m]")
-    a1.legend(loc="best", fontsize=7)
-    a1.set_title(title)
+    codes = np.asarray(results["verdict"], np.int64) if "verdict" in results else np.zeros(x.shape, np.int64)
+    names = list(VERDICTS) if "verdict" in results else ["all"]
+    colours = [VERDICT_COLOURS.get(nm, "black") for nm in names]
+    err = np.maximum(err, 1e-16)
+    fig = fixed_figure((6.5, 5.5), left=1.0, top=0.65)
+    a1, a2 = fig.subplots(2, 1, sharex=True)
+    fin = np.isfinite(err)
+    lo = float(min(err[fin].min(), tol)) if fin.any() else tol / 10
+    hi = float(max(err[fin].max(), tol)) if fin.any() else tol * 10
+    pad = (hi / lo) ** 0.04 if hi > lo else 2.0
+    handles = draw_categories(a1, x, err, codes, names, colours, yedges=np.geomspace(lo / pad, hi * pad, 121))
+    draw_categories(a2, x, settle, codes, names, colours)
+    log_axis(a1, lo / pad, hi * pad)
+    a1.axhline(tol, color="gray", ls=":", lw=1.0)
+    from matplotlib.lines import Line2D
+
+    handles.append(Line2D([], [], color="gray", ls=":", lw=1.0, label=f"tolerance {tol:g}"))
+    a1.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=4, fontsize=7, frameon=False,
+              borderaxespad=0.2, handlelength=1.2, columnspacing=1.0)
+    fig.suptitle(title, fontsize=10, y=1 - 0.12 / 5.5)
+    a1.set_ylabel("final error |q(t\u2081) \u2212 q\u2091| [rad or m]")  # Unicode: no mathtext parser
     a2.set_ylabel(f"settling time [s] (band {band:g})")
     a2.set_xlabel(xlabel)
-    for ax in (a1, a2):
+    for ax, v in ((a1, err), (a2, settle)):
         ax.grid(True, alpha=0.3)
-    return save_figure(fig, path)
+        missing = int(np.sum(~np.isfinite(v)))
+        if missing:
+            ax.text(0.99, 0.02, f"{missing} sample(s) without a finite value: not drawn", transform=ax.transAxes,
+                    ha="right", va="bottom", fontsize=7)
+    return save_fixed(fig, path)
 
 
 #: Colour of each verdict in the basin maps.
@@ -864,19 +928,20 @@ VERDICT_COLOURS = {"converged": "tab:green", "settled_elsewhere": "tab:orange", 
 
 
 def plot_verdict_map(x, y, codes, path: str, *, xlabel: str, ylabel: str, title: str) -> str:
-    """Scatter map of the outcome verdicts (codes into :data:`idapbc.outcome.VERDICTS`)."""
+    """Map of the outcome verdicts (codes into :data:`idapbc.outcome.VERDICTS`) over two swept
+    quantities: one marker per sample, or above :data:`idapbc.plotting.DENSITY_MIN` samples an
+    image (a grid: one cell per grid point, exact)."""
     from .outcome import VERDICTS
-    from .plotting import save_figure, subplots
+    from .plotting import draw_categories, fixed_figure, save_fixed
 
-    x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes)
-    fig, ax = subplots(figsize=(5.5, 4.5))
-    for i, name in enumerate(VERDICTS):
-        sel = codes == i
-        if np.any(sel):
-            ax.scatter(x[sel], y[sel], s=12, color=VERDICT_COLOURS[name], label=f"{name} ({int(sel.sum())})",
-                       rasterized=True)
-    ax.legend(loc="best", fontsize=7)
+    x, y, codes = np.asarray(x, float), np.asarray(y, float), np.asarray(codes, np.int64)
+    fig = fixed_figure((5.5, 5.0), left=0.9, top=0.65)
+    ax = fig.subplots()
+    handles = draw_categories(ax, x, y, codes, list(VERDICTS), [VERDICT_COLOURS[nm] for nm in VERDICTS],
+                              marker_size=12)
+    ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3, fontsize=7, frameon=False,
+              borderaxespad=0.2, handlelength=1.2, columnspacing=1.0)
+    fig.suptitle(title, fontsize=10, y=1 - 0.12 / 5.0)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    return save_figure(fig, path)
+    return save_fixed(fig, path)
