@@ -69,35 +69,23 @@ def require_constant_g_for_psi1(design: IDAPBCDesign, who: str) -> None:
 
 
 @dataclass(frozen=True, eq=False)
-class AdaptiveFriction(Controller):
-    """Prop. 1: IDA-PBC plus an estimate ``r_hat`` of the matched viscous friction.
+class FrictionAdaptation(Controller):
+    """What Prop. 1 and its certainty-equivalence variant share: the gain Gamma, the estimate
+    ``r_hat`` of the matched viscous friction r and the regressor ``Psi2`` (eqs. 15-17, 21).
 
-    Parameters
-    ----------
-    design: a verified IDA-PBC design with constant Md and J2 = 0.
-    gamma: adaptation gain Gamma (m x m, symmetric positive definite; scalar allowed).
-    psi1_gain: K1 >= 0 of the admissible ``Psi1 = G K1 G^T M^-1(q)`` (default 0).
-    psi1: alternatively an explicit Psi1 (n x n, ``G_perp Psi1 = 0``, ``sym(M^-1 Psi1) >= 0``).
+    Subclasses give the laws and the claim; :meth:`_refuse_design` the designs they refuse.
     """
 
     design: IDAPBCDesign
     gamma: Any = 1.0  # an SPD ndarray after __post_init__
-    psi1_gain: object = None
-    psi1: object = None
-    if TYPE_CHECKING:  # set in __post_init__; declared for mypy only, so not dataclass fields at run time
-        _psi1: Matrix = field(init=False, repr=False)
-    key = "adaptive-friction"
-    equations = "Prop. 1, eqs. 19-28"
 
     def __post_init__(self):
-        if isinstance(self.design, IDAPBCDesign):
-            require_constant_g_for_psi1(self.design, f"the {self.key} controller")
+        self._refuse_design()
+        object.__setattr__(self, "gamma", check_symmetric_pd("gamma (adaptation gain)", self.gamma, self.system.m))
+
+    def _refuse_design(self) -> None:
+        """Raise for a design this controller is not derived for (one-line error)."""
         require_valid_design(self.design, self.key)
-        require_constant_md(self.design, f"the {self.key} controller", hint=CE_HINT)
-        m = self.system.m
-        object.__setattr__(self, "gamma", check_symmetric_pd("gamma (adaptation gain)", self.gamma, m))
-        P = psi1_matrix(self.system, gain=self.psi1_gain, psi1=self.psi1, subs=self.system.nominal_subs())
-        object.__setattr__(self, "_psi1", P)
 
     # ------------------------------------------------------------------ symbols
     @cached_property
@@ -120,22 +108,71 @@ class AdaptiveFriction(Controller):
         return [(0.0, 5.0)] * self.system.m
 
     def gain_values(self):
-        return {"gamma": self.gamma.tolist(), "Psi1": str(self._psi1)}
+        return {"gamma": self.gamma.tolist()}
+
+    def default_xi0(self) -> np.ndarray:
+        return np.zeros(self.system.m)
+
+    # ------------------------------------------------------------------ building blocks
+    @cached_property
+    def _v(self) -> Matrix:
+        """``G^T M^-1 p`` (the actuated velocities)."""
+        s = self.system
+        return Matrix(s.G.T * s.grad_p_H)
+
+    @cached_property
+    def Psi2(self) -> Matrix:
+        """``G diag(G^T M^-1 p)``: ``R_f M^-1 p = G diag(r) G^T M^-1 p = Psi2 r`` (eqs. 15-17, 21)."""
+        return Matrix(self.system.G * sp.diag(*list(self._v)))
+
+    @cached_property
+    def _Gamma(self) -> Matrix:
+        return Matrix(self.gamma.tolist())
+
+    def _field_with_laws(self, u: Matrix, xi_dot: Matrix) -> Matrix:
+        s = self.system
+        r = sp.diag(*self.uncertain_symbols)
+        R_f = s.G * r * s.G.T
+        return Matrix.vstack(s.vector_field(list(u), R_f), xi_dot)
+
+
+@dataclass(frozen=True, eq=False)
+class AdaptiveFriction(FrictionAdaptation):
+    """Prop. 1: IDA-PBC plus an estimate ``r_hat`` of the matched viscous friction.
+
+    Parameters
+    ----------
+    design: a verified IDA-PBC design with constant Md and J2 = 0.
+    gamma: adaptation gain Gamma (m x m, symmetric positive definite; scalar allowed).
+    psi1_gain: K1 >= 0 of the admissible ``Psi1 = G K1 G^T M^-1(q)`` (default 0).
+    psi1: alternatively an explicit Psi1 (n x n, ``G_perp Psi1 = 0``, ``sym(M^-1 Psi1) >= 0``).
+    """
+
+    psi1_gain: object = None
+    psi1: object = None
+    if TYPE_CHECKING:  # set in __post_init__; declared for mypy only, so not dataclass fields at run time
+        _psi1: Matrix = field(init=False, repr=False)
+    key = "adaptive-friction"
+    equations = "Prop. 1, eqs. 19-28"
+
+    def __post_init__(self):
+        super().__post_init__()
+        P = psi1_matrix(self.system, gain=self.psi1_gain, psi1=self.psi1, subs=self.system.nominal_subs())
+        object.__setattr__(self, "_psi1", P)
+
+    def _refuse_design(self) -> None:
+        if isinstance(self.design, IDAPBCDesign):
+            require_constant_g_for_psi1(self.design, f"the {self.key} controller")
+        require_valid_design(self.design, self.key)
+        require_constant_md(self.design, f"the {self.key} controller", hint=CE_HINT)
+
+    def gain_values(self):
+        return {**super().gain_values(), "Psi1": str(self._psi1)}
 
     # ------------------------------------------------------------------ building blocks
     @cached_property
     def Psi1(self) -> Matrix:
         return self._psi1
-
-    @cached_property
-    def Psi2(self) -> Matrix:
-        """``G diag(G^T M^-1 p)``: ``R_f M^-1 p = Psi2 r`` (eqs. 15-17, 21)."""
-        s = self.system
-        return Matrix(s.G * sp.diag(*list(s.G.T * s.grad_p_H)))
-
-    @cached_property
-    def _Gamma(self) -> Matrix:
-        return Matrix(self.gamma.tolist())
 
     @cached_property
     def _z2(self) -> Matrix:
@@ -153,12 +190,6 @@ class AdaptiveFriction(Controller):
 
     def xi_dot_law(self) -> Matrix:
         return Matrix(-self._Gamma * self.Psi2.T * self.design.Md_inv * self._z2)
-
-    def _field_with_laws(self, u: Matrix, xi_dot: Matrix) -> Matrix:
-        s = self.system
-        r = sp.diag(*self.uncertain_symbols)
-        R_f = s.G * r * s.G.T
-        return Matrix.vstack(s.vector_field(list(u), R_f), xi_dot)
 
     # ------------------------------------------------------------------ claim (23)
     def closed_loop(self) -> ClosedLoopPCH:
@@ -181,6 +212,3 @@ class AdaptiveFriction(Controller):
         blocks = (("z1 (M^-1 Psi1)", tuple(range(n)), False), ("z2 (Rd)", tuple(range(n, 2 * n)), False),
                   ("z3", tuple(range(2 * n, 2 * n + m)), False))
         return ClosedLoopPCH(x, theta, z, z_map, Hz, F, blocks, "eq. 23")
-
-    def default_xi0(self) -> np.ndarray:
-        return np.zeros(self.system.m)

@@ -20,20 +20,16 @@ gives the derivation and the SymPy check).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
-from typing import Any
 
-import numpy as np
 import sympy as sp
 
-from ..design.ida_pbc import IDAPBCDesign
 from ..symbolic import Matrix
-from ..systems.plant import friction_parameters
-from .base import ClosedLoopPCH, Controller, check_symmetric_pd, require_valid_design
+from .adaptive_friction import FrictionAdaptation
+from .base import ClosedLoopPCH
 
 
 @dataclass(frozen=True, eq=False)
-class AdaptiveFrictionCE(Controller):
+class AdaptiveFrictionCE(FrictionAdaptation):
     """Certainty-equivalence adaptive friction compensation (Prop. 1 with Psi1 = 0, generalised).
 
     Parameters
@@ -42,53 +38,8 @@ class AdaptiveFrictionCE(Controller):
     gamma: adaptation gain Gamma (m x m, symmetric positive definite; scalar allowed).
     """
 
-    design: IDAPBCDesign
-    gamma: Any = 1.0  # an SPD ndarray after __post_init__
     key = "adaptive-friction-ce"
     equations = "Prop. 1 with Psi1 = 0, generalised to Md(q), J2(q, p), G(q) (docs/adaptive-general.md)"
-
-    def __post_init__(self):
-        require_valid_design(self.design, self.key)
-        object.__setattr__(self, "gamma", check_symmetric_pd("gamma (adaptation gain)", self.gamma, self.system.m))
-
-    # ------------------------------------------------------------------ symbols
-    @cached_property
-    def _friction(self):
-        return friction_parameters(self.system)[0]
-
-    @property
-    def uncertain_names(self):
-        return tuple(p.name for p in self._friction)
-
-    @property
-    def uncertain_symbols(self):
-        return tuple(p.symbol for p in self._friction)
-
-    @cached_property
-    def state_symbols(self):
-        return tuple(sp.Symbol(f"{p.name}_hat", real=True) for p in self._friction)
-
-    def default_theta_range(self):
-        return [(0.0, 5.0)] * self.system.m
-
-    def gain_values(self):
-        return {"gamma": self.gamma.tolist()}
-
-    # ------------------------------------------------------------------ building blocks
-    @cached_property
-    def _v(self) -> Matrix:
-        """``G^T M^-1 p`` (the actuated velocities)."""
-        s = self.system
-        return Matrix(s.G.T * s.grad_p_H)
-
-    @cached_property
-    def Psi2(self) -> Matrix:
-        """``G diag(G^T M^-1 p)``: ``G diag(r) G^T M^-1 p = Psi2 r`` (eqs. 15-17, 21)."""
-        return Matrix(self.system.G * sp.diag(*list(self._v)))
-
-    @cached_property
-    def _Gamma(self) -> Matrix:
-        return Matrix(self.gamma.tolist())
 
     # ------------------------------------------------------------------ laws
     def u_law(self) -> Matrix:
@@ -98,11 +49,6 @@ class AdaptiveFrictionCE(Controller):
 
     def xi_dot_law(self) -> Matrix:
         return Matrix(-self._Gamma * self.Psi2.T * self.design.grad_p_Hd)
-
-    def _field_with_laws(self, u: Matrix, xi_dot: Matrix) -> Matrix:
-        s = self.system
-        r = sp.diag(*self.uncertain_symbols)
-        return Matrix.vstack(s.vector_field(list(u), s.G * r * s.G.T), xi_dot)
 
     # ------------------------------------------------------------------ claim
     def closed_loop(self) -> ClosedLoopPCH:
@@ -122,6 +68,3 @@ class AdaptiveFrictionCE(Controller):
         blocks = (("z1", tuple(range(n)), False), ("z2 (Rd)", tuple(range(n, 2 * n)), False),
                   ("z3", tuple(range(2 * n, 2 * n + m)), False))
         return ClosedLoopPCH(x, theta, z, z_map, Hz, F, blocks, "eq. 23 generalised, Psi1 = 0")
-
-    def default_xi0(self) -> np.ndarray:
-        return np.zeros(self.system.m)

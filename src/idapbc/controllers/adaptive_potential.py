@@ -12,7 +12,7 @@ the update law (36) ``theta_hat' = -Gamma K^T Md^-1 p`` with ``K = F - Md M^-1 F
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
@@ -31,6 +31,21 @@ from .parametrisation import LinearParametrisation, linear_parametrisation
 #: extension to Md(q), J2 is derived in docs/adaptive-general.md but not implemented.
 PROP2_SCOPE = ("eq. 38 is implemented as printed, for constant Md and J2 = 0; for Md(q), J2 use "
                "adaptive-potential-ce (certainty equivalence, docs/adaptive-general.md)")
+
+
+def _theta_hat0(value, k: int):
+    """``value`` as k finite floats (None stays None), or a one-line ExpressionTypeError."""
+    if value is None:
+        return None
+    try:
+        if isinstance(value, (str, bytes)):
+            raise TypeError
+        th0 = np.atleast_1d(np.asarray(value, dtype=float))
+    except (TypeError, ValueError, OverflowError):
+        th0 = np.array([np.nan])
+    if th0.size != k or not np.all(np.isfinite(th0)):
+        raise ExpressionTypeError(f"theta_hat0 must be {k} finite numbers, got {value!r}")
+    return th0
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,20 +79,15 @@ class AdaptivePotential(Controller):
         else:  # Prop. 3's z2 = p + Psi1 grad Vd meets the obstruction of Prop. 1's Psi1 term
             require_constant_md(self.design, f"the {self.key} controller")
         object.__setattr__(self, "uncertain", tuple(self.uncertain))
+        self._set_parametrisation_and_gains()
+
+    def _set_parametrisation_and_gains(self) -> None:
+        """The linear parametrisation of ``uncertain`` (eqs. 33-34), then Gamma and theta_hat0 checked."""
         lp = linear_parametrisation(self.design, self.uncertain)
         object.__setattr__(self, "_lp", lp)
         k = len(lp.theta)
         object.__setattr__(self, "gamma", check_symmetric_pd("gamma (adaptation gain)", self.gamma, k))
-        if self.theta_hat0 is not None:
-            try:
-                if isinstance(self.theta_hat0, (str, bytes)):
-                    raise TypeError
-                th0 = np.atleast_1d(np.asarray(self.theta_hat0, dtype=float))
-            except (TypeError, ValueError, OverflowError):
-                th0 = np.array([np.nan])
-            if th0.size != k or not np.all(np.isfinite(th0)):
-                raise ExpressionTypeError(f"theta_hat0 must be {k} finite numbers, got {self.theta_hat0!r}")
-            object.__setattr__(self, "theta_hat0", th0)
+        object.__setattr__(self, "theta_hat0", _theta_hat0(self.theta_hat0, k))
 
     @property
     def parametrisation(self) -> LinearParametrisation:
@@ -132,20 +142,29 @@ class AdaptivePotential(Controller):
         return Matrix.vstack(self.system.vector_field(list(u)), xi_dot)
 
     def closed_loop(self) -> ClosedLoopPCH:
+        d, n = self.design, self.system.n
+
+        def storage(z):  # eq. 37 with constant Md
+            zq, zp, zt = Matrix(z[:n]), Matrix(z[n:2 * n]), Matrix(z[2 * n:])
+            return ((zp.T * d.Md_inv * zp)[0, 0] / 2 + (zt.T * self._Gamma.inv() * zt)[0, 0] / 2
+                    + d.Vd_shifted.xreplace(dict(zip(self.system.q, zq))))
+
+        return self._estimate_claim(storage, -d.Rd, "eq. 38")
+
+    def _estimate_claim(self, storage: Callable[[tuple], sp.Expr], pp_block: Matrix, equation: str) -> ClosedLoopPCH:
+        """Eq. 38's form in ``z = (q, p, theta_hat - theta)``: F's p-row block is ``pp_block``
+        (-Rd as printed, J2 - Rd generalised) and ``storage(z)`` gives H_z."""
         s, d = self.system, self.design
         n, k = s.n, len(self._lp.theta)
         x = s.x + self.state_symbols
         theta = self._lp.theta
         z = tuple(sp.Symbol(f"z{i + 1}", real=True) for i in range(2 * n + k))
-        zq, zp, zt = Matrix(z[:n]), Matrix(z[n:2 * n]), Matrix(z[2 * n:])
-        Hz = ((zp.T * d.Md_inv * zp)[0, 0] / 2 + (zt.T * self._Gamma.inv() * zt)[0, 0] / 2
-              + d.Vd_shifted.xreplace(dict(zip(s.q, zq))))
         z_map = Matrix.vstack(Matrix(s.q), Matrix(s.p), Matrix(self.state_symbols) - Matrix(theta))
         F = Matrix(sp.BlockMatrix([
             [sp.zeros(n, n), s.Minv * d.Md, sp.zeros(n, k)],
-            [-d.Md * s.Minv, -d.Rd, self.K * self._Gamma],
+            [-d.Md * s.Minv, pp_block, self.K * self._Gamma],
             [sp.zeros(k, n), -self._Gamma * self.K.T, sp.zeros(k, k)],
         ]).as_explicit())
         blocks = (("q", tuple(range(n)), False), ("p (Rd)", tuple(range(n, 2 * n)), False),
                   ("theta", tuple(range(2 * n, 2 * n + k)), False))
-        return ClosedLoopPCH(x, theta, z, z_map, Hz, F, blocks, "eq. 38")
+        return ClosedLoopPCH(x, theta, z, z_map, storage(z), F, blocks, equation)

@@ -29,15 +29,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-import sympy as sp
-
 from ..design.ida_pbc import IDAPBCDesign
-from ..errors import ExpressionTypeError, ParametrisationError
+from ..errors import ParametrisationError
 from ..symbolic import Matrix
 from .adaptive_potential import AdaptivePotential
-from .base import ClosedLoopPCH, check_symmetric_pd, require_valid_design
-from .parametrisation import linear_parametrisation
+from .base import ClosedLoopPCH, require_valid_design
 
 #: Why theta must stay out of Md, J2, Kv and G (named in the refusal).
 THETA_FREE_REASON = ("the certainty-equivalence error u_IDA(theta_hat) - u_IDA(theta) = G^+ K theta_tilde, "
@@ -59,20 +55,6 @@ def require_theta_free(design: IDAPBCDesign, names: Sequence[str], who: str) -> 
                     f"{who} needs Md, J2, Kv and G free of the uncertain parameter ({THETA_FREE_REASON}); "
                     f"this design's {label} depends on {name}: design with {name} out of {label} or choose "
                     "another uncertain parameter")
-
-
-def _theta_hat0(value, k: int):
-    if value is None:
-        return None
-    try:
-        if isinstance(value, (str, bytes)):
-            raise TypeError
-        th0 = np.atleast_1d(np.asarray(value, dtype=float))
-    except (TypeError, ValueError, OverflowError):
-        th0 = np.array([np.nan])
-    if th0.size != k or not np.all(np.isfinite(th0)):
-        raise ExpressionTypeError(f"theta_hat0 must be {k} finite numbers, got {value!r}")
-    return th0
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,27 +83,13 @@ class AdaptivePotentialCE(AdaptivePotential):
             object.__setattr__(self, "uncertain", (self.uncertain,))
         object.__setattr__(self, "uncertain", tuple(self.uncertain))
         require_theta_free(self.design, self.uncertain, f"the {self.key} controller")
-        lp = linear_parametrisation(self.design, self.uncertain)
-        object.__setattr__(self, "_lp", lp)
-        k = len(lp.theta)
-        object.__setattr__(self, "gamma", check_symmetric_pd("gamma (adaptation gain)", self.gamma, k))
-        object.__setattr__(self, "theta_hat0", _theta_hat0(self.theta_hat0, k))
+        self._set_parametrisation_and_gains()
 
     def closed_loop(self) -> ClosedLoopPCH:
         s, d = self.system, self.design
-        n, k = s.n, len(self._lp.theta)
-        x = s.x + self.state_symbols
-        theta = self._lp.theta
-        z = tuple(sp.Symbol(f"z{i + 1}", real=True) for i in range(2 * n + k))
-        zt = Matrix(z[2 * n:])
-        # Hd keeps the true theta (eq. 37); Md^-1(q) is evaluated at z1 = q.
-        Hz = d.Hd.xreplace(dict(zip(s.x, z[:2 * n]))) + (zt.T * self._Gamma.inv() * zt)[0, 0] / 2
-        z_map = Matrix.vstack(Matrix(list(s.x)), Matrix(self.state_symbols) - Matrix(theta))
-        F = Matrix(sp.BlockMatrix([
-            [sp.zeros(n, n), s.Minv * d.Md, sp.zeros(n, k)],
-            [-d.Md * s.Minv, d.J2 - d.Rd, self.K * self._Gamma],
-            [sp.zeros(k, n), -self._Gamma * self.K.T, sp.zeros(k, k)],
-        ]).as_explicit())
-        blocks = (("q", tuple(range(n)), False), ("p (Rd)", tuple(range(n, 2 * n)), False),
-                  ("theta", tuple(range(2 * n, 2 * n + k)), False))
-        return ClosedLoopPCH(x, theta, z, z_map, Hz, F, blocks, "eq. 38 generalised (J2 - Rd, Md(q))")
+
+        def storage(z):  # Hd keeps the true theta (eq. 37); Md^-1(q) is evaluated at z1 = q.
+            zt = Matrix(z[2 * s.n:])
+            return d.Hd.xreplace(dict(zip(s.x, z[:2 * s.n]))) + (zt.T * self._Gamma.inv() * zt)[0, 0] / 2
+
+        return self._estimate_claim(storage, d.J2 - d.Rd, "eq. 38 generalised (J2 - Rd, Md(q))")
