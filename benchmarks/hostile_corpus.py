@@ -47,35 +47,10 @@ MEM_LIMIT = 2 << 30
 PY = sys.executable
 CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")  # C0/C1 except \t \n
 
-# Two decoupled, fully actuated pendulums stabilised by Vd = k |q|^2 / 2 (as tests/test_hostile.py).
-TWO = """\
-version = 1
-[system]
-name = "NAME"
-coordinates = ["q1", "q2"]
-angles = [true, true]
-inertia = [["a", 0], [0, "a"]]
-potential = "c4*(cos(q1) + cos(q2))"
-input = [[1, 0], [0, 1]]
-[parameters.a]
-value = 1.0
-kind = "positive"
-[parameters.c4]
-value = 2.0
-kind = "positive"
-[design]
-name = "two pendulums"
-Md = [["a", 0], [0, "a"]]
-Vd = "k*(q1**2 + q2**2)/2"
-Kv = [["kv", 0], [0, "kv"]]
-[design.parameters.k]
-value = 5.0
-[design.parameters.kv]
-value = 1.0
-[simulation]
-x0 = [0.3, -0.2, 0, 0]
-t1 = 0.5
-"""
+# Two decoupled, fully actuated pendulums stabilised by Vd = k |q|^2 / 2, read from the file that
+# tests/test_hostile.py uses (its comment lines dropped; the system named NAME, filled in by two()).
+TWO = "".join(line for line in (ROOT / "tests" / "data" / "two-pendulums.toml").read_text().splitlines(True)
+              if not line.startswith("#")).replace('name = "two"\n', 'name = "NAME"\n', 1)
 
 
 def two(name="two", **repl) -> str:

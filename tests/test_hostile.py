@@ -19,40 +19,14 @@ from idapbc.cli import main
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 
 # Two decoupled, fully actuated pendulums (q = 0 upright), stabilised by Vd = k |q|^2 / 2:
-# the smallest model with two inputs.
-TWO = """\
-version = 1
-[system]
-name = "NAME"
-coordinates = ["q1", "q2"]
-angles = [true, true]
-inertia = [["a", 0], [0, "a"]]
-potential = "c4*(cos(q1) + cos(q2))"
-input = [[1, 0], [0, 1]]
-[parameters.a]
-value = 1.0
-kind = "positive"
-[parameters.c4]
-value = 2.0
-kind = "positive"
-[design]
-name = "NAME pendulums"
-Md = [["a", 0], [0, "a"]]
-Vd = "k*(q1**2 + q2**2)/2"
-Kv = [["kv", 0], [0, "kv"]]
-[design.parameters.k]
-value = KVALUE
-[design.parameters.kv]
-value = 1.0
-[simulation]
-x0 = [0.3, -0.2, 0, 0]
-t1 = 0.5
-"""
+# the smallest model with two inputs (shared with benchmarks/hostile_corpus.py).
+TWO = (Path(__file__).parent / "data" / "two-pendulums.toml").read_text()
 EVIL = "two\\u001b]0;pwned\\u0007"  # TOML escapes: ESC ] 0 ; pwned BEL, an OSC that retitles a terminal
 
 
 def model(path, name="two", k="5.0"):
-    path.write_text(TWO.replace("NAME", name).replace("KVALUE", k))
+    """TWO with the system named ``name``, the design ``"<name> pendulums"`` and the gain k."""
+    path.write_text(TWO.replace('"two', f'"{name}').replace("value = 5.0", f"value = {k}"))
     return str(path)
 
 
@@ -302,7 +276,7 @@ def test_simulate_out_and_verify_options_are_one_line_errors(capsys):
 # definiteness proof of cos(..)**1000, a dense 6x6 M^-1 and 10**400 inside M.  Budgets are shrunk
 # through idapbc.defaults (the documented override) so that each test is quick.
 
-TWO_QE = TWO.replace("NAME", "two").replace("KVALUE", "5.0").replace(
+TWO_QE = TWO.replace(
     "[design.parameters.k]", 'q_e = ["sin(exp(exp(exp(exp(exp(1))))))", 0]\n[design.parameters.k]')
 
 
@@ -338,7 +312,7 @@ def test_exp_tower_through_the_python_api_is_an_error_not_a_hang():
     from idapbc.errors import DesignError
     from idapbc.modelfile import loads_model
 
-    system = loads_model(TWO.replace("NAME", "two").replace("KVALUE", "5.0")).system
+    system = loads_model(TWO).system
     q1, q2 = system.q
     tower = sp.sin(sp.exp(sp.exp(sp.exp(sp.exp(sp.exp(1))))))
     for bad in ((tower, 0), (10 ** 400, 0)):
@@ -352,7 +326,7 @@ def test_exp_tower_through_the_python_api_is_an_error_not_a_hang():
 def test_exp_tower_vd_fails_verification_instead_of_hanging():
     from idapbc.modelfile import loads_model
 
-    text = TWO.replace("NAME", "two").replace("KVALUE", "5.0").replace(
+    text = TWO.replace(
         'Vd = "k*(q1**2 + q2**2)/2"', 'Vd = "k*(q1**2+q2**2)/2 + exp(exp(exp(exp(exp(exp(q1))))))"')
     report = loads_model(text).design.verify(samples=4, symbolic=False)
     assert not report.passed
