@@ -135,6 +135,12 @@ class FrictionAdaptation(Controller):
         R_f = s.G * r * s.G.T
         return Matrix.vstack(s.vector_field(list(u), R_f), xi_dot)
 
+    def _claim_symbols(self) -> tuple[tuple, tuple, tuple]:
+        """``(x, theta, z)`` of the claim: the state (q, p, r_hat), the true r and ``z1 .. z_{2n+m}``."""
+        s = self.system
+        z = tuple(sp.Symbol(f"z{i + 1}", real=True) for i in range(2 * s.n + s.m))
+        return s.x + self.state_symbols, self.uncertain_symbols, z
+
 
 @dataclass(frozen=True, eq=False)
 class AdaptiveFriction(FrictionAdaptation):
@@ -195,9 +201,7 @@ class AdaptiveFriction(FrictionAdaptation):
     def closed_loop(self) -> ClosedLoopPCH:
         s, d = self.system, self.design
         n, m = s.n, s.m
-        x = s.x + self.state_symbols
-        theta = self.uncertain_symbols
-        z = tuple(sp.Symbol(f"z{i + 1}", real=True) for i in range(2 * n + m))
+        x, theta, z = self._claim_symbols()
         z1, z2, z3 = Matrix(z[:n]), Matrix(z[n:2 * n]), Matrix(z[2 * n:])
         Gi = self._Gamma.inv()
         Vd = d.Vd_shifted.xreplace(dict(zip(s.q, z1)))

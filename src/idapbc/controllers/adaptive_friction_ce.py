@@ -54,9 +54,7 @@ class AdaptiveFrictionCE(FrictionAdaptation):
     def closed_loop(self) -> ClosedLoopPCH:
         s, d = self.system, self.design
         n, m = s.n, s.m
-        x = s.x + self.state_symbols
-        theta = self.uncertain_symbols
-        z = tuple(sp.Symbol(f"z{i + 1}", real=True) for i in range(2 * n + m))
+        x, theta, z = self._claim_symbols()
         z3 = Matrix(z[2 * n:])
         Hz = d.Hd.xreplace(dict(zip(s.x, z[:2 * n]))) + (z3.T * self._Gamma.inv() * z3)[0, 0] / 2
         z_map = Matrix.vstack(Matrix(list(s.x)), Matrix(self.state_symbols) - Matrix(theta))
