@@ -2,7 +2,9 @@
 
 No Playwright or Selenium: Chromium's ``--dump-dom`` runs the page, and a probe script injected
 into a copy of the page records, after ``load``, whether every image decoded and whether the page
-is wider than the window.  Links and anchors are checked from the HTML itself.
+is wider than the window; the same launch takes the screenshot (the probe's record is hidden, so
+the picture is the page's).  Links and anchors are checked from the HTML itself.  Pages are
+checked a few at a time: a launch mostly waits, so they overlap well even on two cores.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import os
 import re
 import shutil
 import subprocess
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 
@@ -22,7 +26,7 @@ _PROBE = """<script>
 window.addEventListener('load', function () {
   var imgs = Array.prototype.map.call(document.images, function (i) {
     return [i.getAttribute('src').slice(0, 80), i.complete && i.naturalWidth > 0]; });
-  var d = document.createElement('pre'); d.id = 'idapbc-probe';
+  var d = document.createElement('pre'); d.id = 'idapbc-probe'; d.style.display = 'none';
   d.textContent = JSON.stringify({images: imgs, scroll_width: document.documentElement.scrollWidth,
                                   inner_width: window.innerWidth});
   document.body.appendChild(d);
@@ -41,22 +45,28 @@ def chromium() -> str | None:
 def _run(args: list[str], timeout: float = 60.0) -> str:
     exe = chromium()
     assert exe is not None
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-           f"--window-size={LAPTOP[0]},{LAPTOP[1]}", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout).stdout
+    with tempfile.TemporaryDirectory(prefix="idapbc-chromium-") as profile:  # own profile: launches may overlap
+        cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", f"--user-data-dir={profile}",
+               f"--window-size={LAPTOP[0]},{LAPTOP[1]}", *args]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout).stdout
 
 
-def probe(page: Path) -> dict:
-    """Load ``page`` (with a probe injected) and return images decoded and widths."""
+def probe(page: Path, screenshot_to: Path | None = None) -> dict:
+    """Load ``page`` (with a probe injected) and return images decoded and widths; with
+    ``screenshot_to``, the same launch saves a screenshot there."""
     text = page.read_text(encoding="utf-8")
     probed = page.with_name(page.stem + ".idapbc-probe.html")
     probed.write_text(text.replace("</body>", _PROBE + "</body>") if "</body>" in text else text + _PROBE,
                       encoding="utf-8")
+    shot = []
+    if screenshot_to is not None:
+        screenshot_to.parent.mkdir(parents=True, exist_ok=True)
+        shot = [f"--screenshot={screenshot_to}"]
     try:
-        dom = _run(["--virtual-time-budget=8000", "--dump-dom", probed.as_uri()])
+        dom = _run(["--virtual-time-budget=8000", *shot, "--dump-dom", probed.as_uri()])
     finally:
         probed.unlink()
-    m = re.search(r'<pre id="idapbc-probe">(.*?)</pre>', dom, re.S)
+    m = re.search(r'<pre id="idapbc-probe"[^>]*>(.*?)</pre>', dom, re.S)
     assert m, f"the probe did not run on {page}"
     return json.loads(html.unescape(m.group(1)))
 
@@ -112,14 +122,18 @@ def broken_links(page: Path, root: Path) -> list[str]:
 def check_page(page: Path, root: Path, shots: Path) -> list[str]:
     """Problems a reader would see on ``page``; a screenshot is kept under ``shots``."""
     problems = [f"{page.name}: broken link {b}" for b in broken_links(page, root)]
-    result = probe(page)
+    result = probe(page, screenshot_to=shots / page.relative_to(root).with_suffix(".png"))
     problems += [f"{page.name}: image did not load: {src}" for src, ok in result["images"] if not ok]
     if result["scroll_width"] > result["inner_width"] + 1:
         problems.append(f"{page.name}: wider than a laptop window ({result['scroll_width']} px > "
                         f"{result['inner_width']} px)")
-    rel = page.relative_to(root).with_suffix(".png")
-    screenshot(page, shots / rel)
     return problems
+
+
+def check_pages(pages: list[Path], root: Path, shots: Path, workers: int = 4) -> list[str]:
+    """:func:`check_page` for every page, ``workers`` launches at a time; problems in page order."""
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return [p for found in pool.map(lambda page: check_page(page, root, shots), pages) for p in found]
 
 
 def artefact_dir(default: Path) -> Path:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from browser import artefact_dir, check_page, chromium
+from browser import artefact_dir, check_page, check_pages, chromium
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,9 +39,7 @@ def site(tmp_path_factory):
 def test_docs_site_as_a_reader_sees_it(site, shots):
     pages = sorted(p for p in site.rglob("*.html") if p.name != "404.html")
     assert len(pages) >= 5
-    problems = []
-    for page in pages:
-        problems += check_page(page, site, shots / "docs")
+    problems = check_pages(pages, site, shots / "docs")
     assert not problems, "\n".join(problems)
 
 
