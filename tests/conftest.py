@@ -1,4 +1,8 @@
 import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -17,12 +21,52 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
+    # The tests that read the shared `reproduce all --quick` run go last, so that the run (started
+    # in the background once collection is done) overlaps with everything else.
+    items[:] = ([i for i in items if "reproduced" not in i.fixturenames]
+                + [i for i in items if "reproduced" in i.fixturenames])
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow: run with --runslow")
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+# --------------------------------------------------------------------------- the shared reproduce run
+# `idapbc reproduce all --quick` (about 3 min) runs in a child process from the end of collection
+# on, beside the rest of the suite (which keeps mostly one core busy); the `reproduced` fixture
+# waits for it.  Same command, same checks as an in-process run: exit status 0, its stdout kept.
+_REPRODUCE: dict = {}
+
+
+def _start_reproduce(config) -> dict:
+    if not _REPRODUCE:
+        factory = getattr(config, "_tmp_path_factory", None)
+        out = factory.mktemp("reproduce") if factory is not None else Path(tempfile.mkdtemp(prefix="reproduce"))
+        stdout = open(out / "stdout.txt", "w")  # noqa: SIM115 - closed when the run ends
+        stderr = tempfile.TemporaryFile("w+")  # noqa: SIM115
+        proc = subprocess.Popen([sys.executable, "-m", "idapbc.cli", "reproduce", "all", "--out", str(out), "--quick"],
+                                stdout=stdout, stderr=stderr)
+        _REPRODUCE.update(out=out, proc=proc, stdout=stdout, stderr=stderr)
+    return _REPRODUCE
+
+
+def pytest_collection_finish(session):
+    if session.config.option.collectonly:
+        return
+    if any("reproduced" in item.fixturenames and not item.get_closest_marker("skip") for item in session.items):
+        _start_reproduce(session.config)
+
+
+def pytest_sessionfinish(session):
+    proc = _REPRODUCE.get("proc")
+    if proc is not None and proc.poll() is None:  # e.g. -x stopped the session first
+        proc.kill()
+        proc.wait()
+    for name in ("stdout", "stderr"):
+        if name in _REPRODUCE:
+            _REPRODUCE[name].close()
 
 
 @pytest.fixture(scope="session")
@@ -45,16 +89,13 @@ def rng():
 
 
 @pytest.fixture(scope="session")
-def reproduced(tmp_path_factory):
-    """One ``idapbc reproduce all --quick`` run shared by the report tests and the browser test."""
-    import contextlib
-    import io
-
-    from idapbc.cli import main
-
-    out = tmp_path_factory.mktemp("reproduce")
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        assert main(["reproduce", "all", "--out", str(out), "--quick"]) == 0
-    (out / "stdout.txt").write_text(buf.getvalue())
-    return out
+def reproduced(request):
+    """One ``idapbc reproduce all --quick`` run shared by the report tests and the browser test
+    (started in the background by :func:`pytest_collection_finish`)."""
+    run = _start_reproduce(request.config)
+    rc = run["proc"].wait()
+    run["stdout"].close()
+    run["stderr"].seek(0)
+    err = run["stderr"].read()
+    assert rc == 0, f"idapbc reproduce all --quick exited {rc}:\n{err[-4000:]}"
+    return run["out"]
