@@ -1,4 +1,5 @@
 import os
+import site
 import subprocess
 import sys
 import tempfile
@@ -46,8 +47,12 @@ def _start_reproduce(config) -> dict:
         out = factory.mktemp("reproduce") if factory is not None else Path(tempfile.mkdtemp(prefix="reproduce"))
         stdout = open(out / "stdout.txt", "w")  # noqa: SIM115 - closed when the run ends
         stderr = tempfile.TemporaryFile("w+")  # noqa: SIM115
+        env = dict(os.environ)
+        root = str(Path(idapbc.__file__).resolve().parents[1])  # the child imports this process's idapbc
+        if root not in site.getsitepackages() + [site.getusersitepackages()]:
+            env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         proc = subprocess.Popen([sys.executable, "-m", "idapbc.cli", "reproduce", "all", "--out", str(out), "--quick"],
-                                stdout=stdout, stderr=stderr)
+                                stdout=stdout, stderr=stderr, env=env)
         _REPRODUCE.update(out=out, proc=proc, stdout=stdout, stderr=stderr)
     return _REPRODUCE
 
