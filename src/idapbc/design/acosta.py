@@ -130,6 +130,8 @@ class Derivation:
     q_e: tuple
     params: tuple
     sigma: int
+    numeric: dict | None = None  # the numeric path's fits and why it was taken (acosta_numeric)
+    box: tuple | None = None  # the numeric path's box (its fits hold there only)
 
 
 @dataclass(frozen=True)
@@ -159,9 +161,11 @@ class AcostaReport:
     rules: dict
     gains: dict
     eigenvalues: tuple = field(default=())
+    numeric: dict | None = None
 
     def as_dict(self) -> dict:
-        return {"unactuated_coordinate": self.unactuated, "ratio_lambda": self.ratio,
+        return {"ke_ode_method": "numeric" if self.numeric else "symbolic (sympy.dsolve)", "numeric": self.numeric,
+                "unactuated_coordinate": self.unactuated, "ratio_lambda": self.ratio,
                 "free_choice": f"u = n_a/n_r = lambda M_rr/M_ra with lambda = {self.ratio}",
                 "attempts": [a.__dict__ for a in self.attempts], "ke_ode": self.ode,
                 "ke_ode_solution": self.ode_solution, "N": list(self.n), "z": self.z,
@@ -214,11 +218,22 @@ def _real_logs(expr: sp.Expr, at: Mapping) -> sp.Expr:
     return expr.replace(lambda e: isinstance(e, sp.log), fix)
 
 
-def _antiderivative(expr: sp.Expr, var: sp.Symbol, sub: Mapping, at: Mapping, what: str) -> sp.Expr:
-    result = sp.integrate(expr, var)
+class NoClosedForm(DesignError):
+    """SymPy found no closed form (or ran past its budget): the numeric path may take over."""
+
+
+def _antiderivative(expr: sp.Expr, var: sp.Symbol, sub: Mapping, at: Mapping, what: str,
+                    budget: float | None = None) -> sp.Expr:
+    from .acosta_numeric import DSOLVE_TIMEOUT_S, time_budget
+
+    try:
+        with time_budget(DSOLVE_TIMEOUT_S if budget is None else budget):
+            result = sp.integrate(expr, var)
+    except TimeoutError as exc:
+        raise NoClosedForm(f"acosta2005: sp.integrate of {what} {exc}") from None
     if result.has(sp.Integral):
-        raise DesignError(f"acosta2005: SymPy found no closed form for {what} = integral of {str(expr)[:120]} "
-                          f"d{var}; supply Md and Vd yourself (a numeric fallback is not implemented)")
+        raise NoClosedForm(f"acosta2005: SymPy found no closed form for {what} = integral of {str(expr)[:120]} "
+                           f"d{var}")
     return _real_logs(_pick_branches(result, sub), {**sub, **at})
 
 
@@ -259,9 +274,19 @@ def _exact(v: float) -> sp.Expr:
 
 
 # ----------------------------------------------------------------------------- the construction
-def derive(system: MechanicalSystem, q_e: Sequence[float], ratio=-3) -> Derivation:
-    """The construction of the module docstring for one ratio lambda (cached; see :func:`_derive`)."""
-    args = (system, tuple(float(v) for v in q_e), str(sp.nsimplify(ratio)))
+#: Ways of solving the KE ODE: closed form else numeric, closed form only, numeric only.
+ODE_MODES = ("auto", "symbolic", "numeric")
+
+
+def derive(system: MechanicalSystem, q_e: Sequence[float], ratio=-3, ode: str = "auto") -> Derivation:
+    """The construction of the module docstring for one ratio lambda (cached; see :func:`_derive`).
+
+    ``ode``: ``"auto"`` solves the KE ODE and the PE quadratures symbolically and falls back to
+    the numeric path (:mod:`idapbc.design.acosta_numeric`) when SymPy finds no closed form or runs
+    past its budget; ``"symbolic"`` raises instead; ``"numeric"`` skips ``sp.dsolve``."""
+    if ode not in ODE_MODES:
+        raise DesignError(f"ode must be one of {', '.join(ODE_MODES)}, got {ode!r}")
+    args = (system, tuple(float(v) for v in q_e), str(sp.nsimplify(ratio)), ode)
     try:
         hash(system)
     except TypeError:  # not cacheable: derive afresh
@@ -270,11 +295,25 @@ def derive(system: MechanicalSystem, q_e: Sequence[float], ratio=-3) -> Derivati
 
 
 @lru_cache(maxsize=32)
-def _derive(system: MechanicalSystem, q_e: tuple, ratio: str) -> Derivation:
-    """The construction of the module docstring for one ratio lambda (symbolic in every parameter).
+def _derive(system: MechanicalSystem, q_e: tuple, ratio: str, ode: str = "auto") -> Derivation:
+    """:func:`_derive_once`, symbolic first unless ``ode == "numeric"`` (see :func:`derive`)."""
+    if ode == "numeric":
+        return _derive_once(system, q_e, ratio, "requested (--ode numeric)")
+    try:
+        return _derive_once(system, q_e, ratio, None)
+    except NoClosedForm as exc:
+        if ode == "symbolic":
+            raise DesignError(f"{exc}; give --ode auto or --ode numeric for the numeric path, or supply Md and Vd "
+                              "yourself") from None
+        return _derive_once(system, q_e, ratio, str(exc))
 
-    Raises :class:`DesignError` when the class does not apply, when ``M_ra(q_e) = 0``, or when
-    SymPy finds no closed form (one line, saying which integral)."""
+
+def _derive_once(system: MechanicalSystem, q_e: tuple, ratio: str, numeric: str | None) -> Derivation:
+    """The construction of the module docstring for one ratio lambda (symbolic in every parameter),
+    or, when ``numeric`` (the reason) is given, its numeric path (:func:`_derive_numeric`).
+
+    Raises :class:`DesignError` when the class does not apply or when ``M_ra(q_e) = 0``, and
+    :class:`NoClosedForm` when SymPy finds no closed form (one line, saying which integral)."""
     r, a = check_class(system)
     q = system.q
     qr, qa = q[r], q[a]
@@ -295,7 +334,8 @@ def _derive(system: MechanicalSystem, q_e: tuple, ratio: str) -> Derivation:
         raise DesignError(
             f"acosta2005: dV/d{qr} depends on the actuated {qa} and the characteristics dq_a/dq_r = u = {u} are "
             "curved (u is lambda M_rr/M_ra for every lambda), so the particular Vd along them has no closed form in "
-            "this implementation (a numeric fallback is not implemented); supply Vd yourself")
+            "this implementation (nor does the numeric path, which integrates Vd along straight characteristics "
+            "or for dV/dq_r independent of q_a only); supply Vd yourself")
 
     # KE matching, pt_r^2 coefficient, with n_r = f(q_r), n_a = u f: an ODE for f.
     f = sp.Function("n_r")
@@ -304,30 +344,30 @@ def _derive(system: MechanicalSystem, q_e: tuple, ratio: str) -> Derivation:
     col = M * sp.Matrix(N)  # column r of Md = M N^T
     Qrr = (col.T * sp.diff(Minv, qr) * col)[0] + f(qr) * sp.diff(col[r], qr)
     ode = sp.simplify(sp.expand(Qrr / f(qr)))
-    try:
-        sol = sp.dsolve(ode, f(qr))
-    except (NotImplementedError, ValueError) as exc:
-        raise DesignError(f"acosta2005: sp.dsolve cannot solve the kinetic-energy ODE {ode} = 0 ({exc})") from None
-    sol = sol[0] if isinstance(sol, list) else sol
-    consts = sol.rhs.free_symbols - set(q) - set(system.parameter_symbols)  # dsolve's C1
-    h = sol.rhs.subs({c: 1 for c in consts})
-    if h.has(sp.Integral):
-        raise DesignError(f"acosta2005: sp.dsolve left an integral in the solution of the kinetic-energy ODE "
-                          f"{ode} = 0; supply Md yourself")
-    h = _tidy_exp(_pick_branches(sp.simplify(h), sub))
-    h_e = sp.simplify(h.subs(at))
     u_e = sp.simplify(u.subs(at))
     # The sign sigma of n_a(q_e) makes Md_rr(q_e) = (1 + lambda) M_rr n_r(q_e) > 0 (kappa > 0).
     md_rr_sign = float(sp.N(((1 + lam) * Mrr / u).subs(at).subs(sub)))
     sigma = 1 if md_rr_sign > 0 else -1
-    taken = set(system.parameter_names) | {v.name for v in system.x}
-    name = {k: (k if k not in taken else f"{k}_design") for k in GAIN_NAMES}  # no clash with the model's names
-    kappa = Parameter(name["kappa"], 1.0, "1", "scale of Md: n_a(q_e) = sigma kappa, N = [n_r, n_a] row r of Md M^-1",
-                      _SRC, "positive")
-    m0 = Parameter(name["m0"], 1.0, "1", "constant added to Md_aa = Md_ra^2/Md_rr + m0 (det Md = Md_rr m0)", _SRC,
-                   "positive")
-    kz = Parameter(name["k_z"], 1.0, "J", "gain of Phi(z) = k_lin (z - z_e) + k_z (z - z_e)^2 / 2", _SRC, "positive")
-    kv = Parameter(name["kv"], 1.0, "1", "damping injection gain Kv", _SRC, "positive")
+    if numeric is not None:
+        return _derive_numeric(system, qe_exact, lam, r, a, ode, f, u, u_e, sigma, numeric)
+    from .acosta_numeric import DSOLVE_TIMEOUT_S, time_budget
+
+    try:
+        with time_budget(DSOLVE_TIMEOUT_S):
+            sol = sp.dsolve(ode, f(qr))
+    except (NotImplementedError, ValueError) as exc:
+        raise NoClosedForm(f"acosta2005: sp.dsolve cannot solve the kinetic-energy ODE {ode} = 0 ({exc})") from None
+    except TimeoutError as exc:
+        raise NoClosedForm(f"acosta2005: sp.dsolve of the kinetic-energy ODE {ode} = 0 {exc}") from None
+    sol = sol[0] if isinstance(sol, list) else sol
+    consts = sol.rhs.free_symbols - set(q) - set(system.parameter_symbols)  # dsolve's C1
+    h = sol.rhs.subs({c: 1 for c in consts})
+    if h.has(sp.Integral):
+        raise NoClosedForm(f"acosta2005: sp.dsolve left an integral in the solution of the kinetic-energy ODE "
+                           f"{ode} = 0")
+    h = _tidy_exp(_pick_branches(sp.simplify(h), sub))
+    h_e = sp.simplify(h.subs(at))
+    kappa, m0, kz, kv = _gain_parameters(system)
     ks, m0s = kappa.symbol, m0.symbol
     n_r = sp.simplify(sigma * ks / u_e * h / h_e)
     residual = ode.subs(f(qr), n_r).doit()
@@ -377,6 +417,170 @@ def _derive(system: MechanicalSystem, q_e: tuple, ratio: str) -> Derivation:
                       k_lin, tuple(float(v) for v in q_e), (kappa, m0, kz, kv), sigma)
 
 
+def _derive_numeric(system: MechanicalSystem, qe_exact: tuple, lam: sp.Expr, r: int, a: int, ode: sp.Expr, f,
+                    u: sp.Expr, u_e: sp.Expr, sigma: int, why: str) -> Derivation:
+    """The numeric path (:mod:`idapbc.design.acosta_numeric`): the KE ODE, linear in n_r, is
+    ``A1 n_r' + A0 n_r = 0``; ``h = n_r / n_r(q_e)`` solves ``h' = -(A0/A1) h``, ``h(q_e) = 1``.
+    solve_ivp integrates it, the particular potential ``W' = dV/dq_r / (n_r/kappa)`` (Vd_p = W/kappa)
+    and, where SymPy has no antiderivative, ``U' = u``, from q_e to the ends of the box (MARGIN times
+    the distance to the first point where A1 or u changes sign or stops being finite).  Each is
+    replaced by a polynomial fit; Md, alpha and J2 are built exactly as in the symbolic path from
+    the fitted n_r.  Everything numeric is at the nominal parameter values."""
+    from scipy.integrate import solve_ivp
+
+    from .acosta_numeric import fit_polynomial
+
+    q = system.q
+    qr, qa = q[r], q[a]
+    sub = system.nominal_subs()
+    at = dict(zip(q, qe_exact))
+    qe = tuple(float(v) for v in qe_exact)
+    D, F = sp.Dummy("D"), sp.Dummy("F")
+    lin = ode.subs(sp.Derivative(f(qr), qr), D).subs(f(qr), F)
+    A1, A0 = sp.diff(lin, D), sp.diff(lin, F)
+    if lin.has(f) or (A1.free_symbols | A0.free_symbols) & {D, F} or not _zero(lin - A1 * D - A0 * F, q):
+        raise DesignError(f"acosta2005: internal error: the kinetic-energy ODE {ode} = 0 is not linear in n_r")
+    dV = sp.simplify(system.grad_V[r])
+    if qa in dV.free_symbols:
+        raise DesignError(f"acosta2005 (numeric path): dV/d{qr} = {dV} depends on the actuated {qa}; the numeric path "
+                          "integrates the particular Vd for dV/dq_r independent of q_a only; supply Vd yourself")
+    c_fun = sp.lambdify(qr, (-A0 / A1).subs(sub), "numpy")
+    a1_fun = sp.lambdify(qr, A1.subs(sub), "numpy")
+    u_fun = sp.lambdify(qr, u.subs(sub), "numpy")
+    dv_fun = sp.lambdify(qr, dV.subs(sub), "numpy")
+    cn = sigma / float(sp.N(u_e.subs(sub)))  # n_r(q_e) / kappa
+
+    def vec(fun, x):
+        return np.broadcast_to(np.asarray(fun(x), dtype=complex), np.shape(x))
+
+    lo_sys, hi_sys = system.coordinate_box()
+    q0 = qe[r]
+    ref_a1, ref_u = complex(a1_fun(q0)).real, complex(u_fun(q0)).real
+    ends = []
+    for direction, limit in ((-1, lo_sys[r]), (1, hi_sys[r])):
+        span = abs(limit - q0) if (limit - q0) * direction > 0 else 0.0
+        grid = q0 + direction * np.linspace(0.0, span, 4001)[1:]
+        with np.errstate(all="ignore"):
+            bad = np.zeros(grid.shape, bool)
+            for fun, ref in ((c_fun, None), (a1_fun, ref_a1), (u_fun, ref_u)):
+                v = vec(fun, grid)
+                bad |= ~np.isfinite(v) | (np.abs(v.imag) > 1e-9 * np.maximum(1.0, np.abs(v.real)))
+                if ref is not None:
+                    bad |= np.sign(v.real) != np.sign(ref)
+        ends.append(q0 + direction * (MARGIN * abs(grid[int(np.argmax(bad))] - q0) if bad.any() else span))
+    lo, hi = ends
+
+    def rhs(t, y):
+        return [float(np.real(c_fun(t))) * y[0], float(np.real(dv_fun(t))) / (cn * y[0]), float(np.real(u_fun(t)))]
+
+    sols = []
+    for end in (lo, hi):
+        sol = solve_ivp(rhs, (q0, end), [1.0, 0.0, 0.0], method="DOP853", rtol=1e-12, atol=1e-14, dense_output=True)
+        if not sol.success:
+            raise DesignError(f"acosta2005 (numeric path): solve_ivp failed on the KE ODE from {qr} = {q0:g} to "
+                              f"{end:g}: {sol.message}")
+        sols.append(sol.sol)
+
+    def component(k):
+        return lambda x: np.where(np.asarray(x) < q0, sols[0](np.asarray(x))[k], sols[1](np.asarray(x))[k])
+
+    centre = qe_exact[r]
+    h0 = component(0)
+    if not np.all(h0(np.linspace(lo, hi, 2001)) > 0):  # pragma: no cover - h = exp(int c) cannot change sign
+        raise DesignError("acosta2005 (numeric path): internal error: the KE ODE's solution changed sign")
+    # h = exp(G): G = log h is fitted (h > 0), so that h enters every expression as one exp() term
+    # (model files bound the expanded size of an expression, and a polynomial h squared exceeds it).
+    fh = fit_polynomial("G = log(n_r / n_r(q_e))", lambda x: np.log(h0(x)), lo, hi, qr, centre)
+    fw = fit_polynomial("W = kappa Vd_p", component(1), lo, hi, qr, centre)
+    fits = [fh, fw]
+    try:
+        U = _antiderivative(u, qr, sub, at, "the characteristic coordinate (int u dq_r)")
+        u_how = "closed form (sp.integrate)"
+    except NoClosedForm:
+        fu = fit_polynomial("U = int u dq_r", component(2), lo, hi, qr, centre)
+        fits.append(fu)
+        U, u_how = fu.expr, "numeric (polynomial fit)"
+
+    kappa, m0, kz, kv = _gain_parameters(system)
+    ks, m0s = kappa.symbol, m0.symbol
+    M, Minv = system.M, system.Minv
+    Hf = sp.Function("h_fit")(qr)
+    n_r = sigma * ks / u_e * Hf
+    k_r, k_a = _tidy(M[r, r] + u * M[a, r]), _tidy(M[r, a] + u * M[a, a])  # row r of Md = n_r [k_r, k_a]
+    Md = sp.zeros(2, 2)
+    Md[r, r], Md[r, a] = n_r * k_r, n_r * k_a
+    Md[a, r], Md[a, a] = Md[r, a], n_r * _tidy(k_a ** 2 / k_r) + m0s
+    Q = Md * sp.diff(Minv, qr) * Md + n_r * sp.diff(Md, qr)
+    # J2 is built with h' = c h (the ODE, c exact): alpha is then a quadratic in h; the KE residual
+    # left is the fit's error in G' - c.
+    cex = _tidy(-A0 / A1)
+    Qc = Q.subs(sp.Derivative(Hf, qr), cex * Hf)
+    if not _zero(Qc[r, r].subs(Hf, sp.Dummy("h", positive=True)), q):
+        raise DesignError("acosta2005 (numeric path): internal error: the pt_r^2 coefficient is not the KE ODE")
+    s = 1 if r == 0 else -1
+    alpha = sp.zeros(2, 1)
+    alpha[r], alpha[a] = _tidy(-s * Qc[r, a]), _tidy(-s * Qc[a, a] / 2)
+    h_expr = sp.exp(fh.expr)
+
+    def put(e):
+        return sp.sympify(e).subs(sp.Derivative(Hf, qr), sp.diff(h_expr, qr)).subs(Hf, h_expr)
+
+    ke_rr = sp.lambdify(qr, put(Q[r, r] / (ks ** 2 * Hf)).subs(sub).subs({ks: 1}), "numpy")  # ODE with the fit
+    grid = np.linspace(lo, hi, 2001)
+    with np.errstate(all="ignore"):
+        terms = sp.lambdify(qr, put(((Md * sp.diff(Minv, qr) * Md)[r, r]) / (ks ** 2 * Hf)).subs(sub).subs(
+            {ks: 1}), "numpy")
+        ke_res = float(np.abs(np.broadcast_to(ke_rr(grid), grid.shape)).max()
+                       / max(np.abs(np.broadcast_to(terms(grid), grid.shape)).max(), 1e-300))
+    adj = sp.Matrix([[Md[1, 1], -Md[0, 1]], [-Md[1, 0], Md[0, 0]]])
+    adj_p = adj * sp.Matrix(system.p)
+    # j = alpha^T adj(Md) p / det Md, det Md = Md_rr m0: the numerator is a cubic in h (Horner form)
+    j = put(_horner(alpha[0] * adj_p[0] + alpha[1] * adj_p[1], Hf) / (Md[r, r] * m0s))
+    J2 = sp.Matrix([[0, j], [-j, 0]])
+    Md, alpha = Md.applyfunc(put), alpha.applyfunc(put)
+    n_r = put(n_r)
+    z = qa - U
+    Vd_p = fw.expr / ks
+    gz = gradient(z, q).subs(at)
+    gp = gradient(Vd_p, q).subs(at)
+    k_lin = sp.simplify(-(gz.T * gp)[0] / (gz.T * gz)[0])
+    box = [(float(lo_sys[i] + qe[i]), float(hi_sys[i] + qe[i])) for i in range(system.n)]
+    box[r] = (float(lo), float(hi))
+    info = {"why": why, "integrator": "scipy.integrate.solve_ivp DOP853, rtol 1e-12, atol 1e-14, dense output",
+            "ode": f"h' = c({qr}) h, h(q_e) = 1, c = {sp.simplify(-A0 / A1)} (at the nominal parameters)",
+            "characteristic_coordinate": u_how, "fits": [ft.as_dict() for ft in fits],
+            "ke_ode_max_rel_residual": ke_res, "parameters": "fits made at the nominal parameter values",
+            "label": "numeric, not a proof"}
+    return Derivation(lam, r, a, ode, h_expr, n_r, u * n_r, u, Matrix(Md), Matrix(alpha), Matrix(J2),
+                      z, Vd_p, k_lin, qe, (kappa, m0, kz, kv), sigma, numeric=info, box=tuple(box))
+
+
+def _horner(e: sp.Expr, x: sp.Expr) -> sp.Expr:
+    """A rational function polynomial in ``x`` (denominator free of it) in Horner form in x,
+    coefficients tidied: each x (an exp of a polynomial fit) written as few times as possible."""
+    num, den = sp.fraction(sp.together(sp.cancel(sp.together(e))))
+    if den.has(x):  # pragma: no cover - Q's entries are polynomial in Md's
+        return _tidy(e)
+    coeffs = sp.Poly(sp.expand(num), x).all_coeffs()
+    out = sp.S.Zero
+    for c in coeffs:
+        out = out * x + _tidy(c / den)
+    return out
+
+
+def _gain_parameters(system: MechanicalSystem) -> tuple:
+    """kappa, m0, k_z, kv as Parameters (renamed ``*_design`` where the model uses the name)."""
+    taken = set(system.parameter_names) | {v.name for v in system.x}
+    name = {k: (k if k not in taken else f"{k}_design") for k in GAIN_NAMES}  # no clash with the model's names
+    return (Parameter(name["kappa"], 1.0, "1", "scale of Md: n_a(q_e) = sigma kappa, N = [n_r, n_a] row r of Md M^-1",
+                      _SRC, "positive"),
+            Parameter(name["m0"], 1.0, "1", "constant added to Md_aa = Md_ra^2/Md_rr + m0 (det Md = Md_rr m0)", _SRC,
+                      "positive"),
+            Parameter(name["k_z"], 1.0, "J", "gain of Phi(z) = k_lin (z - z_e) + k_z (z - z_e)^2 / 2", _SRC,
+                      "positive"),
+            Parameter(name["kv"], 1.0, "1", "damping injection gain Kv", _SRC, "positive"))
+
+
 def _qe(system, q_e):
     q_e = tuple(float(v) for v in (q_e if q_e is not None else (0.0,) * system.n))
     if len(q_e) != system.n:
@@ -420,8 +624,11 @@ class _Numeric:
         return max(0.0, -float(np.linalg.det(H)) / float(self.a @ adj @ self.a))
 
     def box(self) -> tuple:
-        """Box around q_e (module docstring): MARGIN times the distance to the first singularity."""
+        """Box around q_e (module docstring): MARGIN times the distance to the first singularity
+        (the numeric path fixed it before fitting)."""
         d, s = self.d, self.system
+        if d.box:
+            return d.box
         lo_sys, hi_sys = s.coordinate_box()
         r = d.r
         qe = d.q_e[r]
@@ -498,12 +705,16 @@ def gain_grid(num: _Numeric, fixed: Mapping[str, float]) -> tuple[dict, np.ndarr
 
 
 def acosta_design(system: MechanicalSystem, *, q_e: Sequence[float] | None = None, ratio=None,
-                  gains: Mapping[str, float] | None = None) -> tuple[BoxedDesign, AcostaReport]:
+                  gains: Mapping[str, float] | None = None, ode: str = "auto") -> tuple[BoxedDesign, AcostaReport]:
     """Md(q_r), J2(q, p) IDA-PBC for the class of the module docstring.
 
     ``ratio`` fixes lambda (default: the first feasible of :data:`RATIOS`); ``gains`` overrides
-    any of kappa, m0, k_z, kv (else :func:`gain_grid`).  Returns (design, report).  Raises
-    :class:`DesignError` with the reason for every ratio tried when none is feasible."""
+    any of kappa, m0, k_z, kv (else :func:`gain_grid`); ``ode`` as in :func:`derive` (the numeric
+    path returns a :class:`~idapbc.design.acosta_numeric.NumericDesign`).  Returns (design,
+    report).  Raises :class:`DesignError` with the reason for every ratio tried when none is
+    feasible."""
+    if ode not in ODE_MODES:
+        raise DesignError(f"ode must be one of {', '.join(ODE_MODES)}, got {ode!r}")
     qe = _qe(system, q_e)
     check_class(system)
     gains = dict(gains or {})
@@ -517,7 +728,7 @@ def acosta_design(system: MechanicalSystem, *, q_e: Sequence[float] | None = Non
     chosen = None
     for lam in ((ratio,) if ratio is not None else RATIOS):
         try:
-            d = derive(system, qe, lam)
+            d = derive(system, qe, lam, ode)
             num = _Numeric(system, d)
             curv = num.curvature()
         except DesignError as exc:
@@ -552,8 +763,16 @@ def acosta_design(system: MechanicalSystem, *, q_e: Sequence[float] | None = Non
               ("alpha_r(q_e)", sp.simplify(d.alpha[d.r].subs(at))),
               ("alpha_a(q_e)", sp.simplify(d.alpha[d.a].subs(at))),
               ("k_lin", d.k_lin), ("k_z_min", sp.Float(kmin)))
-    design = BoxedDesign(system, d.Md, Vd, sp.Matrix([[kv.symbol]]), d.J2, qe, params, consts,
-                         name=f"Md(q) IDA-PBC for {system.name} (acosta2005, synthesised)", box=box)
+    if d.numeric:
+        from .acosta_numeric import NumericDesign
+
+        design: BoxedDesign = NumericDesign(
+            system, d.Md, Vd, sp.Matrix([[kv.symbol]]), d.J2, qe, params, consts,
+            name=f"Md(q) IDA-PBC for {system.name} (acosta2005, numeric KE ODE, synthesised)", box=box,
+            fits=tuple(ft["name"] for ft in d.numeric["fits"]))
+    else:
+        design = BoxedDesign(system, d.Md, Vd, sp.Matrix([[kv.symbol]]), d.J2, qe, params, consts,
+                             name=f"Md(q) IDA-PBC for {system.name} (acosta2005, synthesised)", box=box)
     edges = {"kappa": (KAPPA_GRID[0], KAPPA_GRID[-1]), "kv": (KV_GRID[0], KV_GRID[-1])}
     rules = {}
     for k in GAIN_NAMES:
@@ -566,5 +785,5 @@ def acosta_design(system: MechanicalSystem, *, q_e: Sequence[float] | None = Non
         str(system.q[d.r]), str(d.ratio), tuple(attempts), f"{d.ode} = 0", str(d.ode_solution),
         (str(d.n_r), str(d.n_a)) if d.r == 0 else (str(d.n_a), str(d.n_r)), str(d.z), str(d.Vd_p), box, kmin,
         rules, {k: float(v) for k, v in choice.items()},
-        tuple((float(e.real), float(e.imag)) for e in sorted(eig, key=lambda e: (e.real, e.imag))))
+        tuple((float(e.real), float(e.imag)) for e in sorted(eig, key=lambda e: (e.real, e.imag))), d.numeric)
     return design, report
