@@ -398,7 +398,8 @@ _SYSTEM_KEYS = ("name", "coordinates", "angles", "coordinate_units", "inertia", 
                 "description", "source", "potential_parameters")
 _PARAMETER_KEYS = ("value", "unit", "kind", "description", "source")
 _POTENTIAL_PARAMETER_KEYS = ("term", "unit", "description")
-_DESIGN_KEYS = ("name", "Md", "Vd", "Kv", "J2", "q_e", "box", "parameters", "derived", "potential", "printed")
+_DESIGN_KEYS = ("name", "Md", "Vd", "Kv", "J2", "q_e", "box", "parameters", "derived", "potential", "printed",
+                "numeric")
 _SOLVE_KEYS = ("solve", "homogeneous", "variable")
 _SIMULATION_KEYS = ("x0", "t1")
 _UNCERTAIN_KEYS = ("potential",)
@@ -876,7 +877,17 @@ class _Loader:
             value = self.number(value, path + ("printed", pname), "a finite number (the printed value)")
             printed.append((pname, float(value)))
         name = self.string(des, path, "name", f"IDA-PBC design for {system.name} ({self.source})")
+        numeric = self.table(des, path, "numeric")
         try:
+            if numeric is not None:  # fitted Md/Vd (design.acosta_numeric): matching checked on a grid only
+                from .design.acosta_numeric import NumericDesign
+
+                self.check_keys(numeric, path + ("numeric",), ("tolerance", "note"), required=("tolerance",))
+                if not box:
+                    raise self.error(path + ("numeric",), "a numeric design needs design.box (where its fits hold)")
+                tol = float(self.number(numeric["tolerance"], path + ("numeric", "tolerance")))
+                return NumericDesign(system, Md, Vd, Kv, J2, q_e or (), tuple(params), tuple(derived),
+                                     tuple(printed), name=name, box=box, tolerance=tol)
             if box:  # a local design (Md(q) of design.acosta): checked and sampled on its box
                 from .design.acosta import BoxedDesign
 

@@ -12,7 +12,11 @@ Methods (n = 2, one input):
   (Acosta, Ortega, Astolfi & Mahindrakar 2005; :mod:`idapbc.design.acosta`).  The free choice is
   the characteristic slope u = n_a/n_r = lambda M_rr/M_ra (lambda = -3 first, then others); the
   design holds on a declared coordinate box.  Gains kappa, m0, k_z, kv (``--gain``) default to the
-  point of a grid that maximises the linearised decay rate.
+  point of a grid that maximises the linearised decay rate.  ``--ode`` picks how the kinetic-energy
+  ODE is solved: ``auto`` (default) tries ``sp.dsolve`` and SymPy's quadratures and falls back to
+  the numeric path where they find no closed form (:mod:`idapbc.design.acosta_numeric`: solve_ivp,
+  polynomial fits written into the file, a ``[design.numeric]`` table, residuals checked on a
+  grid, "numeric, not a proof"); ``symbolic`` refuses instead; ``numeric`` skips dsolve.
 * ``auto`` (default): constant-md when a root is feasible, else acosta2005; the JSON summary keeps
   the constant-Md diagnosis.
 
@@ -31,6 +35,10 @@ OPTIONS = [
     Option(("--qe",), None, "target equilibrium q_e, comma-separated", "the origin"),
     Option(("--method",), None, "synthesis method: auto | constant-md | acosta2005 (Md(q))", "auto",
            {"choices": ("auto", "constant-md", "acosta2005"), "default": "auto"}),
+    Option(("--ode",), None, "acosta2005: solve the kinetic-energy ODE symbolically (sp.dsolve), numerically "
+           "(solve_ivp + polynomial fits; the design is then checked numerically, not proven), or auto: "
+           "symbolic, numeric where SymPy finds no closed form", "auto",
+           {"choices": ("auto", "symbolic", "numeric"), "default": "auto"}),
     Option(("--gain",), None, "override a default gain, NAME=VALUE (k_z, kv; acosta2005 also kappa, m0); "
            "repeatable", None,
            {"action": "append", "metavar": "NAME=VALUE"}),
@@ -80,6 +88,11 @@ def design_table(design, summary: dict) -> str:
                      "  # the design holds on this coordinate box")
     if derived:
         lines += ["", "[design.derived]", f"md11 = {_toml_str(str(md11))}"]
+    if getattr(design, "tolerance", None) is not None:  # design.acosta_numeric.NumericDesign
+        lines += ["", "# Md and Vd contain polynomial fits of numeric solutions: `idapbc verify` checks the matching",
+                  "# equations on a grid (numeric, not a proof), at these parameter values only.",
+                  "[design.numeric]", f"tolerance = {design.tolerance!r}",
+                  f"note = {_toml_str('fits: ' + ', '.join(design.fits))}"]
     docs = {p.name: p.description for p in design.parameters}
     for p in design.parameters:
         lines += ["", f"[design.parameters.{p.name}]", f"value = {float(p.value)!r}",
@@ -183,7 +196,7 @@ def run(args) -> int:
         if design is None:
             summary["method"] = "acosta2005"
             try:
-                design, report = acosta_design(system, q_e=q_e, gains=gains)
+                design, report = acosta_design(system, q_e=q_e, gains=gains, ode=args.ode)
             except DesignError as exc:
                 if "constant_md" not in summary:
                     raise

@@ -248,6 +248,21 @@ def _tidy(e: sp.Expr) -> sp.Expr:
     return sp.factor(sp.cancel(sp.together(e)))
 
 
+#: Budget of one tidying step of the numeric path (factor is slow with square roots of trig functions).
+TIDY_TIMEOUT_S = 5.0
+
+
+def _tidy_bounded(e: sp.Expr) -> sp.Expr:
+    """:func:`_tidy` within :data:`TIDY_TIMEOUT_S`, else ``together(e)`` (the same function)."""
+    from .acosta_numeric import time_budget
+
+    try:
+        with time_budget(TIDY_TIMEOUT_S):
+            return _tidy(e)
+    except TimeoutError:
+        return sp.together(e)
+
+
 def _compact(e: sp.Expr, coords: Sequence[sp.Symbol]) -> sp.Expr:
     """The shorter of two equivalent forms (factored, or trigsimp-ed then factored)."""
     forms = [_tidy(e)]
@@ -343,7 +358,7 @@ def _derive_once(system: MechanicalSystem, q_e: tuple, ratio: str, numeric: str 
     N[r], N[a] = f(qr), u * f(qr)
     col = M * sp.Matrix(N)  # column r of Md = M N^T
     Qrr = (col.T * sp.diff(Minv, qr) * col)[0] + f(qr) * sp.diff(col[r], qr)
-    ode = sp.simplify(sp.expand(Qrr / f(qr)))
+    ode = sp.together(sp.expand(Qrr / f(qr)))
     u_e = sp.simplify(u.subs(at))
     # The sign sigma of n_a(q_e) makes Md_rr(q_e) = (1 + lambda) M_rr n_r(q_e) > 0 (kappa > 0).
     md_rr_sign = float(sp.N(((1 + lam) * Mrr / u).subs(at).subs(sub)))
@@ -354,6 +369,7 @@ def _derive_once(system: MechanicalSystem, q_e: tuple, ratio: str, numeric: str 
 
     try:
         with time_budget(DSOLVE_TIMEOUT_S):
+            ode = sp.simplify(ode)
             sol = sp.dsolve(ode, f(qr))
     except (NotImplementedError, ValueError) as exc:
         raise NoClosedForm(f"acosta2005: sp.dsolve cannot solve the kinetic-energy ODE {ode} = 0 ({exc})") from None
@@ -428,7 +444,7 @@ def _derive_numeric(system: MechanicalSystem, qe_exact: tuple, lam: sp.Expr, r: 
     the fitted n_r.  Everything numeric is at the nominal parameter values."""
     from scipy.integrate import solve_ivp
 
-    from .acosta_numeric import fit_polynomial
+    from .acosta_numeric import fit_integral
 
     q = system.q
     qr, qa = q[r], q[a]
@@ -484,43 +500,55 @@ def _derive_numeric(system: MechanicalSystem, qe_exact: tuple, lam: sp.Expr, r: 
     def component(k):
         return lambda x: np.where(np.asarray(x) < q0, sols[0](np.asarray(x))[k], sols[1](np.asarray(x))[k])
 
-    centre = qe_exact[r]
-    h0 = component(0)
-    if not np.all(h0(np.linspace(lo, hi, 2001)) > 0):  # pragma: no cover - h = exp(int c) cannot change sign
+    def real(fun):
+        return lambda x: np.real(np.broadcast_to(np.asarray(fun(x), dtype=complex), np.shape(x)))
+
+    # G = log h = int c (h > 0): h enters every expression as one exp() term (model files bound the
+    # expanded size of an expression).  G' is the fitted c exactly; solve_ivp's h cross-checks G.
+    fh = fit_integral("G = log(n_r / n_r(q_e)) = int c dq_r", real(c_fun), lo, hi, qr, q0)
+    g_fun = sp.lambdify(qr, fh.expr, "numpy")
+    grid = np.linspace(lo, hi, 2001)
+    h_ivp = component(0)(grid)
+    if not np.all(h_ivp > 0):  # pragma: no cover - h = exp(int c) cannot change sign
         raise DesignError("acosta2005 (numeric path): internal error: the KE ODE's solution changed sign")
-    # h = exp(G): G = log h is fitted (h > 0), so that h enters every expression as one exp() term
-    # (model files bound the expanded size of an expression, and a polynomial h squared exceeds it).
-    fh = fit_polynomial("G = log(n_r / n_r(q_e))", lambda x: np.log(h0(x)), lo, hi, qr, centre)
-    fw = fit_polynomial("W = kappa Vd_p", component(1), lo, hi, qr, centre)
+    ivp_gap = float(np.abs(np.exp(g_fun(grid)) - h_ivp).max() / np.abs(h_ivp).max())
+    # W = kappa Vd_p = int dV/dq_r / (n_r / kappa) with the fitted n_r: W' matches to the fit error.
+    fw = fit_integral("W = kappa Vd_p = int dV/dq_r / (n_r/kappa) dq_r",
+                      lambda x: real(dv_fun)(x) / (cn * np.exp(g_fun(x))), lo, hi, qr, q0)
+    w_ivp = component(1)(grid)
+    w_gap = float(np.abs(sp.lambdify(qr, fw.expr, "numpy")(grid) - w_ivp).max() / max(np.abs(w_ivp).max(), 1e-300))
     fits = [fh, fw]
     try:
         U = _antiderivative(u, qr, sub, at, "the characteristic coordinate (int u dq_r)")
         u_how = "closed form (sp.integrate)"
     except NoClosedForm:
-        fu = fit_polynomial("U = int u dq_r", component(2), lo, hi, qr, centre)
+        fu = fit_integral("U = int u dq_r", real(u_fun), lo, hi, qr, q0)
         fits.append(fu)
-        U, u_how = fu.expr, "numeric (polynomial fit)"
+        U, u_how = fu.expr, "numeric (Chebyshev fit of u, integrated)"
 
     kappa, m0, kz, kv = _gain_parameters(system)
     ks, m0s = kappa.symbol, m0.symbol
     M, Minv = system.M, system.Minv
     Hf = sp.Function("h_fit")(qr)
     n_r = sigma * ks / u_e * Hf
-    k_r, k_a = _tidy(M[r, r] + u * M[a, r]), _tidy(M[r, a] + u * M[a, a])  # row r of Md = n_r [k_r, k_a]
+    k_r, k_a = _tidy_bounded(M[r, r] + u * M[a, r]), _tidy_bounded(M[r, a] + u * M[a, a])  # row r of Md = n_r [k_r, k_a]
     Md = sp.zeros(2, 2)
     Md[r, r], Md[r, a] = n_r * k_r, n_r * k_a
-    Md[a, r], Md[a, a] = Md[r, a], n_r * _tidy(k_a ** 2 / k_r) + m0s
+    Md[a, r], Md[a, a] = Md[r, a], n_r * _tidy_bounded(k_a ** 2 / k_r) + m0s
     Q = Md * sp.diff(Minv, qr) * Md + n_r * sp.diff(Md, qr)
     # J2 is built with h' = c h (the ODE, c exact): alpha is then a quadratic in h; the KE residual
     # left is the fit's error in G' - c.
-    cex = _tidy(-A0 / A1)
-    Qc = Q.subs(sp.Derivative(Hf, qr), cex * Hf)
+    cex = _tidy_bounded(-A0 / A1)
+    # J2 is free: it is built at the nominal parameter values (exact rationals), as the fits are;
+    # fewer symbols keep its expression short enough for a model file.
+    exact = {k: _exact(v) for k, v in sub.items()}
+    Qc = Q.subs(sp.Derivative(Hf, qr), cex * Hf).subs(exact)
     if not _zero(Qc[r, r].subs(Hf, sp.Dummy("h", positive=True)), q):
         raise DesignError("acosta2005 (numeric path): internal error: the pt_r^2 coefficient is not the KE ODE")
     s = 1 if r == 0 else -1
     alpha = sp.zeros(2, 1)
-    alpha[r], alpha[a] = _tidy(-s * Qc[r, a]), _tidy(-s * Qc[a, a] / 2)
-    h_expr = sp.exp(fh.expr)
+    alpha[r], alpha[a] = _tidy_bounded(-s * Qc[r, a]), _tidy_bounded(-s * Qc[a, a] / 2)
+    h_expr = sp.exp(fh.expr)  # h(q_e) = 1: G(q_e) = 0
 
     def put(e):
         return sp.sympify(e).subs(sp.Derivative(Hf, qr), sp.diff(h_expr, qr)).subs(Hf, h_expr)
@@ -532,10 +560,13 @@ def _derive_numeric(system: MechanicalSystem, qe_exact: tuple, lam: sp.Expr, r: 
             {ks: 1}), "numpy")
         ke_res = float(np.abs(np.broadcast_to(ke_rr(grid), grid.shape)).max()
                        / max(np.abs(np.broadcast_to(terms(grid), grid.shape)).max(), 1e-300))
-    adj = sp.Matrix([[Md[1, 1], -Md[0, 1]], [-Md[1, 0], Md[0, 0]]])
+    adj = sp.Matrix([[Md[1, 1], -Md[0, 1]], [-Md[1, 0], Md[0, 0]]]).subs(exact)
     adj_p = adj * sp.Matrix(system.p)
-    # j = alpha^T adj(Md) p / det Md, det Md = Md_rr m0: the numerator is a cubic in h (Horner form)
-    j = put(_horner(alpha[0] * adj_p[0] + alpha[1] * adj_p[1], Hf) / (Md[r, r] * m0s))
+    # j = alpha^T adj(Md) p / det Md, det Md = Md_rr m0 = h (Md_rr / h) m0: the numerator is a cubic
+    # in h without constant term (alpha_r(h = 0) = 0, adj(Md) p (h = 0) = m0 p_r e_r), so j is a
+    # quadratic in h (Horner form: h written twice).
+    j = put(_horner(sp.expand(alpha[0] * adj_p[0] + alpha[1] * adj_p[1]), Hf, 3, divide=True)
+            / ((Md[r, r] / Hf).subs(exact) * m0s))
     J2 = sp.Matrix([[0, j], [-j, 0]])
     Md, alpha = Md.applyfunc(put), alpha.applyfunc(put)
     n_r = put(n_r)
@@ -547,24 +578,38 @@ def _derive_numeric(system: MechanicalSystem, qe_exact: tuple, lam: sp.Expr, r: 
     box = [(float(lo_sys[i] + qe[i]), float(hi_sys[i] + qe[i])) for i in range(system.n)]
     box[r] = (float(lo), float(hi))
     info = {"why": why, "integrator": "scipy.integrate.solve_ivp DOP853, rtol 1e-12, atol 1e-14, dense output",
-            "ode": f"h' = c({qr}) h, h(q_e) = 1, c = {sp.simplify(-A0 / A1)} (at the nominal parameters)",
+            "ode": f"h' = c({qr}) h, h(q_e) = 1, c = {cex}",
             "characteristic_coordinate": u_how, "fits": [ft.as_dict() for ft in fits],
-            "ke_ode_max_rel_residual": ke_res, "parameters": "fits made at the nominal parameter values",
+            "ke_ode_max_rel_residual": ke_res, "solve_ivp_vs_fit_max_rel_gap": {"h": ivp_gap, "W": w_gap}, "parameters": "fits and J2 made at the nominal parameter values (the design matches the model there only)",
             "label": "numeric, not a proof"}
     return Derivation(lam, r, a, ode, h_expr, n_r, u * n_r, u, Matrix(Md), Matrix(alpha), Matrix(J2),
                       z, Vd_p, k_lin, qe, (kappa, m0, kz, kv), sigma, numeric=info, box=tuple(box))
 
 
-def _horner(e: sp.Expr, x: sp.Expr) -> sp.Expr:
-    """A rational function polynomial in ``x`` (denominator free of it) in Horner form in x,
-    coefficients tidied: each x (an exp of a polynomial fit) written as few times as possible."""
-    num, den = sp.fraction(sp.together(sp.cancel(sp.together(e))))
-    if den.has(x):  # pragma: no cover - Q's entries are polynomial in Md's
-        return _tidy(e)
-    coeffs = sp.Poly(sp.expand(num), x).all_coeffs()
+def _horner(e: sp.Expr, x: sp.Expr, degree: int, divide: bool = False) -> sp.Expr:
+    """``e``, a polynomial of ``degree`` in ``x`` (an exp of a fit), in Horner form, each
+    coefficient ``d^k e/dx^k (x = 0) / k!`` tidied: x is written ``degree`` times.  ``divide``:
+    the constant coefficient must vanish, and ``e / x`` is returned."""
+    xs = sp.Dummy("x")
+    E = e.subs(x, xs)
+    coeffs = []
+    for k in range(degree + 1):
+        coeffs.append(_tidy_bounded(E.subs(xs, 0) / sp.factorial(k)))
+        E = sp.diff(E, xs)
+    rng = np.random.default_rng(3)
+
+    def value(expr):
+        free = sorted(expr.free_symbols, key=str)
+        return complex(sp.N(expr.subs({v: sp.Float(rng.uniform(0.5, 1.5)) for v in free})))
+
+    if abs(value(E)) > 1e-9 or (divide and abs(value(coeffs[0])) > 1e-9):  # pragma: no cover - guards the form
+        raise DesignError(f"acosta2005 (numeric path): internal error: not a polynomial of degree {degree} in h"
+                          + (" without constant term" if divide else ""))
+    if divide:
+        coeffs = coeffs[1:]
     out = sp.S.Zero
-    for c in coeffs:
-        out = out * x + _tidy(c / den)
+    for c in reversed(coeffs):
+        out = out * x + c
     return out
 
 

@@ -64,7 +64,9 @@ def time_budget(seconds: float):
         raise _Timeout
 
     old = signal.signal(signal.SIGALRM, fire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+    # Repeats every 0.2 s until cancelled: a raise inside a callback Python ignores (a GC callback of
+    # JAX, a __del__) would otherwise leave the call unbounded.
+    signal.setitimer(signal.ITIMER_REAL, seconds, 0.2)
     try:
         yield
     except _Timeout:
@@ -74,11 +76,19 @@ def time_budget(seconds: float):
         signal.signal(signal.SIGALRM, old)
 
 
+#: Relative widening of a fit's interval beyond the box: the Chebyshev variable stays inside
+#: (-1, 1) on the closed box, where acos and its derivative are finite.
+WIDEN = 1e-6
+
+
 @dataclass(frozen=True)
 class Fit:
-    """A polynomial ``sum a_k (q - c)^k`` replacing a numerically integrated function on [lo, hi]:
-    ``expr`` (SymPy, Float coefficients), its degree and the measured max error of the written
-    coefficients relative to max |f| on a 2001-point grid."""
+    """A Chebyshev series ``sum c_k T_k(x)``, ``T_k(x) = cos(k acos x)``, ``x = (q - mid) / half``,
+    replacing a numerically integrated function on [lo, hi] (``half`` is WIDEN wider than the
+    box): ``expr`` (SymPy, Float coefficients), its degree, and the measured max error of its
+    derivative relative to max |integrand| on a 2001-point grid (:func:`fit_integral`).
+    Chebyshev rather than powers of q: converted to powers, a degree-30 interpolant loses most
+    of its digits to cancellation."""
 
     name: str
     expr: sp.Expr
@@ -90,33 +100,44 @@ class Fit:
     def as_dict(self) -> dict:
         return {"name": self.name, "degree": self.degree, "interval": [self.lo, self.hi],
                 "max_rel_fit_error": self.max_rel_error,
-                "method": "Chebyshev interpolation of the solve_ivp dense output, written in powers of q - q_e"}
+                "method": "Chebyshev interpolation of the integrand, integrated term by term, written as sum c_k cos(k acos x)"}
 
 
-def fit_polynomial(name: str, fun: Callable[[np.ndarray], np.ndarray], lo: float, hi: float, var: sp.Symbol,
-                   centre: sp.Expr) -> Fit:
-    """The lowest degree (even steps up to :data:`MAX_DEGREE`) whose written coefficients reach
-    :data:`FIT_TOL`, else the most accurate one tried."""
-    from numpy.polynomial import Chebyshev, Polynomial
+def _f(v: float) -> sp.Float:
+    return sp.Float(repr(float(v)), 17)
 
-    c = float(centre)
+
+def fit_integral(name: str, integrand: Callable[[np.ndarray], np.ndarray], lo: float, hi: float,
+                 var: sp.Symbol, q0: float) -> Fit:
+    """``F(q) = int_{q0}^{q} integrand``: the integrand interpolated by a Chebyshev series (the
+    lowest even degree up to :data:`MAX_DEGREE` whose error reaches :data:`FIT_TOL`, else the most
+    accurate) and integrated term by term, so that F' is the fitted integrand exactly: the
+    matching residuals are the integrand's fit error (``max_rel_error``), not a differentiated
+    fit's.  ``expr`` is F written as ``sum c_k cos(k acos x)``."""
+    from numpy.polynomial import Chebyshev
+
+    mid, half = (lo + hi) / 2, (hi - lo) / 2 * (1 + WIDEN)
     grid = np.linspace(lo, hi, 2001)
-    ref = np.asarray(fun(grid), dtype=float)
+    ref = np.asarray(integrand(grid), dtype=float)
     size = max(float(np.abs(ref).max()), 1e-300)
     best = None
     for deg in range(4, MAX_DEGREE + 1, 2):
-        cheb = Chebyshev.interpolate(fun, deg, domain=[lo, hi])
-        coef = cheb.convert(kind=Polynomial, domain=[lo, hi], window=[lo - c, hi - c]).coef
-        coef = np.array([float(repr(float(a))) for a in coef])
-        err = float(np.abs(np.polynomial.polynomial.polyval(grid - c, coef) - ref).max()) / size
+        cheb = Chebyshev.interpolate(integrand, deg, domain=[mid - half, mid + half])
+        err = float(np.abs(cheb(grid) - ref).max()) / size
         if best is None or err < best[0]:
-            best = (err, deg, coef)
+            best = (err, deg, cheb)
         if err <= FIT_TOL:
             break
-    err, deg, coef = best
-    x = var - centre
-    expr = sp.Add(*[sp.Float(repr(float(a)), 17) * x ** k for k, a in enumerate(coef) if a != 0])
-    return Fit(name, expr, int(len(coef) - 1), float(lo), float(hi), err)
+    err, deg, cheb = best
+    F = cheb.integ(lbnd=q0)
+    x = (var - _f(mid)) / _f(half)
+    expr = sp.Add(*[_f(c) * (1 if k == 0 else x if k == 1 else sp.cos(k * sp.acos(x)))
+                    for k, c in enumerate(F.coef) if c != 0])
+    # the written expression's derivative against the integrand (rounding of the coefficients included)
+    with np.errstate(all="ignore"):
+        d = np.broadcast_to(np.asarray(sp.lambdify(var, sp.diff(expr, var), "numpy")(grid), dtype=float), grid.shape)
+    err = max(err, float(np.abs(d - ref).max()) / size)
+    return Fit(name, expr, int(deg + 1), float(lo), float(hi), err)
 
 
 @dataclass(frozen=True)
