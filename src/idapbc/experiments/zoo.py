@@ -77,6 +77,10 @@ def system_runs(name: str, *, quick: bool, samples: int) -> list[dict]:
                  role=role, scenario=r.scenario.to_dict(), x0=list(map(float, r.x0)), t1=float(r.t1))
         if ctrl == "adaptive-friction-ce":
             m["storage_name"] = "H_z (Prop. 1, Psi1 = 0)"
+            # What Prop. 1 certifies: H_z non-increasing, so Hd(t) <= H_z(0) = Hd(x0) + (r - r_hat(0))^2 / (2 Gamma)
+            # along the run; the state is confined to that sublevel set of Hd and no further.
+            hz0 = np.asarray(sol.Hd, dtype=float)[0]
+            m["certified_hd_bound"] = float(hz0) if np.isfinite(hz0) else None
         out.append({"metrics": m, "solution": sol, "system": s, "q_e": r.design.q_e})
     return out
 
@@ -209,6 +213,15 @@ def report_markdown(payload: dict) -> str:
                          ", ".join(f"{v:.3g}" for v in m.get("final_estimate") or []) or "-"])
     lines.append(md_table(["system", "run", "verdict", "final |q - q_e|", "final |p|", "t1 [s]", "solver status",
                            "max |u|", "storage", "storage non-increasing", "final r_hat"], rows))
+    bounds = [(name, m["certified_hd_bound"]) for name, d in payload["systems"].items() for m in d["runs"]
+              if m.get("certified_hd_bound") is not None]
+    if bounds:
+        lines += ["", "**What Prop. 1 certifies.** H_z = Hd + (r - r_hat)^2 / (2 Gamma) is non-increasing, so along "
+                  "the run Hd(t) <= H_z(0) = Hd(x0) + (r - r_hat(0))^2 / (2 Gamma), and nothing more: the state stays "
+                  "in that sublevel set of Hd. With r_hat(0) = 0 the estimate's error alone contributes r^2 / (2 Gamma). "
+                  "H_z(0) per system: " + "; ".join(f"{n} {b:.4g}" for n, b in bounds) + ". Where that set is not "
+                  "inside the design's box, or not compact (Vd bounded along a direction), the claim has no "
+                  "certificate from this x0 (docs/adaptive-general.md, \"Where Prop. 1 certifies nothing\")."]
     lines += ["", "## Claims", "", claims_table(payload["claims"]), "", "## Figures", "",
               "One figure per system: q, p, u and the storage (Hd for ida-pbc, H_z for Prop. 1) against t, one "
               "column per run, the verdict in each column's title. The initial state is ours, not the "
