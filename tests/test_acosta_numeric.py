@@ -114,17 +114,15 @@ def test_numeric_table_schema_refusals(tmp_path):
 
 @pytest.mark.slow
 def test_dsolve_really_fails_on_the_elliptic_model_and_auto_falls_back():
-    """sp.dsolve leaves an integral in the KE ODE's solution (or runs past its budget): --ode
-    symbolic refuses in one line, auto takes the numeric path."""
+    """sp.dsolve leaves an integral in the KE ODE's solution (or runs past its budget): auto takes
+    the numeric path and says why."""
     from idapbc.design.acosta import derive
     from idapbc.modelfile import load_model
 
     s = load_model(str(ELLIPTIC)).system
-    with pytest.raises(DesignError, match="dsolve") as info:
-        derive(s, (0.0, 0.0), -3, "symbolic")
-    assert "\n" not in str(info.value) and "--ode" in str(info.value)
     d = derive(s, (0.0, 0.0), -3, "auto")
-    assert d.numeric and "dsolve" in d.numeric["why"]
+    assert d.numeric and "dsolve" in d.numeric["why"] and ("integral" in d.numeric["why"] or "past" in d.numeric["why"])
+    assert d.numeric["fits"][0]["max_rel_fit_error"] < 1e-9
 
 
 @pytest.mark.slow

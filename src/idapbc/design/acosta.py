@@ -248,8 +248,10 @@ def _tidy(e: sp.Expr) -> sp.Expr:
     return sp.factor(sp.cancel(sp.together(e)))
 
 
-#: Budget of one tidying step of the numeric path (factor is slow with square roots of trig functions).
-TIDY_TIMEOUT_S = 5.0
+#: Budget of one tidying step of the numeric path (factor is slow with square roots of trig functions;
+#: the synthetic elliptic model's largest took 4.6 s).  Past it the step is skipped, which keeps the
+#: design correct but can make its expressions too long for a model file.
+TIDY_TIMEOUT_S = 60.0
 
 
 def _tidy_bounded(e: sp.Expr) -> sp.Expr:

@@ -26,46 +26,35 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache
+from typing import ClassVar
 
-import numpy as np
 import sympy as sp
 
 from ..errors import DesignError
 from ..systems.cart_pole import cart_pole
 from ..systems.mechanical import MechanicalSystem
 from ..systems.parameters import Parameter
-from .ida_pbc import IDAPBCDesign
+from .local import LocalDesign, zoo_info
 
 _SRC = "derived here (docs/systems/cart-pole.md)"
 
 #: Half-width of the sampled q1 interval (the design needs cos q1 > 0).
 Q1_LIMIT = 1.2
 
-ZOO_INFO = {
-    "name": "cart-pole",
-    "title": "cart-pole with Md(q1) and J2 (Acosta et al. 2005 route, derived)",
-    "x0": (0.5, 0.0, 0.0, 0.0),
-    "t1": 30.0,
-    "controllers": ("ida-pbc", "adaptive-friction-ce", "adaptive-potential-ce"), "uncertain": ("g",),
-    "source": "Acosta, Ortega, Astolfi, Mahindrakar, IEEE TAC 50(12) 2005; design derived in "
-              "idapbc.design.cart_pole",
-}
+ZOO_INFO = zoo_info(
+    "cart-pole", "cart-pole with Md(q1) and J2 (Acosta et al. 2005 route, derived)", (0.5, 0.0, 0.0, 0.0), 30.0,
+    ("ida-pbc", "adaptive-friction-ce", "adaptive-potential-ce"), uncertain=("g",),
+    source="Acosta, Ortega, Astolfi, Mahindrakar, IEEE TAC 50(12) 2005; design derived in idapbc.design.cart_pole")
 
 
 @dataclass(frozen=True)
-class CartPoleDesign(IDAPBCDesign):
+class CartPoleDesign(LocalDesign):
     """An IDA-PBC design valid on |q1| < pi/2 only: verification samples q1 in ±Q1_LIMIT."""
 
-    def sample_states(self, count: int, seed: int = 0, p_scale: float = 2.0) -> np.ndarray:
-        X = super().sample_states(count, seed, p_scale)
-        X[:, 0] = np.random.default_rng(seed + 1).uniform(-Q1_LIMIT, Q1_LIMIT, count)
-        return X
+    LOCAL_INDEX: ClassVar[int] = 0
 
-    def coordinate_box(self) -> tuple[np.ndarray, np.ndarray]:
-        lo, hi = self.system.coordinate_box()
-        lo, hi = lo.copy(), hi.copy()
-        lo[0], hi[0] = -Q1_LIMIT, Q1_LIMIT
-        return lo, hi
+    def local_limit(self) -> float:
+        return Q1_LIMIT
 
 
 @cache

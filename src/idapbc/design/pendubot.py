@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache, cached_property
+from typing import ClassVar
 
 import numpy as np
 import sympy as sp
@@ -43,43 +44,32 @@ from ..errors import DesignError
 from ..symbolic import simplify_residual
 from ..systems.mechanical import MechanicalSystem
 from ..systems.parameters import Parameter
-from .ida_pbc import IDAPBCDesign
+from .local import LocalDesign, zoo_info
 
 _SRC = "derived here (docs/systems/pendubot.md)"
 
 #: Half-width of the q2 interval the design is declared on (n1, n2 are singular at |q2| = pi/2).
 Q2_LIMIT = 1.2
 
-ZOO_INFO = {
-    "name": "pendubot",
-    "title": "Pendubot with Md(q2) and J2 (Acosta et al. 2005 route, derived)",
-    "x0": (0.1, 0.0, 0.0, 0.0),
-    "t1": 20.0,
-    "controllers": ("ida-pbc",),
-    "source": "Acosta, Ortega, Astolfi, Mahindrakar, IEEE TAC 50(12) 2005 route; design derived in "
-              "idapbc.design.pendubot",
-}
+ZOO_INFO = zoo_info(
+    "pendubot", "Pendubot with Md(q2) and J2 (Acosta et al. 2005 route, derived)", (0.1, 0.0, 0.0, 0.0), 20.0,
+    ("ida-pbc",), source="Acosta, Ortega, Astolfi, Mahindrakar, IEEE TAC 50(12) 2005 route; design derived in "
+    "idapbc.design.pendubot")
 
 
 @dataclass(frozen=True)
-class PendubotDesign(IDAPBCDesign):
+class PendubotDesign(LocalDesign):
     """An IDA-PBC design valid on |q2| < pi/2 only: verification samples q2 in ±Q2_LIMIT."""
 
-    def sample_states(self, count: int, seed: int = 0, p_scale: float = 2.0) -> np.ndarray:
-        X = super().sample_states(count, seed, p_scale)
-        X[:, 1] = np.random.default_rng(seed + 1).uniform(-Q2_LIMIT, Q2_LIMIT, count)
-        return X
+    LOCAL_INDEX: ClassVar[int] = 1
+
+    def local_limit(self) -> float:
+        return Q2_LIMIT
 
     @cached_property
     def Md_inv(self) -> sp.Matrix:
         """Adjugate over det Md (= m0 md22 after cancelling); Matrix.inv() takes minutes here."""
         return _inv2(self.Md, self.system.q[1])
-
-    def coordinate_box(self) -> tuple[np.ndarray, np.ndarray]:
-        lo, hi = self.system.coordinate_box()
-        lo, hi = lo.copy(), hi.copy()
-        lo[1], hi[1] = -Q2_LIMIT, Q2_LIMIT
-        return lo, hi
 
 
 # ---------------------------------------------------------------- derivation steps

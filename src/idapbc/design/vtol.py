@@ -39,52 +39,40 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cache
+from typing import ClassVar
 
-import numpy as np
 import sympy as sp
 
 from ..errors import DesignError
 from ..systems.mechanical import MechanicalSystem
 from ..systems.parameters import Parameter
 from ..systems.vtol import vtol
-from .ida_pbc import IDAPBCDesign
+from .local import LocalDesign, zoo_info
 
 _SRC = "derived here (docs/systems/vtol.md)"
 
 #: Fraction of the half-width arccos(k) of the strip on which the design is sampled and checked.
 STRIP_FRACTION = 0.95
 
-ZOO_INFO = {
-    "name": "vtol",
-    "title": "planar VTOL aircraft with G(theta), constant Md (derived)",
-    "x0": (1.0, -0.5, 0.3, 0.0, 0.0, 0.0),
-    "t1": 30.0,
-    "controllers": ("ida-pbc", "adaptive-friction-ce"),
-    "source": "Acosta, Ortega, Astolfi, Mahindrakar, IEEE TAC 50(12) 2005, §VI (model); design derived in "
-              "idapbc.design.vtol",
-}
+ZOO_INFO = zoo_info(
+    "vtol", "planar VTOL aircraft with G(theta), constant Md (derived)", (1.0, -0.5, 0.3, 0.0, 0.0, 0.0), 30.0,
+    ("ida-pbc", "adaptive-friction-ce"), source="Acosta, Ortega, Astolfi, Mahindrakar, IEEE TAC 50(12) 2005, §VI "
+    "(model); design derived in idapbc.design.vtol")
 
 
 @dataclass(frozen=True)
-class VTOLDesign(IDAPBCDesign):
+class VTOLDesign(LocalDesign):
     """An IDA-PBC design defined on |theta| < arccos(k) only: checks sample theta inside it."""
+
+    LOCAL_INDEX: ClassVar[int] = 2
 
     def theta_limit(self) -> float:
         """``STRIP_FRACTION * arccos(k)``, k = f eps / c at the design's values."""
         k = float(self.constant_values()["k"])
         return STRIP_FRACTION * math.acos(k)
 
-    def sample_states(self, count: int, seed: int = 0, p_scale: float = 2.0) -> np.ndarray:
-        X = super().sample_states(count, seed, p_scale)
-        lim = self.theta_limit()
-        X[:, 2] = np.random.default_rng(seed + 1).uniform(-lim, lim, count)
-        return X
-
-    def coordinate_box(self) -> tuple[np.ndarray, np.ndarray]:
-        lo, hi = self.system.coordinate_box()
-        lo, hi = lo.copy(), hi.copy()
-        lo[2], hi[2] = -self.theta_limit(), self.theta_limit()
-        return lo, hi
+    def local_limit(self) -> float:
+        return self.theta_limit()
 
 
 @cache
