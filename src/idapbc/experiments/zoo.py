@@ -142,7 +142,9 @@ def make_claims(name: str, rows: list[dict]) -> list[Claim]:
             f"{m['outcome_text']} ({m['t1']:g} s run, status {m['status']})",
             "reproduced" if ok else "not reproduced",
             ("outcome verdict converged: final |q - q_e| and |p| within the tolerance" if ok else
-             f"outcome verdict {m['verdict']}: the run does not end at (q_e, 0)") + "; x0 is our choice",
+             f"outcome verdict {m['verdict']}: the run does not end at (q_e, 0)") + "; x0 is our choice"
+            + (f"; Prop. 1 certifies only Hd <= H_z(0) = {m['certified_hd_bound']:.4g} from it"
+               if not ok and m.get("certified_hd_bound") is not None else ""),
             id=f"zoo.{name}.{m['key']}",
             short=f"{name}: " + ("IDA-PBC stabilises" if m["controller"] == "ida-pbc" else
                                  f"Prop. 1 (r = {m['friction']:g}) stabilises"),
