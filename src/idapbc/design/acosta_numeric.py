@@ -3,19 +3,19 @@ not symbolic.
 
 When ``sympy.dsolve`` finds no closed form for the kinetic-energy ODE of the construction (or runs
 past :data:`DSOLVE_TIMEOUT_S`, or ``--ode numeric`` asks for it), the ODE ``h' = c(q_r) h``,
-``h(q_e) = 1`` (it is linear and homogeneous in n_r = kappa n_r(q_e) h) is integrated with
+``h(q_e) = 1`` (linear and homogeneous in n_r = n_r(q_e) h) is integrated with
 ``scipy.integrate.solve_ivp`` (DOP853, dense output) on the declared box, together with the
-particular potential ``W' = dV/dq_r / (n_r / kappa)`` along the (straight or curved)
-characteristics and, where SymPy has no antiderivative, ``U' = u``.  Each is replaced by a
-polynomial in ``q_r - q_e,r`` (Chebyshev interpolation on the box, converted to powers, the
-written coefficients' error measured on a dense grid: :class:`Fit`), so that the design is an
-ordinary expression a model file can hold.
+particular potential ``W' = dV/dq_r / (n_r / kappa)``.  The design itself carries
+``G = log h`` and ``W`` as Chebyshev series of their integrands integrated term by term
+(:func:`fit_integral`; U = int u dq_r too where SymPy has no antiderivative): their derivatives are
+the fitted integrands exactly, and solve_ivp's solution is the cross-check (its gap is reported).
+They are ordinary expressions a model file can hold.
 
-**What that costs.**  The polynomial solves the ODE only up to its fit error, so the matching
+**What that costs.**  The fits solve the equations only up to their error, so the matching
 equations hold up to a small residual, not exactly: a :class:`NumericDesign` checks them on a grid
 of states over its box against its declared relative :attr:`NumericDesign.tolerance` and labels
-the result "numeric, not a proof".  The fits are made at the nominal parameter values: the design
-matches the model at those values only (``verify(overrides=...)`` at other values fails).
+the result "numeric, not a proof".  The fits (and J2) are made at the nominal parameter values: the
+design matches the model at those values only (``verify(overrides=...)`` at other values fails).
 """
 
 from __future__ import annotations
@@ -142,7 +142,7 @@ def fit_integral(name: str, integrand: Callable[[np.ndarray], np.ndarray], lo: f
 
 @dataclass(frozen=True)
 class NumericDesign(BoxedDesign):
-    """A :class:`BoxedDesign` whose Md and Vd contain polynomial fits of numeric solutions
+    """A :class:`BoxedDesign` whose Md and Vd contain Chebyshev fits of numeric solutions
     (module docstring).  :meth:`verify` checks the matching equations on a grid of states over
     the box, relative residual <= ``tolerance``, and says "numeric, not a proof"."""
 
@@ -201,7 +201,7 @@ class NumericDesign(BoxedDesign):
                 g = residual_check(c.name, c.equation, lhs, rhs, coords=s.q, args=[s.q, s.p], samples=X, subs=sub,
                                    arg_names=names, tol=self.tolerance, symbolic=False)
                 rel = g.numeric_worst / max(g.numeric_scale or 0.0, 1.0)
-                c = replace(g, symbolic=f"not zero: {LABEL} (Md, Vd contain polynomial fits)", symbolic_zero=None,
+                c = replace(g, symbolic=f"not zero: {LABEL} (Md, Vd contain Chebyshev fits)", symbolic_zero=None,
                             detail=f"{LABEL}: max |residual| {g.numeric_worst:.3g} = {rel:.3g} x max(scale, 1) "
                                    f"over {len(X)} states ({GRID_POINTS}^{s.n} grid on the box + {samples} "
                                    f"random), tolerance {self.tolerance:g}")
