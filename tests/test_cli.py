@@ -169,6 +169,8 @@ def _base_args(option):
 
     if option.flag == "--believe":  # its example believes the disk-on-disk's theta
         return ["disk-on-disk"]
+    if option.flag == "--est-q-momentum":  # needs a constant M, a p-free regression and filter order >= 2
+        return ["disk-on-disk", "--controller", "adaptive-potential", "--estimator", "drem", "--est-filter-order", "2"]
     if option.field and option.field.startswith("estimator"):  # an estimator drives an adaptive controller
         est = [] if option.field == "estimator" else ["--estimator", next(
             k for k, e in registry.estimators().items() if any(g.name == option.field[16:] for g in e.gains))

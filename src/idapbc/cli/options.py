@@ -182,7 +182,10 @@ def estimator_options() -> list[Option]:
         defaults = sorted({str(gg.default) for _, gg in users if gg.default is not None})
         text = f"{g.doc}{' [' + g.constraint + ']' if g.constraint else ''}; estimators: {who}"
         # a value other than the default, valid for the gain (the option test changes each one)
-        example = ("false",) if g.type == "bool" else ("0.5",) if g.constraint == "in (0, 1)" else ("3",)
+        if g.type == "bool":
+            example = ("true",) if g.default is False else ("false",)  # None: on where it applies
+        else:
+            example = ("0.5",) if g.constraint == "in (0, 1)" else ("3",)
         out.append(Option((flag,), f"estimator_gains.{g.name}", text, ", ".join(defaults) or None, {}, example))
     return out
 
