@@ -316,3 +316,48 @@ def test_auto_records_the_fallback(cache_dir, capsys):
                  "11", "--solver", "dopri8", "--engine", "auto", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["engine"] == "jax" and "dopri8" in out["engine_fallback"]
+
+
+def test_c_error_norm_is_numpy_error_norm_bit_for_bit(acrobot):
+    """The C sweep's |q - q_e| (idapbc_qerr, angles wrapped as numpy.remainder does) equals
+    metrics.error_norm exactly, edge values included, for 1 to 4 coordinates; the metrics and
+    verdicts given it equal those computed without it."""
+    from idapbc import metrics
+    from idapbc.outcome import verdicts_batch
+
+    loop = engine_c.generate(acrobot.plant, acrobot.controller)
+    lib, P = loop.library(), engine_c._ptr
+    rng = np.random.default_rng(3)
+    tp = 2 * np.pi
+    edge = np.array([0.0, -0.0, np.pi, -np.pi, tp, -tp, 3 * np.pi, -3 * np.pi, np.nextafter(np.pi, 0),
+                     np.nextafter(-np.pi, 0), 1e-300, -5e-324, 1e300, -1e17, np.inf, -np.inf, np.nan, 7.0, -7.0,
+                     np.nextafter(tp, 0) - np.pi, -np.pi - 1e-16])
+    for nq in (1, 2, 3, 4):
+        for trial in range(3):
+            y = rng.normal(size=(20_000, nq + 3)) * rng.choice([1e-3, 1.0, 3.0, 10.0, 1e3, 1e8], size=(20_000, 1))
+            y[:edge.size * nq, :nq] = rng.choice(edge, size=(edge.size * nq, nq))
+            qe = (np.full(nq, np.pi), rng.normal(size=nq), np.zeros(nq))[trial]
+            ang = np.ones(nq, bool) if trial == 0 else rng.random(nq) < 0.6
+            with np.errstate(all="ignore"):
+                ref = metrics.error_norm(y.reshape(200, 100, -1)[..., :nq], qe, ang).ravel()
+            out = np.empty(y.shape[0])
+            lib.idapbc_qerr(y.shape[0], nq + 3, nq, P(np.ascontiguousarray(y)), P(np.ascontiguousarray(qe, float)),
+                            P(np.ascontiguousarray(ang, float)), P(out))
+            np.testing.assert_array_equal(out, ref)  # NaN where NaN, else the same bits
+    # through the loop, on real trajectories (stopped ones NaN-masked), into metrics and verdicts
+    x0 = np.asarray(acrobot.x0) + rng.normal(0.0, 1.5, (30, 4))
+    from idapbc.batch import simulate_batch
+
+    b = simulate_batch(acrobot.plant, acrobot.controller, x0, 20.0, engine="c", samples=61, max_steps=400,
+                       divergence=50.0)
+    d = acrobot.controller.design
+    err = loop.error_norm(b.y, b.q_e, b.angles)
+    with np.errstate(invalid="ignore"):
+        np.testing.assert_array_equal(err, metrics.error_norm(b.q, b.q_e, b.angles))
+    assert np.isnan(err).any() and np.isfinite(err).any()
+    m0, m1 = b.metrics(), b.metrics(error_norm=err)
+    for k in m0:
+        np.testing.assert_array_equal(m0[k], m1[k])
+    labels = [s.label for s in b.status]
+    assert verdicts_batch(b.t, b.y, b.Hd, b.q_e, b.angles, statuses=labels, design=d).tolist() == \
+        verdicts_batch(b.t, b.y, b.Hd, b.q_e, b.angles, statuses=labels, design=d, error_norm=err).tolist()

@@ -43,7 +43,7 @@ from .errors import IDAPBCError, SimulationInputError
 #: Solvers the C loop implements (the others need ``engine='jax'``).
 C_SOLVERS = ("tsit5", "dopri5")
 #: Bumped when the C interface or the generated layout changes (part of every key).
-ABI = 2
+ABI = 3
 _FLAGS = ("-std=c99", "-O3", "-fPIC", "-shared")
 #: idapbc.design.critical_points.EIG_TOL (checked equal by the tests)
 EIG_TOL = 1e-8
@@ -145,6 +145,22 @@ class CLoop:
 
     def rhs(self, ys, prm=None) -> np.ndarray:
         return self._rows("idapbc_rhs", self.dim, ys, prm)
+
+    def error_norm(self, ys, q_e, angles) -> np.ndarray:
+        """:func:`idapbc.metrics.error_norm` of the coordinates of ``ys (..., dim)``, shape ``(...)``:
+        the same values (bit-identical), computed in C across rows in parallel."""
+        if self.n > 4:  # the C sum's order is checked against NumPy's reduction up to n = 4
+            from .metrics import error_norm
+
+            return error_norm(np.asarray(ys, dtype=float)[..., :self.n], q_e, angles)
+        ys = np.ascontiguousarray(ys, dtype=np.float64)
+        lead = ys.shape[:-1]
+        flat = ys.reshape(-1, ys.shape[-1])
+        qe = np.ascontiguousarray(q_e, dtype=np.float64).reshape(self.n)
+        ang = np.ascontiguousarray(np.asarray(angles, dtype=bool), dtype=np.float64).reshape(self.n)
+        out = np.empty(flat.shape[0])
+        self.library().idapbc_qerr(flat.shape[0], flat.shape[1], self.n, _ptr(flat), _ptr(qe), _ptr(ang), _ptr(out))
+        return out.reshape(lead)
 
     def vd(self, q) -> tuple[float, np.ndarray, np.ndarray]:
         """The design's Vd(q), grad Vd (n,) and Hessian (n, n) at nominal values (one point)."""
@@ -368,6 +384,8 @@ def _declare(lib) -> Any:
     for name in ("idapbc_post", "idapbc_mon", "idapbc_rhs"):
         getattr(lib, name).argtypes = [L, L, P, P, P]
         getattr(lib, name).restype = None
+    lib.idapbc_qerr.argtypes = [L, L, Int, P, P, P, P]
+    lib.idapbc_qerr.restype = None
     lib.idapbc_vd.argtypes = [L, P, P]
     lib.idapbc_vd.restype = None
     if lib.idapbc_abi() != ABI:
@@ -819,12 +837,14 @@ def _finish(plan: Plan, spec, integrated: tuple) -> dict:
         uncertain_names=plan.uncertain_names, coordinate_names=meta["coordinate_names"],
         momentum_names=meta["momentum_names"], state_names=meta["state_names"], q_e=plan.q_e, angles=plan.angles,
         system=meta["system"], controller=meta["controller"], options=opts, engine="c", u_max=meta["u_max"])
-    m = sol.metrics(tol=spec.tol, band=spec.band)
+    # |q - q_e| at every sample, once, in C (the metrics' and the verdicts' costliest NumPy pass)
+    err = loop.error_norm(sol.y, plan.q_e, plan.angles)
+    m = sol.metrics(tol=spec.tol, band=spec.band, error_norm=err)
     from .results import Status
 
     labels = [Status(int(c)).label for c in sol.codes]
     verdicts = verdicts_batch(sol.t, sol.y, sol.Hd, plan.q_e, plan.angles, statuses=labels,
-                              design=_lazy_design(plan), tol=spec.tol)
+                              design=_lazy_design(plan), tol=spec.tol, error_norm=err)
     res: dict[str, Any] = {"verdict": np.array([VERDICTS.index(v) for v in verdicts], dtype=np.int64),
                            "index": np.int64(index), "digest": np.str_(spec.digest()), "sample": np.arange(lo, hi),
                            "codes": sol.codes.astype(np.int64), "t_final": sol.t_final, "steps": sol.steps,

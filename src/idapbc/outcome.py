@@ -319,12 +319,14 @@ def classify_batch(t, y, storage, q_e, angles, *, statuses=None, design=None, ja
 
 
 def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
-                   tol: float = defaults.CONVERGENCE_TOL) -> np.ndarray:
+                   tol: float = defaults.CONVERGENCE_TOL, error_norm=None) -> np.ndarray:
     """The verdicts of :func:`classify_batch` without a linearisation ((B,) object array), without
     building every :class:`Outcome`: :func:`classify`'s tests, evaluated for the whole batch at
     once; only a run at rest away from q_e (``settled_elsewhere`` or not: Vd at the rest point
     decides) goes through :func:`classify` itself.  ``classify`` costs about 1.8 ms per
-    trajectory (load 9), more than the C engine's integration of one."""
+    trajectory (load 9), more than the C engine's integration of one.  ``error_norm``: the
+    (B, T) :func:`idapbc.metrics.error_norm` of ``y``'s coordinates when already computed
+    (the C engine's, bit-identical), else computed here."""
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     S = np.asarray(storage, dtype=float)
@@ -344,7 +346,8 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
     w0 = int(np.searchsorted(t, t[-1] - FINAL_WINDOW * (t[-1] - t[0])))
     w0 = min(max(w0, 0), T - 2)
     with np.errstate(invalid="ignore"):
-        err_q = np.linalg.norm(_metrics.coordinate_error(y[:, -1, :n], q_e, angles), axis=-1)
+        err_q = np.linalg.norm(_metrics.coordinate_error(y[:, -1, :n], q_e, angles), axis=-1) \
+            if error_norm is None else np.asarray(error_norm)[:, -1]
         err_p = np.linalg.norm(y[:, -1, n:2 * n], axis=-1)
         settled = np.abs(S[:, -1] - S[:, w0]) <= STORAGE_SETTLE_RTOL * np.abs(S[:, 0] - S[:, -1]) \
             + 1e-12 * np.maximum(1.0, np.abs(S[:, 0]))
@@ -361,7 +364,8 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
         lo = min(w0, q3)
         q, p = yy[:, lo:, :n], yy[:, lo:, n:2 * n]
         with np.errstate(invalid="ignore"):
-            eq = np.linalg.norm(_metrics.coordinate_error(q, q_e, angles), axis=-1)
+            eq = np.linalg.norm(_metrics.coordinate_error(q, q_e, angles), axis=-1) if error_norm is None \
+                else np.asarray(error_norm)[idx, lo:]
             ep = np.linalg.norm(p, axis=-1)
             err = np.maximum(eq, ep)
             drift = np.max(np.linalg.norm(q[:, w0 - lo:] - q[:, -1:], axis=-1), axis=1)

@@ -197,7 +197,8 @@ class BatchSolution(Result):
                          "params": self.params, "engine": self.engine})
 
     # ------------------------------------------------------------------ metrics
-    def metrics(self, *, tol: float = D.CONVERGENCE_TOL, band: float = D.SETTLING_BAND) -> dict[str, np.ndarray]:
+    def metrics(self, *, tol: float = D.CONVERGENCE_TOL, band: float = D.SETTLING_BAND,
+                error_norm=None) -> dict[str, np.ndarray]:
         """Per-sample metrics (:mod:`idapbc.metrics`), NaN where undefined.
 
         * ``success``: the integration completed (status success);
@@ -208,13 +209,16 @@ class BatchSolution(Result):
         * ``max_abs_u``, ``control_energy`` (``int |u|^2 dt``, trapezoidal on the samples);
         * ``estimate_error``: ``|theta_hat(t1) - theta|`` for a controller estimating plant
           parameters (``uncertain_names``), NaN otherwise.
+
+        ``error_norm``: :func:`idapbc.metrics.error_norm` of ``q`` when already computed (the C
+        engine computes it in C, bit-identical), shape ``(N, T)``.
         """
         q, p = self.q, self.p
         success = self.success
         final_q, final_p = q[:, -1], p[:, -1]
         with np.errstate(invalid="ignore"):
             converged = success & _metrics.converged(final_q, final_p, self.q_e, self.angles, tol)
-            err = _metrics.error_norm(q, self.q_e, self.angles)
+            err = _metrics.error_norm(q, self.q_e, self.angles) if error_norm is None else error_norm
             settle = _metrics.settling_time(self.t, err, band)
             settle = np.where(success, settle, np.nan)
             if self.theta.shape[1] and self.xi.shape[-1] == self.theta.shape[1]:

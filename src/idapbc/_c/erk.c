@@ -137,7 +137,7 @@ static void integrate(const double *y0, const double *prm, const opts_t *o, doub
     rhs(ysafe, prm, fend);
 }
 
-int idapbc_abi(void) { return 2; }
+int idapbc_abi(void) { return 3; }
 int idapbc_dim(void) { return DIM; }
 int idapbc_np(void) { return NP; }
 int idapbc_npost(void) { return NPOST; }
@@ -174,6 +174,10 @@ void idapbc_run(long N, const double *y0s, const double *prm, double t0, double 
  * Non-finite rows give NaN (as the JAX engine, which evaluates at 0 and masks). */
 static void rows(void (*fn)(const double *, const double *, double *), int width, long R, long per,
                  const double *y, const double *prm, double *out) {
+    /* rows are independent: parallel across them gives the same values as a serial loop */
+#ifdef _OPENMP
+#pragma omp parallel for schedule(static) if (R >= 4096)
+#endif
     for (long r = 0; r < R; r++) {
         int finite = 1;
         for (int i = 0; i < DIM; i++) finite &= isfinite(y[r * DIM + i]) ? 1 : 0;
@@ -192,3 +196,38 @@ void idapbc_vd(long R, const double *q, double *out) {
     for (long r = 0; r < R; r++) vdf(q + r * NQ, (const double *)0, out + r * NVD);
 }
 void idapbc_rhs(long R, long per, const double *y, const double *prm, double *out) { rows(rhs, DIM, R, per, y, prm, out); }
+
+/* numpy.remainder(a, b) for float64 (npy_divmod: fmod, then Python's sign convention). */
+static double py_remainder(double a, double b) {
+    double mod = fmod(a, b);
+    if (mod != 0.0 || isnan(mod)) {
+        if ((b < 0) != (mod < 0)) mod += b;
+    } else {
+        mod = copysign(0.0, b);
+    }
+    return mod;
+}
+
+/* |q - q_e| with angle coordinates wrapped to [-pi, pi), at R rows of y (row r at y + r * stride,
+ * q its first nq entries): idapbc.metrics.error_norm term for term, i.e. e = q - q_e, angles
+ * (wrap_angle) remainder(e + pi, 2 pi) - pi, then numpy.linalg.norm's sqrt of the squares added
+ * in coordinate order, as numpy's reduction over a short last axis does.  Bit-identical to NumPy
+ * for nq <= 4 (checked by tests/test_engine_c.py; engine_c falls back to NumPy beyond); NaN rows
+ * stay NaN. */
+void idapbc_qerr(long R, long stride, int nq, const double *y, const double *qe, const double *angle,
+                 double *out) {
+    const double two_pi = 2 * M_PI;
+#ifdef _OPENMP
+#pragma omp parallel for schedule(static) if (R >= 4096)
+#endif
+    for (long r = 0; r < R; r++) {
+        const double *q = y + r * stride;
+        double acc = 0.0;
+        for (int i = 0; i < nq; i++) {
+            double e = q[i] - qe[i];
+            if (angle[i] != 0.0) e = py_remainder(e + M_PI, two_pi) - M_PI;
+            acc = i == 0 ? e * e : acc + e * e;
+        }
+        out[r] = sqrt(acc);
+    }
+}
