@@ -489,13 +489,16 @@ def batch_arrays(loop: CLoop, out: dict, prm) -> dict:
     from .results import decode
 
     ys = out["ys"]
-    finite = np.all(np.isfinite(ys), axis=-1)
     m = loop.m
     codes = decode(out["code"], out["y_end"], out["rhs_end"])
-    if finite.all():  # the common case: no masking copies
+    # the common case, no masking copies: a finite sum means every sample is finite (one cheap pass)
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = np.sum(ys)
+    if np.isfinite(total) or np.all(np.isfinite(ys)):
         po = loop.post(ys, prm)
         return {"y": ys, "u": po[..., :m], "H": po[..., m], "Hd": po[..., m + 1], "codes": codes,
                 "theta": po[:, 0, m + 2:].copy()}
+    finite = np.all(np.isfinite(ys), axis=-1)
     po = loop.post(np.where(finite[..., None], ys, 0.0), prm)
     mask = finite[..., None]
     return {"y": np.where(mask, ys, np.nan), "u": np.where(mask, po[..., :m], np.nan),

@@ -334,7 +334,10 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
     n = q_e.size
     B, T = S.shape
     st = np.array([_status_value(s) for s in statuses], dtype=object)
-    finite = np.all(np.isfinite(y), axis=-1) & np.isfinite(S)
+    # a finite sum means every sample is finite (one cheap pass); else the per-sample test
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = np.sum(y)
+    finite = np.isfinite(S) if np.isfinite(total) else np.all(np.isfinite(y), axis=-1) & np.isfinite(S)
     any_f, all_f = finite.any(axis=1), finite.all(axis=1)
     stopped = np.isin(st, ("diverged", "nonfinite"))
     out = np.empty(B, dtype=object)
@@ -356,13 +359,15 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
     # The remaining branches of classify (without a linearisation), on the rows still undecided.
     idx = np.flatnonzero(rest & ~converged)
     if idx.size:
-        yy, SS = y[idx], S[idx]
+        SS = S[idx]
         half = T // 2
         q3, q4 = int(0.5 * T), int(0.75 * T)
         # classify's tests read q and p from w0 (or q3) on, and the distance at 0, T/2 and the end
-        # only: the same formulas on those samples (elementwise, so identical values)
+        # only: the same formulas on those samples (elementwise, so identical values); only those
+        # samples of the undecided rows are copied
         lo = min(w0, q3)
-        q, p = yy[:, lo:, :n], yy[:, lo:, n:2 * n]
+        tail = y[idx, lo:, :2 * n]
+        q, p = tail[..., :n], tail[..., n:]
         with np.errstate(invalid="ignore"):
             eq = np.linalg.norm(_metrics.coordinate_error(q, q_e, angles), axis=-1) if error_norm is None \
                 else np.asarray(error_norm)[idx, lo:]
@@ -372,7 +377,7 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
             at_rest = (np.max(ep[:, w0 - lo:], axis=1) <= tol) & (drift <= tol)
             elsewhere = at_rest & ~(eq[:, -1] <= tol)  # a rest point away from q_e: Vd decides (classify)
             max_rise = np.max(SS - np.fmin.accumulate(SS, axis=1), axis=1)
-            picks = yy[:, [0, half, T - 1], :2 * n]
+            picks = y[idx[:, None], [0, half, T - 1], :2 * n]
             dist = np.linalg.norm(np.concatenate([picks[..., :n] - q_e, picks[..., n:]], axis=-1), axis=-1)
             s_growth = (SS[:, -1] - SS[:, 0]) / np.maximum(np.abs(SS[:, 0]), 1e-300)
             d_growth = dist[:, 2] / np.maximum(dist[:, 0], tol)
