@@ -246,11 +246,10 @@ def test_vectorised_verdicts_equal_classify(acrobot):
 
 
 def test_rest_point_check_without_sympy(acrobot):
-    """The C plan's Vd, gradient and Hessian equal the design's vd_functions; the Hessian's kind
-    is classified as critical_points.classify_hessian does (the copy avoids importing SymPy)."""
+    """The C plan's Vd, gradient and Hessian equal the design's vd_functions (the Hessian's kind
+    comes from idapbc.rest_points, which both paths use)."""
     from idapbc.design import critical_points as cp
 
-    assert engine_c.EIG_TOL == cp.EIG_TOL
     loop = engine_c.generate(acrobot.plant, acrobot.controller)
     f, g, h = cp.vd_functions(acrobot.controller.design)[:3]
     rng = np.random.default_rng(0)
@@ -259,8 +258,6 @@ def test_rest_point_check_without_sympy(acrobot):
         _close(v, f(q))
         _close(gr, g(q))
         _close(he, h(q))
-    for eig in ([1.0, 2.0], [-1.0, -3.0], [1.0, -1.0], [0.0, 1.0], [1e-12, 5.0], [-2e-9, 1.0]):
-        assert engine_c._LazyDesign.classify_hessian(eig) == cp.classify_hessian(eig)
 
 
 def test_pipelined_chunks_equal_one_at_a_time(cache_dir):

@@ -16,7 +16,7 @@ from .errors import SimulationInputError
 def finite_positive(name: str, value, *, sep: str = ": ") -> float:
     """``value`` as a float when it is a finite real number > 0 (not a bool), else the one-line
     error ``NAME: must be a finite number > 0, got VALUE`` (``sep`` joins name and text)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or not value > 0:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) or not float(value) > 0:
         raise SimulationInputError(f"{name}{sep}must be a finite number > 0, got {value!r}")
     return float(value)
 

@@ -45,8 +45,6 @@ C_SOLVERS = ("tsit5", "dopri5")
 #: Bumped when the C interface or the generated layout changes (part of every key).
 ABI = 3
 _FLAGS = ("-std=c99", "-O3", "-fPIC", "-shared")
-#: idapbc.design.critical_points.EIG_TOL (checked equal by the tests)
-EIG_TOL = 1e-8
 _SUPPORTS = ("--engine c supports continuous-time tsit5/dopri5 runs of the registered controllers "
              "(no sample period, noise, estimator or MuJoCo plant)")
 
@@ -656,20 +654,6 @@ class _LazyDesign:
             return vd_functions(_realise(self._plan).controller.design, vd_values)[:3]
         loop = self._plan.loop
         return (lambda q: loop.vd(q)[0], lambda q: loop.vd(q)[1], lambda q: loop.vd(q)[2])
-
-    @staticmethod
-    def classify_hessian(eig) -> str:
-        """:func:`idapbc.design.critical_points.classify_hessian` (that module imports SymPy);
-        ``tests/test_engine_c.py`` checks that the two agree."""
-        eig = np.asarray(eig, dtype=float)
-        scale = max(1.0, float(np.abs(eig).max(initial=0.0)))
-        if np.any(np.abs(eig) <= EIG_TOL * scale):
-            return "degenerate"
-        if np.all(eig > 0):
-            return "minimum"
-        if np.all(eig < 0):
-            return "maximum"
-        return "saddle"
 
     def __getattr__(self, name):
         if name.startswith("_"):

@@ -156,9 +156,7 @@ def _vd_fns(design, vd_values: Mapping[str, float] | None):
 
 def _critical_info(design, q, vd_values: Mapping[str, float] | None) -> dict:
     """As :func:`idapbc.design.critical_points.critical_point_at`, with cached functions."""
-    kind_of: Any = getattr(type(design), "classify_hessian", None)  # the C engine's copy (no SymPy)
-    if kind_of is None:
-        from .design.critical_points import classify_hessian as kind_of
+    from .rest_points import classify_hessian as kind_of
 
     f, g, h, vqe = _vd_fns(design, vd_values)
     q = np.asarray(q, dtype=float)

@@ -697,10 +697,10 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
 
     sched = scheduler if isinstance(scheduler, Scheduler) else parse_scheduler(scheduler)
     if sched.distributed:  # tasks get plain data (the C engine: and its plan); chunks arrive in completion order
-        task, extra = compute.task() if hasattr(compute, "task") else (compute_chunk_task, (jax_cache,))
+        task, extra = compute.task() if hasattr(compute, "task") else (compute_chunk_task, (jax_cache,))  # type: ignore[union-attr]
         chunks = map_unordered(sched, task, todo, spec.to_dict(), *extra)
     elif hasattr(compute, "iterate"):  # the C engine: the next chunk integrates while this one is written
-        chunks = compute.iterate(spec, ctx, todo, x0s, xi0s, params)
+        chunks = compute.iterate(spec, ctx, todo, x0s, xi0s, params)  # type: ignore[union-attr]
     else:
         chunks = ((i, (compute or compute_chunk)(spec, ctx, i, x0s, xi0s, params)) for i in todo)
     try:

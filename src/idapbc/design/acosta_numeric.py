@@ -128,10 +128,11 @@ def fit_integral(name: str, integrand: Callable[[np.ndarray], np.ndarray], lo: f
             best = (err, deg, cheb)
         if err <= FIT_TOL:
             break
+    assert best is not None  # the loop runs at least once (4 <= MAX_DEGREE)
     err, deg, cheb = best
     F = cheb.integ(lbnd=q0)
     x = (var - _f(mid)) / _f(half)
-    expr = sp.Add(*[_f(c) * (1 if k == 0 else x if k == 1 else sp.cos(k * sp.acos(x)))
+    expr = sp.Add(*[_f(float(c)) * (1 if k == 0 else x if k == 1 else sp.cos(k * sp.acos(x)))
                     for k, c in enumerate(F.coef) if c != 0])
     # the written expression's derivative against the integrand (rounding of the coefficients included)
     with np.errstate(all="ignore"):
@@ -192,7 +193,7 @@ class NumericDesign(BoxedDesign):
         ke = gradient((p.T * s.Minv * p)[0, 0], s.q)
         ked = gradient((p.T * self.Md_inv * p)[0, 0], s.q)
         pairs = {"kinetic-energy matching": (s.G_perp * ke,
-                                             s.G_perp * (self.Md * s.Minv * ked - 2 * self.J2 * self.Md_inv * p)),
+                                             s.G_perp * (self.Md * s.Minv * ked - 2 * self.J2 * self.Md_inv * p)),  # type: ignore[operator]
                  "potential-energy matching": (s.G_perp * s.grad_V, s.G_perp * self.Md * s.Minv * self.grad_Vd)}
         checks = []
         for c in base.checks:
@@ -200,7 +201,7 @@ class NumericDesign(BoxedDesign):
                 lhs, rhs = pairs[c.name]
                 g = residual_check(c.name, c.equation, lhs, rhs, coords=s.q, args=[s.q, s.p], samples=X, subs=sub,
                                    arg_names=names, tol=self.tolerance, symbolic=False)
-                rel = g.numeric_worst / max(g.numeric_scale or 0.0, 1.0)
+                rel = (g.numeric_worst or 0.0) / max(g.numeric_scale or 0.0, 1.0)
                 c = replace(g, symbolic=f"not zero: {LABEL} (Md, Vd contain Chebyshev fits)", symbolic_zero=None,
                             detail=f"{LABEL}: max |residual| {g.numeric_worst:.3g} = {rel:.3g} x max(scale, 1) "
                                    f"over {len(X)} states ({GRID_POINTS}^{s.n} grid on the box + {samples} "

@@ -24,9 +24,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from ..errors import DesignError
+from ..rest_points import EIG_TOL, classify_hessian
 from ..symbolic import gradient, hessian, numpy_function
 
 #: Default half-widths of the search box: angles and other coordinates.
@@ -37,8 +37,6 @@ SOBOL_STARTS = 1024
 GRID_PER_AXIS = 17
 #: A root is accepted when |grad Vd| <= GRAD_TOL * max(1, |Hessian|).
 GRAD_TOL = 1e-9
-#: Relative threshold on Hessian eigenvalues for "degenerate".
-EIG_TOL = 1e-8
 
 
 @dataclass(frozen=True)
@@ -162,19 +160,6 @@ def vd_functions(design, overrides: Mapping[str, float] | None = None):
     h = numpy_function([s.q], hessian(Vd, s.q))
     return (lambda q: float(f(np.asarray(q, float))), lambda q: np.asarray(g(np.asarray(q, float))).reshape(-1),
             lambda q: np.asarray(h(np.asarray(q, float))), f, g, h)
-
-
-def classify_hessian(eig: ArrayLike, eig_tol: float = EIG_TOL) -> str:
-    """Kind of a critical point from its Hessian eigenvalues (see module docstring)."""
-    eig = np.asarray(eig, dtype=float)
-    scale = max(1.0, float(np.abs(eig).max(initial=0.0)))
-    if np.any(np.abs(eig) <= eig_tol * scale):
-        return "degenerate"
-    if np.all(eig > 0):
-        return "minimum"
-    if np.all(eig < 0):
-        return "maximum"
-    return "saddle"
 
 
 def critical_point_at(design, q, overrides: Mapping[str, float] | None = None, *, eig_tol: float = EIG_TOL) -> dict:
