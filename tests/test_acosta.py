@@ -1,8 +1,5 @@
 """``--method acosta2005``: the generic Md(q_r), J2(q, p) synthesis (idapbc.design.acosta)."""
 
-import contextlib
-import io
-import json
 import re
 from pathlib import Path
 
@@ -11,6 +8,7 @@ import pytest
 import sympy as sp
 
 import idapbc
+from cli_helpers import main_json as _main_json
 from idapbc.cli import main
 from idapbc.design.acosta import BoxedDesign, acosta_design, derive
 from idapbc.errors import DesignError, ModelFileError
@@ -20,14 +18,6 @@ from idapbc.systems.cart_pole import cart_pole
 idapbc.configure()
 
 HEAVY = Path(__file__).parent / "data" / "cart-pole-heavy.toml"
-
-
-def _main_json(argv):
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = main(argv)
-    out = buf.getvalue()
-    return rc, (json.loads(out) if out.strip() else None)
 
 
 @pytest.fixture(scope="module")

@@ -1,9 +1,6 @@
 """The numeric path of ``--method acosta2005`` (idapbc.design.acosta_numeric): the KE ODE integrated
 numerically, Md and Vd carrying Chebyshev fits, the matching checked on a grid ("numeric, not a proof")."""
 
-import contextlib
-import io
-import json
 import re
 from pathlib import Path
 
@@ -12,7 +9,7 @@ import pytest
 import sympy as sp
 
 import idapbc
-from idapbc.cli import main
+from cli_helpers import main_json as _main_json
 from idapbc.design.acosta import acosta_design
 from idapbc.design.acosta_numeric import LABEL, TOLERANCE, NumericDesign, fit_integral
 from idapbc.errors import DesignError, ModelFileError
@@ -23,14 +20,6 @@ idapbc.configure()
 ELLIPTIC = Path(__file__).parent / "data" / "cart-pole-elliptic.toml"
 HEAVY = Path(__file__).parent / "data" / "cart-pole-heavy.toml"
 GAINS = dict(kappa=0.1, m0=1.0, k_z=3.0, kv=10.0)
-
-
-def _main_json(argv):
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = main(argv)
-    out = buf.getvalue()
-    return rc, (json.loads(out) if out.strip() else None)
 
 
 def test_fit_integral_differentiates_back_to_its_integrand():

@@ -18,15 +18,22 @@ def _results(directory):
         return {k: z[k] for k in z.files}
 
 
-def test_local_cluster_is_bit_identical_to_in_process(tmp_path):
+def _in_process_and_on_a_cluster(tmp_path, args) -> str:
+    """Run ``args`` in process and with ``--scheduler local:2``; assert the results are byte-identical;
+    return the Dask sweep's directory."""
     a, b = str(tmp_path / "inprocess"), str(tmp_path / "dask")
-    assert main(ARGS + ["--out", a]) == 0
-    assert main(ARGS + ["--scheduler", "local:2", "--out", b]) == 0
+    assert main(args + ["--out", a]) == 0
+    assert main(args + ["--scheduler", "local:2", "--out", b]) == 0
     ra, rb = _results(a), _results(b)
     assert sorted(ra) == sorted(rb) and ra["codes"].size == 400
     for k in ra:
         assert ra[k].dtype == rb[k].dtype and ra[k].shape == rb[k].shape, k
         assert ra[k].tobytes() == rb[k].tobytes(), f"{k} differs between the in-process and the Dask sweep"
+    return b
+
+
+def test_local_cluster_is_bit_identical_to_in_process(tmp_path):
+    b = _in_process_and_on_a_cluster(tmp_path, ARGS)
     # the workers computed every chunk in other processes (one log line per chunk, written by the client)
     log = open(os.path.join(b, "chunks.log")).read().splitlines()
     assert len(log) == 4
@@ -64,14 +71,7 @@ def test_c_engine_on_a_local_cluster_is_bit_identical_to_in_process(tmp_path):
 
     if engine_c.compiler() is None:
         pytest.skip("no C compiler")
-    args = [a for a in ARGS if a != "--no-cache"] + ["--engine", "c"]
-    a, b = str(tmp_path / "inprocess"), str(tmp_path / "dask")
-    assert main(args + ["--out", a]) == 0
-    assert main(args + ["--scheduler", "local:2", "--out", b]) == 0
-    ra, rb = _results(a), _results(b)
-    assert sorted(ra) == sorted(rb) and ra["codes"].size == 400
-    for k in ra:
-        assert ra[k].dtype == rb[k].dtype and ra[k].tobytes() == rb[k].tobytes(), k
+    b = _in_process_and_on_a_cluster(tmp_path, [a for a in ARGS if a != "--no-cache"] + ["--engine", "c"])
     import json
 
     assert json.load(open(os.path.join(b, "manifest.json")))["engine"] == "c"
