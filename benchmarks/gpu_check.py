@@ -5,7 +5,9 @@
 2. agreement: simulate_batch on the GPU against simulate() for a few Acrobot samples
    (friction varying), worst difference of the sampled states, same step counts;
 3. throughput of simulate_batch (dopri5, rtol 1e-8, 20 s, 201 samples, full outputs) and of
-   the bare lane program for N = 1 000, 10 000, 100 000 (best of 2, compilation separate);
+   the bare lane program for N = 1 000, 10 000, 100 000, 1 000 000 (best of 2, compilation
+   separate), each checked against simulate() on its first, middle and last trajectory; a size
+   that fails (e.g. out of GPU memory) is reported with its error and the next one still runs;
 4. a failure is data: one diverging sample among succeeding ones.
 Writes gpu_check.json next to the printed report when --out is given.
 """
@@ -30,10 +32,48 @@ def best(fn, repeats=2):
     return t_best, out
 
 
+def save(out, report) -> None:
+    if out:
+        os.makedirs(out, exist_ok=True)
+        tmp = os.path.join(out, ".gpu_check.json.tmp")
+        with open(tmp, "w") as fh:
+            json.dump(report, fh, indent=2)
+        os.replace(tmp, os.path.join(out, "gpu_check.json"))
+
+
+def throughput(plant, ctrl, entry, fused, opts, xs) -> dict:
+    """Time simulate_batch and the bare lane program on ``xs``; check three rows against simulate()."""
+    n = len(xs)
+    t = time.perf_counter()
+    batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5")
+    first = time.perf_counter() - t
+    t_full, sol = best(lambda xs=xs: batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5"))
+    rows = sorted({0, n // 2, n - 1})
+    worst = 0.0
+    for i in rows:
+        ref = simulate(Plant.of(entry.model()), ctrl, xs[i], 20.0, solver="dopri5")
+        worst = max(worst, float(np.nanmax(np.abs(ref.x - sol.y[i]))))
+    succeeded = int(sol.success.sum())
+    del sol
+    devs = jax.local_devices()
+    m = -(-n // len(devs)) * len(devs)
+    prog, _ = batch._program(fused, opts, "lanes", m, devs, None)
+    ys = np.concatenate([xs, np.repeat(xs[-1:], m - n, 0)])
+    nv = np.array([(n - k + len(devs) - 1) // len(devs) for k in range(len(devs))])
+    jax.block_until_ready(prog(ys, np.zeros((m, 0)), np.float64(0), np.float64(20), nv))
+    t_eng, _ = best(lambda prog=prog, ys=ys, m=m, nv=nv:
+                    jax.block_until_ready(prog(ys, np.zeros((m, 0)), np.float64(0), np.float64(20), nv)))
+    row = {"n": n, "first_call_s": first, "simulate_batch_s": t_full, "traj_per_s": n / t_full,
+           "engine_s": t_eng, "engine_traj_per_s": n / t_eng, "rows_checked": rows, "worst_abs_diff": worst, "ok": succeeded}
+    print(f"N = {n:7d}: simulate_batch {t_full:8.3f} s ({n / t_full:9.0f} traj/s), engine only {t_eng:8.3f} s "
+          f"({n / t_eng:9.0f} traj/s), first call {first:.1f} s, {succeeded}/{n} succeeded; rows {rows} against simulate(): {worst:.2e}")
+    return row
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=None, help="directory for gpu_check.json")
-    ap.add_argument("--n", type=int, nargs="*", default=[1000, 10000, 100000], help="batch sizes to time")
+    ap.add_argument("--n", type=int, nargs="*", default=[1000, 10000, 100000, 1000000], help="batch sizes to time")
     ap.add_argument("--dry-run", action="store_true",
                     help="tiny sizes (N = 16), to check on a CPU that the script runs against this idapbc")
     a = ap.parse_args(argv)
@@ -84,31 +124,21 @@ def main(argv=None) -> int:
     opts = SolverOptions("dopri5").validate()
     fused = batch.fused_loop(plant, ctrl, ())
     report["throughput"] = []
+    failed = False
     for n in a.n:
         xs = np.zeros((n, 4))
         xs[:, 0] = rng.uniform(-1, 1, n)
-        t = time.perf_counter()
-        batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5")
-        first = time.perf_counter() - t
-        t_full, sol = best(lambda xs=xs: batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5"))
-        devs = jax.local_devices()
-        prog, _ = batch._program(fused, opts, "lanes", -(-n // len(devs)) * len(devs), devs, None)
-        m = -(-n // len(devs)) * len(devs)
-        ys = np.concatenate([xs, np.repeat(xs[-1:], m - n, 0)])
-        nv = np.array([(n - k + len(devs) - 1) // len(devs) for k in range(len(devs))])
-        jax.block_until_ready(prog(ys, np.zeros((m, 0)), np.float64(0), np.float64(20), nv))
-        t_eng, _ = best(lambda prog=prog, ys=ys, m=m, nv=nv:
-                        jax.block_until_ready(prog(ys, np.zeros((m, 0)), np.float64(0), np.float64(20), nv)))
-        row = {"n": n, "first_call_s": first, "simulate_batch_s": t_full, "traj_per_s": n / t_full,
-               "engine_s": t_eng, "engine_traj_per_s": n / t_eng, "ok": int(sol.success.sum())}
+        try:
+            row = throughput(plant, ctrl, entry, fused, opts, xs)
+        except Exception as exc:  # e.g. RESOURCE_EXHAUSTED at 10^6 lanes: a finding, not a crash
+            row = {"n": n, "error": f"{type(exc).__name__}: {str(exc).splitlines()[0][:300]}"}
+            print(f"N = {n:6d}: failed: {row['error']}")
         report["throughput"].append(row)
-        print(f"N = {n:6d}: simulate_batch {t_full:8.3f} s ({n / t_full:9.0f} traj/s), engine only {t_eng:8.3f} s "
-              f"({n / t_eng:9.0f} traj/s), first call {first:.1f} s, {row['ok']}/{n} succeeded")
-    if a.out:
-        os.makedirs(a.out, exist_ok=True)
-        with open(os.path.join(a.out, "gpu_check.json"), "w") as fh:
-            json.dump(report, fh, indent=2)
-    return 0 if (worst < 1e-8 and ok) else 1
+        worst = max(worst, row.get("worst_abs_diff", 0.0))
+        failed |= "error" in row
+        save(a.out, report)  # after every size: a time-out keeps what was measured
+    save(a.out, report)
+    return 0 if (worst < 1e-8 and ok and not failed) else 1
 
 
 if __name__ == "__main__":

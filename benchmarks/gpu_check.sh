@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU check of idapbc's batch engine and sweep (about 3-5 minutes on one GPU).
+# GPU check of idapbc's batch engine and sweep (about 5-10 minutes on one GPU).
 #
 #   pip install -e . "jax[cuda12]"       # once, on the GPU machine
 #   OUT=/some/dir bash benchmarks/gpu_check.sh
@@ -21,7 +21,7 @@ LOG="$DEST/gpu_check.txt"
 } 2>&1 | tee -a "$LOG"
 
 status=0
-timeout 300 python benchmarks/gpu_check.py --out "$DEST" 2>&1 | tee -a "$LOG" || status=1
+timeout 480 python benchmarks/gpu_check.py --out "$DEST" 2>&1 | tee -a "$LOG" || status=1
 
 # the same sweep command as on CPU, unchanged (one chunk of 10 000 lanes per call)
 echo "== idapbc sweep on the GPU" | tee -a "$LOG"
