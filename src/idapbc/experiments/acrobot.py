@@ -45,7 +45,7 @@ from .common import (
     settling_text,
     solver_prose,
     solver_settings,
-    write_json,
+    write_outputs,
 )
 
 R_TRUE = 2.0
@@ -286,11 +286,7 @@ def run(out_dir: str, *, reading: str = "plant-half", t1: float = 20.0, long_t1:
                         "gamma_large": gamma20, "friction_margin": margin, "torque_limits": torque,
                         "claims": [c.__dict__ for c in claims], "figures": {k: os.path.basename(v) for k, v in figs.items()},
                         "constants": design.constant_values(), "metadata": meta})
-    write_json(os.path.join(out_dir, "metrics.json"), payload)
-    from ..fileio import atomic_write_text
-
-    atomic_write_text(os.path.join(out_dir, "report.md"), report_markdown(payload))
-    return payload
+    return write_outputs(out_dir, payload, report_markdown)
 
 
 #: Progress stages of :func:`run`.

@@ -252,6 +252,15 @@ def write_json(path: str, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=False, default=json_default) + "\n")
 
 
+def write_outputs(out_dir: str, payload: dict, report_markdown) -> dict:
+    """Write ``metrics.json`` and ``report.md`` (rendered by ``report_markdown``) atomically; returns ``payload``."""
+    import os
+
+    write_json(os.path.join(out_dir, "metrics.json"), payload)
+    atomic_write_text(os.path.join(out_dir, "report.md"), report_markdown(payload))
+    return payload
+
+
 def sanitize(obj):
     """Replace non-finite floats by None so the JSON is valid."""
     if isinstance(obj, dict):

@@ -45,7 +45,7 @@ from .common import (
     settling_text,
     solver_prose,
     solver_settings,
-    write_json,
+    write_outputs,
 )
 
 X0 = (0.0, 0.1, 0.0, 0.0)
@@ -276,11 +276,7 @@ def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int 
                         "friction_study": friction, "parameter_checks": parameter_checks,
                         "claims": [c.__dict__ for c in claims], "constants": design.constant_values(),
                         "figures": {k: os.path.basename(v) for k, v in figs.items()}, "metadata": meta})
-    write_json(os.path.join(out_dir, "metrics.json"), payload)
-    from ..fileio import atomic_write_text
-
-    atomic_write_text(os.path.join(out_dir, "report.md"), report_markdown(payload))
-    return payload
+    return write_outputs(out_dir, payload, report_markdown)
 
 
 #: Progress stages of :func:`run`.

@@ -36,7 +36,7 @@ from .common import (
     sanitize,
     solver_prose,
     solver_settings,
-    write_json,
+    write_outputs,
 )
 
 #: The zoo systems of issue 11 (the paper's own acrobot and disk-on-disk have their experiments).
@@ -181,11 +181,7 @@ def run(out_dir: str, *, quick: bool = False, samples: int | None = None, system
     payload = sanitize({"experiment": "zoo", "quick": quick, "friction": FRICTION, "x0_note": X0_NOTE,
                         "convergence_tol": CONVERGED_TOL, "systems": per_system,
                         "claims": [c.__dict__ for c in claims], "figures": figs, "metadata": meta})
-    write_json(os.path.join(out_dir, "metrics.json"), payload)
-    from ..fileio import atomic_write_text
-
-    atomic_write_text(os.path.join(out_dir, "report.md"), report_markdown(payload))
-    return payload
+    return write_outputs(out_dir, payload, report_markdown)
 
 
 def _storage_cell(m: dict) -> str:
