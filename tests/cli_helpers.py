@@ -14,3 +14,17 @@ def main_json(argv):
         rc = main(argv)
     out = buf.getvalue()
     return rc, (json.loads(out) if out.strip() else None)
+
+
+def run(capsys, argv):
+    """``(exit status, stdout, stderr)`` of one in-process ``idapbc`` call (pytest's ``capsys``)."""
+    code = main(list(argv))
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def run_json(capsys, argv):
+    """The parsed JSON of one in-process ``idapbc`` call that must exit 0 (stderr shown otherwise)."""
+    code, out, err = run(capsys, argv)
+    assert code == 0, err
+    return json.loads(out)

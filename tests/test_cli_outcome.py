@@ -9,21 +9,18 @@ import numpy as np
 import pytest
 import sympy as sp
 
+import cli_helpers
 from idapbc.cli import main
 
 PI4 = "0.7853981633974483"
 
 
 def run(capsys, *argv):
-    code = main(list(argv))
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
+    return cli_helpers.run(capsys, argv)
 
 
 def run_json(capsys, *argv):
-    code, out, err = run(capsys, *argv, "--json")
-    assert code == 0, err
-    return json.loads(out)
+    return cli_helpers.run_json(capsys, [*argv, "--json"])
 
 
 def running_rise(S):

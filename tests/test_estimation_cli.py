@@ -8,18 +8,12 @@ import math
 import numpy as np
 import pytest
 
+from cli_helpers import run_json as _run_json
 from idapbc.cli import main
 from idapbc.scenario import Scenario
 
 PI = "3.141592653589793"
 THETA = 0.0476766  # the disk-on-disk's nominal theta (the plant's true value)
-
-
-def _run_json(capsys, argv):
-    code = main(argv)
-    captured = capsys.readouterr()
-    assert code == 0, captured.err
-    return json.loads(captured.out)
 
 
 def _error(capsys, argv):

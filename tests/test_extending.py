@@ -1,7 +1,6 @@
 """docs/extending.md, followed to the letter: its toy controller and toy system modules, taken
 verbatim from the page, registered by IDAPBC_PLUGINS alone, run through the CLI."""
 
-import json
 import re
 import sys
 from pathlib import Path
@@ -9,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli_helpers import run_json as _json
 from idapbc import registry
 from idapbc.cli import main
 
@@ -33,13 +33,6 @@ def plugins(tmp_path, monkeypatch):
     registry._loaded.difference_update({"toy_system", "toy_controller"})
     for name in ("toy_controller", "toy_system"):
         sys.modules.pop(name, None)
-
-
-def _json(capsys, argv):
-    code = main(argv)
-    out, err = capsys.readouterr()
-    assert code == 0, err
-    return json.loads(out)
 
 
 def test_toy_controller_and_system_through_the_cli(plugins, capsys):

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli_helpers import run_json as _simulate_json
 from idapbc import SimulationInputError
-from idapbc.cli import main
 from idapbc.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,11 +83,6 @@ def test_changed_model_file_is_refused(tmp_path):
     path.write_text(path.read_text() + "\n# an edit\n")
     with pytest.raises(SimulationInputError, match="system_hash.*changed"):
         sc.realise()
-
-
-def _simulate_json(capsys, argv):
-    assert main(argv) == 0
-    return json.loads(capsys.readouterr().out)
 
 
 def test_json_output_reruns_bit_identically(tmp_path, capsys):

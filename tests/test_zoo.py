@@ -5,6 +5,7 @@ import pytest
 import sympy as sp
 
 import idapbc
+from cli_helpers import run as _cli
 from idapbc import DesignError, IDAPBCDesign, ModelError, ParameterError, Plant, simulate
 from idapbc.controllers.adaptive_friction import AdaptiveFriction
 from idapbc.controllers.classical import IDAPBC
@@ -406,7 +407,6 @@ def bb_system():
 import json  # noqa: E402
 
 from idapbc import zoo  # noqa: E402
-from idapbc.cli import main as cli_main  # noqa: E402
 
 
 @pytest.mark.parametrize("info", [IWP_INFO, CP_INFO, BB_INFO], ids=lambda i: i["name"])
@@ -416,12 +416,6 @@ def test_registration_repeats_zoo_info(info):
     assert entry.controllers == tuple(info["controllers"]) and entry.doc == info["source"]
     assert dict(entry.controller_defaults) == info.get("controller_defaults", {})
     assert entry.design().system.name == info["name"]
-
-
-def _cli(capsys, argv):
-    rc = cli_main(argv)
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def test_verify_inertia_wheel_cli_exact(capsys):
