@@ -260,9 +260,11 @@ def test_rest_point_check_without_sympy(acrobot):
         _close(he, h(q))
 
 
-def test_pipelined_chunks_equal_one_at_a_time(cache_dir):
-    """The sweep's pipeline (next chunk integrating in a thread) gives each chunk's arrays bit for
-    bit as compute_chunk alone does."""
+@pytest.mark.parametrize("block_rows", [None, 3])
+def test_pipelined_chunks_equal_one_at_a_time(cache_dir, block_rows):
+    """The sweep's pipeline (next block of rows integrating in a thread; 3: chunks of 7 rows in
+    blocks of 3, 3 and 1, finished apart and joined) gives each chunk's arrays bit for bit as
+    compute_chunk alone does."""
     from idapbc.scenario import Scenario
     from idapbc.sweep import SweepSpec, parse_range, sample_inputs
 
@@ -270,12 +272,13 @@ def test_pipelined_chunks_equal_one_at_a_time(cache_dir):
     spec = SweepSpec(plan.scenario, n=20, chunk_size=7, params=(parse_range("friction=0:4", "p"),), engine="c")
     ctx = engine_c.sweep_context(plan)
     inputs = sample_inputs(spec, ctx)
-    piped = dict(engine_c.ChunkEngine(plan).iterate(spec, ctx, [2, 0, 1], *inputs))
+    piped = dict(engine_c.iterate_chunks(plan, spec, ctx, [2, 0, 1], *inputs, block_rows=block_rows))
     assert sorted(piped) == [0, 1, 2]
     for i in range(3):
         alone = engine_c.compute_chunk(plan, spec, ctx, i, *inputs)
         assert piped[i].keys() == alone.keys()
         for k in alone:
+            assert piped[i][k].dtype == alone[k].dtype and piped[i][k].shape == alone[k].shape, k
             np.testing.assert_array_equal(piped[i][k], alone[k])
 
 

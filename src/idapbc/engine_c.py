@@ -789,12 +789,24 @@ def sweep_context(plan: Plan):
     return SweepContext(_PlantInfo(plan), None, plan.start[:n2].copy(), plan.start[n2:].copy(), names, plan.q_e)
 
 
-def _integrate(plan: Plan, spec, ctx, index: int, x0s, xi0s, params) -> tuple:
-    """The C integration of chunk ``index`` (releases the GIL): what :func:`_finish` needs."""
+#: Rows per integration call in :func:`iterate_chunks`' pipeline: a chunk of more rows is
+#: integrated in blocks of at most this many, each block's outputs computed on the main thread
+#: while the next block integrates, so that only the last block's work follows the last
+#: integration (the rows are independent: the chunk's arrays are the same).
+PIPELINE_ROWS = 1000
+
+
+def _chunk_rows(spec, index: int) -> tuple[int, int]:
+    lo = index * spec.chunk_size
+    return lo, min(spec.total, lo + spec.chunk_size)
+
+
+def _integrate(plan: Plan, spec, ctx, index: int, x0s, xi0s, params, rows: tuple[int, int] | None = None) -> tuple:
+    """The C integration of chunk ``index`` (releases the GIL), or of its samples ``rows``
+    ``(lo, hi)``: what :func:`_finish` needs."""
     from .solution import batch_parameters, solver_options
 
-    lo = index * spec.chunk_size
-    hi = min(spec.total, lo + spec.chunk_size)
+    lo, hi = _chunk_rows(spec, index) if rows is None else rows
     sl = slice(lo, hi)
     opts = solver_options(0.0, spec.t1, solver=spec.solver, rtol=spec.rtol, atol=spec.atol,
                           max_steps=spec.max_steps, divergence=spec.divergence, samples=spec.samples)
@@ -829,10 +841,11 @@ def _finish(plan: Plan, spec, integrated: tuple) -> dict:
     m = sol.metrics(tol=spec.tol, band=spec.band, error_norm=err)
     from .results import Status
 
-    labels = [Status(int(c)).label for c in sol.codes]
+    labels = [_LABELS[c] if 0 <= c < len(_LABELS) else Status(c).label for c in sol.codes.tolist()]
     verdicts = verdicts_batch(sol.t, sol.y, sol.Hd, plan.q_e, plan.angles, statuses=labels,
                               design=_lazy_design(plan), tol=spec.tol, error_norm=err)
-    res: dict[str, Any] = {"verdict": np.array([VERDICTS.index(v) for v in verdicts], dtype=np.int64),
+    code_of = {v: i for i, v in enumerate(VERDICTS)}
+    res: dict[str, Any] = {"verdict": np.fromiter((code_of[v] for v in verdicts), dtype=np.int64, count=N),
                            "index": np.int64(index), "digest": np.str_(spec.digest()), "sample": np.arange(lo, hi),
                            "codes": sol.codes.astype(np.int64), "t_final": sol.t_final, "steps": sol.steps,
                            "y_end": sol.y_end, "y_t1": sol.y[:, -1], "x0": np.concatenate([sol.x0, sol.xi0], axis=1),
@@ -841,29 +854,59 @@ def _finish(plan: Plan, spec, integrated: tuple) -> dict:
     return res
 
 
+def _status_labels() -> tuple[str, ...]:
+    from .results import Status
+
+    return tuple(Status(i).label for i in range(len(Status)))
+
+
+#: Status labels by code (``Status(code).label``), for a chunk's rows without an enum call each.
+_LABELS = _status_labels()
+
+
+def _join(parts: list[dict]) -> dict:
+    """One chunk's arrays from its blocks' (:func:`_finish` of consecutive rows): the per-row
+    arrays concatenated in row order, ``index`` and ``digest`` as they are."""
+    if len(parts) == 1:
+        return parts[0]
+    return {k: v if k in ("index", "digest") else np.concatenate([p[k] for p in parts], axis=0)
+            for k, v in parts[0].items()}
+
+
 def compute_chunk(plan: Plan, spec, ctx, index: int, x0s, xi0s, params) -> dict:
     """:func:`idapbc.sweep.compute_chunk` on the C engine: the same arrays, from the plan's loop."""
     return _finish(plan, spec, _integrate(plan, spec, ctx, index, x0s, xi0s, params))
 
 
-def iterate_chunks(plan: Plan, spec, ctx, todo, x0s, xi0s, params):
+def iterate_chunks(plan: Plan, spec, ctx, todo, x0s, xi0s, params, block_rows: int | None = None):
     """``(index, arrays)`` of each chunk in ``todo``, as :func:`compute_chunk` gives them, with
-    the next chunk's integration running in a thread while this one's outputs, metrics and
-    verdicts (single-threaded NumPy) are computed and written: the C call releases the GIL,
-    so the second core is not left idle.  Each chunk's arrays are the same as alone."""
+    the next block of rows integrating in a thread while this one's outputs, metrics and
+    verdicts (single-threaded NumPy) are computed and the chunk written: the C call releases
+    the GIL, so the second core is not left idle.  A chunk is integrated in blocks of at most
+    ``block_rows`` rows (default :data:`PIPELINE_ROWS`), so that after the last integration only
+    one block's work is left.  Each chunk's arrays are the same as alone."""
     from concurrent.futures import ThreadPoolExecutor
 
-    todo = list(todo)
-    if not todo:
+    per = max(1, int(block_rows or PIPELINE_ROWS))
+    blocks = []
+    for i in todo:
+        lo, hi = _chunk_rows(spec, i)
+        blocks += [(i, (a, min(hi, a + per))) for a in range(lo, hi, per)]
+    if not blocks:
         return
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="idapbc-c-chunk")
     try:
-        pending = pool.submit(_integrate, plan, spec, ctx, todo[0], x0s, xi0s, params)
-        for k in range(len(todo)):
+        pending = pool.submit(_integrate, plan, spec, ctx, blocks[0][0], x0s, xi0s, params, blocks[0][1])
+        parts: list[dict] = []
+        for k, (i, _rows) in enumerate(blocks):
             integrated = pending.result()
-            if k + 1 < len(todo):
-                pending = pool.submit(_integrate, plan, spec, ctx, todo[k + 1], x0s, xi0s, params)
-            yield todo[k], _finish(plan, spec, integrated)
+            if k + 1 < len(blocks):
+                j, rows = blocks[k + 1]
+                pending = pool.submit(_integrate, plan, spec, ctx, j, x0s, xi0s, params, rows)
+            parts.append(_finish(plan, spec, integrated))
+            if k + 1 == len(blocks) or blocks[k + 1][0] != i:
+                yield i, _join(parts)
+                parts = []
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

@@ -240,9 +240,16 @@ def save_fixed(fig, path: str) -> str:
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     for target, fmt, dpi in ((path, "png", DPI), (vector_path(path), VECTOR_FORMAT, None)):
         tmp = target + ".tmp." + fmt
-        fig.savefig(tmp, dpi=dpi, format=fmt)
+        # zlib level 1: the same pixels, about 25% larger, the encoding 2-3x faster (~50 ms less)
+        kw = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}
+        fig.savefig(tmp, dpi=dpi, format=fmt, **kw)
         os.replace(tmp, target)
     return path
+
+
+#: zlib level of the sweep figures' PNG copies (:func:`save_fixed`).
+PNG_COMPRESS_LEVEL = 1
+
 
 
 def cell_edges(values, lo: float | None = None, hi: float | None = None, cells: int = 120) -> np.ndarray:
