@@ -91,6 +91,24 @@ def build_spec_c(args, engine: str):
             engine_c.ChunkEngine(plan)), None
 
 
+def _fast_exit() -> None:
+    """At interpreter exit, freeze the objects the sweep left (``gc.freeze``) so that the
+    finalisation's garbage collections do not trace them: 0.1-0.2 s of a warm C sweep's
+    process once matplotlib is loaded (measured: end of ``main`` to process exit).  Only
+    cyclic garbage left at exit goes uncollected (the OS frees it; every file the sweep writes
+    is closed by then).  Registered once; nothing changes before exit."""
+    global _FAST_EXIT
+    if not _FAST_EXIT:
+        import atexit
+        import gc
+
+        atexit.register(gc.freeze)
+        _FAST_EXIT = True
+
+
+_FAST_EXIT = False
+
+
 def run(args) -> int:
     import json
     import os
@@ -104,6 +122,8 @@ def run(args) -> int:
     built = note = None
     if engine != "jax":
         built, note = build_spec_c(args, engine)  # with --scheduler the workers get the plan with each task
+        if built is not None and not scheduler.distributed:  # a warm C sweep in process: no JAX, no Dask
+            _fast_exit()
         if built is None:
             configure_jax(args)
     jax_cache = None
