@@ -290,8 +290,15 @@ def test_sweep_records_engine_and_never_mixes_engines(cache_dir, tmp_path, capsy
     out = str(tmp_path / "c")
     base = ["sweep", "acrobot", "--controller", "ida-pbc", "--param", "friction=0:4", "--n", "12", "--chunk-size",
             "5", "--no-progress", "--samples", "21", "--t1", "4", "--out", out]
+    import gc
+
+    frozen = gc.get_freeze_count()
     assert main([*base, "--engine", "c"]) == 0
     assert "(engine c)" in capsys.readouterr().out
+    # the in-process C sweep only registers gc.freeze for interpreter exit: nothing changes now
+    from idapbc.cli import sweep as cli_sweep
+
+    assert cli_sweep._FAST_EXIT and gc.isenabled() and gc.get_freeze_count() == frozen
     manifest = json.load(open(os.path.join(out, "manifest.json")))
     summary = json.load(open(os.path.join(out, "summary.json")))
     assert manifest["engine"] == summary["engine"] == manifest["spec"]["engine"] == "c"
