@@ -506,10 +506,12 @@ def finished_chunks(directory: str, spec: SweepSpec) -> set[int]:
 
 
 def _log(directory: str, text: str) -> None:
+    """Append a line to ``chunks.log`` (a record for people and tests; resumes read the chunk
+    files and their checksums, which :func:`write_chunk` makes durable).  Written through to
+    the OS, so a killed process keeps it; not fsynced: one ``fsync`` per chunk (5-20 ms here)
+    on the main thread held the chunk pipeline for a diagnostic line."""
     with open(os.path.join(directory, "chunks.log"), "a", encoding="utf-8") as fh:
         fh.write(text + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
 
 
 # --------------------------------------------------------------------------- running
