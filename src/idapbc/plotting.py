@@ -251,7 +251,6 @@ def save_fixed(fig, path: str) -> str:
 PNG_COMPRESS_LEVEL = 1
 
 
-
 def cell_edges(values, lo: float | None = None, hi: float | None = None, cells: int = 120) -> np.ndarray:
     """Edges of the image cells along one axis of finite ``values``: midpoints between the
     distinct values when there are at most :data:`MAX_CELLS` of them (a grid: one cell per
