@@ -260,9 +260,11 @@ def test_rest_point_check_without_sympy(acrobot):
         _close(he, h(q))
 
 
-def test_pipelined_chunks_equal_one_at_a_time(cache_dir):
-    """The sweep's pipeline (next chunk integrating in a thread) gives each chunk's arrays bit for
-    bit as compute_chunk alone does."""
+@pytest.mark.parametrize("block_rows", [None, 3])
+def test_pipelined_chunks_equal_one_at_a_time(cache_dir, block_rows):
+    """The sweep's pipeline (next block of rows integrating in a thread; 3: chunks of 7 rows in
+    blocks of 3, 3 and 1, finished apart and joined) gives each chunk's arrays bit for bit as
+    compute_chunk alone does."""
     from idapbc.scenario import Scenario
     from idapbc.sweep import SweepSpec, parse_range, sample_inputs
 
@@ -270,12 +272,13 @@ def test_pipelined_chunks_equal_one_at_a_time(cache_dir):
     spec = SweepSpec(plan.scenario, n=20, chunk_size=7, params=(parse_range("friction=0:4", "p"),), engine="c")
     ctx = engine_c.sweep_context(plan)
     inputs = sample_inputs(spec, ctx)
-    piped = dict(engine_c.ChunkEngine(plan).iterate(spec, ctx, [2, 0, 1], *inputs))
+    piped = dict(engine_c.iterate_chunks(plan, spec, ctx, [2, 0, 1], *inputs, block_rows=block_rows))
     assert sorted(piped) == [0, 1, 2]
     for i in range(3):
         alone = engine_c.compute_chunk(plan, spec, ctx, i, *inputs)
         assert piped[i].keys() == alone.keys()
         for k in alone:
+            assert piped[i][k].dtype == alone[k].dtype and piped[i][k].shape == alone[k].shape, k
             np.testing.assert_array_equal(piped[i][k], alone[k])
 
 
@@ -287,8 +290,15 @@ def test_sweep_records_engine_and_never_mixes_engines(cache_dir, tmp_path, capsy
     out = str(tmp_path / "c")
     base = ["sweep", "acrobot", "--controller", "ida-pbc", "--param", "friction=0:4", "--n", "12", "--chunk-size",
             "5", "--no-progress", "--samples", "21", "--t1", "4", "--out", out]
+    import gc
+
+    frozen = gc.get_freeze_count()
     assert main([*base, "--engine", "c"]) == 0
     assert "(engine c)" in capsys.readouterr().out
+    # the in-process C sweep only registers gc.freeze for interpreter exit: nothing changes now
+    from idapbc.cli import sweep as cli_sweep
+
+    assert cli_sweep._FAST_EXIT and gc.isenabled() and gc.get_freeze_count() == frozen
     manifest = json.load(open(os.path.join(out, "manifest.json")))
     summary = json.load(open(os.path.join(out, "summary.json")))
     assert manifest["engine"] == summary["engine"] == manifest["spec"]["engine"] == "c"
