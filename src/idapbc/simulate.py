@@ -195,20 +195,9 @@ def decode_status(code: int, y_end: np.ndarray, rhs_end: np.ndarray) -> Status:
 
 
 def _solution(out: dict, plant: Plant, controller: Controller, loop: CompiledLoop, opts: SolverOptions) -> Solution:
-    y = np.asarray(out["y"], dtype=float)
-    y_end = np.asarray(out["y_end"], dtype=float)
-    status = decode_status(int(out["code"]), y_end, np.asarray(out["rhs_end"]))
-    worst = "" if status is Status.SUCCESS else worst_component(y_end, loop.state_names)
-    t_final = float(out["t_end"])
-    s = plant.system
-    return Solution(
-        t=np.asarray(out["t"], dtype=float), y=y,
-        u=np.asarray(out["u"], dtype=float).reshape(y.shape[0], -1), H=np.asarray(out["H"], dtype=float),
-        Hd=np.asarray(out["Hd"], dtype=float), status=status, message=status.advice(t_final, opts, worst),
-        t_final=t_final, steps=int(out["steps"]), coordinate_names=tuple(v.name for v in s.q),
-        momentum_names=tuple(v.name for v in s.p), state_names=controller.state_names,
-        system=s.name, controller=controller.key, options=opts, plant_values=plant.value_dict(),
-        u_max=plant.u_max)
+    from .exported import solution_meta, solution_of
+
+    return solution_of(out, solution_meta(plant, controller, loop), opts)
 
 
 # --------------------------------------------------------------------------- sampled data

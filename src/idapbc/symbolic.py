@@ -17,6 +17,7 @@ import numpy as np
 import sympy as sp
 from sympy import ImmutableMatrix as Matrix
 
+from ._npcall import _real, numpy_call  # noqa: F401  (_real re-exported)
 from .errors import DimensionError, ExpressionTypeError
 
 # --------------------------------------------------------------------------- conversion
@@ -600,19 +601,6 @@ def _lambdify(args: Sequence[Sequence[sp.Symbol]], expr: Any, module: str):
     return fn, shape, bool(entries), [len(group) for group in args]
 
 
-def _real(value) -> np.ndarray:
-    """Float array of ``value``; a non-zero imaginary part (log or sqrt of a negative number)
-    becomes NaN, so that it is caught as a non-finite value instead of silently dropped."""
-    arr = np.asarray(value)
-    if np.iscomplexobj(arr):
-        with np.errstate(all="ignore"):
-            return np.where(np.abs(arr.imag) <= 1e-14 * np.maximum(1.0, np.abs(arr.real)), arr.real, np.nan)
-    try:
-        return np.asarray(arr, dtype=float)
-    except (TypeError, ValueError):
-        raise ExpressionTypeError(f"a compiled expression returned a non-numeric value {value!r}") from None
-
-
 def numpy_function(args: Sequence[Sequence[sp.Symbol]], expr: Any) -> Callable[..., np.ndarray]:
     """Compile ``expr`` (scalar or matrix) to a vectorised NumPy function.
 
@@ -620,28 +608,7 @@ def numpy_function(args: Sequence[Sequence[sp.Symbol]], expr: Any) -> Callable[.
     last axis indexes the group.  Leading axes broadcast; the result has shape
     ``batch + expr.shape`` (``batch`` for scalars).
     """
-    fn, shape, nonempty, sizes = _lambdify(args, expr, "numpy")
-
-    def call(*arrays):
-        if len(arrays) != len(sizes):
-            raise TypeError(f"expected {len(sizes)} argument arrays, got {len(arrays)}")
-        cols, batch = [], []
-        for arr, size in zip(arrays, sizes):
-            arr = np.asarray(arr, dtype=float)
-            if arr.ndim == 0 or arr.shape[-1] != size:
-                raise DimensionError(f"argument of shape {arr.shape} where a last axis of {size} is expected")
-            batch.append(arr.shape[:-1])
-            cols.extend(np.moveaxis(arr, -1, 0))
-        with np.errstate(all="ignore"):
-            out = fn(*cols)
-        bshape = np.broadcast_shapes(*batch) if batch else ()
-        if not nonempty:  # empty matrix (e.g. G_perp of a fully actuated system)
-            return np.zeros(bshape + shape)
-        out = [np.broadcast_to(_real(o), bshape) for o in out]
-        stacked = np.stack(out, axis=-1)
-        return stacked.reshape(stacked.shape[:-1] + shape) if shape else stacked[..., 0]
-
-    return call
+    return numpy_call(*_lambdify(args, expr, "numpy"))
 
 
 def jax_function(args: Sequence[Sequence[sp.Symbol]], expr: Any) -> Callable[..., Any]:

@@ -56,6 +56,14 @@ def run(args) -> int:
         if code is not None:
             return code
         configure_jax(args)  # the C engine does not apply (auto) or cannot build: JAX, as without --engine
+    if getattr(args, "plant", "model") == "model":
+        from .. import exported
+
+        plan = exported.cli_plan(scenario)  # the exported programs (idapbc.exported), warm: no tracing
+        ran = exported.run_plan(plan) if plan is not None else None
+        if ran is not None:
+            return emit(args, ran[0], ran[1], plan.scenario, lambda: exported.realise(plan), None,
+                        engine=("jax", note))
     realised = scenario.realise()
     if getattr(args, "plant", "model") == "mujoco":
         return run_mujoco(args, realised)
