@@ -30,6 +30,7 @@ the traced path; ``IDAPBC_NO_EXPORT=1`` (or ``IDAPBC_NO_CACHE=1``) turns the pla
 from __future__ import annotations
 
 import builtins
+import contextlib
 import json
 import os
 import types
@@ -44,7 +45,7 @@ from . import defaults as D
 from .errors import IDAPBCError
 
 #: Bumped when a :class:`JaxPlan`'s layout or meaning changes.
-FORMAT = 1
+FORMAT = 2
 KIND = "jplan"
 
 
@@ -165,6 +166,7 @@ class Program:
 
     blob: bytes
     shapes: tuple  # ((shape, dtype name), ...) of the arguments
+    lapack: bool = True  # whether the program calls LAPACK (custom calls jaxlib registers on demand)
     _exported: Any = field(default=None, repr=False, compare=False)
 
     @classmethod
@@ -174,13 +176,14 @@ class Program:
 
         specs = tuple(jax.ShapeDtypeStruct(np.shape(a), np.asarray(a).dtype) for a in examples)
         exp = export.export(jitted)(*specs)
-        return cls(bytes(exp.serialize()), tuple((tuple(s.shape), str(s.dtype)) for s in specs))
+        return cls(bytes(exp.serialize()), tuple((tuple(s.shape), str(s.dtype)) for s in specs),
+                   "lapack" in exp.mlir_module())
 
     def __getstate__(self):
-        return {"blob": self.blob, "shapes": self.shapes}
+        return {"blob": self.blob, "shapes": self.shapes, "lapack": self.lapack}
 
     def __setstate__(self, state):
-        self.blob, self.shapes, self._exported = state["blob"], state["shapes"], None
+        self.blob, self.shapes, self.lapack, self._exported = state["blob"], state["shapes"], state["lapack"], None
 
     def load(self):
         """Deserialise (once); raises on a damaged program or one for other argument shapes."""
@@ -195,10 +198,32 @@ class Program:
         return self._exported
 
     def __call__(self, *args):
-        for a, (shape, dtype) in zip(args, self.shapes):
+        for a, (shape, _dtype) in zip(args, self.shapes):
             if np.shape(a) != shape:
                 raise ValueError(f"argument of shape {np.shape(a)} for a program of {shape}")
-        return self.load().call(*args)
+        exp = self.load()
+        with _no_lapack_init(not self.lapack):
+            return exp.call(*args)
+
+
+@contextlib.contextmanager
+def _no_lapack_init(skip: bool):
+    """Calling an exported CPU program first registers jaxlib's LAPACK kernels, which imports SciPy
+    (0.2-0.3 s of a 2 s warm run); a program without LAPACK calls (checked when it was exported)
+    does not need them.  Relies on a private JAX function: when it is absent, nothing is skipped."""
+    try:
+        from jax._src.export import _export as impl
+    except ImportError:  # pragma: no cover - another JAX layout
+        skip = False
+    if not skip or not hasattr(impl, "_ensure_backends_initialized"):
+        yield
+        return
+    saved = impl._ensure_backends_initialized
+    impl._ensure_backends_initialized = lambda platforms: None
+    try:
+        yield
+    finally:
+        impl._ensure_backends_initialized = saved
 
 
 @dataclass
