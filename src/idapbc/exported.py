@@ -13,7 +13,10 @@ functions, and only then finds the compiled code in JAX's persistent compilation
 * the monitor's claimed dissipation and R as the NumPy code SymPy generated for them
   (:class:`NumpyCode`), re-checked bit for bit against a fresh lambdification when stored;
 * the scenario with every default filled in, the solution's names and values, q_e, the
-  linearisation eigenvalues of a classical controller and the certificate's blocks.
+  certificate's blocks and, for a classical controller, the linearisation eigenvalues the
+  verdict of a run that did not settle reports.  A verdict that needs more of the design (a rest
+  point away from q_e, an adaptive controller's linearisation at its final estimate) realises the
+  scenario then (SymPy), as the traced path does.
 
 A warm run imports JAX but neither SymPy, diffrax nor equinox: it deserialises the programs and
 calls them (XLA's executable still comes from JAX's persistent cache).
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import builtins
 import contextlib
+import hashlib
 import json
 import os
 import types
@@ -166,7 +170,8 @@ class Program:
 
     blob: bytes
     shapes: tuple  # ((shape, dtype name), ...) of the arguments
-    lapack: bool = True  # whether the program calls LAPACK (custom calls jaxlib registers on demand)
+    lapack: bool  # whether the program calls LAPACK (custom calls jaxlib registers on demand)
+    sha256: str  # of ``blob``, checked before it is deserialised
     _exported: Any = field(default=None, repr=False, compare=False)
 
     @classmethod
@@ -176,20 +181,24 @@ class Program:
 
         specs = tuple(jax.ShapeDtypeStruct(np.shape(a), np.asarray(a).dtype) for a in examples)
         exp = export.export(jitted)(*specs)
-        return cls(bytes(exp.serialize()), tuple((tuple(s.shape), str(s.dtype)) for s in specs),
-                   "lapack" in exp.mlir_module())
+        blob = bytes(exp.serialize())
+        return cls(blob, tuple((tuple(s.shape), str(s.dtype)) for s in specs), "lapack" in exp.mlir_module(),
+                   hashlib.sha256(blob).hexdigest())
 
     def __getstate__(self):
-        return {"blob": self.blob, "shapes": self.shapes, "lapack": self.lapack}
+        return {"blob": self.blob, "shapes": self.shapes, "lapack": self.lapack, "sha256": self.sha256}
 
     def __setstate__(self, state):
-        self.blob, self.shapes, self.lapack, self._exported = state["blob"], state["shapes"], state["lapack"], None
+        self.blob, self.shapes, self.lapack, self.sha256 = state["blob"], state["shapes"], state["lapack"], state["sha256"]
+        self._exported = None
 
     def load(self):
         """Deserialise (once); raises on a damaged program or one for other argument shapes."""
         if self._exported is None:
             from jax import export
 
+            if hashlib.sha256(self.blob).hexdigest() != self.sha256:
+                raise ValueError("a serialised program does not match its checksum")
             exp = export.deserialize(bytearray(self.blob))
             got = tuple((tuple(a.shape), str(a.dtype)) for a in exp.in_avals)
             if got != self.shapes:
@@ -240,7 +249,7 @@ class JaxPlan:
     dims: tuple  # (2n, controller states)
     q_e: tuple
     angles: tuple
-    eigs: Any  # linearisation eigenvalues (classical controllers) or None
+    eigs: Any  # outcome_for's linearisation eigenvalues for a classical controller (None: none or adaptive)
     monitor: dict  # controller key, equation, blocks, notes
     programs: dict  # simulate, storage, hdot, theta: Program
     claimed: tuple  # (dissipation, R): NumpyCode
@@ -268,7 +277,16 @@ def plan_parts(generic: dict) -> dict:
     return {"format": FORMAT, "scenario": generic, "jax": jax.__version__, "jaxlib": ver("jaxlib"),
             "diffrax": ver("diffrax"), "equinox": ver("equinox"), "backend": jax.default_backend(),
             "x64": bool(jax.config.jax_enable_x64),  # type: ignore[attr-defined]
-            "eqx_on_error": os.environ.get("EQX_ON_ERROR", "")}
+            "eqx_on_error": eqx_on_error()}
+
+
+def eqx_on_error() -> str:
+    """Equinox's error mode in effect (read once, when equinox is imported): it changes what
+    equinox puts into a traced program."""
+    import sys
+
+    config = sys.modules.get("equinox._config")
+    return str(getattr(config, "EQX_ON_ERROR", None) or os.environ.get("EQX_ON_ERROR", "raise"))
 
 
 def _generic(scenario):
@@ -316,7 +334,7 @@ def build_plan(generic, parts: dict) -> JaxPlan:
         if not np.array_equal(np.asarray(stored(X, TH)), np.asarray(fresh(X, TH)), equal_nan=True):
             raise ExportUnsupported("stored NumPy code differs from the lambdified code")
     eigs = None
-    if ctrl.n_states == 0:  # the equilibrium does not depend on the run (outcome_for's linearisation)
+    if ctrl.n_states == 0:  # outcome_for's linearisation does not depend on the run: once, here
         try:
             from .robustness import linearise
 
@@ -373,6 +391,27 @@ def cli_plan(scenario) -> JaxPlan | None:
         return None
     cache.store(KIND, key, plan)
     return specialise(plan, scenario)
+
+
+def run_cli(scenario):
+    """``(plan, Solution, summary)`` of ``idapbc simulate``'s run from its exported plan, or None
+    when the traced path runs it.  A plan whose programs fail to run is dropped with a warning (the
+    traced path then runs and reports any error of the run itself)."""
+    plan = cli_plan(scenario)
+    if plan is None:
+        return None
+    try:
+        ran = run_plan(plan)
+    except IDAPBCError:
+        return None
+    except Exception as exc:  # noqa: BLE001 - a broken artefact: never trusted again
+        key = cache.key_of(KIND, plan.parts)
+        warnings.warn(f"idapbc cache: the exported plan {cache._path(KIND, key)} failed ({exc}); removing it",
+                      RuntimeWarning, stacklevel=2)
+        with contextlib.suppress(OSError):
+            os.unlink(cache._path(KIND, key))
+        return None
+    return None if ran is None else (plan, *ran)
 
 
 def specialise(plan: JaxPlan, scenario) -> JaxPlan | None:
@@ -452,15 +491,15 @@ def summary(plan: JaxPlan, sol, tol: float = D.CONVERGENCE_TOL) -> dict:
 
     design = _LazyDesign(plan)
     out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design, tol=tol)
-    if out.verdict in ("not_settled", "oscillating"):
+    if out.verdict in ("not_settled", "oscillating"):  # as outcome_for: the slowest time constant
         eigs = plan.eigs
-        if plan.dims[1]:  # adaptive: linearised at the estimate the run ended with (outcome_for)
+        if plan.dims[1]:  # adaptive: linearised at the estimate the run ended with (SymPy)
             try:
                 from .robustness import linearise
 
                 r = realise(plan)
                 eigs = linearise(r.controller, r.plant, xi_e=sol.xi[-1])["eigenvalues"]
-            except Exception:  # noqa: BLE001 - as outcome_for
+            except Exception:  # noqa: BLE001 - as outcome_for: the equilibrium may not exist for this plant
                 eigs = None
         out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design, tol=tol,
                        jacobian_eigs=eigs)

@@ -59,11 +59,10 @@ def run(args) -> int:
     if getattr(args, "plant", "model") == "model":
         from .. import exported
 
-        plan = exported.cli_plan(scenario)  # the exported programs (idapbc.exported), warm: no tracing
-        ran = exported.run_plan(plan) if plan is not None else None
+        ran = exported.run_cli(scenario)  # the exported programs (idapbc.exported); warm: no tracing, no SymPy
         if ran is not None:
-            return emit(args, ran[0], ran[1], plan.scenario, lambda: exported.realise(plan), None,
-                        engine=("jax", note))
+            plan, sol, summary = ran
+            return emit(args, sol, summary, plan.scenario, lambda: exported.realise(plan), None, engine=("jax", note))
     realised = scenario.realise()
     if getattr(args, "plant", "model") == "mujoco":
         return run_mujoco(args, realised)
