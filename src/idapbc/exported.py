@@ -39,6 +39,7 @@ import json
 import os
 import types
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -100,7 +101,7 @@ class NumpyCode:
     def __init__(self, source: str, name: str, names: dict, shape: tuple, nonempty: bool, sizes: list):
         self.source, self.name, self.names = source, name, names
         self.shape, self.nonempty, self.sizes = tuple(shape), bool(nonempty), list(sizes)
-        self._call = None
+        self._call: Callable[..., np.ndarray] | None = None
 
     @classmethod
     def of(cls, args, expr) -> NumpyCode:
@@ -128,7 +129,7 @@ class NumpyCode:
         self.__dict__.update(state)
         self._call = None
 
-    def __call__(self, *arrays):
+    def __call__(self, *arrays) -> np.ndarray:
         if self._call is None:
             from ._npcall import numpy_call
 
@@ -425,12 +426,12 @@ def specialise(plan: JaxPlan, scenario) -> JaxPlan | None:
     full = Scenario.from_dict(plan.scenario)
     x0 = scenario.x0 if scenario.x0 is not None else full.x0
     xi0 = scenario.xi0 if scenario.xi0 is not None else full.xi0
-    if len(x0) != n2 or len(xi0) != k:
-        return None
     t1 = scenario.t1 if scenario.t1 is not None else full.t1
+    if x0 is None or xi0 is None or t1 is None or len(x0) != n2 or len(xi0) != k:
+        return None
     full = full.replace(x0=x0, xi0=xi0, t1=t1)
     start = np.concatenate([np.asarray(x0, dtype=float), np.asarray(xi0, dtype=float)])
-    return dataclasses.replace(plan, scenario=full.to_dict(), start=start, t1=t1)
+    return dataclasses.replace(plan, scenario=full.to_dict(), start=start, t1=float(t1))
 
 
 # --------------------------------------------------------------------------- the warm run
