@@ -12,11 +12,11 @@ functions, and only then finds the compiled code in JAX's persistent compilation
   StableHLO and the results are bit-identical;
 * the monitor's claimed dissipation and R as the NumPy code SymPy generated for them
   (:class:`NumpyCode`), re-checked bit for bit against a fresh lambdification when stored;
-* the scenario with every default filled in, the solution's names and values, q_e, the
-  certificate's blocks and, for a classical controller, the linearisation eigenvalues the
-  verdict of a run that did not settle reports.  A verdict that needs more of the design (a rest
-  point away from q_e, an adaptive controller's linearisation at its final estimate) realises the
-  scenario then (SymPy), as the traced path does.
+* the scenario with every default filled in, the solution's names and values, q_e and the
+  certificate's blocks.  A verdict that needs the design (a rest point away from q_e, or the
+  linearisation of a run that did not settle) realises the scenario then (SymPy), as the traced
+  path does; a classical controller's linearisation (at q_e, whatever the run) is then kept
+  beside the plan (kind ``jlin``), so later runs do not need SymPy for it.
 
 A warm run imports JAX but neither SymPy, diffrax nor equinox: it deserialises the programs and
 calls them (XLA's executable still comes from JAX's persistent cache).
@@ -50,8 +50,9 @@ from . import defaults as D
 from .errors import IDAPBCError
 
 #: Bumped when a :class:`JaxPlan`'s layout or meaning changes.
-FORMAT = 2
+FORMAT = 3
 KIND = "jplan"
+LIN_KIND = "jlin"  # a classical controller's linearisation at q_e, beside its plan (same key parts)
 
 
 class ExportUnsupported(Exception):
@@ -250,7 +251,6 @@ class JaxPlan:
     dims: tuple  # (2n, controller states)
     q_e: tuple
     angles: tuple
-    eigs: Any  # outcome_for's linearisation eigenvalues for a classical controller (None: none or adaptive)
     monitor: dict  # controller key, equation, blocks, notes
     programs: dict  # simulate, storage, hdot, theta: Program
     claimed: tuple  # (dissipation, R): NumpyCode
@@ -334,18 +334,10 @@ def build_plan(generic, parts: dict) -> JaxPlan:
     for stored, fresh in zip(claimed, (diss_fn, R_fn)):
         if not np.array_equal(np.asarray(stored(X, TH)), np.asarray(fresh(X, TH)), equal_nan=True):
             raise ExportUnsupported("stored NumPy code differs from the lambdified code")
-    eigs = None
-    if ctrl.n_states == 0:  # outcome_for's linearisation does not depend on the run: once, here
-        try:
-            from .robustness import linearise
-
-            eigs = linearise(ctrl, plant, xi_e=None)["eigenvalues"]
-        except Exception:  # noqa: BLE001 - as outcome_for: no equilibrium, no time constant
-            eigs = None
     design = ctrl.design
     return JaxPlan(parts, r.scenario.to_dict(), start, float(r.t1), o, solution_meta(plant, ctrl, loop), params,
                    (2 * plant.system.n, ctrl.n_states), tuple(float(v) for v in design.q_e),
-                   tuple(bool(a) for a in design.system.angles), eigs,
+                   tuple(bool(a) for a in design.system.angles),
                    {"controller": ctrl.key, "equation": pch.equation, "blocks": pch.blocks,
                     "notes": _notes(ctrl, plant)}, programs, claimed)
 
@@ -485,6 +477,17 @@ def run_plan(plan: JaxPlan):
     return sol, summary(plan, sol)
 
 
+def _linearisation(plan: JaxPlan, xi_e):
+    """outcome_for's linearisation eigenvalues (None where it fails); realises the scenario (SymPy)."""
+    try:
+        from .robustness import linearise
+
+        r = realise(plan)
+        return linearise(r.controller, r.plant, xi_e=xi_e)["eigenvalues"]
+    except Exception:  # noqa: BLE001 - as outcome_for: the equilibrium may not exist for this plant
+        return None
+
+
 def summary(plan: JaxPlan, sol, tol: float = D.CONVERGENCE_TOL) -> dict:
     """:func:`idapbc.outcome.run_summary` from the plan (same functions, same order)."""
     from .monitor import report
@@ -493,15 +496,10 @@ def summary(plan: JaxPlan, sol, tol: float = D.CONVERGENCE_TOL) -> dict:
     design = _LazyDesign(plan)
     out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design, tol=tol)
     if out.verdict in ("not_settled", "oscillating"):  # as outcome_for: the slowest time constant
-        eigs = plan.eigs
         if plan.dims[1]:  # adaptive: linearised at the estimate the run ended with (SymPy)
-            try:
-                from .robustness import linearise
-
-                r = realise(plan)
-                eigs = linearise(r.controller, r.plant, xi_e=sol.xi[-1])["eigenvalues"]
-            except Exception:  # noqa: BLE001 - as outcome_for: the equilibrium may not exist for this plant
-                eigs = None
+            eigs = _linearisation(plan, sol.xi[-1])
+        else:  # classical: at q_e whatever the run, so computed once and kept beside the plan
+            eigs = cache.cached(LIN_KIND, plan.parts, lambda: _linearisation(plan, None))
         out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design, tol=tol,
                        jacobian_eigs=eigs)
     try:  # as monitor.monitor
