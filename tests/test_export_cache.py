@@ -1,6 +1,7 @@
 """Exported programs (idapbc.exported): a warm ``simulate`` gives bit-identical JSON without tracing,
 and a damaged, foreign or stale plan is rebuilt with a warning, never used."""
 
+import importlib
 import json
 import os
 import pickle
@@ -15,6 +16,18 @@ from cli_helpers import main_json
 from idapbc import cache, exported
 
 ARGV = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.0,0.1,0,0", "--t1", "3", "--json"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def equinox_nan_mode():
+    """The CLI's Equinox mode (``EQX_ON_ERROR=nan``, read when equinox is imported): in ``raise``
+    mode programs carry host callbacks and cannot be exported.  Other test modules may have
+    imported equinox first; the mode is read at trace time, and these tests trace fresh loops."""
+    import equinox._errors as errors
+
+    old, errors.EQX_ON_ERROR = errors.EQX_ON_ERROR, "nan"
+    yield
+    errors.EQX_ON_ERROR = old
 
 
 @pytest.fixture(scope="module")
@@ -165,6 +178,17 @@ def test_key_covers_options_and_versions_but_not_the_initial_state(monkeypatch):
     assert key(x0=(3.0, 0.1, 0, 0), t1=3.0) != base
 
 
+def test_raise_mode_is_not_exported(monkeypatch):
+    """Equinox's raise mode puts host callbacks into the programs: the traced path runs them."""
+    import equinox._errors as errors
+
+    from idapbc.scenario import Scenario
+
+    monkeypatch.setattr(errors, "EQX_ON_ERROR", "raise")
+    assert not exported.exportable()
+    assert exported.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
+
+
 def test_sampled_and_estimated_runs_take_the_traced_path():
     from idapbc.scenario import Scenario
 
@@ -218,3 +242,59 @@ def test_warm_process_imports_neither_sympy_nor_diffrax(traced, cache_dir, monke
     out = json.loads(r.stdout)
     assert out["outcome"]["verdict"] == "not_settled" and "linearisation" in out["outcome"]
     assert json.dumps(out, sort_keys=True) == reference
+
+
+def _simulate_all(ctrl, plant, x0s):
+    from idapbc.simulate import simulate
+
+    return [simulate(plant, ctrl, x0, 2.0) for x0 in x0s]
+
+
+def _same(a, b):
+    for name in ("t", "y", "u", "H", "Hd"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert (a.status, a.steps, a.t_final, a.message) == (b.status, b.steps, b.t_final, b.message)
+
+
+def _solver_entries():
+    d = cache.artefact_dir()
+    return [os.path.join(d, n) for n in os.listdir(d) if n.startswith(exported.SOLVER_KIND + "-")] \
+        if os.path.isdir(d) else []
+
+
+def test_library_simulate_loads_its_exported_program(acrobot_design, monkeypatch):
+    """idapbc.simulate() in a new process (here: a cleared memo) calls the stored program: the same
+    numbers as the traced program, and a damaged entry is rebuilt with a warning."""
+    from idapbc import Plant
+    from idapbc.controllers import make_controller
+
+    sim = importlib.import_module("idapbc.simulate")
+    ctrl = make_controller("ida-pbc", acrobot_design)
+    plant = Plant.of(acrobot_design.system, friction=0.3)
+    x0s = [(3.0, 0.1, 0.0, 0.0), (1.0, -0.5, 0.2, 0.0)]
+    monkeypatch.setenv("IDAPBC_NO_EXPORT", "1")
+    traced = _simulate_all(ctrl, plant, x0s)
+    monkeypatch.delenv("IDAPBC_NO_EXPORT")
+    for path in _solver_entries():
+        os.unlink(path)
+    cold = _simulate_all(ctrl, plant, x0s)  # exports and stores
+    (path,) = _solver_entries()
+    sim._programs.clear()
+    with monkeypatch.context() as m:
+        m.setattr(exported.Program, "export", lambda *a: pytest.fail("a warm simulate re-exported"))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            warm = _simulate_all(ctrl, plant, x0s)
+    for a, b, c in zip(traced, cold, warm):
+        _same(a, b)
+        _same(a, c)
+    with open(path, "rb") as fh:
+        data = bytearray(fh.read())
+    data[-100] ^= 0x10
+    _write(path, bytes(data))
+    sim._programs.clear()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        again = _simulate_all(ctrl, plant, x0s[:1])
+    assert any("idapbc cache" in str(w.message) for w in caught)
+    _same(traced[0], again[0])

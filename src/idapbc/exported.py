@@ -262,9 +262,10 @@ def _normal(obj) -> str:
     return json.dumps(obj, sort_keys=True, default=repr)
 
 
-def plan_parts(generic: dict) -> dict:
-    """The key parts of a plan: everything the stored programs depend on but the scenario's x0,
-    xi0 and t1 (idapbc's version and source digest are added by :func:`idapbc.cache.key_of`)."""
+def runtime_parts() -> dict:
+    """The key parts every stored program depends on besides its own content: the versions of
+    jax, jaxlib, diffrax and equinox, the backend, x64 and Equinox's error mode (idapbc's
+    version and source digest are added by :func:`idapbc.cache.key_of`)."""
     from importlib.metadata import PackageNotFoundError, version
 
     import jax
@@ -275,19 +276,32 @@ def plan_parts(generic: dict) -> dict:
         except PackageNotFoundError:
             return "absent"
 
-    return {"format": FORMAT, "scenario": generic, "jax": jax.__version__, "jaxlib": ver("jaxlib"),
-            "diffrax": ver("diffrax"), "equinox": ver("equinox"), "backend": jax.default_backend(),
+    return {"format": FORMAT, "jax": jax.__version__, "jaxlib": ver("jaxlib"), "diffrax": ver("diffrax"),
+            "equinox": ver("equinox"), "backend": jax.default_backend(),
             "x64": bool(jax.config.jax_enable_x64),  # type: ignore[attr-defined]
             "eqx_on_error": eqx_on_error()}
 
 
+def plan_parts(generic: dict) -> dict:
+    """The key parts of a plan: the scenario without x0, xi0 and t1 (arguments of the programs)
+    and :func:`runtime_parts`."""
+    return {"scenario": generic, **runtime_parts()}
+
+
 def eqx_on_error() -> str:
-    """Equinox's error mode in effect (read once, when equinox is imported): it changes what
-    equinox puts into a traced program."""
+    """Equinox's error mode in effect (``EQX_ON_ERROR``, read when equinox is imported): it changes
+    what equinox puts into a traced program."""
     import sys
 
-    config = sys.modules.get("equinox._config")
-    return str(getattr(config, "EQX_ON_ERROR", None) or os.environ.get("EQX_ON_ERROR", "raise"))
+    errors = sys.modules.get("equinox._errors")
+    return str(getattr(errors, "EQX_ON_ERROR", None) or os.environ.get("EQX_ON_ERROR", "raise"))
+
+
+def exportable() -> bool:
+    """Whether traced programs can be exported: Equinox's ``raise`` and ``breakpoint`` modes add
+    host callbacks, which ``jax.export`` cannot serialise (nor JAX's persistent cache store; the
+    CLI sets ``EQX_ON_ERROR=nan`` unless you set it)."""
+    return eqx_on_error() in ("nan", "off")
 
 
 def _generic(scenario):
@@ -306,6 +320,8 @@ def build_plan(generic, parts: dict) -> JaxPlan:
     from .simulate import jitted_solver
     from .solution import solver_options
 
+    if not exportable():
+        raise ExportUnsupported(f"EQX_ON_ERROR={eqx_on_error()} adds host callbacks, which jax.export cannot store")
     r = Scenario.from_dict(generic.to_dict()).realise()
     plant, ctrl = r.plant, r.controller
     o = dict(r.options)
@@ -424,6 +440,69 @@ def specialise(plan: JaxPlan, scenario) -> JaxPlan | None:
     full = full.replace(x0=x0, xi0=xi0, t1=t1)
     start = np.concatenate([np.asarray(x0, dtype=float), np.asarray(xi0, dtype=float)])
     return dataclasses.replace(plan, scenario=full.to_dict(), start=start, t1=float(t1))
+
+
+# --------------------------------------------------------------------------- simulate() in process
+
+SOLVER_KIND = "jsolve"
+
+
+def loop_digest(plant, controller) -> str | None:
+    """SHA-256 of every expression :func:`idapbc.simulate.make_solver`'s program is printed from
+    (the closed-loop field, the applied input, H, the storage and theta, with their argument
+    symbols) and the SymPy version that prints them; None when they contain dummy symbols, whose
+    names differ from process to process."""
+    import sympy as sp
+
+    from .compile import _uncertain_in_plant, closed_loop_expressions
+
+    system, model = plant.system, controller.system
+    args, exprs = closed_loop_expressions(plant, controller)
+    u_num, _ = controller.numeric_laws()
+    parts = [args, exprs, list(model.q), list(model.p), list(controller.state_symbols),
+             plant.saturate(list(u_num)), list(system.q), list(system.p), list(plant.parameter_symbols), system.H,
+             list(controller.uncertain_symbols), controller.numeric_storage(), _uncertain_in_plant(plant, controller)]
+    text = sp.srepr(parts)
+    if "Dummy(" in text:
+        return None
+    head = repr((sp.__version__, system.n, system.m, controller.n_states, tuple(plant.parameter_names), plant.u_max))
+    return __import__("hashlib").sha256((head + text).encode()).hexdigest()
+
+
+def solver_program(plant, controller, loop, opts, jitted):
+    """``jitted`` (the traced solver of ``loop`` and ``opts``) or, when the artefact cache is on,
+    its exported program: loaded when an intact entry exists (no tracing), else exported from
+    ``jitted`` and stored.  The results are bit-identical either way (the same StableHLO)."""
+    if not enabled() or not exportable():
+        return jitted
+    try:
+        digest = loop_digest(plant, controller)
+    except Exception:  # noqa: BLE001 - an expression srepr cannot print: no stored program
+        digest = None
+    if digest is None:
+        return jitted
+    dim = 2 * plant.system.n + controller.n_states
+    P = len(plant.parameter_names)
+    parts = {"loop": digest, "options": repr(opts), "dim": dim, "params": P, **runtime_parts()}
+    key = cache.key_of(SOLVER_KIND, parts)
+    hit, prog = cache.load(SOLVER_KIND, key)
+    if hit:
+        try:
+            if not isinstance(prog, Program) or prog.shapes != (((dim,), "float64"), ((), "float64"),
+                                                                ((), "float64"), ((P,), "float64")):
+                raise ValueError("not a program for these shapes")
+            prog.load()
+            return prog
+        except Exception as exc:  # noqa: BLE001 - never trusted: rebuilt
+            warnings.warn(f"idapbc cache: ignoring unusable exported program {cache._path(SOLVER_KIND, key)} "
+                          f"({exc}); rebuilding it", RuntimeWarning, stacklevel=3)
+    try:
+        prog = Program.export(jitted, np.zeros(dim), np.float64(0.0), np.float64(1.0), np.zeros(P))
+        prog.load()
+    except Exception:  # noqa: BLE001 - e.g. host callbacks (EQX_ON_ERROR=raise): the traced program
+        return jitted
+    cache.store(SOLVER_KIND, key, prog)
+    return prog
 
 
 # --------------------------------------------------------------------------- the warm run

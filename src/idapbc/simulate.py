@@ -119,6 +119,19 @@ def jitted_solver(loop: CompiledLoop, opts: SolverOptions):
     return _jitted.get(loop, opts, lambda: jax.jit(make_solver(loop, opts)))
 
 
+_programs = Memo()
+
+
+def solver_program(plant: Plant, controller: Controller, loop: CompiledLoop, opts: SolverOptions):
+    """The program :func:`simulate` calls: the exported program of :func:`jitted_solver` from the
+    artefact cache when one is stored (a new process skips tracing diffrax), else the jitted
+    solver, exported and stored for the next process (:func:`idapbc.exported.solver_program`)."""
+    from . import exported
+
+    return _programs.get(loop, (opts, exported.enabled()),
+                         lambda: exported.solver_program(plant, controller, loop, opts, jitted_solver(loop, opts)))
+
+
 def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequence[float], t1: float, *,
              xi0: Sequence[float] | None = None, t0: float = 0.0, samples: int = D.SAMPLES,
              solver: str = D.SOLVER, rtol: float = D.RTOL, atol: float = D.ATOL,
@@ -184,7 +197,7 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
     if sample_period is not None:
         return simulate_sampled(plant, controller, start, float(t0), float(t1), opts, sample_period, noise)
     loop = compile_loop(plant, controller)
-    fn = jitted_solver(loop, opts)
+    fn = solver_program(plant, controller, loop, opts)
     params = jnp.asarray(plant.parameter_vector())
     out = jax.device_get(fn(jnp.asarray(start), float(t0), float(t1), params))
     return _solution(out, plant, controller, loop, opts)
