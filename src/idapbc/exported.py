@@ -398,6 +398,10 @@ def cli_plan(scenario) -> JaxPlan | None:
         return None
     except IDAPBCError:  # the traced path reports the scenario's error itself
         return None
+    except Exception as exc:  # noqa: BLE001 - exporting is an optimisation: the traced path still runs
+        warnings.warn(f"idapbc: could not export the programs of this run ({type(exc).__name__}: {exc}); "
+                      "running them traced", RuntimeWarning, stacklevel=2)
+        return None
     cache.store(KIND, key, plan)
     return specialise(plan, scenario)
 
