@@ -28,6 +28,10 @@ damaged entry (checksum), a foreign one (key), one whose stored key parts or arg
 differ from this run's, or one whose programs do not deserialise is rebuilt with a warning,
 never used.  Runs the plan does not cover (estimators, sampled-data loops, noise, MuJoCo) take
 the traced path; ``IDAPBC_NO_EXPORT=1`` (or ``IDAPBC_NO_CACHE=1``) turns the plan off.
+
+In process, :func:`idapbc.simulate` uses :func:`solver_program`: the integration program alone
+(kind ``jsolve``), keyed by the expressions it is printed from (:func:`loop_digest`).  Nothing is
+exported in Equinox's ``raise`` mode (host callbacks; :func:`exportable`).
 """
 
 from __future__ import annotations
