@@ -119,6 +119,19 @@ def jitted_solver(loop: CompiledLoop, opts: SolverOptions):
     return _jitted.get(loop, opts, lambda: jax.jit(make_solver(loop, opts)))
 
 
+_programs = Memo()
+
+
+def solver_program(plant: Plant, controller: Controller, loop: CompiledLoop, opts: SolverOptions):
+    """The program :func:`simulate` calls: the exported program of :func:`jitted_solver` from the
+    artefact cache when one is stored (a new process skips tracing diffrax), else the jitted
+    solver, exported and stored for the next process (:func:`idapbc.exported.solver_program`)."""
+    from . import exported
+
+    return _programs.get(loop, (opts, exported.enabled()),
+                         lambda: exported.solver_program(plant, controller, loop, opts, jitted_solver(loop, opts)))
+
+
 def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequence[float], t1: float, *,
              xi0: Sequence[float] | None = None, t0: float = 0.0, samples: int = D.SAMPLES,
              solver: str = D.SOLVER, rtol: float = D.RTOL, atol: float = D.ATOL,
@@ -184,7 +197,7 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
     if sample_period is not None:
         return simulate_sampled(plant, controller, start, float(t0), float(t1), opts, sample_period, noise)
     loop = compile_loop(plant, controller)
-    fn = jitted_solver(loop, opts)
+    fn = solver_program(plant, controller, loop, opts)
     params = jnp.asarray(plant.parameter_vector())
     out = jax.device_get(fn(jnp.asarray(start), float(t0), float(t1), params))
     return _solution(out, plant, controller, loop, opts)
@@ -195,20 +208,9 @@ def decode_status(code: int, y_end: np.ndarray, rhs_end: np.ndarray) -> Status:
 
 
 def _solution(out: dict, plant: Plant, controller: Controller, loop: CompiledLoop, opts: SolverOptions) -> Solution:
-    y = np.asarray(out["y"], dtype=float)
-    y_end = np.asarray(out["y_end"], dtype=float)
-    status = decode_status(int(out["code"]), y_end, np.asarray(out["rhs_end"]))
-    worst = "" if status is Status.SUCCESS else worst_component(y_end, loop.state_names)
-    t_final = float(out["t_end"])
-    s = plant.system
-    return Solution(
-        t=np.asarray(out["t"], dtype=float), y=y,
-        u=np.asarray(out["u"], dtype=float).reshape(y.shape[0], -1), H=np.asarray(out["H"], dtype=float),
-        Hd=np.asarray(out["Hd"], dtype=float), status=status, message=status.advice(t_final, opts, worst),
-        t_final=t_final, steps=int(out["steps"]), coordinate_names=tuple(v.name for v in s.q),
-        momentum_names=tuple(v.name for v in s.p), state_names=controller.state_names,
-        system=s.name, controller=controller.key, options=opts, plant_values=plant.value_dict(),
-        u_max=plant.u_max)
+    from .exported import solution_meta, solution_of
+
+    return solution_of(out, solution_meta(plant, controller, loop), opts)
 
 
 # --------------------------------------------------------------------------- sampled data

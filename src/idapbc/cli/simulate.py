@@ -56,6 +56,13 @@ def run(args) -> int:
         if code is not None:
             return code
         configure_jax(args)  # the C engine does not apply (auto) or cannot build: JAX, as without --engine
+    if getattr(args, "plant", "model") == "model":
+        from .. import exported
+
+        ran = exported.run_cli(scenario)  # the exported programs (idapbc.exported); warm: no tracing, no SymPy
+        if ran is not None:
+            plan, sol, summary = ran
+            return emit(args, sol, summary, plan.scenario, lambda: exported.realise(plan), None, engine=("jax", note))
     realised = scenario.realise()
     if getattr(args, "plant", "model") == "mujoco":
         return run_mujoco(args, realised)
