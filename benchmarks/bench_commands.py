@@ -8,7 +8,9 @@ integrates the same Acrobot closed loop (IDA-PBC, x0 = (pi, 0, 0, 0), 20 s, RK45
 atol 1e-10, 201 samples; the right-hand side printed by SymPy as plain ``math`` code), imports
 included; it is run in the same loop as the commands, so each ratio is taken under the same
 load.  The same script run with ``K`` integrates K trajectories and prints the time per
-trajectory without imports (the "SciPy per trajectory" of the sweep target).  ``simulate`` and
+trajectory without imports (the "SciPy per trajectory" of the sweep target), once with that
+``math`` right-hand side and once with a NumPy one (``numpy`` functions, an array returned, as
+``sympy.lambdify`` gives: the issue's stated baseline, and the slower of the two).  ``simulate`` and
 ``sweep`` are also run with ``--engine c`` (idapbc.engine_c).  ``--scale N ...`` adds warm
 ``sweep --engine c`` runs of the C reference's problem (DOPRI5, q1(0) ~ U[-1, 1], no friction)
 against benchmarks/dopri5_ref.c on the sweep's own initial states, 2 threads, in the same loop.
@@ -36,6 +38,7 @@ SIM = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.141592653589
 def scipy_script(path: str) -> None:
     """Write the baseline: the closed loop's right-hand side as plain Python (no SymPy at run time)."""
     import sympy as sp
+    from sympy.printing.numpy import NumPyPrinter
 
     import idapbc
 
@@ -56,9 +59,15 @@ def scipy_script(path: str) -> None:
     body = [f"    {', '.join(str(s) for s in states)}, = y"]
     body += [f"    {a} = {sp.pycode(b, fully_qualified_modules=True)}" for a, b in subs]
     body += [f"    return [{', '.join(sp.pycode(e, fully_qualified_modules=True) for e in red)}]"]
+    # the issue's baseline: "a NumPy right-hand side" (numpy functions, an array returned), as lambdify gives
+    npp = NumPyPrinter({"fully_qualified_modules": True})
+    body_np = [f"    {', '.join(str(s) for s in states)}, = y"]
+    body_np += [f"    {a} = {npp.doprint(b)}" for a, b in subs]
+    body_np += [f"    return numpy.array([{', '.join(npp.doprint(e) for e in red)}])"]
     with open(path, "w") as fh:
-        fh.write("import math\nimport numpy as np\nfrom scipy.integrate import solve_ivp\n\n\ndef rhs(t, y):\n"
-                 + "\n".join(body) + "\n\n\nsol = solve_ivp(rhs, (0.0, 20.0), [math.pi, 0.0, 0.0, 0.0], "
+        fh.write("import math\nimport numpy\nimport numpy as np\nfrom scipy.integrate import solve_ivp\n\n\ndef rhs(t, y):\n"
+                 + "\n".join(body) + "\n\n\ndef rhs_np(t, y):\n" + "\n".join(body_np)
+                 + "\n\n\nsol = solve_ivp(rhs, (0.0, 20.0), [math.pi, 0.0, 0.0, 0.0], "
                  "method='RK45', rtol=1e-8, atol=1e-10, t_eval=np.linspace(0.0, 20.0, 201))\n"
                  "print(sol.status, sol.nfev, sol.y[:, -1].tolist())\n"
                  "if len(__import__('sys').argv) > 1:  # K more trajectories, q1(0) ~ U[-1, 1]: time per trajectory\n"
@@ -69,7 +78,12 @@ def scipy_script(path: str) -> None:
                  "    for q in q1:\n"
                  "        solve_ivp(rhs, (0.0, 20.0), [q, 0.0, 0.0, 0.0], method='RK45', rtol=1e-8, atol=1e-10,\n"
                  "                  t_eval=np.linspace(0.0, 20.0, 201))\n"
-                 "    print('per_trajectory_s', (time.perf_counter() - t0) / K)\n")
+                 "    print('per_trajectory_s', (time.perf_counter() - t0) / K)\n"
+                 "    t0 = time.perf_counter()\n"
+                 "    for q in q1:\n"
+                 "        solve_ivp(rhs_np, (0.0, 20.0), [q, 0.0, 0.0, 0.0], method='RK45', rtol=1e-8, atol=1e-10,\n"
+                 "                  t_eval=np.linspace(0.0, 20.0, 201))\n"
+                 "    print('per_trajectory_numpy_s', (time.perf_counter() - t0) / K)\n")
 
 
 def run(cmd, env, want_stdout: bool = False):
@@ -148,6 +162,7 @@ def main(argv=None) -> int:
     ref_exe = build_reference(work) if a.scale else None
     ref_rows: dict = {}
     scipy_per: list = []
+    scipy_np: list = []
     if not a.no_reproduce and not a.only_c:
         commands.append(("reproduce all --quick", ["reproduce", "all", "--quick", "--out", "{out}"], True))
     rows = {name: {"cold": [], "warm": []} for name, _, _ in commands}
@@ -159,6 +174,7 @@ def main(argv=None) -> int:
             baseline.append(run([sys.executable, base_py], env))
             _, text = run([sys.executable, base_py, str(a.scipy_k)], env, want_stdout=True)
             scipy_per.append(float(text.split("per_trajectory_s")[1].split()[0]))
+            scipy_np.append(float(text.split("per_trajectory_numpy_s")[1].split()[0]))
             for name, args, cached in commands:
                 for phase in ("cold", "warm") if cached else ("cold",):
                     out = os.path.join(work, f"out-{k}-{phase}-{len(rows[name][phase])}-{abs(hash(name))}")
@@ -175,7 +191,9 @@ def main(argv=None) -> int:
     print(f"load average after: {loadavg()}")
     print(f"SciPy one-trajectory script (imports included): best {b:.2f} s of {len(baseline)}")
     sp1 = min(scipy_per)
-    print(f"SciPy per trajectory (no imports, {a.scipy_k} trajectories): best {sp1 * 1e3:.1f} ms")
+    spn = min(scipy_np)
+    print(f"SciPy per trajectory (no imports, {a.scipy_k} trajectories): best {sp1 * 1e3:.1f} ms with a `math` "
+          f"right-hand side, {spn * 1e3:.1f} ms with a NumPy one (the issue's baseline)")
     print("| command | cold [s] | warm [s] | warm / SciPy script |")
     print("| --- | ---: | ---: | ---: |")
     for name, r in rows.items():
@@ -186,7 +204,8 @@ def main(argv=None) -> int:
         if name.startswith("sweep --n"):
             n = int(name.split()[2])
             warm = min(r["warm"])
-            print(f"{name}: warm {warm / n * 1e3:.3f} ms per trajectory = {sp1 / (warm / n):.0f}x SciPy per trajectory")
+            print(f"{name}: warm {warm / n * 1e3:.3f} ms per trajectory = {sp1 / (warm / n):.0f}x SciPy per trajectory "
+                  f"(math RHS), {spn / (warm / n):.0f}x (NumPy RHS)")
     for name, refs in ref_rows.items():
         warm = min(rows[name]["warm"])
         integ, whole = min(x[0] for x in refs), min(x[1] for x in refs)
@@ -195,7 +214,8 @@ def main(argv=None) -> int:
               "(whole process)")
     if a.json:
         with open(a.json, "w") as fh:
-            json.dump({"baseline_s": baseline, "scipy_per_trajectory_s": scipy_per, "rows": rows,
+            json.dump({"baseline_s": baseline, "scipy_per_trajectory_s": scipy_per,
+                       "scipy_numpy_per_trajectory_s": scipy_np, "rows": rows,
                        "reference": ref_rows}, fh, indent=2)
     return 0
 
