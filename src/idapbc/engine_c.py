@@ -43,7 +43,7 @@ from .errors import IDAPBCError, SimulationInputError
 #: Solvers the C loop implements (the others need ``engine='jax'``).
 C_SOLVERS = ("tsit5", "dopri5")
 #: Bumped when the C interface or the generated layout changes (part of every key).
-ABI = 3
+ABI = 4
 _FLAGS = ("-std=c99", "-O3", "-fPIC", "-shared")
 _SUPPORTS = ("--engine c supports continuous-time tsit5/dopri5 runs of the registered controllers "
              "(no sample period, noise, estimator or MuJoCo plant)")
@@ -78,7 +78,12 @@ class CLoop:
     solver: str
     ntheta: int = 0
     key: str = ""
+    simd_tail: str = ""  # the lane-vectorised integrator (appended for a vector target), or ""
+    simd_reason: str = ""  # why there is no simd_tail
     _lib: Any = field(default=None, repr=False, compare=False)
+    _lanes: int = field(default=0, repr=False, compare=False)  # W of the loaded library; 0: scalar
+    _note: str = field(default="", repr=False, compare=False)  # why the scalar library was chosen
+    _want: Any = field(default=None, repr=False, compare=False)  # a variant asked for (use())
 
     @property
     def npost(self) -> int:
@@ -90,13 +95,46 @@ class CLoop:
 
     def __getstate__(self):
         d = dict(self.__dict__)
-        d["_lib"] = None
+        d.update(_lib=None, _lanes=0, _note="", _want=None)  # resolved again where it is loaded
         return d
 
     def library(self):
+        """The compiled library: the lane-vectorised one where this machine, its compiler and
+        libmvec allow it (:func:`simd_choice`), else the scalar one."""
         if self._lib is None:
-            self._lib = load_library(self.source)
+            self._lib, self._lanes, self._note = _load_variant(self)
         return self._lib
+
+    @property
+    def lanes(self) -> int:
+        """W, the lanes per work item of the library in use (0: the scalar integrator)."""
+        self.library()
+        return self._lanes
+
+    @property
+    def engine_label(self) -> str:
+        """``c`` (scalar integrator) or ``c-simdW``: recorded in the simulate JSON and the sweep
+        manifest (part of a sweep's digest: a resume never mixes the two)."""
+        return f"c-simd{self.lanes}" if self.lanes else "c"
+
+    @property
+    def simd_note(self) -> str:
+        """Why the scalar integrator runs ('' when the SIMD one does)."""
+        self.library()
+        return self._note
+
+    def use(self, label: str) -> None:
+        """Run the variant ``label`` (``c`` or ``c-simdW``, e.g. a sweep's recorded engine); raises
+        :class:`CEngineUnavailable` when this machine cannot."""
+        want = 0 if label == "c" else int(label[len("c-simd"):]) if label.startswith("c-simd") else None
+        if want is None:
+            raise CEngineUnavailable(f"unknown C engine variant {label!r} (expected 'c' or 'c-simdW')")
+        if self._lib is not None and self._lanes == want:
+            return
+        self._lib, self._want = None, want
+        if self.lanes != want:
+            raise CEngineUnavailable(f"this machine cannot run the C engine variant {label!r} ({self._note}); "
+                                     "the results would mix two engines")
 
     # ------------------------------------------------------------------ calls
 
@@ -112,7 +150,8 @@ class CLoop:
         ys = np.empty((N, S, self.dim))
         fin = np.empty((N, self.dim + 3))
         fend = np.empty((N, self.dim))
-        lib.idapbc_run(N, _ptr(y0s), _ptr(prm), float(t0), float(t1), S, float(opts.rtol), float(opts.atol),
+        fn = lib.idapbc_run_simd if self._lanes else lib.idapbc_run
+        fn(N, _ptr(y0s), _ptr(prm), float(t0), float(t1), S, float(opts.rtol), float(opts.atol),
                        int(opts.max_steps), float(opts.divergence), float(opts.dt0), int(threads), _ptr(ys),
                        _ptr(fin), _ptr(fend))
         return {"ys": ys, "y_end": fin[:, :self.dim], "t_end": fin[:, self.dim], "steps": fin[:, self.dim + 1],
@@ -205,6 +244,74 @@ def _tableau_header(solver: str) -> list[str]:
     lines.append(f"#define ERR_SUM(i) ({terms(tab.b_error)})")
     lines.append(f"#define MID_SUM(i) ({terms(cmid)})")
     return lines
+
+
+#: libmvec's vector functions (glibc >= 2.35 has each in its AVX2 and AVX-512 forms): the
+#: names sympy.ccode prints that rhs_v calls through their ``_ZGV...`` clones.
+_VEC1 = ("sin", "cos", "tan", "exp", "log", "exp2", "exp10", "log2", "log10", "log1p", "expm1", "sinh", "cosh",
+         "tanh", "asin", "acos", "atan", "asinh", "acosh", "atanh", "cbrt", "erf", "erfc")
+_VEC2 = ("pow", "atan2", "hypot")
+#: Functions the vectoriser turns into instructions (no call): fine in the lane loop.
+_INLINE = ("sqrt", "fabs", "fmin", "fmax", "copysign", "floor", "ceil", "trunc")
+
+
+def _simd_tail(solver: str, reps, reduced) -> tuple[str, str]:
+    """``(tail, "")``: the lane-indexed stage sums, the vector function declarations, ``rhs_v``
+    (the cse'd field in a ``#pragma omp simd`` loop over the W lanes) and ``_c/erk_simd.c``; or
+    ``("", reason)`` when the field calls a function without a libmvec vector form."""
+    import re
+
+    from sympy.printing.c import C99CodePrinter
+
+    from ._lanes import tableau
+
+    class Printer(C99CodePrinter):
+        def _print_Pow(self, expr):  # x**2 as x*x, as GCC folds the scalar pow(x, 2) (a call here)
+            if expr.exp == 2:
+                b = self.parenthesize(expr.base, 60)
+                return f"({b} * {b})"
+            return super()._print_Pow(expr)
+
+    pr = Printer()
+    texts = [(str(s), pr.doprint(e)) for s, e in reps] + [(None, pr.doprint(e)) for e in reduced]
+    called = {m for _, t in texts for m in re.findall(r"\b([A-Za-z_]\w*)\s*\(", t)}
+    vec = sorted(called & set(_VEC1 + _VEC2))
+    other = sorted(called - set(_VEC1 + _VEC2 + _INLINE))
+    if other:
+        return "", f"the field calls {', '.join(other)}, which libmvec has no vector form of"
+
+    def lane(t: str) -> str:
+        t = re.sub(r"\by\[(\d+)\]", r"y[\1][l]", t)
+        t = re.sub(r"\bprm\[(\d+)\]", r"prm[\1][l]", t)
+        return re.sub(r"\b(" + "|".join(_VEC1 + _VEC2) + r")\s*\(", r"idapbc_v_\1(", t)
+
+    tab = tableau(solver)
+
+    def terms(coefs) -> str:
+        out = [f"{_num(c)} * k[{j}][i][l]" for j, c in enumerate(coefs) if c != 0.0]
+        return " + ".join(out) if out else "0.0"
+
+    lines = ["/* SIMD across lanes (engine c-simdW): lane-indexed sums, vector functions, rhs_v */"]
+    lines += [f"#define STAGE_SUM_V_{r}(i, l) ({terms(row)})" for r, row in enumerate(tab.a)]
+    lines.append(f"#define ERR_SUM_V(i, l) ({terms(tab.b_error)})")
+    for name in vec:  # the scalar name's vector clones (_ZGVeN8v_sin...), under another C name
+        args = "double, double" if name in _VEC2 else "double"
+        lines += ["#pragma omp declare simd notinbranch simdlen(W)",
+                  f'extern double idapbc_v_{name}({args}) __asm__("{name}");']
+    lines += ["static void rhs_v(const double (*restrict y)[W], const double (*restrict prm)[W], "
+              "double (*restrict f)[W]) {", "    (void)y; (void)prm;", "#pragma omp simd simdlen(W)",
+              "    for (int l = 0; l < W; l++) {"]
+    i = 0
+    for name, t in texts:
+        if name is not None:
+            lines.append(f"        const double {name} = {lane(t)};")
+        else:
+            lines.append(f"        f[{i}][l] = {lane(t)};")
+            i += 1
+    lines += ["    }", "}"]
+    with open(os.path.join(os.path.dirname(__file__), "_c", "erk_simd.c")) as fh:
+        lines.append(fh.read())
+    return "\n".join(lines) + "\n", ""
 
 
 def _num(v: float) -> str:
@@ -306,12 +413,15 @@ def generate(plant, controller, solver: str = "tsit5", varying=()) -> CLoop:
         if free:
             raise CEngineUnavailable(f"the closed loop uses {sorted(map(str, free))}, which have no value")
         reps, reduced = _cse(exprs, "t")
+        printed[fname] = (reps, reduced)
         # restrict: the outputs never alias the inputs, so the states need not be reloaded after each store
         lines = [f"static void {fname}(const double *restrict y, const double *restrict prm, double *restrict {out}) {{",
                  "    (void)y; (void)prm;"]
         lines += [f"    const double {s} = {sp.ccode(e, standard='c99')};" for s, e in reps]
         lines += [f"    {out}[{i}] = {sp.ccode(e, standard='c99')};" for i, e in enumerate(reduced)]
         return lines + ["}"]
+
+    printed: dict = {}
 
     head = [f"/* idapbc C engine (ABI {ABI}): {plant.system.name} / {controller.key}, solver {solver};",
             " * generated from the SymPy closed loop (sympy.cse + sympy.ccode). Do not edit. */",
@@ -327,8 +437,9 @@ def generate(plant, controller, solver: str = "tsit5", varying=()) -> CLoop:
     with open(os.path.join(os.path.dirname(__file__), "_c", "erk.c")) as fh:
         integrator = fh.read()
     source = "\n".join(head + code) + "\n" + integrator
+    simd_tail, simd_reason = _simd_tail(solver, *printed["rhs"])
     loop = CLoop(source, dim, plant.system.n, plant.system.m, controller.n_states, varying, ex["dz"], solver,
-                 len(ex["post"]) - plant.system.m - 2)
+                 len(ex["post"]) - plant.system.m - 2, simd_tail=simd_tail, simd_reason=simd_reason)
     loop.key = hashlib.sha256(source.encode()).hexdigest()[:24]
     return loop
 
@@ -379,6 +490,9 @@ def _declare(lib) -> Any:
     D, L, Int, P = ctypes.c_double, ctypes.c_long, ctypes.c_int, ctypes.POINTER(ctypes.c_double)
     lib.idapbc_run.argtypes = [L, P, P, D, D, Int, D, D, L, D, D, Int, P, P, P]
     lib.idapbc_run.restype = None
+    if hasattr(lib, "idapbc_run_simd"):
+        lib.idapbc_run_simd.argtypes = lib.idapbc_run.argtypes
+        lib.idapbc_run_simd.restype = None
     for name in ("idapbc_post", "idapbc_mon", "idapbc_rhs"):
         getattr(lib, name).argtypes = [L, L, P, P, P]
         getattr(lib, name).restype = None
@@ -391,12 +505,23 @@ def _declare(lib) -> Any:
     return lib
 
 
-def load_library(source: str):
-    """The compiled library of ``source`` (from the artefact cache when intact, else built)."""
+def index_key(source: str, target=()) -> str:
+    """The artefact-cache key of the index entry of ``source``'s library built for ``target``
+    (the ISA flags of a SIMD build: a cache shared by machines of different CPUs keeps one
+    library per target, and a machine only loads a target its CPU has)."""
+    text = hashlib.sha256(source.encode()).hexdigest()
+    if target:
+        text += "\0" + " ".join(target)
+    return cache.key_of("clib-index", text)
+
+
+def load_library(source: str, target=()):
+    """The compiled library of ``source`` (from the artefact cache when intact, else built);
+    ``target``: extra ISA flags (a SIMD build, :func:`simd_choice`)."""
     hit = _LIBS.get(source)
     if hit is not None:
         return hit
-    index = cache.load("clib-index", cache.key_of("clib-index", hashlib.sha256(source.encode()).hexdigest()))
+    index = cache.load("clib-index", index_key(source, target))
     if index[0]:  # the warm path: no compiler call at all
         path, digest = index[1]["path"], index[1]["sha256"]
         try:
@@ -406,17 +531,23 @@ def load_library(source: str):
                 return lib
         except (OSError, CEngineUnavailable):
             pass
-    lib = _declare(ctypes.CDLL(build(source)))
+    lib = _declare(ctypes.CDLL(build(source, target)))
     _LIBS[source] = lib
     return lib
 
 
-def build(source: str) -> str:
-    """Compile ``source`` into the artefact cache; returns the library's path (records its checksum)."""
+def build(source: str, target=()) -> str:
+    """Compile ``source`` into the artefact cache; returns the library's path (records its checksum).
+    ``target``: the ISA flags of a SIMD build (linked with libmvec)."""
     cc = compiler()
     if cc is None:
         raise CEngineUnavailable("no C compiler found (set CC or install cc/gcc)")
-    flags = _FLAGS + (("-fopenmp",) if _openmp_works(cc) else ())
+    omp = _openmp_works(cc)
+    flags = _FLAGS + (("-fopenmp",) if omp else ())
+    libs = ["-lm"]
+    if target:
+        flags += tuple(target) + (() if omp else ("-fopenmp-simd",))
+        libs = ["-lmvec", "-lm"]
     key = library_key(source, cc, flags)
     directory = cache.artefact_dir() if cache.enabled() else tempfile.mkdtemp(prefix="idapbc-c-")
     os.makedirs(directory, mode=0o700, exist_ok=True)
@@ -426,7 +557,7 @@ def build(source: str) -> str:
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(source)
-        res = subprocess.run([cc, *flags, "-o", tmp_lib, tmp_src, "-lm"], capture_output=True, text=True)
+        res = subprocess.run([cc, *flags, "-o", tmp_lib, tmp_src, *libs], capture_output=True, text=True)
         if res.returncode != 0:
             raise CEngineUnavailable(f"{cc} failed on the generated closed loop: {res.stderr.strip()[:300]}")
         os.replace(tmp_lib, path)  # a new inode: a process that loaded the old file keeps its copy
@@ -434,9 +565,91 @@ def build(source: str) -> str:
         for p in (tmp_src, tmp_lib):
             if os.path.exists(p):
                 os.unlink(p)
-    cache.store("clib-index", cache.key_of("clib-index", hashlib.sha256(source.encode()).hexdigest()),
-                {"path": path, "sha256": _sha(path), "flags": flags, "cc": cc})
+    cache.store("clib-index", index_key(source, target), {"path": path, "sha256": _sha(path), "flags": flags, "cc": cc})
     return path
+
+
+#: ISA flags of the SIMD builds, by lanes W, and the CPU features each needs.  Explicit flags, not
+#: -march=native: the library needs exactly these features (checked before loading), and the
+#: flags are part of its cache keys.  -fno-math-errno lets sqrt vectorise (no -ffast-math: the
+#: NaN/inf handling of the error norm and of the divergence event must stay IEEE).
+_SIMD_TARGETS = {8: (("-mavx512f", "-mavx2", "-mfma", "-mprefer-vector-width=512", "-fno-math-errno"),
+                     ("avx512f", "avx2", "fma"), "_ZGVeN8{}_{}"),
+                 4: (("-mavx2", "-mfma", "-fno-math-errno"), ("avx2", "fma"), "_ZGVdN4{}_{}")}
+_CPU: dict = {}
+
+
+def _cpu_flags() -> frozenset | None:
+    """This CPU's feature flags (Linux /proc/cpuinfo), or None where unknown."""
+    if "flags" not in _CPU:
+        flags = None
+        try:
+            with open("/proc/cpuinfo") as fh:
+                for line in fh:
+                    if line.startswith("flags"):
+                        flags = frozenset(line.split(":", 1)[1].split())
+                        break
+        except OSError:
+            pass
+        _CPU["flags"] = flags
+    return _CPU["flags"]
+
+
+def _libmvec():
+    if "mvec" not in _CPU:
+        try:
+            _CPU["mvec"] = ctypes.CDLL("libmvec.so.1")
+        except OSError:
+            _CPU["mvec"] = None
+    return _CPU["mvec"]
+
+
+def simd_choice(tail: str, want=None) -> tuple[int, tuple, str]:
+    """``(W, ISA flags, "")`` of the SIMD build for this machine, or ``(0, (), reason)``.
+
+    ``IDAPBC_C_SIMD``: ``0`` forces the scalar integrator, ``4`` / ``8`` a width; unset (or
+    anything else), the widest the CPU has (AVX-512F: 8 lanes, AVX2 + FMA: 4).  ``want`` (a
+    width, 0 for scalar) overrides the variable.  Needs libmvec with every vector function the
+    field calls (``tail``'s declarations)."""
+    import re
+
+    env = os.environ.get("IDAPBC_C_SIMD", "").strip()
+    width = want if want is not None else 0 if env == "0" else int(env) if env in ("4", "8") else None
+    if width == 0:
+        return 0, (), "IDAPBC_C_SIMD=0" if want is None else "the scalar variant was asked for"
+    if not tail:
+        return 0, (), "no SIMD form of this closed loop"
+    feats = _cpu_flags()
+    if feats is None:
+        return 0, (), "the CPU's features are unknown (no /proc/cpuinfo)"
+    widths = [width] if width else [8, 4]
+    for w in widths:
+        flags, needs, symbol = _SIMD_TARGETS[w]
+        if not set(needs) <= feats:
+            continue
+        mvec = _libmvec()
+        if mvec is None:
+            return 0, (), "no libmvec (glibc's vector math library)"
+        missing = [name for name in re.findall(r'__asm__\("(\w+)"\)', tail)
+                   if not hasattr(mvec, symbol.format("vv" if name in _VEC2 else "v", name))]
+        if missing:
+            return 0, (), f"libmvec lacks the {w}-lane form of {', '.join(missing)}"
+        return w, flags, ""
+    return 0, (), f"the CPU has no {'AVX-512F' if widths == [8] else 'AVX2 + FMA'}"
+
+
+def _load_variant(loop: CLoop) -> tuple[Any, int, str]:
+    """``(library, W, note)``: the SIMD library when :func:`simd_choice` allows it and it builds,
+    else the scalar one (``note`` says why)."""
+    w, flags, note = simd_choice(loop.simd_tail or "", loop._want)
+    if not loop.simd_tail and loop.simd_reason:
+        note = loop.simd_reason
+    if w and loop.simd_tail:
+        try:
+            return load_library(f"{loop.source}\n#define W {w}\n{loop.simd_tail}", flags), w, ""
+        except (CEngineUnavailable, OSError) as exc:  # e.g. an old compiler or a libmvec without a symbol
+            note = f"the SIMD build failed ({exc})"
+    return load_library(loop.source), 0, note
 
 
 # --------------------------------------------------------------------------- in-process API

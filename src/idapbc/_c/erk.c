@@ -137,7 +137,7 @@ static void integrate(const double *y0, const double *prm, const opts_t *o, doub
     rhs(ysafe, prm, fend);
 }
 
-int idapbc_abi(void) { return 3; }
+int idapbc_abi(void) { return 4; }
 int idapbc_dim(void) { return DIM; }
 int idapbc_np(void) { return NP; }
 int idapbc_npost(void) { return NPOST; }

@@ -1,0 +1,190 @@
+/*
+ * idapbc C engine, SIMD across lanes: erk.c's algorithm (diffrax's) on W trajectories at once.
+ * Appended by idapbc.engine_c after erk.c when the library is built for a vector target; the
+ * generated header adds W (8 with AVX-512, 4 with AVX2), the lane-indexed stage sums
+ * STAGE_SUM_V_s(i, l), ERR_SUM_V(i, l), and
+ *   static void rhs_v(const double (*y)[W], const double (*prm)[W], double (*f)[W]);
+ * the same cse'd expressions as rhs() in a `#pragma omp simd` loop over the lanes, whose
+ * transcendentals are libmvec's vector functions (_ZGVeN8v_sin...).
+ *
+ * State is SoA (y[DIM][W]); each lane has its own step size, accept/reject, samples and events.
+ * The vector part (stage sums, rhs_v) is element-wise: no operation mixes lanes, and every
+ * lane goes through the same vector instructions, so a trajectory's result does not depend on
+ * its lane, thread or batch (tested bit for bit).  The step control, dense output and events run
+ * per lane in scalar code, term for term erk.c's.  A lane whose trajectory has finished takes the
+ * next one of the shared queue (no lane waits for the slowest); lanes left without work keep
+ * computing on stale values that are never read.  The initial field f(y0) and f(y_end) use the
+ * scalar rhs(): one evaluation per trajectory, whatever its lane.
+ */
+
+typedef struct {
+    long j;       /* trajectory, or -1 when the lane is idle */
+    double tprev, tnext;
+    long n;
+    int sidx;
+} lane_t;
+
+/* Start trajectory j in lane l (state, parameters, first field, first step). */
+static void lane_start(long j, int l, lane_t *L, double (*y)[W], double (*f0)[W], double (*P)[W],
+                       const double *y0s, const double *prm, const opts_t *o, double *ys) {
+    double ys0[DIM], fs[DIM];
+    L->j = j;
+    for (int i = 0; i < DIM; i++) y[i][l] = ys0[i] = y0s[j * DIM + i];
+    for (int i = 0; i < NP; i++) P[i][l] = prm[j * NP + i];
+    rhs(ys0, prm + j * NP, fs);
+    for (int i = 0; i < DIM; i++) f0[i][l] = fs[i];
+    L->tprev = o->t0;
+    L->tnext = fmin(o->t0 + o->dt0, o->t1);
+    L->n = 0;
+    L->sidx = 0;
+    double *out = ys + j * (long)o->samples * DIM;
+    for (long i = 0; i < (long)o->samples * DIM; i++) out[i] = INFINITY;
+}
+
+/* Lane l's trajectory has stopped: its final state, time, steps, code and f(y_end). */
+static void lane_finish(int l, const lane_t *L, double (*y)[W], const double *prm, int code, double *fin,
+                        double *fend) {
+    const long j = L->j;
+    double *fo = fin + j * (DIM + 3), ysafe[DIM];
+    int finite = 1;
+    for (int i = 0; i < DIM; i++) { fo[i] = y[i][l]; finite &= isfinite(y[i][l]) ? 1 : 0; }
+    fo[DIM] = L->tprev;
+    fo[DIM + 1] = (double)L->n;
+    fo[DIM + 2] = (double)code;
+    for (int i = 0; i < DIM; i++) ysafe[i] = finite ? y[i][l] : 0.0;
+    rhs(ysafe, prm + j * NP, fend + j * DIM);
+}
+
+static long next_index(long *next) {
+    long j;
+#ifdef _OPENMP
+#pragma omp atomic capture
+#endif
+    j = (*next)++;
+    return j;
+}
+
+/* One worker: W lanes fed from the shared queue *next until N trajectories are done. */
+static void lanes_worker(long N, long *next, const double *y0s, const double *prm, const opts_t *o, double *ys,
+                         double *fin, double *fend) {
+    double y[DIM][W] __attribute__((aligned(64))), yi[DIM][W] __attribute__((aligned(64)));
+    double f0[DIM][W] __attribute__((aligned(64))), f1[DIM][W] __attribute__((aligned(64)));
+    double k[7][DIM][W] __attribute__((aligned(64))), P[NP][W] __attribute__((aligned(64)));
+    double dtv[W] __attribute__((aligned(64)));
+    lane_t L[W];
+    const double t0 = o->t0, t1 = o->t1;
+    const int S = o->samples;
+    double floor_t1 = t1; /* diffrax rounds a step ending within 100 ULP of t1 onto t1 */
+    for (int i = 0; i < 100; i++) floor_t1 = nextafter(floor_t1, -INFINITY);
+    memset(y, 0, sizeof y);
+    memset(f0, 0, sizeof f0);
+    memset(P, 0, sizeof P);
+    int active = 0;
+    for (int l = 0; l < W; l++) {
+        const long j = next_index(next);
+        L[l].j = -1;
+        L[l].tprev = L[l].tnext = 0.0;
+        if (j < N) { lane_start(j, l, &L[l], y, f0, P, y0s, prm, o, ys); active++; }
+    }
+    while (active) {
+        for (int l = 0; l < W; l++) dtv[l] = L[l].tnext - L[l].tprev;
+        for (int i = 0; i < DIM; i++) {
+#pragma omp simd
+            for (int l = 0; l < W; l++) k[0][i][l] = f0[i][l] * dtv[l];
+        }
+        /* as erk.c's STAGE, lane-wise: the same operations in the same order */
+#define STAGE_V(s)                                                                \
+    for (int i = 0; i < DIM; i++) {                                               \
+        _Pragma("omp simd") for (int l = 0; l < W; l++) yi[i][l] = y[i][l] + STAGE_SUM_V_##s(i, l); \
+    }                                                                             \
+    rhs_v((const double(*)[W])yi, (const double(*)[W])P, f1);                     \
+    for (int i = 0; i < DIM; i++) {                                               \
+        _Pragma("omp simd") for (int l = 0; l < W; l++) k[s + 1][i][l] = f1[i][l] * dtv[l]; \
+    }
+        STAGE_V(0) STAGE_V(1) STAGE_V(2) STAGE_V(3) STAGE_V(4) STAGE_V(5)
+#undef STAGE_V
+        /* per lane: erk.c's step control, samples and events (yi is y1, f1 its field) */
+        for (int l = 0; l < W; l++) {
+            lane_t *A = &L[l];
+            if (A->j < 0) continue;
+            const double tprev = A->tprev, tnext = A->tnext, dt = dtv[l];
+            int nan1 = 0;
+            for (int i = 0; i < DIM; i++) nan1 |= isnan(yi[i][l]);
+            double sq = 0.0;
+            for (int i = 0; i < DIM; i++) {
+                double e = ERR_SUM_V(i, l);
+                if (isnan(e)) e = INFINITY;
+                const double yc = nan1 ? y[i][l] : yi[i][l];
+                const double sc = e / (o->atol + fmax(fabs(y[i][l]), fabs(yc)) * o->rtol);
+                sq += sc * sc;
+            }
+            const double err = sqrt(sq) / sqrt((double)DIM);
+            const int keep = err < 1.0;
+            double fac = SAFETY * pow(1.0 / err, EXPONENT);
+            fac = keep ? fmin(fmax(fac, 1.0), FACMAX) : fmin(fmax(fac, FACMIN), SAFETY);
+            double ntprev = keep ? tnext : tprev;
+            double ntnext = ntprev + dt * fac;
+            ntprev = fmin(ntprev, t1);
+            if (ntnext > floor_t1) ntnext = keep ? t1 : ntprev + 0.5 * (t1 - ntprev);
+            if (keep) {
+                if (A->sidx < S) {
+                    const double ts0 = A->sidx == S - 1 ? t1 : t0 + (t1 - t0) * A->sidx / (S - 1);
+                    if (ts0 <= tnext) { /* a sample in this step: erk.c's interpolate on this lane */
+                        double yl[DIM], y1l[DIM], kl[7][DIM];
+                        for (int i = 0; i < DIM; i++) {
+                            yl[i] = y[i][l];
+                            y1l[i] = yi[i][l];
+                            for (int s = 0; s < 7; s++) kl[s][i] = k[s][i][l];
+                        }
+                        double *out = ys + A->j * (long)S * DIM;
+                        while (A->sidx < S) {
+                            const int sidx = A->sidx;
+                            const double ts = sidx == S - 1 ? t1 : t0 + (t1 - t0) * sidx / (S - 1);
+                            if (!(ts <= tnext)) break;
+                            const int same = tprev == tnext;
+                            const double th = (same ? 0.0 : ts - tprev) / (same ? 1.0 : dt);
+                            interpolate(yl, y1l, kl, th, out + (long)sidx * DIM);
+                            A->sidx++;
+                        }
+                    }
+                }
+                for (int i = 0; i < DIM; i++) { y[i][l] = yi[i][l]; f0[i][l] = f1[i][l]; }
+            }
+            A->tprev = ntprev;
+            A->tnext = ntnext;
+            A->n++;
+            double mx = 0.0;
+            int finite = 1;
+            for (int i = 0; i < DIM; i++) { mx = fmax(mx, fabs(y[i][l])); finite &= isfinite(y[i][l]) ? 1 : 0; }
+            int code = -1;
+            if (mx > o->bound || !finite) code = DIVERGED;
+            else if (A->tprev >= t1) code = OK;
+            else if (A->n >= o->max_steps) code = MAX_STEPS;
+            if (code < 0) continue;
+            lane_finish(l, A, y, prm, code, fin, fend);
+            const long j = next_index(next);
+            if (j < N) lane_start(j, l, A, y, f0, P, y0s, prm, o, ys);
+            else { A->j = -1; active--; }
+        }
+    }
+}
+
+int idapbc_lanes(void) { return W; }
+
+/* idapbc_run's interface and results (bit-identical whatever the lane, thread or batch). */
+void idapbc_run_simd(long N, const double *y0s, const double *prm, double t0, double t1, int samples, double rtol,
+                     double atol, long max_steps, double bound, double dt0, int threads, double *ys, double *fin,
+                     double *fend) {
+    const opts_t o = {t0, t1, rtol, atol, bound, dt0, max_steps, samples};
+    long next = 0;
+#ifdef _OPENMP
+    if (N > W && threads != 1) {
+        if (threads > 0) omp_set_num_threads(threads);
+#pragma omp parallel
+        lanes_worker(N, &next, y0s, prm, &o, ys, fin, fend);
+        return;
+    }
+#endif
+    (void)threads;
+    lanes_worker(N, &next, y0s, prm, &o, ys, fin, fend);
+}
