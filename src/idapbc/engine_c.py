@@ -617,6 +617,8 @@ def simd_choice(tail: str, want=None) -> tuple[int, tuple, str]:
     width = want if want is not None else 0 if env == "0" else int(env) if env in ("4", "8") else None
     if width == 0:
         return 0, (), "IDAPBC_C_SIMD=0" if want is None else "the scalar variant was asked for"
+    if width not in (None, *_SIMD_TARGETS):
+        return 0, (), f"no {width}-lane SIMD build (4 or 8 lanes)"
     if not tail:
         return 0, (), "no SIMD form of this closed loop"
     feats = _cpu_flags()
