@@ -74,5 +74,5 @@ def test_c_engine_on_a_local_cluster_is_bit_identical_to_in_process(tmp_path):
     b = _in_process_and_on_a_cluster(tmp_path, [a for a in ARGS if a != "--no-cache"] + ["--engine", "c"])
     import json
 
-    assert json.load(open(os.path.join(b, "manifest.json")))["engine"] == "c"
+    assert json.load(open(os.path.join(b, "manifest.json")))["engine"] in ("c", "c-simd4", "c-simd8")
     assert len(open(os.path.join(b, "chunks.log")).read().splitlines()) == 4

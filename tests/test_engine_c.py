@@ -128,7 +128,8 @@ def test_no_compiler_falls_back_with_a_note(acrobot, monkeypatch, capsys):
     np.testing.assert_array_equal(a.y, b.y)  # the JAX engine ran
 
 
-def test_damaged_library_is_rebuilt(acrobot):
+def test_damaged_library_is_rebuilt(acrobot, monkeypatch):
+    monkeypatch.setenv("IDAPBC_C_SIMD", "0")  # the scalar library's index (the SIMD one's: the same code)
     loop = engine_c.generate(acrobot.plant, acrobot.controller)
     engine_c._LIBS.clear()
     loop.library()
@@ -178,7 +179,9 @@ def test_warm_cli_imports_no_jax_and_matches_jax_engine(cache_dir):
     with contextlib.redirect_stdout(buf):
         assert main([*CMD, *other, "--engine", "jax"]) == 0
     a, b = json.loads(buf.getvalue()), json.loads(out_warm)
-    assert (a.pop("engine"), b.pop("engine")) == ("jax", "c")  # the engine that ran is recorded
+    label = engine_c.cli_plan(__import__("idapbc.scenario").scenario.Scenario("acrobot", controller="ida-pbc")).loop.engine_label
+    assert label in ("c", "c-simd4", "c-simd8")
+    assert (a.pop("engine"), b.pop("engine")) == ("jax", label)  # the engine that ran is recorded (c-simdW: SIMD)
     assert "engine_fallback" not in a and "engine_fallback" not in b
 
     def same(x, y, path="$"):
@@ -288,15 +291,25 @@ def test_sweep_records_engine_and_never_mixes_engines(cache_dir, tmp_path, capsy
     base = ["sweep", "acrobot", "--controller", "ida-pbc", "--param", "friction=0:4", "--n", "12", "--chunk-size",
             "5", "--no-progress", "--samples", "21", "--t1", "4", "--out", out]
     assert main([*base, "--engine", "c"]) == 0
-    assert "(engine c)" in capsys.readouterr().out
+    printed = capsys.readouterr().out
     manifest = json.load(open(os.path.join(out, "manifest.json")))
     summary = json.load(open(os.path.join(out, "summary.json")))
-    assert manifest["engine"] == summary["engine"] == manifest["spec"]["engine"] == "c"
+    label = manifest["engine"]  # c, or c-simdW where the SIMD integrator ran
+    assert label in ("c", "c-simd4", "c-simd8") and f"(engine {label})" in printed
+    assert manifest["engine"] == summary["engine"] == manifest["spec"]["engine"] == label
     first = dict(np.load(os.path.join(out, "results.npz")))
     os.remove(os.path.join(out, "chunks", "chunk_00001.npz"))
     assert main([*base, "--engine", "jax", "--resume"]) == 2
     err = capsys.readouterr().err
-    assert "cannot resume" in err and "engine: stored 'c', now 'jax'" in err
+    assert "cannot resume" in err and f"engine: stored '{label}', now 'jax'" in err
+    if label != "c":  # the scalar C engine must not resume a SIMD sweep either (their results differ in rounding)
+        os.environ["IDAPBC_C_SIMD"] = "0"
+        try:
+            engine_c._LIBS.clear()
+            assert main([*base, "--engine", "c", "--resume"]) == 2
+        finally:
+            del os.environ["IDAPBC_C_SIMD"]
+        assert f"engine: stored '{label}', now 'c'" in capsys.readouterr().err
     assert main([*base, "--engine", "c", "--resume"]) == 0
     assert "1 chunk(s) computed, 2 reused" in capsys.readouterr().out
     again = np.load(os.path.join(out, "results.npz"))

@@ -1087,10 +1087,13 @@ class ChunkEngine:
     """The C engine's ``compute`` for :func:`idapbc.sweep.run_sweep`: callable as
     :func:`compute_chunk`, and :meth:`iterate` pipelines the chunks (:func:`iterate_chunks`)."""
 
-    engine = "c"
-
     def __init__(self, plan: Plan):
         self.plan = plan
+
+    @property
+    def engine(self) -> str:
+        """``c`` or ``c-simdW`` (:attr:`CLoop.engine_label`): the spec's engine, in its digest."""
+        return self.plan.loop.engine_label
 
     def __call__(self, spec, ctx, index, x0s, xi0s, params) -> dict:
         return compute_chunk(self.plan, spec, ctx, index, x0s, xi0s, params)
@@ -1115,6 +1118,7 @@ def compute_chunk_task(index: int, spec_dict, plan: Plan) -> dict:
     from .sweep import sample_inputs, spec_from_dict
 
     spec = spec_from_dict(spec_dict)
+    plan.loop.use(spec.engine)  # the variant the sweep records (refused where this worker cannot run it)
     key = (plan.loop.key, spec.digest())
     entry = _WORKER_MEMO.get(key)
     if entry is None:

@@ -137,7 +137,7 @@ class SweepSpec:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise SweepError(f"{name}: must be a finite number > 0, got {v!r}")
-        if self.engine not in ENGINES:
+        if self.engine not in ENGINES and not (str(self.engine).startswith("c-simd") and str(self.engine)[6:].isdigit()):
             raise SweepError(f"engine: must be one of {', '.join(ENGINES)}, got {self.engine!r}")
         if self.grid and not self.swept_names:
             raise SweepError("grid: needs at least one swept range (NAME=LO:HI)")

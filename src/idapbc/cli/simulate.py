@@ -81,7 +81,8 @@ def run_c(args, scenario, engine: str) -> tuple[int | None, str | None]:
     if plan is None:
         return None, why
     sol, summary = engine_c.run_plan(plan)
-    return emit(args, sol, summary, plan.scenario, lambda: engine_c._realise(plan), None, engine=("c", None)), None
+    return emit(args, sol, summary, plan.scenario, lambda: engine_c._realise(plan), None, engine=(plan.loop.engine_label, None)), \
+        None
 
 
 def emit(args, sol, summary, scenario: dict, realised, estimation, engine=("jax", None)) -> int:
