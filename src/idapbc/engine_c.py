@@ -183,6 +183,13 @@ class CLoop:
     def rhs(self, ys, prm=None) -> np.ndarray:
         return self._rows("idapbc_rhs", self.dim, ys, prm)
 
+    def rhs_lanes(self, ys, prm=None) -> np.ndarray:
+        """The field as the SIMD integrator evaluates it (``rhs_v``, libmvec; serial); needs
+        :attr:`lanes` > 0.  Non-finite rows are not masked."""
+        if not self.lanes:
+            raise CEngineUnavailable(f"the scalar C engine runs here ({self.simd_note})")
+        return self._rows("idapbc_rhs_lanes", self.dim, ys, prm)
+
     def error_norm(self, ys, q_e, angles) -> np.ndarray:
         """:func:`idapbc.metrics.error_norm` of the coordinates of ``ys (..., dim)``, shape ``(...)``:
         the same values (bit-identical), computed in C across rows in parallel."""
@@ -493,6 +500,8 @@ def _declare(lib) -> Any:
     if hasattr(lib, "idapbc_run_simd"):
         lib.idapbc_run_simd.argtypes = lib.idapbc_run.argtypes
         lib.idapbc_run_simd.restype = None
+        lib.idapbc_rhs_lanes.argtypes = [L, L, P, P, P]
+        lib.idapbc_rhs_lanes.restype = None
     for name in ("idapbc_post", "idapbc_mon", "idapbc_rhs"):
         getattr(lib, name).argtypes = [L, L, P, P, P]
         getattr(lib, name).restype = None

@@ -17,6 +17,14 @@
  * scalar rhs(): one evaluation per trajectory, whatever its lane.
  */
 
+/* C99's fmax / fmin (a NaN argument gives the other), without a call: the operands here are
+ * never zeros of opposite signs, the one case where fmax may choose either */
+static inline double vmax(double a, double b) { return isnan(a) ? b : isnan(b) ? a : a > b ? a : b; }
+static inline double vmin(double a, double b) { return isnan(a) ? b : isnan(b) ? a : a < b ? a : b; }
+/* the step factor's pow, libmvec's vector form (the lanes' factors are computed together) */
+#pragma omp declare simd notinbranch simdlen(W)
+extern double idapbc_step_pow(double, double) __asm__("pow");
+
 typedef struct {
     long j;       /* trajectory, or -1 when the lane is idle */
     double tprev, tnext;
@@ -103,61 +111,90 @@ static void lanes_worker(long N, long *next, const double *y0s, const double *pr
     }
         STAGE_V(0) STAGE_V(1) STAGE_V(2) STAGE_V(3) STAGE_V(4) STAGE_V(5)
 #undef STAGE_V
-        /* per lane: erk.c's step control, samples and events (yi is y1, f1 its field) */
+        /* erk.c's step control, lane-wise (element-wise, as the stages): the error norm, the
+         * factor (pow: libmvec's), the next step; yi is y1 and f1 its field */
+        double sq[W] __attribute__((aligned(64)));
+        double ntp[W] __attribute__((aligned(64))), ntn[W] __attribute__((aligned(64)));
+        double mx[W] __attribute__((aligned(64))), tp[W] __attribute__((aligned(64))), tn[W] __attribute__((aligned(64)));
+        int nan1[W] __attribute__((aligned(64))), keep[W] __attribute__((aligned(64))), fin_[W] __attribute__((aligned(64)));
+        for (int l = 0; l < W; l++) { tp[l] = L[l].tprev; tn[l] = L[l].tnext; }
+#pragma omp simd
+        for (int l = 0; l < W; l++) { sq[l] = 0.0; nan1[l] = 0; }
+        for (int i = 0; i < DIM; i++) {
+#pragma omp simd
+            for (int l = 0; l < W; l++) nan1[l] |= isnan(yi[i][l]) ? 1 : 0;
+        }
+        for (int i = 0; i < DIM; i++) {
+#pragma omp simd
+            for (int l = 0; l < W; l++) {
+                double e = ERR_SUM_V(i, l);
+                e = isnan(e) ? INFINITY : e;
+                const double yc = nan1[l] ? y[i][l] : yi[i][l];
+                const double sc = e / (o->atol + vmax(fabs(y[i][l]), fabs(yc)) * o->rtol);
+                sq[l] += sc * sc;
+            }
+        }
+#pragma omp simd
+        for (int l = 0; l < W; l++) {
+            const double err = sqrt(sq[l]) / sqrt((double)DIM);
+            const int kp = err < 1.0;
+            double f = SAFETY * idapbc_step_pow(1.0 / err, EXPONENT);
+            f = kp ? vmin(vmax(f, 1.0), FACMAX) : vmin(vmax(f, FACMIN), SAFETY);
+            double a = kp ? tn[l] : tp[l];
+            double b = a + dtv[l] * f;
+            a = vmin(a, t1);
+            b = b > floor_t1 ? (kp ? t1 : a + 0.5 * (t1 - a)) : b;
+            keep[l] = kp;
+            ntp[l] = a;
+            ntn[l] = b;
+        }
+        /* per lane: the samples this step covers (erk.c's interpolate, on this lane's values) */
+        for (int l = 0; l < W; l++) {
+            lane_t *A = &L[l];
+            if (A->j < 0 || !keep[l] || A->sidx >= S) continue;
+            const double tprev = A->tprev, tnext = A->tnext, dt = dtv[l];
+            const double ts0 = A->sidx == S - 1 ? t1 : t0 + (t1 - t0) * A->sidx / (S - 1);
+            if (!(ts0 <= tnext)) continue;
+            double yl[DIM], y1l[DIM], kl[7][DIM];
+            for (int i = 0; i < DIM; i++) {
+                yl[i] = y[i][l];
+                y1l[i] = yi[i][l];
+                for (int s = 0; s < 7; s++) kl[s][i] = k[s][i][l];
+            }
+            double *out = ys + A->j * (long)S * DIM;
+            while (A->sidx < S) {
+                const int sidx = A->sidx;
+                const double ts = sidx == S - 1 ? t1 : t0 + (t1 - t0) * sidx / (S - 1);
+                if (!(ts <= tnext)) break;
+                const int same = tprev == tnext;
+                const double th = (same ? 0.0 : ts - tprev) / (same ? 1.0 : dt);
+                interpolate(yl, y1l, kl, th, out + (long)sidx * DIM);
+                A->sidx++;
+            }
+        }
+        /* accepted lanes move on (FSAL); then the divergence test's max |y| and finiteness */
+        for (int i = 0; i < DIM; i++) {
+#pragma omp simd
+            for (int l = 0; l < W; l++) {
+                y[i][l] = keep[l] ? yi[i][l] : y[i][l];
+                f0[i][l] = keep[l] ? f1[i][l] : f0[i][l];
+            }
+        }
+#pragma omp simd
+        for (int l = 0; l < W; l++) { mx[l] = 0.0; fin_[l] = 1; }
+        for (int i = 0; i < DIM; i++) {
+#pragma omp simd
+            for (int l = 0; l < W; l++) { mx[l] = vmax(mx[l], fabs(y[i][l])); fin_[l] &= isfinite(y[i][l]) ? 1 : 0; }
+        }
+        /* per lane: events, then a finished lane takes the next trajectory */
         for (int l = 0; l < W; l++) {
             lane_t *A = &L[l];
             if (A->j < 0) continue;
-            const double tprev = A->tprev, tnext = A->tnext, dt = dtv[l];
-            int nan1 = 0;
-            for (int i = 0; i < DIM; i++) nan1 |= isnan(yi[i][l]);
-            double sq = 0.0;
-            for (int i = 0; i < DIM; i++) {
-                double e = ERR_SUM_V(i, l);
-                if (isnan(e)) e = INFINITY;
-                const double yc = nan1 ? y[i][l] : yi[i][l];
-                const double sc = e / (o->atol + fmax(fabs(y[i][l]), fabs(yc)) * o->rtol);
-                sq += sc * sc;
-            }
-            const double err = sqrt(sq) / sqrt((double)DIM);
-            const int keep = err < 1.0;
-            double fac = SAFETY * pow(1.0 / err, EXPONENT);
-            fac = keep ? fmin(fmax(fac, 1.0), FACMAX) : fmin(fmax(fac, FACMIN), SAFETY);
-            double ntprev = keep ? tnext : tprev;
-            double ntnext = ntprev + dt * fac;
-            ntprev = fmin(ntprev, t1);
-            if (ntnext > floor_t1) ntnext = keep ? t1 : ntprev + 0.5 * (t1 - ntprev);
-            if (keep) {
-                if (A->sidx < S) {
-                    const double ts0 = A->sidx == S - 1 ? t1 : t0 + (t1 - t0) * A->sidx / (S - 1);
-                    if (ts0 <= tnext) { /* a sample in this step: erk.c's interpolate on this lane */
-                        double yl[DIM], y1l[DIM], kl[7][DIM];
-                        for (int i = 0; i < DIM; i++) {
-                            yl[i] = y[i][l];
-                            y1l[i] = yi[i][l];
-                            for (int s = 0; s < 7; s++) kl[s][i] = k[s][i][l];
-                        }
-                        double *out = ys + A->j * (long)S * DIM;
-                        while (A->sidx < S) {
-                            const int sidx = A->sidx;
-                            const double ts = sidx == S - 1 ? t1 : t0 + (t1 - t0) * sidx / (S - 1);
-                            if (!(ts <= tnext)) break;
-                            const int same = tprev == tnext;
-                            const double th = (same ? 0.0 : ts - tprev) / (same ? 1.0 : dt);
-                            interpolate(yl, y1l, kl, th, out + (long)sidx * DIM);
-                            A->sidx++;
-                        }
-                    }
-                }
-                for (int i = 0; i < DIM; i++) { y[i][l] = yi[i][l]; f0[i][l] = f1[i][l]; }
-            }
-            A->tprev = ntprev;
-            A->tnext = ntnext;
+            A->tprev = ntp[l];
+            A->tnext = ntn[l];
             A->n++;
-            double mx = 0.0;
-            int finite = 1;
-            for (int i = 0; i < DIM; i++) { mx = fmax(mx, fabs(y[i][l])); finite &= isfinite(y[i][l]) ? 1 : 0; }
             int code = -1;
-            if (mx > o->bound || !finite) code = DIVERGED;
+            if (mx[l] > o->bound || !fin_[l]) code = DIVERGED;
             else if (A->tprev >= t1) code = OK;
             else if (A->n >= o->max_steps) code = MAX_STEPS;
             if (code < 0) continue;
@@ -187,4 +224,22 @@ void idapbc_run_simd(long N, const double *y0s, const double *prm, double t0, do
 #endif
     (void)threads;
     lanes_worker(N, &next, y0s, prm, &o, ys, fin, fend);
+}
+
+/* f at R rows of states y (R x DIM), parameter row r / per: rhs_v over blocks of W rows (the
+ * last block padded with its first row); serial.  For benchmarks/bench_c_simd.py (the field's
+ * share of a step) and checks: each row's values are those the integrator's rhs_v gives it. */
+void idapbc_rhs_lanes(long R, long per, const double *y, const double *prm, double *out) {
+    double yb[DIM][W] __attribute__((aligned(64))), pb[NP][W] __attribute__((aligned(64)));
+    double fb[DIM][W] __attribute__((aligned(64)));
+    for (long r0 = 0; r0 < R; r0 += W) {
+        for (int l = 0; l < W; l++) {
+            const long r = r0 + l < R ? r0 + l : r0;
+            for (int i = 0; i < DIM; i++) yb[i][l] = y[r * DIM + i];
+            for (int i = 0; i < NP; i++) pb[i][l] = prm[(r / per) * NP + i];
+        }
+        rhs_v((const double(*)[W])yb, (const double(*)[W])pb, fb);
+        for (int l = 0; l < W && r0 + l < R; l++)
+            for (int i = 0; i < DIM; i++) out[(r0 + l) * DIM + i] = fb[i][l];
+    }
 }

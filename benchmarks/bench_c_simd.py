@@ -1,0 +1,192 @@
+#!/usr/bin/env python
+"""The C engine's integration: SIMD across lanes (``c-simd8`` / ``c-simd4``) against the scalar
+engine (``c``) and the hand-written reference benchmarks/dopri5_ref.c, back to back.
+
+Problem (the reference's, benchmarks/bench_acrobot.py): zoo ``acrobot``, ``ida-pbc``, no
+friction, DOPRI5, q1(0) ~ U[-1, 1] (seeded), q2 = p = 0, t in [0, 20], rtol 1e-8, atol 1e-10,
+201 samples, N = 10 000 by default.  Integration only: ``CLoop.run`` in this process (samples,
+final states, statuses; no u/H/Hd, metrics or files), the reference's own printed integration
+time.  Each repeat runs every variant at 1 and 2 threads in turn; the best of ``--repeats`` is
+reported with the load average before and after.
+
+Also (``--friction``) the Tsit5 friction sweep problem of ``idapbc sweep acrobot --controller
+ida-pbc --param friction=0:4 --n 2000 --engine c`` (friction a varying parameter: one value per
+lane), and the variants that locate the limits: the field alone (``rhs_v`` against ``rhs``, the
+same rows), and the integration with 2 samples instead of 201 (the dense output's share).
+
+    python benchmarks/bench_c_simd.py                  # the table (about 2 minutes)
+    python benchmarks/bench_c_simd.py --n 2000 --repeats 2 --friction
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), "src"))
+
+from idapbc import engine_c  # noqa: E402
+from idapbc.solution import solver_options  # noqa: E402
+
+T1, RTOL, ATOL, SAMPLES = 20.0, 1e-8, 1e-10, 201
+
+
+def loadavg() -> float:
+    try:
+        return float(open("/proc/loadavg").read().split()[0])
+    except OSError:  # pragma: no cover
+        return float("nan")
+
+
+def variants(loop) -> dict:
+    """The loop as each variant this machine can run: ``c``, ``c-simd4``, ``c-simd8``."""
+    out = {}
+    for label in ("c", "c-simd4", "c-simd8"):
+        v = engine_c.CLoop(**{k: val for k, val in loop.__dict__.items() if not k.startswith("_")})
+        try:
+            v.use(label)
+        except engine_c.CEngineUnavailable as exc:
+            print(f"  {label}: not on this machine ({exc})")
+            continue
+        out[label] = v
+    return out
+
+
+def time_run(loop, x0, prm, opts, threads, t1=T1):
+    t = time.perf_counter()
+    out = loop.run(x0, prm, 0.0, t1, opts, threads=threads)
+    return time.perf_counter() - t, out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=10_000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-reference", action="store_true", help="skip benchmarks/dopri5_ref.c")
+    ap.add_argument("--friction", action="store_true", help="also the Tsit5 friction sweep problem (N = 2000)")
+    args = ap.parse_args(argv)
+
+    import idapbc
+    from idapbc.scenario import Scenario
+
+    idapbc.configure(x64=True)
+    r = Scenario(system="acrobot", controller="ida-pbc", t1=T1).realise()
+    rng = np.random.default_rng(0)
+    x0 = np.zeros((args.n, 4))
+    x0[:, 0] = rng.uniform(-1.0, 1.0, args.n)
+    opts = solver_options(0.0, T1, solver="dopri5", rtol=RTOL, atol=ATOL, max_steps=200_000, divergence=1e6,
+                          samples=SAMPLES)
+    loop = engine_c.generate(r.plant, r.controller, "dopri5")
+    vs = variants(loop)
+    exe = None
+    if not args.no_reference:
+        sys.path.insert(0, HERE)
+        import bench_acrobot as ba
+
+        states, exprs = ba.closed_loop(r.plant, r.controller)
+        exe = ba.build_c(states, exprs)
+    model = ""
+    if os.path.exists("/proc/cpuinfo"):
+        model = open("/proc/cpuinfo").read().split("model name")[1].split("\n")[0].strip(": \t")
+    print(f"machine: {platform.machine()} {model}, {os.cpu_count()} CPUs; variants: {', '.join(vs)}")
+    for v in vs.values():  # warm (pages, OpenMP pool)
+        v.run(x0[:64], None, 0.0, T1, opts, threads=2)
+    load0 = loadavg()
+    best: dict = {}
+    outs: dict = {}
+    for _ in range(args.repeats):
+        for threads in (1, 2):
+            for label, v in vs.items():
+                s, out = time_run(v, x0, None, opts, threads)
+                best[(label, threads)] = min(best.get((label, threads), np.inf), s)
+                outs[label] = out
+            if exe:
+                s, y_end, steps, status = ba.run_c(exe, x0, threads)
+                best[("ref", threads)] = min(best.get(("ref", threads), np.inf), s)
+                outs["ref"] = {"y_end": y_end, "steps": steps, "code": status}
+    load1 = loadavg()
+    print(f"\nacrobot / ida-pbc, DOPRI5, N = {args.n}, integration only, best of {args.repeats}; "
+          f"load average {load0:.2f} -> {load1:.2f}")
+    print("| variant | 1 thread [s] | 2 threads [s] | 2-thread speed-up | x scalar C (1 / 2 thr.) | "
+          "x C reference (1 / 2 thr.) | max abs x(t1) - ref | steps = ref |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    names = list(vs) + (["ref"] if exe else [])
+    for label in names:
+        t1_, t2_ = best[(label, 1)], best[(label, 2)]
+        sc = (best[("c", 1)] / t1_, best[("c", 2)] / t2_) if "c" in vs else (np.nan, np.nan)
+        rf = (best[("ref", 1)] / t1_, best[("ref", 2)] / t2_) if exe else (np.nan, np.nan)
+        if exe and label != "ref":
+            d = np.abs(outs[label]["y_end"] - outs["ref"]["y_end"]).max()
+            same = int(np.sum(outs[label]["steps"].astype(int) == outs["ref"]["steps"]))
+            agree = f"{d:.1e} | {same}/{args.n}"
+        else:
+            agree = "- | -"
+        print(f"| {label} | {t1_:.3f} | {t2_:.3f} | {t1_ / t2_:.2f} | {sc[0]:.2f} / {sc[1]:.2f} | "
+              f"{rf[0]:.2f} / {rf[1]:.2f} | {agree} |")
+
+    # --- where the time goes: the field alone, and the dense output's share
+    print("\nlimits (1 thread, best of the repeats):")
+    rows = np.ascontiguousarray(rng.uniform(-1.0, 1.0, (32000, 4)))
+    field: dict = {}
+    for label, v in vs.items():
+        fn = v.rhs if label == "c" else v.rhs_lanes
+        fn(rows[:64])
+        blocks = rows.reshape(8, 4000, 4)  # 4000 rows a call: idapbc_rhs stays serial below 4096 rows
+        s = min(_timed(lambda: [fn(b) for b in blocks]) for _ in range(args.repeats))
+        field[label] = s / len(rows)
+        print(f"  {label}: the field alone (CLoop.rhs / rhs_lanes: 8 x 4000 rows, gather and scatter included) "
+              f"{field[label] * 1e9:.1f} ns/row" + (f" = {field['c'] / field[label]:.2f}x faster than scalar"
+                                                   if label != "c" and "c" in field else ""))
+    few = solver_options(0.0, T1, solver="dopri5", rtol=RTOL, atol=ATOL, max_steps=200_000, divergence=1e6, samples=2)
+    for label, v in vs.items():
+        s = min(time_run(v, x0, None, few, 1)[0] for _ in range(args.repeats))
+        print(f"  {label}: 2 samples instead of 201: {s:.3f} s (201 samples: {best[(label, 1)]:.3f} s)")
+
+    if args.friction:
+        rf = Scenario(system="acrobot", controller="ida-pbc").realise()
+        o = rf.options
+        N = 2000
+        fl = engine_c.generate(rf.plant, rf.controller, o.get("solver", "tsit5"), varying=("friction",))
+        fv = variants(fl)
+        xs = np.tile(np.concatenate([np.ravel(rf.x0), np.ravel(rf.xi0)]), (N, 1))
+        prm = np.random.default_rng(0).uniform(0.0, 4.0, (N, 1))
+        fo = solver_options(0.0, float(rf.t1), solver=o.get("solver", "tsit5"), rtol=o["rtol"], atol=o["atol"],
+                            max_steps=o["max_steps"], divergence=o["divergence"], samples=o["samples"])
+        fb: dict = {}
+        fout: dict = {}
+        l0 = loadavg()
+        for _ in range(args.repeats):
+            for threads in (1, 2):
+                for label, v in fv.items():
+                    s, out = time_run(v, xs, prm, fo, threads, float(rf.t1))
+                    fb[(label, threads)] = min(fb.get((label, threads), np.inf), s)
+                    fout[label] = out
+        print(f"\nfriction sweep problem (Tsit5, t1 {rf.t1:g}, rtol {o['rtol']:g}, {o['samples']} samples, "
+              f"friction ~ U[0, 4] per lane), N = {N}, best of {args.repeats}; load {l0:.2f} -> {loadavg():.2f}; "
+              f"mean steps {fout['c']['steps'].mean():.0f}")
+        print("| variant | 1 thread [s] | 2 threads [s] | x scalar C (1 / 2 thr.) | max abs x(t1) - scalar | "
+              "steps = scalar |")
+        print("| --- | ---: | ---: | ---: | ---: | ---: |")
+        for label in fv:
+            a, b = fb[(label, 1)], fb[(label, 2)]
+            d = np.abs(fout[label]["y_end"] - fout["c"]["y_end"]).max()
+            same = int(np.sum(fout[label]["steps"] == fout["c"]["steps"]))
+            print(f"| {label} | {a:.3f} | {b:.3f} | {fb[('c', 1)] / a:.2f} / {fb[('c', 2)] / b:.2f} | {d:.1e} | "
+                  f"{same}/{N} |")
+    return 0
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
