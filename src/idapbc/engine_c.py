@@ -582,8 +582,8 @@ def build(source: str, target=()) -> str:
 #: -march=native: the library needs exactly these features (checked before loading), and the
 #: flags are part of its cache keys.  -fno-math-errno lets sqrt vectorise (no -ffast-math: the
 #: NaN/inf handling of the error norm and of the divergence event must stay IEEE).
-_SIMD_TARGETS = {8: (("-mavx512f", "-mavx2", "-mfma", "-mprefer-vector-width=512", "-fno-math-errno"),
-                     ("avx512f", "avx2", "fma"), "_ZGVeN8{}_{}"),
+_SIMD_TARGETS = {8: (("-mavx512f", "-mavx512vl", "-mavx512dq", "-mavx2", "-mfma", "-mprefer-vector-width=512",
+                      "-fno-math-errno"), ("avx512f", "avx512vl", "avx512dq", "avx2", "fma"), "_ZGVeN8{}_{}"),
                  4: (("-mavx2", "-mfma", "-fno-math-errno"), ("avx2", "fma"), "_ZGVdN4{}_{}")}
 _CPU: dict = {}
 
@@ -646,7 +646,7 @@ def simd_choice(tail: str, want=None) -> tuple[int, tuple, str]:
         if missing:
             return 0, (), f"libmvec lacks the {w}-lane form of {', '.join(missing)}"
         return w, flags, ""
-    return 0, (), f"the CPU has no {'AVX-512F' if widths == [8] else 'AVX2 + FMA'}"
+    return 0, (), f"the CPU has no {'AVX-512F/VL/DQ' if widths == [8] else 'AVX2 + FMA'}"
 
 
 def _load_variant(loop: CLoop) -> tuple[Any, int, str]:

@@ -19,8 +19,16 @@
 
 /* C99's fmax / fmin (a NaN argument gives the other), without a call: the operands here are
  * never zeros of opposite signs, the one case where fmax may choose either */
-static inline double vmax(double a, double b) { return isnan(a) ? b : isnan(b) ? a : a > b ? a : b; }
-static inline double vmin(double a, double b) { return isnan(a) ? b : isnan(b) ? a : a < b ? a : b; }
+static inline double vmax(double a, double b) {
+    double r = a > b ? a : b; /* flat selects: GCC if-converts them (nested ones it does not) */
+    r = isnan(b) ? a : r;
+    return isnan(a) ? b : r;
+}
+static inline double vmin(double a, double b) {
+    double r = a < b ? a : b;
+    r = isnan(b) ? a : r;
+    return isnan(a) ? b : r;
+}
 /* the step factor's pow, libmvec's vector form (the lanes' factors are computed together) */
 #pragma omp declare simd notinbranch simdlen(W)
 extern double idapbc_step_pow(double, double) __asm__("pow");
@@ -134,16 +142,25 @@ static void lanes_worker(long N, long *next, const double *y0s, const double *pr
                 sq[l] += sc * sc;
             }
         }
+        /* two loops: GCC's if-conversion gives up on a loop with a call and selects */
 #pragma omp simd
         for (int l = 0; l < W; l++) {
             const double err = sqrt(sq[l]) / sqrt((double)DIM);
-            const int kp = err < 1.0;
-            double f = SAFETY * idapbc_step_pow(1.0 / err, EXPONENT);
-            f = kp ? vmin(vmax(f, 1.0), FACMAX) : vmin(vmax(f, FACMIN), SAFETY);
-            double a = kp ? tn[l] : tp[l];
+            sq[l] = err;
+            mx[l] = SAFETY * idapbc_step_pow(1.0 / err, EXPONENT);
+        }
+#pragma omp simd
+        for (int l = 0; l < W; l++) {
+            const int kp = sq[l] < 1.0;
+            double f = mx[l];
+            const double lo = kp ? 1.0 : FACMIN, hi = kp ? FACMAX : SAFETY;
+            f = vmin(vmax(f, lo), hi);
+            const double tnl = tn[l], tpl = tp[l];
+            double a = kp ? tnl : tpl;
             double b = a + dtv[l] * f;
             a = vmin(a, t1);
-            b = b > floor_t1 ? (kp ? t1 : a + 0.5 * (t1 - a)) : b;
+            const double half = a + 0.5 * (t1 - a), last = kp ? t1 : half;
+            b = b > floor_t1 ? last : b;
             keep[l] = kp;
             ntp[l] = a;
             ntn[l] = b;
