@@ -11,8 +11,9 @@ reported with the load average before and after.
 
 Also (``--friction``) the Tsit5 friction sweep problem of ``idapbc sweep acrobot --controller
 ida-pbc --param friction=0:4 --n 2000 --engine c`` (friction a varying parameter: one value per
-lane), and the variants that locate the limits: the field alone (``rhs_v`` against ``rhs``, the
-same rows), and the integration with 2 samples instead of 201 (the dense output's share).
+lane), and the variants that locate the limits (one thread, interleaved with the plain run): the
+field evaluated twice per stage (its share of a step) and 2 samples instead of 201 (the dense
+output's share).
 
     python benchmarks/bench_c_simd.py                  # the table (about 2 minutes)
     python benchmarks/bench_c_simd.py --n 2000 --repeats 2 --friction
@@ -132,22 +133,41 @@ def main(argv=None) -> int:
 
     # --- where the time goes: the field alone, and the dense output's share
     print("\nlimits (1 thread, best of the repeats):")
-    rows = np.ascontiguousarray(rng.uniform(-1.0, 1.0, (32000, 4)))
-    field: dict = {}
-    for label, v in vs.items():
-        fn = v.rhs if label == "c" else v.rhs_lanes
-        fn(rows[:64])
-        blocks = rows.reshape(8, 4000, 4)  # 4000 rows a call: idapbc_rhs stays serial below 4096 rows
-        s = min(_timed(lambda: [fn(b) for b in blocks]) for _ in range(args.repeats))
-        field[label] = s / len(rows)
-        print(f"  {label}: the field alone (CLoop.rhs / rhs_lanes: 8 x 4000 rows, gather and scatter included) "
-              f"{field[label] * 1e9:.1f} ns/row" + (f" = {field['c'] / field[label]:.2f}x faster than scalar"
-                                                   if label != "c" and "c" in field else ""))
+    # the field's share of a step: the same library with the field evaluated twice per stage
+    # (into a scratch array, then copied over: the same numbers, one more field per stage; a
+    # compiler barrier between the two keeps GCC from merging the inlined scalar copies)
     few = solver_options(0.0, T1, solver="dopri5", rtol=RTOL, atol=ATOL, max_steps=200_000, divergence=1e6, samples=2)
     for label, v in vs.items():
-        s = min(time_run(v, x0, None, few, 1)[0] for _ in range(args.repeats))
-        print(f"  {label}: 2 samples instead of 201: {s:.3f} s (201 samples: {best[(label, 1)]:.3f} s)")
-
+        w = v.lanes
+        twice = engine_c.CLoop(**{k: val for k, val in v.__dict__.items() if not k.startswith("_")})
+        if w:
+            call = "rhs_v((const double(*)[W])yi, (const double(*)[W])P, f1);"
+            extra = (' __asm__ __volatile__("" : : "g"(yi) : "memory");'
+                     " rhs_v((const double(*)[W])yi, (const double(*)[W])P, f1x); memcpy(f1, f1x, sizeof f1);")
+            decl = "double dtv[W] __attribute__((aligned(64)));"
+            assert call in v.simd_tail and decl in v.simd_tail
+            twice.simd_tail = v.simd_tail.replace(call, call + extra).replace(decl, decl + " double f1x[DIM][W];")
+            src, target = f"{twice.source}\n#define W {w}\n{twice.simd_tail}", engine_c._SIMD_TARGETS[w][0]
+        else:
+            call = "rhs(yi, prm, f1);"
+            decl = "double y[DIM], y1[DIM],"
+            assert call in v.source and decl in v.source
+            extra = (' __asm__ __volatile__("" : : "g"(yi) : "memory");'
+                     " rhs(yi, prm, f1x); memcpy(f1, f1x, sizeof f1);")
+            twice.source = v.source.replace(call, call + extra).replace(
+                decl, "double f1x[DIM]; " + decl)
+            src, target = twice.source, ()
+        twice._lib, twice._lanes = engine_c.load_library(src, target), w
+        base = dbl = few_s = np.inf
+        for _ in range(args.repeats):  # interleaved: the same load for the three
+            base = min(base, time_run(v, x0, None, opts, 1)[0])
+            s2, o2 = time_run(twice, x0, None, opts, 1)
+            dbl = min(dbl, s2)
+            few_s = min(few_s, time_run(v, x0, None, few, 1)[0])
+        assert np.array_equal(o2["y_end"], outs[label]["y_end"])
+        print(f"  {label}: {base:.3f} s; the field twice per stage {dbl:.3f} s (the field: about "
+              f"{100 * (dbl - base) / base:.0f}% of the run); 2 samples instead of {SAMPLES}: {few_s:.3f} s "
+              f"(the dense output and its stores: about {100 * (base - few_s) / base:.0f}%)")
     if args.friction:
         rf = Scenario(system="acrobot", controller="ida-pbc").realise()
         o = rf.options
