@@ -115,22 +115,46 @@ def test_agrees_with_scalar_engine_to_the_tolerance(friction_loop):
     assert np.mean(a["steps"][ok] == b["steps"][ok]) >= 0.5
 
 
-def test_hot_loop_is_vector_code_calling_libmvec(friction_loop):
-    _, loop = friction_loop
-    _simd_or_skip(loop)
-    if shutil.which("objdump") is None:
-        pytest.skip("no objdump")
+def _asm(loop, name):
     w = loop.lanes
     index = engine_c.cache.load("clib-index", engine_c.index_key(
         f"{loop.source}\n#define W {w}\n{loop.simd_tail}", engine_c._SIMD_TARGETS[w][0]))
     assert index[0]
     asm = subprocess.run(["objdump", "-d", index[1]["path"]], capture_output=True, text=True).stdout
-    body = asm.split("<rhs_v")[1].split("\n\n")[0]  # rhs_v (possibly a .constprop clone)
+    import re
+
+    # the function's code, from its label to the next label (possibly a .constprop clone)
+    m = re.search(rf"^[0-9a-f]+ <{name}[.\w]*>:\n(.*?)(?=^[0-9a-f]+ <)", asm, re.S | re.M)
+    assert m, name
+    return m.group(1)
+
+
+@pytest.mark.parametrize("u_max", [None, 2.0])
+def test_hot_loop_is_vector_code_calling_libmvec(friction_loop, u_max):
+    """rhs_v calls libmvec's vector sin/cos on zmm (ymm) registers, no scalar libm call, also with
+    a torque limit (fmin/fmax in the field); the step factor's pow is libmvec's too."""
+    if u_max is None:
+        _, loop = friction_loop
+    else:
+        from idapbc.scenario import Scenario
+
+        r = Scenario(system="acrobot", controller="ida-pbc", t1=20.0, u_max=u_max).realise()
+        loop = engine_c.generate(r.plant, r.controller, "tsit5")
+    _simd_or_skip(loop)
+    if shutil.which("objdump") is None:
+        pytest.skip("no objdump")
+    w = loop.lanes
+    body = _asm(loop, "rhs_v")
     reg = "zmm" if w == 8 else "ymm"
-    prefix = "_ZGVeN8v_" if w == 8 else "_ZGVdN4v_"
-    assert f"{prefix}sin" in body and f"{prefix}cos" in body  # the acrobot field's sin/cos, as vectors
-    assert "<sin@plt>" not in body and "<cos@plt>" not in body and "<sincos@plt>" not in body
+    prefix = "_ZGVeN8v" if w == 8 else "_ZGVdN4v"
+    assert f"{prefix}_sin" in body and f"{prefix}_cos" in body  # the acrobot field's sin/cos, as vectors
+    for scalar in ("sin", "cos", "sincos", "pow", "fmin", "fmax"):
+        assert f"<{scalar}@plt>" not in body, scalar
     assert body.count(reg) > 20
+    if u_max is not None:
+        assert f"{prefix}v_idapbc_vmin" in body and f"{prefix}v_idapbc_vmax" in body
+    worker = _asm(loop, "lanes_worker")
+    assert f"{prefix}v_pow" in worker and "<pow@plt>" not in worker and "<fmax@plt>" not in worker
 
 
 def test_scalar_switch_and_labels(friction_loop, monkeypatch):

@@ -290,6 +290,7 @@ def _simd_tail(solver: str, reps, reduced) -> tuple[str, str]:
     def lane(t: str) -> str:
         t = re.sub(r"\by\[(\d+)\]", r"y[\1][l]", t)
         t = re.sub(r"\bprm\[(\d+)\]", r"prm[\1][l]", t)
+        t = re.sub(r"\bf(max|min)\s*\(", r"idapbc_v\1(", t)
         return re.sub(r"\b(" + "|".join(_VEC1 + _VEC2) + r")\s*\(", r"idapbc_v_\1(", t)
 
     tab = tableau(solver)
@@ -298,7 +299,18 @@ def _simd_tail(solver: str, reps, reduced) -> tuple[str, str]:
         out = [f"{_num(c)} * k[{j}][i][l]" for j, c in enumerate(coefs) if c != 0.0]
         return " + ".join(out) if out else "0.0"
 
-    lines = ["/* SIMD across lanes (engine c-simdW): lane-indexed sums, vector functions, rhs_v */"]
+    lines = ["/* SIMD across lanes (engine c-simdW): lane-indexed sums, vector functions, rhs_v */",
+             "/* C99's fmax / fmin (a NaN argument gives the other; otherwise x86's maxsd / minsd choice)",
+             " * without a call, which GCC does not vectorise; flat selects, which it if-converts */",
+             "static inline double vmax(double a, double b) {",
+             "    double r = a > b ? a : b;", "    r = isnan(b) ? a : r;", "    return isnan(a) ? b : r;", "}",
+             "static inline double vmin(double a, double b) {",
+             "    double r = a < b ? a : b;", "    r = isnan(b) ? a : r;", "    return isnan(a) ? b : r;", "}",
+             "/* rhs_v's fmax / fmin: vector clones, not inlined (GCC does not if-convert a loop that has",
+             " * both calls and selects, so the selects must stay out of rhs_v's loop) */"]
+    for fn in ("max", "min"):
+        lines += ["#pragma omp declare simd notinbranch simdlen(W)",
+                  f"__attribute__((noinline)) static double idapbc_v{fn}(double a, double b) {{ return v{fn}(a, b); }}"]
     lines += [f"#define STAGE_SUM_V_{r}(i, l) ({terms(row)})" for r, row in enumerate(tab.a)]
     lines.append(f"#define ERR_SUM_V(i, l) ({terms(tab.b_error)})")
     for name in vec:  # the scalar name's vector clones (_ZGVeN8v_sin...), under another C name

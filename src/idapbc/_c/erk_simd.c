@@ -10,25 +10,14 @@
  * State is SoA (y[DIM][W]); each lane has its own step size, accept/reject, samples and events.
  * The vector part (stage sums, rhs_v) is element-wise: no operation mixes lanes, and every
  * lane goes through the same vector instructions, so a trajectory's result does not depend on
- * its lane, thread or batch (tested bit for bit).  The step control, dense output and events run
+ * its lane, thread or batch (tested bit for bit).  vmax / vmin (C99's fmax / fmin without a
+ * call, which GCC does not vectorise) come with rhs_v.  The step control, dense output and events run
  * per lane in scalar code, term for term erk.c's.  A lane whose trajectory has finished takes the
  * next one of the shared queue (no lane waits for the slowest); lanes left without work keep
  * computing on stale values that are never read.  The initial field f(y0) and f(y_end) use the
  * scalar rhs(): one evaluation per trajectory, whatever its lane.
  */
 
-/* C99's fmax / fmin (a NaN argument gives the other), without a call: the operands here are
- * never zeros of opposite signs, the one case where fmax may choose either */
-static inline double vmax(double a, double b) {
-    double r = a > b ? a : b; /* flat selects: GCC if-converts them (nested ones it does not) */
-    r = isnan(b) ? a : r;
-    return isnan(a) ? b : r;
-}
-static inline double vmin(double a, double b) {
-    double r = a < b ? a : b;
-    r = isnan(b) ? a : r;
-    return isnan(a) ? b : r;
-}
 /* the step factor's pow, libmvec's vector form (the lanes' factors are computed together) */
 #pragma omp declare simd notinbranch simdlen(W)
 extern double idapbc_step_pow(double, double) __asm__("pow");
