@@ -313,6 +313,8 @@ def _simd_tail(solver: str, reps, reduced) -> tuple[str, str]:
                   f"__attribute__((noinline)) static double idapbc_v{fn}(double a, double b) {{ return v{fn}(a, b); }}"]
     lines += [f"#define STAGE_SUM_V_{r}(i, l) ({terms(row)})" for r, row in enumerate(tab.a)]
     lines.append(f"#define ERR_SUM_V(i, l) ({terms(tab.b_error)})")
+    cmid = tab.c_mid if tab.c_mid is not None else np.zeros(7)
+    lines.append(f"#define MID_SUM_V(i, l) ({terms(cmid)})")
     for name in vec:  # the scalar name's vector clones (_ZGVeN8v_sin...), under another C name
         args = "double, double" if name in _VEC2 else "double"
         lines += ["#pragma omp declare simd notinbranch simdlen(W)",

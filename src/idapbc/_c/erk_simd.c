@@ -8,19 +8,62 @@
  * transcendentals are libmvec's vector functions (_ZGVeN8v_sin...).
  *
  * State is SoA (y[DIM][W]); each lane has its own step size, accept/reject, samples and events.
- * The vector part (stage sums, rhs_v) is element-wise: no operation mixes lanes, and every
- * lane goes through the same vector instructions, so a trajectory's result does not depend on
- * its lane, thread or batch (tested bit for bit).  vmax / vmin (C99's fmax / fmin without a
- * call, which GCC does not vectorise) come with rhs_v.  The step control, dense output and events run
- * per lane in scalar code, term for term erk.c's.  A lane whose trajectory has finished takes the
- * next one of the shared queue (no lane waits for the slowest); lanes left without work keep
- * computing on stale values that are never read.  The initial field f(y0) and f(y_end) use the
- * scalar rhs(): one evaluation per trajectory, whatever its lane.
+ * The stage sums, rhs_v, the error norm, the step factor (libmvec's pow), acceptance, the
+ * divergence test and the dense output (erk.c's interpolation, interpolate_v) are element-wise
+ * over the lanes, term for term erk.c's; finding and storing samples, the events and refills are
+ * per lane.  No operation mixes lanes and every lane goes through the same instructions, so a
+ * trajectory's result does not depend on its lane, thread or batch (tested bit for bit).  vmax /
+ * vmin (C99's fmax / fmin without a call, which GCC does not vectorise) come with rhs_v.  A lane
+ * whose trajectory has finished takes the next one of the shared queue (no lane waits for the
+ * slowest); lanes left without work keep computing on stale values that are never read.  The
+ * initial field f(y0) and f(y_end) use the scalar rhs(): one evaluation per trajectory, whatever
+ * its lane.
  */
 
 /* the step factor's pow, libmvec's vector form (the lanes' factors are computed together) */
 #pragma omp declare simd notinbranch simdlen(W)
 extern double idapbc_step_pow(double, double) __asm__("pow");
+
+/* erk.c's interpolate, the same operations in the same order, element-wise over the lanes */
+static void interpolate_v(double (*y)[W], double (*y1)[W], double (*k)[DIM][W], const double *th,
+                          double (*out)[W]) {
+#if TSIT5
+    double b[7][W] __attribute__((aligned(64)));
+#pragma omp simd
+    for (int l = 0; l < W; l++) {
+        const double t = th[l], t2 = t * t;
+        b[0][l] = -1.0530884977290216 * t * (t - 1.3299890189751412) * (t2 - 1.4364028541716351 * t + 0.7139816917074209);
+        b[1][l] = 0.1017 * t2 * (t2 - 2.1966568338249754 * t + 1.2949852507374631);
+        b[2][l] = 2.490627285651252793 * t2 * (t2 - 2.38535645472061657 * t + 1.57803468208092486);
+        b[3][l] = -16.54810288924490272 * (t - 1.21712927295533244) * (t - 0.61620406037800089) * t2;
+        b[4][l] = 47.37952196281928122 * (t - 1.203071208372362603) * (t - 0.658047292653547382) * t2;
+        b[5][l] = -34.87065786149660974 * (t - 1.2) * (t - 0.666666666666666667) * t2;
+        b[6][l] = 2.5 * (t - 1) * (t - 0.6) * t2;
+    }
+    (void)y1;
+    for (int i = 0; i < DIM; i++) {
+#pragma omp simd
+        for (int l = 0; l < W; l++) {
+            double s = 0.0;
+            for (int j = 0; j < 7; j++) s += b[j][l] * k[j][i][l];
+            out[i][l] = y[i][l] + s;
+        }
+    }
+#else
+    for (int i = 0; i < DIM; i++) {
+#pragma omp simd
+        for (int l = 0; l < W; l++) {
+            const double ym = y[i][l] + MID_SUM_V(i, l);
+            const double f0 = k[0][i][l], f1 = k[6][i][l];
+            const double a = 2 * (f1 - f0) - 8 * (y1[i][l] + y[i][l]) + 16 * ym;
+            const double b = 5 * f0 - 3 * f1 + 18 * y[i][l] + 14 * y1[i][l] - 32 * ym;
+            const double c = f1 - 4 * f0 - 11 * y[i][l] - 5 * y1[i][l] + 16 * ym;
+            const double t = th[l];
+            out[i][l] = (((a * t + b) * t + c) * t + f0) * t + y[i][l];
+        }
+    }
+#endif
+}
 
 typedef struct {
     long j;       /* trajectory, or -1 when the lane is idle */
@@ -154,28 +197,32 @@ static void lanes_worker(long N, long *next, const double *y0s, const double *pr
             ntp[l] = a;
             ntn[l] = b;
         }
-        /* per lane: the samples this step covers (erk.c's interpolate, on this lane's values) */
-        for (int l = 0; l < W; l++) {
-            lane_t *A = &L[l];
-            if (A->j < 0 || !keep[l] || A->sidx >= S) continue;
-            const double tprev = A->tprev, tnext = A->tnext, dt = dtv[l];
-            const double ts0 = A->sidx == S - 1 ? t1 : t0 + (t1 - t0) * A->sidx / (S - 1);
-            if (!(ts0 <= tnext)) continue;
-            double yl[DIM], y1l[DIM], kl[7][DIM];
-            for (int i = 0; i < DIM; i++) {
-                yl[i] = y[i][l];
-                y1l[i] = yi[i][l];
-                for (int s = 0; s < 7; s++) kl[s][i] = k[s][i][l];
-            }
-            double *out = ys + A->j * (long)S * DIM;
-            while (A->sidx < S) {
+        /* the samples this step covers: th per lane (scalar), erk.c's interpolation element-wise
+         * over the lanes (interpolate_v), the lanes with a sample store theirs; again while any
+         * lane has another sample in its step */
+        while (1) {
+            double th[W] __attribute__((aligned(64)));
+            int want[W], any = 0;
+            for (int l = 0; l < W; l++) {
+                const lane_t *A = &L[l];
+                want[l] = 0;
+                th[l] = 0.0;
+                if (A->j < 0 || !keep[l] || A->sidx >= S) continue;
                 const int sidx = A->sidx;
                 const double ts = sidx == S - 1 ? t1 : t0 + (t1 - t0) * sidx / (S - 1);
-                if (!(ts <= tnext)) break;
-                const int same = tprev == tnext;
-                const double th = (same ? 0.0 : ts - tprev) / (same ? 1.0 : dt);
-                interpolate(yl, y1l, kl, th, out + (long)sidx * DIM);
-                A->sidx++;
+                if (!(ts <= A->tnext)) continue;
+                const int same = A->tprev == A->tnext;
+                th[l] = (same ? 0.0 : ts - A->tprev) / (same ? 1.0 : dtv[l]);
+                want[l] = any = 1;
+            }
+            if (!any) break;
+            double iv[DIM][W] __attribute__((aligned(64)));
+            interpolate_v(y, yi, k, th, iv);
+            for (int l = 0; l < W; l++) {
+                if (!want[l]) continue;
+                double *out = ys + (L[l].j * (long)S + L[l].sidx) * DIM;
+                for (int i = 0; i < DIM; i++) out[i] = iv[i][l];
+                L[l].sidx++;
             }
         }
         /* accepted lanes move on (FSAL); then the divergence test's max |y| and finiteness */
