@@ -235,3 +235,22 @@ def test_zoo_agrees_with_scalar_and_jax(cache_dir):
                 assert np.all(np.abs(a["ys"][0, -1] - xj) <= tol * np.maximum(1, np.abs(xj))), f"{name}/{c}"
             seen += 1
     assert seen >= 15
+
+
+def test_target_in_cache_keys_and_cpu_check(friction_loop, monkeypatch):
+    """A SIMD library is keyed by its ISA flags (index and library keys), and a CPU without the
+    features gets the scalar engine, never the other machine's library."""
+    _, loop = friction_loop
+    src = loop.source
+    keys = {engine_c.index_key(src)} | {engine_c.index_key(src, engine_c._SIMD_TARGETS[w][0]) for w in (4, 8)}
+    assert len(keys) == 3
+    assert engine_c.library_key(src, "cc", ("-O3",)) != engine_c.library_key(src, "cc", ("-O3", "-mavx2"))
+    monkeypatch.setitem(engine_c._CPU, "flags", frozenset({"sse2", "avx"}))
+    w, flags, note = engine_c.simd_choice(loop.simd_tail)
+    assert w == 0 and flags == () and "AVX" in note
+    monkeypatch.setitem(engine_c._CPU, "flags", frozenset({"sse2", "avx", "avx2", "fma"}))
+    w, flags, note = engine_c.simd_choice(loop.simd_tail)
+    if engine_c._libmvec() is not None:
+        assert w == 4 and "-mavx2" in flags and not any("512" in f for f in flags)
+    fresh = engine_c.CLoop(**{k: v for k, v in loop.__dict__.items() if not k.startswith("_")})
+    assert fresh.engine_label in ("c", "c-simd4")

@@ -11,6 +11,13 @@ that do not vary folded in as constants, appends the integrator ``_c/erk.c`` (Ts
 Dopri5 with diffrax's step control: same steps, agreement to rounding), compiles it with the
 system C compiler (``-O3``, ``-fopenmp`` when it works) and calls it through ctypes.
 
+SIMD across lanes: where the CPU has AVX-512 (or AVX2) and glibc's libmvec has the field's
+functions, the library also holds ``_c/erk_simd.c``, the same algorithm on W = 8 (4) trajectories
+per work item with a generated vector field ``rhs_v`` (libmvec's sin, cos, pow...), bit-identical
+whatever a trajectory's lane, thread or batch, and equal to the scalar engine to the tolerance
+(libmvec's last bits); :attr:`CLoop.engine_label` (``c`` or ``c-simdW``) is what runs,
+``IDAPBC_C_SIMD=0`` forces the scalar integrator (:func:`simd_choice`).
+
 The shared library lives in the artefact cache (``$IDAPBC_CACHE_DIR/artefacts/clib-KEY.so``),
 KEY a SHA-256 of the generated source, the compiler and its flags; a checksummed cache entry
 holds the library's SHA-256, so a damaged or foreign file is rebuilt, never loaded.
@@ -140,7 +147,9 @@ class CLoop:
 
     def run(self, y0s, prm, t0: float, t1: float, opts, threads: int = 0) -> dict:
         """Integrate ``N`` trajectories; returns ``ys (N, S, dim)`` (inf after a failure, as
-        diffrax), ``y_end``, ``t_end``, ``steps``, ``code`` (raw), ``rhs_end``."""
+        diffrax), ``y_end``, ``t_end``, ``steps``, ``code`` (raw), ``rhs_end``.  With a SIMD library
+        (:attr:`lanes` > 0) every call, a single trajectory included, runs the lane integrator, so
+        a trajectory's values never depend on the batch it is in."""
         lib = self.library()
         y0s = np.ascontiguousarray(y0s, dtype=np.float64).reshape(-1, self.dim)
         N = y0s.shape[0]
