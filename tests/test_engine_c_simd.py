@@ -254,3 +254,23 @@ def test_target_in_cache_keys_and_cpu_check(friction_loop, monkeypatch):
         assert w == 4 and "-mavx2" in flags and not any("512" in f for f in flags)
     fresh = engine_c.CLoop(**{k: v for k, v in loop.__dict__.items() if not k.startswith("_")})
     assert fresh.engine_label in ("c", "c-simd4")
+
+
+def test_vector_outputs_post_and_monitor(friction_loop):
+    """idapbc_post_v / idapbc_mon_v (W rows at a time, libmvec): NaN exactly where the scalar rows
+    are NaN (non-finite states), each row independent of its block (shifting the rows by one gives
+    the same values), and the scalar values to rounding: a few ulp in sin/cos, amplified by at
+    most the expressions' conditioning, bounded here by 1e-10 relative to max(1, |value|)."""
+    _, loop = friction_loop
+    _simd_or_skip(loop)
+    rng = np.random.default_rng(5)
+    ys = rng.normal(0.0, 2.0, (13, 37, loop.dim))
+    ys[3, 7, 1], ys[5, 9, 0], ys[12, 36, 3] = np.nan, np.inf, -np.inf
+    prm = rng.uniform(0.0, 3.0, (13, 1))
+    scalar = _scalar(loop)
+    for fn in ("post", "monitor"):
+        a, b = getattr(loop, fn)(ys, prm), getattr(scalar, fn)(ys, prm)
+        assert a.shape == b.shape and np.array_equal(np.isnan(a), np.isnan(b))
+        ok = ~np.isnan(b)
+        assert np.all(np.abs(a[ok] - b[ok]) <= 1e-10 * np.maximum(1.0, np.abs(b[ok])))
+        np.testing.assert_array_equal(getattr(loop, fn)(ys[:, 1:], prm), a[:, 1:])

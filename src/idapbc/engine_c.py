@@ -177,12 +177,16 @@ class CLoop:
         else:
             P, per = np.zeros((1, 1)), max(R, 1)
         out = np.empty((R, width))
-        getattr(self.library(), name)(R, per, _ptr(flat), _ptr(P), _ptr(out))
+        lib = self.library()
+        if self._lanes and name in ("idapbc_post", "idapbc_mon"):  # the lanes' outputs (libmvec), as the run's
+            name += "_v"
+        getattr(lib, name)(R, per, _ptr(flat), _ptr(P), _ptr(out))
         return out.reshape(*lead, width)
 
     def post(self, ys, prm=None) -> np.ndarray:
         """``(..., npost)``: u, H, Hd, theta at the states ``ys (..., dim)`` (NaN rows where not finite).
-        With varying parameters ``prm`` is ``(B, P)`` for ``ys (B, ..., dim)``."""
+        With varying parameters ``prm`` is ``(B, P)`` for ``ys (B, ..., dim)``.  With a SIMD library
+        W rows at a time through the vector functions (each row's values independent of the others)."""
         return self._rows("idapbc_post", self.npost, ys, prm)
 
     def monitor(self, ys, prm=None) -> np.ndarray:
@@ -271,10 +275,12 @@ _VEC2 = ("pow", "atan2", "hypot")
 _INLINE = ("sqrt", "fabs", "fmin", "fmax", "copysign", "floor", "ceil", "trunc")
 
 
-def _simd_tail(solver: str, reps, reduced) -> tuple[str, str]:
+def _simd_tail(solver: str, reps, reduced, outputs=None) -> tuple[str, str]:
     """``(tail, "")``: the lane-indexed stage sums, the vector function declarations, ``rhs_v``
     (the cse'd field in a ``#pragma omp simd`` loop over the W lanes) and ``_c/erk_simd.c``; or
-    ``("", reason)`` when the field calls a function without a libmvec vector form."""
+    ``("", reason)`` when the field calls a function without a libmvec vector form.
+    ``outputs``: ``{"post": (reps, reduced), "mon": ...}``, printed as ``post_v`` / ``mon_v`` for
+    the row functions ``idapbc_post_v`` / ``idapbc_mon_v`` (scalar rows where one cannot be)."""
     import re
 
     from sympy.printing.c import C99CodePrinter
@@ -289,18 +295,41 @@ def _simd_tail(solver: str, reps, reduced) -> tuple[str, str]:
             return super()._print_Pow(expr)
 
     pr = Printer()
-    texts = [(str(s), pr.doprint(e)) for s, e in reps] + [(None, pr.doprint(e)) for e in reduced]
-    called = {m for _, t in texts for m in re.findall(r"\b([A-Za-z_]\w*)\s*\(", t)}
-    vec = sorted(called & set(_VEC1 + _VEC2))
-    other = sorted(called - set(_VEC1 + _VEC2 + _INLINE))
-    if other:
-        return "", f"the field calls {', '.join(other)}, which libmvec has no vector form of"
 
     def lane(t: str) -> str:
         t = re.sub(r"\by\[(\d+)\]", r"y[\1][l]", t)
         t = re.sub(r"\bprm\[(\d+)\]", r"prm[\1][l]", t)
         t = re.sub(r"\bf(max|min)\s*\(", r"idapbc_v\1(", t)
         return re.sub(r"\b(" + "|".join(_VEC1 + _VEC2) + r")\s*\(", r"idapbc_v_\1(", t)
+
+    def vec_body(fname: str, reps_, reduced_, out: str):
+        """(lines, vector functions it calls), or (None, the functions without a vector form)."""
+        texts = [(str(s_), pr.doprint(e)) for s_, e in reps_] + [(None, pr.doprint(e)) for e in reduced_]
+        called = {m for _, t in texts for m in re.findall(r"\b([A-Za-z_]\w*)\s*\(", t)}
+        other = sorted(called - set(_VEC1 + _VEC2 + _INLINE))
+        if other:
+            return None, other
+        body = [f"static void {fname}(const double (*restrict y)[W], const double (*restrict prm)[W], "
+                f"double (*restrict {out})[W]) {{", "    (void)y; (void)prm;", "#pragma omp simd simdlen(W)",
+                "    for (int l = 0; l < W; l++) {"]
+        i = 0
+        for name, t in texts:
+            if name is not None:
+                body.append(f"        const double {name} = {lane(t)};")
+            else:
+                body.append(f"        {out}[{i}][l] = {lane(t)};")
+                i += 1
+        return body + ["    }", "}"], called & set(_VEC1 + _VEC2)
+
+    rhs_lines, used = vec_body("rhs_v", reps, reduced, "f")
+    if rhs_lines is None:
+        return "", f"the field calls {', '.join(used)}, which libmvec has no vector form of"
+    rows = {}
+    for name, (r_, red_) in (outputs or {}).items():
+        body, fns = vec_body(f"{name}_v", r_, red_, "o")
+        if body is not None:
+            rows[name] = body
+            used = used | fns
 
     tab = tableau(solver)
 
@@ -324,21 +353,14 @@ def _simd_tail(solver: str, reps, reduced) -> tuple[str, str]:
     lines.append(f"#define ERR_SUM_V(i, l) ({terms(tab.b_error)})")
     cmid = tab.c_mid if tab.c_mid is not None else np.zeros(7)
     lines.append(f"#define MID_SUM_V(i, l) ({terms(cmid)})")
-    for name in vec:  # the scalar name's vector clones (_ZGVeN8v_sin...), under another C name
+    for name in sorted(used):  # the scalar name's vector clones (_ZGVeN8v_sin...), under another C name
         args = "double, double" if name in _VEC2 else "double"
         lines += ["#pragma omp declare simd notinbranch simdlen(W)",
                   f'extern double idapbc_v_{name}({args}) __asm__("{name}");']
-    lines += ["static void rhs_v(const double (*restrict y)[W], const double (*restrict prm)[W], "
-              "double (*restrict f)[W]) {", "    (void)y; (void)prm;", "#pragma omp simd simdlen(W)",
-              "    for (int l = 0; l < W; l++) {"]
-    i = 0
-    for name, t in texts:
-        if name is not None:
-            lines.append(f"        const double {name} = {lane(t)};")
-        else:
-            lines.append(f"        f[{i}][l] = {lane(t)};")
-            i += 1
-    lines += ["    }", "}"]
+    lines += rhs_lines
+    for name in ("post", "mon"):
+        lines += rows.get(name, [])
+        lines.append(f"#define HAVE_{name.upper()}_V {1 if name in rows else 0}")
     with open(os.path.join(os.path.dirname(__file__), "_c", "erk_simd.c")) as fh:
         lines.append(fh.read())
     return "\n".join(lines) + "\n", ""
@@ -467,7 +489,7 @@ def generate(plant, controller, solver: str = "tsit5", varying=()) -> CLoop:
     with open(os.path.join(os.path.dirname(__file__), "_c", "erk.c")) as fh:
         integrator = fh.read()
     source = "\n".join(head + code) + "\n" + integrator
-    simd_tail, simd_reason = _simd_tail(solver, *printed["rhs"])
+    simd_tail, simd_reason = _simd_tail(solver, *printed["rhs"], {k: printed[k] for k in ("post", "mon")})
     loop = CLoop(source, dim, plant.system.n, plant.system.m, controller.n_states, varying, ex["dz"], solver,
                  len(ex["post"]) - plant.system.m - 2, simd_tail=simd_tail, simd_reason=simd_reason)
     loop.key = hashlib.sha256(source.encode()).hexdigest()[:24]
@@ -523,8 +545,9 @@ def _declare(lib) -> Any:
     if hasattr(lib, "idapbc_run_simd"):
         lib.idapbc_run_simd.argtypes = lib.idapbc_run.argtypes
         lib.idapbc_run_simd.restype = None
-        lib.idapbc_rhs_lanes.argtypes = [L, L, P, P, P]
-        lib.idapbc_rhs_lanes.restype = None
+        for name in ("idapbc_rhs_lanes", "idapbc_post_v", "idapbc_mon_v"):
+            getattr(lib, name).argtypes = [L, L, P, P, P]
+            getattr(lib, name).restype = None
     for name in ("idapbc_post", "idapbc_mon", "idapbc_rhs"):
         getattr(lib, name).argtypes = [L, L, P, P, P]
         getattr(lib, name).restype = None

@@ -296,3 +296,38 @@ void idapbc_rhs_lanes(long R, long per, const double *y, const double *prm, doub
             for (int i = 0; i < DIM; i++) out[(r0 + l) * DIM + i] = fb[i][l];
     }
 }
+
+/* idapbc_post / idapbc_mon with the lanes' functions (post_v, mon_v: libmvec), W rows at a time:
+ * the same row layout and NaN rows for non-finite states; each row's values are independent of
+ * its block (the lanes do not mix).  Scalar rows where the outputs have no vector form. */
+#define ROWS_V(NAME, FN, WIDTH)                                                                   \
+    void NAME(long R, long per, const double *y, const double *prm, double *out) {                 \
+        const long B = (R + W - 1) / W;                                                            \
+        _Pragma("omp parallel for schedule(static) if (R >= 4096)")                              \
+        for (long b = 0; b < B; b++) {                                                             \
+            double yb[DIM][W] __attribute__((aligned(64))), pb[NP][W] __attribute__((aligned(64)));  \
+            double ob[WIDTH][W] __attribute__((aligned(64)));                                      \
+            int fin[W];                                                                            \
+            for (int l = 0; l < W; l++) {                                                          \
+                const long r = b * W + l;                                                          \
+                int f = r < R;                                                                     \
+                for (int i = 0; i < DIM; i++) f &= f && isfinite(y[r * DIM + i]) ? 1 : 0;         \
+                fin[l] = f;                                                                        \
+                for (int i = 0; i < DIM; i++) yb[i][l] = f ? y[r * DIM + i] : 0.0;                 \
+                for (int i = 0; i < NP; i++) pb[i][l] = r < R ? prm[(r / per) * NP + i] : 0.0;     \
+            }                                                                                      \
+            FN((const double(*)[W])yb, (const double(*)[W])pb, ob);                                \
+            for (int l = 0; l < W && b * W + l < R; l++)                                           \
+                for (int i = 0; i < WIDTH; i++) out[(b * W + l) * WIDTH + i] = fin[l] ? ob[i][l] : NAN; \
+        }                                                                                          \
+    }
+#if HAVE_POST_V
+ROWS_V(idapbc_post_v, post_v, NPOST)
+#else
+void idapbc_post_v(long R, long per, const double *y, const double *prm, double *out) { idapbc_post(R, per, y, prm, out); }
+#endif
+#if HAVE_MON_V
+ROWS_V(idapbc_mon_v, mon_v, NMON)
+#else
+void idapbc_mon_v(long R, long per, const double *y, const double *prm, double *out) { idapbc_mon(R, per, y, prm, out); }
+#endif
