@@ -117,10 +117,12 @@ def test_agrees_with_scalar_engine_to_the_tolerance(friction_loop):
 
 def _asm(loop, name):
     w = loop.lanes
-    index = engine_c.cache.load("clib-index", engine_c.index_key(
-        f"{loop.source}\n#define W {w}\n{loop.simd_tail}", engine_c._SIMD_TARGETS[w][0]))
-    assert index[0]
-    asm = subprocess.run(["objdump", "-d", index[1]["path"]], capture_output=True, text=True).stdout
+    source, target = f"{loop.source}\n#define W {w}\n{loop.simd_tail}", engine_c._SIMD_TARGETS[w][0]
+    index = engine_c.cache.load("clib-index", engine_c.index_key(source, target))
+    # the library may have been loaded in this process under another cache directory (an earlier
+    # test's): then build it here, with the same source and flags
+    path = index[1]["path"] if index[0] else engine_c.build(source, target)
+    asm = subprocess.run(["objdump", "-d", path], capture_output=True, text=True).stdout
     import re
 
     # the function's code, from its label to the next label (possibly a .constprop clone)
