@@ -489,7 +489,8 @@ def generate(plant, controller, solver: str = "tsit5", varying=()) -> CLoop:
     with open(os.path.join(os.path.dirname(__file__), "_c", "erk.c")) as fh:
         integrator = fh.read()
     source = "\n".join(head + code) + "\n" + integrator
-    simd_tail, simd_reason = _simd_tail(solver, *printed["rhs"], {k: printed[k] for k in ("post", "mon")})
+    rhs_reps, rhs_reduced = printed["rhs"]
+    simd_tail, simd_reason = _simd_tail(solver, rhs_reps, rhs_reduced, {k: printed[k] for k in ("post", "mon")})
     loop = CLoop(source, dim, plant.system.n, plant.system.m, controller.n_states, varying, ex["dz"], solver,
                  len(ex["post"]) - plant.system.m - 2, simd_tail=simd_tail, simd_reason=simd_reason)
     loop.key = hashlib.sha256(source.encode()).hexdigest()[:24]
