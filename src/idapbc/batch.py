@@ -200,7 +200,7 @@ def _batch_c(plant: Plant, controller: Controller, Y0, X0, XI, params, t0: float
         uncertain_names=tuple(controller.uncertain_names), coordinate_names=tuple(s.name for s in system.q),
         momentum_names=tuple(s.name for s in system.p), state_names=tuple(controller.state_names),
         q_e=tuple(controller.design.q_e), angles=tuple(system.angles), system=system.name,
-        controller=controller.key, options=opts, engine="c", wall_time=wall, u_max=plant.u_max)
+        controller=controller.key, options=opts, engine=loop.engine_label, wall_time=wall, u_max=plant.u_max)
 
 
 def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s, t1: float, *,

@@ -1106,7 +1106,7 @@ def _finish(plan: Plan, spec, integrated: tuple) -> dict:
         theta=arr["theta"] if plan.uncertain_names else np.zeros((N, 0)), parameter_names=plan.plant_info["names"],
         uncertain_names=plan.uncertain_names, coordinate_names=meta["coordinate_names"],
         momentum_names=meta["momentum_names"], state_names=meta["state_names"], q_e=plan.q_e, angles=plan.angles,
-        system=meta["system"], controller=meta["controller"], options=opts, engine="c", u_max=meta["u_max"])
+        system=meta["system"], controller=meta["controller"], options=opts, engine=loop.engine_label, u_max=meta["u_max"])
     # |q - q_e| at every sample, once, in C (the metrics' and the verdicts' costliest NumPy pass)
     err = loop.error_norm(sol.y, plan.q_e, plan.angles)
     m = sol.metrics(tol=spec.tol, band=spec.band, error_norm=err)
