@@ -221,7 +221,8 @@ def test_every_sweep_option_is_documented_and_honoured():
     base = ["sweep", "acrobot", "--out", "unused", "--x0-range", "q1=-1:1"]
     spec, _ = cmd.build_spec(parser.parse_args(base))
     shared = {o.flag for o in cmd.system_options(sweep=False)}
-    elsewhere = {"--out", "--resume", "--no-progress", "--no-cache", "--json", "--grid", "--param", "--engine"}
+    elsewhere = {"--out", "--resume", "--no-progress", "--no-plots", "--no-cache", "--json", "--grid", "--param",
+                 "--engine"}
     for opt in cmd.options():
         assert opt.help.strip(), opt.flag
         if opt.flag in shared or opt.flag in elsewhere:

@@ -74,6 +74,31 @@ def test_sweep_outputs_and_refused_resume(tmp_path, capsys):
     assert "cannot resume" in err and "params" in err and "friction" in err
 
 
+def test_no_plots_writes_the_same_results_without_figures_or_matplotlib(tmp_path):
+    """``--no-plots``: results.npz equal to a plotted sweep's, no figure files, matplotlib never imported."""
+    args = ["sweep", "acrobot", "--controller", "ida-pbc", "--t1", "2", "--samples", "11", "--no-progress",
+            "--param", "friction=0:2", "--n", "6", "--chunk-size", "3", "--engine", "auto"]
+    code = ("import sys; from idapbc.cli import main; rc = main(sys.argv[1:]); "
+            "sys.exit(rc or (3 if 'matplotlib' in sys.modules else 0))")
+    runs = {}
+    for name, extra in (("plain", ["--no-plots"]), ("plotted", [])):
+        out = tmp_path / name
+        r = subprocess.run([sys.executable, "-c", code, *args, *extra, "--out", str(out)], capture_output=True,
+                           text=True, timeout=600)
+        runs[name] = (r.returncode, out)
+        assert r.returncode in (0, 3), r.stderr[-2000:]
+    assert runs["plain"][0] == 0  # no matplotlib
+    assert runs["plotted"][0] == 3  # the figures did import it: the check above can fail
+    plain, plotted = runs["plain"][1], runs["plotted"][1]
+    assert not [f for f in os.listdir(plain) if f.endswith((".png", ".pdf"))]
+    assert json.load(open(plain / "summary.json"))["files"] == []
+    assert os.path.getsize(plotted / "outcome_vs_friction.png") > 0
+    a, b = np.load(plain / "results.npz"), np.load(plotted / "results.npz")
+    assert set(a.files) == set(b.files)
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
 def test_resume_with_other_version_is_refused(tmp_path):
     spec = SweepSpec(Scenario("acrobot"), n=5)
     prepare_directory(str(tmp_path), spec, resume=False)

@@ -657,7 +657,8 @@ def _prefetch_figures():
 def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, *, resume: bool = False,
               progress: bool = True, on_chunk: Callable[[int], None] | None = None,
               scheduler: Any = None, jax_cache: str | None = None,
-              compute: Callable[..., dict] | None = None, engine_note: str | None = None) -> dict:
+              compute: Callable[..., dict] | None = None, engine_note: str | None = None,
+              plots: bool = True) -> dict:
     """Run (or resume) ``spec`` in ``directory``; returns the summary (also saved as summary.json).
 
     Without ``ctx`` the spec's scenario is realised first (:func:`realise_spec`), so the
@@ -668,7 +669,8 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     replaces :func:`compute_chunk` in process (same signature and arrays: the C engine's
     :func:`idapbc.engine_c.compute_chunk`, which needs no JAX); its ``engine`` attribute (default
     ``jax``) becomes the spec's ``engine``, recorded in the manifest and the summary with
-    ``engine_note`` (why ``--engine auto`` fell back to JAX, if it did).
+    ``engine_note`` (why ``--engine auto`` fell back to JAX, if it did).  ``plots=False`` writes no
+    figures (``summary["files"]`` is then empty) and never imports matplotlib.
     """
     if compute is None:
         from ._jax import require_x64
@@ -686,7 +688,7 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     done = finished_chunks(directory, spec) if resume else set()
     todo = [i for i in range(spec.n_chunks) if i not in done]
     delay = float(os.environ.get("IDAPBC_SWEEP_CHUNK_DELAY", "0") or 0)
-    prefetch = _prefetch_figures() if spec.swept_names else None
+    prefetch = _prefetch_figures() if spec.swept_names and plots else None
     started = time.perf_counter()
     bar = None
     if progress:
@@ -740,7 +742,7 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     summary["engine"] = spec.engine
     if engine_note:
         summary["engine_fallback"] = engine_note
-    summary["files"] = plot_sweep(directory, results, spec, ctx)
+    summary["files"] = plot_sweep(directory, results, spec, ctx) if plots else []
     atomic_write_bytes(os.path.join(directory, "summary.json"),
                        (json.dumps(summary, indent=2, allow_nan=False, default=json_default) + "\n").encode())
     return summary

@@ -255,6 +255,9 @@ def sweep_options() -> list[Option]:
         Option(("--resume",), "resume", "continue the sweep stored in --out (same options)", None,
                {"action": "store_true", "default": False}),
         Option(("--no-progress",), None, "no progress bar", None, {"action": "store_true", "default": False}),
+        Option(("--no-plots",), None, "write no figures (results.npz and summary.json hold everything they show; "
+               "saves importing matplotlib, about 0.5 s of a short sweep)", None,
+               {"action": "store_true", "default": False}),
         Option(("--no-cache",), None, "do not use the persistent compilation cache ($IDAPBC_CACHE_DIR or "
                "~/.cache/idapbc/jax)", None, {"action": "store_true", "default": False}),
         Option(("--json",), None, "print the summary as one JSON object", None,

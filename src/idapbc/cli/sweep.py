@@ -135,6 +135,7 @@ def run(args) -> int:
 
     spec, ctx, compute = built if built is not None else (*build_spec(args), None)
     summary = run_sweep(args.out, spec, ctx, resume=args.resume, progress=not args.no_progress,
+                        plots=not args.no_plots,
                         scheduler=scheduler, jax_cache=jax_cache, compute=compute, engine_note=note)
     if args.json:
         sys.stdout.write(json.dumps(summary, allow_nan=False, default=json_default) + "\n")
