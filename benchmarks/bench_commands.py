@@ -153,7 +153,8 @@ def main(argv=None) -> int:
     if a.only_c:
         commands = [("--help", ["--help"], False)]
     commands += [("simulate (issue 15 command) --engine c", SIM + ["--engine", "c"], True),
-                 (f"sweep --n {a.sweep_n} --engine c", sweep + ["--engine", "c"], True)]
+                 (f"sweep --n {a.sweep_n} --engine c", sweep + ["--engine", "c"], True),
+                 (f"sweep --n {a.sweep_n} --engine c --no-plots", sweep + ["--engine", "c", "--no-plots"], True)]
     scale_args = ["sweep", "acrobot", "--controller", "ida-pbc", "--solver", "dopri5", "--x0-range", "q1=-1:1",
                   "--t1", "20", "--no-progress", "--engine", "c", "--chunk-size", "5000"]
     for n in a.scale:
