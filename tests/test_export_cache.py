@@ -22,12 +22,15 @@ ARGV = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.0,0.1,0,0",
 def equinox_nan_mode():
     """The CLI's Equinox mode (``EQX_ON_ERROR=nan``, read when equinox is imported): in ``raise``
     mode programs carry host callbacks and cannot be exported.  Other test modules may have
-    imported equinox first; the mode is read at trace time, and these tests trace fresh loops."""
+    imported equinox first; the mode is read at trace time, so JAX's trace caches are cleared."""
     import equinox._errors as errors
+    import jax
 
     old, errors.EQX_ON_ERROR = errors.EQX_ON_ERROR, "nan"
+    jax.clear_caches()  # programs traced by earlier modules in raise mode carry host callbacks
     yield
     errors.EQX_ON_ERROR = old
+    jax.clear_caches()
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +68,22 @@ def traced(cache_dir):
             os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
 
 
+def _stored_entries() -> list:
+    out = []
+    for path in _plan_files():
+        with open(path, "rb") as fh:
+            key = json.loads(fh.read()[len(cache._MAGIC):].partition(b"\n")[0])["key"]
+        ok, plan = cache.load(exported.KIND, key)
+        assert ok
+        out.append(plan)
+    return out
+
+
+def _stored_plan():
+    (plan,) = _stored_entries()
+    return plan
+
+
 def _forbid_build(monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("a warm run rebuilt its plan")
@@ -76,7 +95,7 @@ def test_cold_and_warm_runs_are_bit_identical_to_the_traced_path(traced, monkeyp
     for path in _plan_files():
         os.unlink(path)
     cold = _run()
-    assert len(_plan_files()) == 1
+    assert isinstance(_stored_plan(), exported.JaxPlan)  # a plan, not an "unsupported" marker
     _forbid_build(monkeypatch)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # an intact entry loads without a word
@@ -187,6 +206,31 @@ def test_raise_mode_is_not_exported(monkeypatch):
     monkeypatch.setattr(errors, "EQX_ON_ERROR", "raise")
     assert not exported.exportable()
     assert exported.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
+
+
+def test_programs_traced_in_raise_mode_leave_no_marker(traced, monkeypatch, tmp_path):
+    """A process that traced the loop in raise mode, then switched to nan mode, cannot export
+    (JAX's trace caches hold the host callbacks): it runs traced and stores nothing, so a fresh
+    process (here: after clearing the caches) still exports and stores the plan."""
+    import equinox._errors as errors
+    import jax
+
+    monkeypatch.setenv("IDAPBC_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(errors, "EQX_ON_ERROR", "raise")
+    jax.clear_caches()
+    assert _run() == traced  # raise mode: not exportable, traced
+    monkeypatch.setattr(errors, "EQX_ON_ERROR", "nan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert _run() == traced  # the export meets the raise-mode traces
+    # the only entry is raise mode's own marker; nothing stored for nan mode that would outlive
+    # this process's trace caches
+    (marker,) = _stored_entries()
+    assert isinstance(marker, dict) and marker["parts"]["eqx_on_error"] == "raise"
+    jax.clear_caches()
+    assert _run() == traced
+    plans = [p for p in _stored_entries() if isinstance(p, exported.JaxPlan)]
+    assert len(plans) == 1 and plans[0].parts["eqx_on_error"] == "nan"
 
 
 def test_sampled_and_estimated_runs_take_the_traced_path():

@@ -62,6 +62,10 @@ LIN_KIND = "jlin"  # a classical controller's linearisation at q_e, beside its p
 class ExportUnsupported(Exception):
     """This run cannot be served by an exported plan (it takes the traced path)."""
 
+    #: whether the reason belongs to the scenario (stored, so later runs skip the attempt) rather
+    #: than to this process (host callbacks traced under an earlier Equinox mode: not stored)
+    persistent = True
+
 
 def enabled() -> bool:
     return cache.enabled() and os.environ.get("IDAPBC_NO_EXPORT", "") not in ("1", "true", "yes")
@@ -342,7 +346,11 @@ def build_plan(generic, parts: dict) -> JaxPlan:
                     "storage": Program.export(S_fn, xs, params), "hdot": Program.export(hdot_fn, xs, params),
                     "theta": Program.export(th_fn, params)}
     except Exception as exc:  # noqa: BLE001 - e.g. host callbacks (EQX_ON_ERROR=raise) cannot be exported
-        raise ExportUnsupported(f"jax.export: {exc}") from None
+        err = ExportUnsupported(f"jax.export: {exc}")
+        # host callbacks although Equinox's mode says nan/off: programs this process traced before the
+        # mode changed (JAX's trace caches); a fresh process exports them, so nothing is stored
+        err.persistent = "host_callback" not in str(exc)
+        raise err from None
     pch, diss_fn, R_fn = _claimed_functions(ctrl)
     sub = ctrl.subs()
     groups = [pch.x, pch.theta]
@@ -398,7 +406,8 @@ def cli_plan(scenario) -> JaxPlan | None:
     try:
         plan = build_plan(generic, parts)
     except ExportUnsupported as exc:
-        cache.store(KIND, key, {"unsupported": str(exc), "parts": parts})
+        if exc.persistent:
+            cache.store(KIND, key, {"unsupported": str(exc), "parts": parts})
         return None
     except IDAPBCError:  # the traced path reports the scenario's error itself
         return None
