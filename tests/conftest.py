@@ -24,8 +24,14 @@ def pytest_addoption(parser):
 def pytest_collection_modifyitems(config, items):
     # The tests that read the shared `reproduce all --quick` run go last, so that the run (started
     # in the background once collection is done) overlaps with everything else.
-    items[:] = ([i for i in items if "reproduced" not in i.fixturenames]
-                + [i for i in items if "reproduced" in i.fixturenames])
+    # Modules that clear JAX's trace caches (CLEARS_JAX_CACHES) go just before them: every module
+    # after a clear would trace its programs again (about 2 min of the suite when in the middle).
+    def rank(item) -> int:
+        if "reproduced" in item.fixturenames:
+            return 2
+        return 1 if getattr(item.module, "CLEARS_JAX_CACHES", False) else 0
+
+    items.sort(key=rank)  # stable: the order within each group is kept
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow: run with --runslow")

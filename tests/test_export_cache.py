@@ -15,6 +15,8 @@ import pytest
 from cli_helpers import main_json
 from idapbc import cache, exported
 
+CLEARS_JAX_CACHES = True  # tests/conftest.py runs this module after the others (see equinox_nan_mode)
+
 ARGV = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.0,0.1,0,0", "--t1", "3", "--json"]
 
 
