@@ -39,6 +39,7 @@ import hashlib
 import os
 import subprocess
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -908,14 +909,30 @@ def specialise(plan: Plan, scenario) -> Plan:
                                options=dict(plan.options, **run), meta=dict(plan.meta, t1=t1))
 
 
-class _LazyDesign:
+class LazyDesign:
+    """A cached plan's design: ``q_e`` from the plan; any other attribute realises the scenario
+    (SymPy) once, through ``realise(plan)``.  The JAX engine's warm path uses it as it is."""
+
+    def __init__(self, plan, realise: Callable):
+        self._plan = plan
+        self._realise_plan = realise
+        self._design = None
+        self.q_e = plan.q_e
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        if self._design is None:
+            self._design = self._realise_plan(self._plan).controller.design
+        return getattr(self._design, name)
+
+
+class _LazyDesign(LazyDesign):
     """The scenario's design for the outcome's rest-point check: Vd, its gradient and Hessian
     from the generated C (nominal values); anything else realises the design (SymPy)."""
 
     def __init__(self, plan: Plan):
-        self._plan = plan
-        self._design = None
-        self.q_e = plan.q_e
+        super().__init__(plan, _realise)
 
     def critical_functions(self, vd_values=None):
         """``(Vd, grad Vd, Hessian)`` functions of q, as :func:`idapbc.design.critical_points.vd_functions`."""
@@ -925,13 +942,6 @@ class _LazyDesign:
             return vd_functions(_realise(self._plan).controller.design, vd_values)[:3]
         loop = self._plan.loop
         return (lambda q: loop.vd(q)[0], lambda q: loop.vd(q)[1], lambda q: loop.vd(q)[2])
-
-    def __getattr__(self, name):
-        if name.startswith("_"):
-            raise AttributeError(name)
-        if self._design is None:
-            self._design = _realise(self._plan).controller.design
-        return getattr(self._design, name)
 
 
 _REALISED: dict = {}

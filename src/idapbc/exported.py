@@ -524,23 +524,6 @@ def solver_program(plant, controller, loop, opts, jitted):
 
 # --------------------------------------------------------------------------- the warm run
 
-class _LazyDesign:
-    """The scenario's design, realised (SymPy) only if the outcome asks for it (a rest point away
-    from q_e); ``q_e`` without it."""
-
-    def __init__(self, plan: JaxPlan):
-        self._plan = plan
-        self._design = None
-        self.q_e = plan.q_e
-
-    def __getattr__(self, name):
-        if name.startswith("_"):
-            raise AttributeError(name)
-        if self._design is None:
-            self._design = realise(self._plan).controller.design
-        return getattr(self._design, name)
-
-
 _REALISED: dict = {}
 
 
@@ -586,10 +569,11 @@ def _linearisation(plan: JaxPlan, xi_e):
 
 def summary(plan: JaxPlan, sol, tol: float = D.CONVERGENCE_TOL) -> dict:
     """:func:`idapbc.outcome.run_summary` from the plan (same functions, same order)."""
+    from .engine_c import LazyDesign
     from .monitor import report
     from .outcome import classify
 
-    design = _LazyDesign(plan)
+    design = LazyDesign(plan, realise)  # q_e from the plan; anything else realises it (SymPy)
     out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design, tol=tol)
     if out.verdict in ("not_settled", "oscillating"):  # as outcome_for: the slowest time constant
         if plan.dims[1]:  # adaptive: linearised at the estimate the run ended with (SymPy)
