@@ -3,6 +3,7 @@
 import contextlib
 import io
 import json
+import os
 
 from idapbc.cli import main
 
@@ -28,3 +29,18 @@ def run_json(capsys, argv):
     code, out, err = run(capsys, argv)
     assert code == 0, err
     return json.loads(out)
+
+
+@contextlib.contextmanager
+def cache_dir_env(path):
+    """``IDAPBC_CACHE_DIR`` set to ``path`` within the block (for module-scoped fixtures, which
+    cannot use ``monkeypatch``); the previous value, or its absence, is restored."""
+    old = os.environ.get("IDAPBC_CACHE_DIR")
+    os.environ["IDAPBC_CACHE_DIR"] = str(path)
+    try:
+        yield path
+    finally:
+        if old is None:
+            os.environ.pop("IDAPBC_CACHE_DIR", None)
+        else:
+            os.environ["IDAPBC_CACHE_DIR"] = old

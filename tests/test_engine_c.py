@@ -15,6 +15,7 @@ import sys
 import numpy as np
 import pytest
 
+from cli_helpers import cache_dir_env
 from idapbc import engine_c
 
 pytestmark = pytest.mark.skipif(engine_c.compiler() is None, reason="no C compiler")
@@ -25,14 +26,8 @@ CMD = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.14159,0,0,0"
 
 @pytest.fixture(scope="module")
 def cache_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("ccache")
-    old = os.environ.get("IDAPBC_CACHE_DIR")
-    os.environ["IDAPBC_CACHE_DIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("IDAPBC_CACHE_DIR", None)
-    else:
-        os.environ["IDAPBC_CACHE_DIR"] = old
+    with cache_dir_env(tmp_path_factory.mktemp("ccache")) as d:
+        yield d
 
 
 @pytest.fixture(scope="module")

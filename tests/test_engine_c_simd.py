@@ -13,13 +13,13 @@ the zoo); the statuses must be equal.  (4) ``IDAPBC_C_SIMD=0`` gives the scalar 
 results are those of the scalar library bit for bit; the cache keys the SIMD library by target.
 """
 
-import os
 import shutil
 import subprocess
 
 import numpy as np
 import pytest
 
+from cli_helpers import cache_dir_env
 from idapbc import engine_c
 
 pytestmark = pytest.mark.skipif(engine_c.compiler() is None, reason="no C compiler")
@@ -27,14 +27,8 @@ pytestmark = pytest.mark.skipif(engine_c.compiler() is None, reason="no C compil
 
 @pytest.fixture(scope="module")
 def cache_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("csimd")
-    old = os.environ.get("IDAPBC_CACHE_DIR")
-    os.environ["IDAPBC_CACHE_DIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("IDAPBC_CACHE_DIR", None)
-    else:
-        os.environ["IDAPBC_CACHE_DIR"] = old
+    with cache_dir_env(tmp_path_factory.mktemp("csimd")) as d:
+        yield d
 
 
 def _simd_or_skip(loop):
