@@ -207,4 +207,27 @@ def test_memo_holds_owners_weakly():
     assert memo.get(owner, "other", lambda: 2) == 2
     del owner
     gc.collect()
-    assert len(memo._data) == 0
+    assert len(memo) == 0
+
+
+def test_memo_is_bounded_when_values_reference_their_owners():
+    """A jitted solver closes over its loop: a weak key alone would keep every loop for ever."""
+    import gc
+    import weakref
+
+    from idapbc._memo import Memo
+
+    class Owner:
+        pass
+
+    memo = Memo(maxsize=3)
+    refs = []
+    for _ in range(10):
+        owner = Owner()
+        memo.get(owner, "prog", lambda owner=owner: (lambda: owner))  # the value holds the owner
+        refs.append(weakref.ref(owner))
+    del owner
+    gc.collect()
+    assert len(memo) == 3
+    assert sum(r() is not None for r in refs) == 3  # the evicted owners were freed
+    assert all(r() is not None for r in refs[-3:])  # the most recent ones are kept

@@ -9,25 +9,134 @@ Location: ``$IDAPBC_CACHE_DIR/artefacts`` (default ``~/.cache/idapbc/artefacts``
 mode 0700 because entries are pickles: only the user who wrote them should be able to write them.
 ``IDAPBC_NO_CACHE=1`` (or :func:`disabled`) turns the cache off.
 
-Safety: an entry stores its full key and a checksum of its payload.  A missing, truncated,
-bit-flipped or foreign entry (other key, other version) is rebuilt and rewritten, never loaded.
-Writes are atomic (temporary file + rename), so a killed process leaves no half entry.
+Safety: the cache trusts content, not location.  An entry stores its full key and an HMAC-SHA256
+of its payload under a key private to the user (``.key`` in the cache root, mode 0600), so an
+entry written by anyone else fails the check and is never unpickled.  Entries are read only when
+they are regular files (no symlinks, FIFOs or devices) owned by the user and at most
+:data:`MAX_ENTRY_BYTES` long, from a directory that no other user can write.  A missing,
+truncated, bit-flipped or foreign entry (other key, other version) is rebuilt and rewritten,
+never loaded.  Compiled libraries are loaded only after their SHA-256 matches the one recorded in
+such an entry (:func:`trusted_file`).  Writes are atomic (temporary file + rename), so a killed
+process leaves no half entry.
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import hmac
 import json
 import os
 import pickle
+import stat
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator
 from typing import Any
 
-_MAGIC = b"IDAPBC-CACHE-1\n"
+_MAGIC = b"IDAPBC-CACHE-2\n"
 _DISABLED = False
+
+#: The largest entry (or compiled library) the cache reads; anything longer is ignored and rebuilt.
+MAX_ENTRY_BYTES = 256 * 2 ** 20
+
+
+class UntrustedFile(OSError):
+    """A cache file that is not a regular file owned by this user (or is too long, or sits in a
+    directory that other users can write)."""
+
+
+def _euid() -> int | None:
+    return os.geteuid() if hasattr(os, "geteuid") else None
+
+
+def check_private_dir(directory: str) -> None:
+    """Raise :class:`UntrustedFile` unless ``directory`` is a real directory owned by this user that
+    neither its group nor others can write."""
+    st = os.lstat(directory)
+    if not stat.S_ISDIR(st.st_mode):
+        raise UntrustedFile(f"{directory} is not a directory")
+    uid = _euid()
+    if uid is not None and st.st_uid != uid:
+        raise UntrustedFile(f"{directory} belongs to another user")
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise UntrustedFile(f"{directory} is writable by other users")
+
+
+def read_private(path: str, limit: int = MAX_ENTRY_BYTES) -> bytes:
+    """The bytes of ``path`` if it is a regular file owned by this user, at most ``limit`` long, in
+    a private directory (:func:`check_private_dir`); never follows a symlink, never blocks on a FIFO."""
+    check_private_dir(os.path.dirname(os.path.abspath(path)))
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    fd = os.open(path, flags)
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise UntrustedFile(f"{path} is not a regular file")
+        uid = _euid()
+        if uid is not None and st.st_uid != uid:
+            raise UntrustedFile(f"{path} belongs to another user")
+        if st.st_size > limit:
+            raise UntrustedFile(f"{path} is longer than {limit} bytes")
+        chunks, left = [], limit + 1
+        while left > 0:
+            b = os.read(fd, min(left, 1 << 20))
+            if not b:
+                break
+            chunks.append(b)
+            left -= len(b)
+        data = b"".join(chunks)
+        if len(data) > limit:
+            raise UntrustedFile(f"{path} is longer than {limit} bytes")
+        return data
+    finally:
+        os.close(fd)
+
+
+def file_sha256(path: str, limit: int = MAX_ENTRY_BYTES) -> str:
+    """SHA-256 of a private regular file (:func:`read_private`)."""
+    return hashlib.sha256(read_private(path, limit)).hexdigest()
+
+
+def trusted_file(path: str, digest: str) -> bool:
+    """Whether ``path`` is a private regular file whose SHA-256 is ``digest`` (a library is loaded
+    only then)."""
+    try:
+        return hmac.compare_digest(file_sha256(path), digest)
+    except OSError:
+        return False
+
+
+_SECRET: dict[str, bytes] = {}
+
+
+def _secret() -> bytes:
+    """The user's private HMAC key for cache entries (created once, mode 0600, in the cache root)."""
+    root = cache_root()
+    hit = _SECRET.get(root)
+    if hit is not None:
+        return hit
+    os.makedirs(root, mode=0o700, exist_ok=True)
+    check_private_dir(root)
+    path = os.path.join(root, ".key")
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600)
+    except FileExistsError:
+        key = read_private(path, 4096)
+        if os.stat(path).st_mode & 0o077:
+            raise UntrustedFile(f"{path} is readable by other users") from None
+    else:
+        key = os.urandom(32)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(key)
+    if len(key) != 32:
+        raise UntrustedFile(f"{path} is not an idapbc cache key")
+    _SECRET[root] = key
+    return key
+
+
+def _mac(payload: bytes) -> str:
+    return hmac.new(_secret(), payload, hashlib.sha256).hexdigest()
 
 
 _SOURCE_DIGEST: str | None = None
@@ -98,7 +207,7 @@ def _path(kind: str, key: str) -> str:
 
 def _encode(key: str, obj: Any) -> bytes:
     payload = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    head = json.dumps({"key": key, "sha256": hashlib.sha256(payload).hexdigest(), "size": len(payload)})
+    head = json.dumps({"key": key, "hmac": _mac(key.encode() + b"\0" + payload), "size": len(payload)})
     return _MAGIC + head.encode() + b"\n" + payload
 
 
@@ -112,9 +221,11 @@ def _decode(key: str, data: bytes) -> Any:
     meta = json.loads(head)
     if meta.get("key") != key:
         raise ValueError("entry belongs to another key")
-    if meta.get("size") != len(payload) or meta.get("sha256") != hashlib.sha256(payload).hexdigest():
-        raise ValueError("checksum mismatch")
-    return pickle.loads(payload)
+    mac = meta.get("hmac")
+    if meta.get("size") != len(payload) or not isinstance(mac, str) \
+            or not hmac.compare_digest(mac, _mac(key.encode() + b"\0" + payload)):
+        raise ValueError("checksum mismatch (not written by this user's idapbc, or damaged)")
+    return pickle.loads(payload)  # noqa: S301 - authenticated by the user's private key above
 
 
 def load(kind: str, key: str) -> tuple[bool, Any]:
@@ -123,9 +234,13 @@ def load(kind: str, key: str) -> tuple[bool, Any]:
         return False, None
     path = _path(kind, key)
     try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except OSError:
+        data = read_private(path)
+    except FileNotFoundError:
+        return False, None
+    except OSError as exc:
+        if not isinstance(exc, UntrustedFile) and not os.path.lexists(path):
+            return False, None
+        warnings.warn(f"idapbc cache: ignoring {path} ({exc}); rebuilding it", RuntimeWarning, stacklevel=3)
         return False, None
     try:
         return True, _decode(key, data)
@@ -142,6 +257,7 @@ def store(kind: str, key: str, obj: Any) -> bool:
     directory = artefact_dir()
     try:
         os.makedirs(directory, mode=0o700, exist_ok=True)
+        check_private_dir(directory)
         data = _encode(key, obj)
         fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-")
         try:

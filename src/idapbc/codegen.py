@@ -26,16 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from .errors import ExpressionTypeError, IDAPBCError
+from . import _ctext
+from .errors import CodegenError, ExpressionTypeError, IDAPBCError  # noqa: F401  (CodegenError re-exported)
 from .symbolic import Matrix
 
 _C_KEYWORDS = frozenset("""auto break case char const continue default do double else enum extern float for goto
 if inline int long register restrict return short signed sizeof static struct switch typedef union unsigned void
 volatile while _Bool _Complex _Imaginary""".split())
-
-
-class CodegenError(IDAPBCError, RuntimeError):
-    """Code generation or compilation of a controller failed (e.g. no C compiler)."""
 
 
 @dataclass(frozen=True)
@@ -63,13 +60,13 @@ class LawCode:
 
 
 def _c_name(name: str, taken: set) -> str:
-    base = "par_" + re.sub(r"[^0-9A-Za-z_]", "_", name)
+    base = "par_" + re.sub(r"[^0-9A-Za-z_]", "_", name.encode("ascii", "replace").decode())[:40]
     out, i = base, 1
     while out in taken or out in _C_KEYWORDS:
         i += 1
         out = f"{base}_{i}"
     taken.add(out)
-    return out
+    return _ctext.identifier(out, "parameter name")
 
 
 def _describe(controller) -> str:
@@ -139,7 +136,7 @@ def _law_code(controller) -> LawCode:
         prm = info.get(sym)
         note = f"{sym.name}" + (f" [{prm.unit}] {prm.description}" if prm is not None else "")
         csym = sp.Symbol(cname, real=True)
-        consts.append((cname, float(sub[sym]), note))
+        consts.append((cname, float(_ctext.number(sub[sym])), note))
         csyms.append(csym)
         repl[sym] = csym
     repl.update(zip(s.q, q))
@@ -156,14 +153,14 @@ def _cse(exprs: Sequence[sp.Expr], prefix: str):
 
 
 def _c_number(value: float) -> str:
-    text = repr(float(value))
-    if not np.isfinite(value):
-        raise CodegenError(f"a parameter value is not finite ({value}); the C code needs finite constants")
-    return text if any(ch in text for ch in ".e") else text + ".0"
+    try:
+        return _ctext.number(value)
+    except CodegenError:
+        raise CodegenError(f"a parameter value is not finite ({value}); the C code needs finite constants") from None
 
 
 def _comment(text: str) -> str:
-    return "\n".join(" * " + line.replace("*/", "* /") for line in text.splitlines())
+    return _ctext.comment(text)
 
 
 def c_source(code: LawCode, *, scenario_comment: str = "") -> tuple[str, str]:
@@ -182,20 +179,22 @@ def c_source(code: LawCode, *, scenario_comment: str = "") -> tuple[str, str]:
          "void idapbc_control(const double *q, const double *p, const double *xi, double *u, double *xi_dot);\n"
          "void idapbc_momentum(const double *q, const double *qdot, double *p);\n\n"
          "#endif\n")
-    lines = [head, "#include <math.h>", '#include "controller.h"', "",
-             "#ifndef M_PI", "#define M_PI 3.14159265358979323846", "#endif", "",
+    lines = [head, "#include <math.h>", '#include "controller.h"', "", *_ctext.math_constant_lines(), "",
              "/* parameter and gain values the controller believes */"]
     for cname, value, note in code.constants:
-        lines.append(f"static const double {cname} = {_c_number(value)};  /* {note.replace('*/', '')} */")
+        lines.append(f"static const double {_ctext.identifier(cname)} = {_c_number(value)};  "
+                     f"/* {_ctext.comment_line(note)} */")
     lines.append("")
+    known = {"q", "p", "xi", "qdot", "u", "xi_dot"} | {c for c, _, _ in code.constants}
 
     def body(outputs, out_names):
-        reps, reduced = _cse(outputs, "t")
+        reps, reduced = _cse([_ctext.numeric_atoms(e) for e in outputs], "t")
+        names = known | {str(sym) for sym, _ in reps}
         out = []
         for sym, expr in reps:
-            out.append(f"    const double {sym} = {sp.ccode(expr)};")
+            out.append(f"    const double {sym} = {_ctext.expression(expr, names)};")
         for name, expr in zip(out_names, reduced):
-            out.append(f"    {name} = {sp.ccode(expr)};")
+            out.append(f"    {name} = {_ctext.expression(expr, names)};")
         return out
 
     lines.append("void idapbc_control(const double *q, const double *p, const double *xi, double *u, "
@@ -308,11 +307,10 @@ def _compile_shared(h: str, c: str) -> str:
     if cc is None:
         raise CodegenError("no C compiler found (set CC or install cc/gcc); use backend='python'")
     key = hashlib.sha256("\0".join((h, c, cc, *_CFLAGS)).encode()).hexdigest()[:24]
-    d = cache_dir()
+    d = _private_cache_dir()
     lib = os.path.join(d, f"ctrl_{key}.so")
-    if os.path.exists(lib):
+    if _trusted_build(lib):
         return lib
-    os.makedirs(d, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=d) as tmp:
         with open(os.path.join(tmp, "controller.h"), "w") as f:
             f.write(h)
@@ -324,7 +322,37 @@ def _compile_shared(h: str, c: str) -> str:
         if res.returncode != 0:
             raise CodegenError(f"{cc} failed on the generated controller: {res.stderr.strip()[:500]}")
         os.replace(out, lib)  # atomic: a parallel build of the same key is harmless
+    _record_build(lib)
     return lib
+
+
+def _private_cache_dir() -> str:
+    """:func:`cache_dir`, created private (0700) and checked to be ours and writable by nobody else."""
+    from . import cache
+
+    d = cache_dir()
+    os.makedirs(d, mode=0o700, exist_ok=True)
+    try:
+        cache.check_private_dir(d)
+    except cache.UntrustedFile as exc:
+        raise CodegenError(f"will not build or load compiled code in {d}: {exc}; set IDAPBC_CACHE_DIR to a folder "
+                           "only you can write") from None
+    return d
+
+
+def _trusted_build(path: str) -> bool:
+    """Whether ``path`` is a library this user built: its SHA-256 matches the one recorded (in an
+    authenticated artefact-cache entry) when it was built.  A planted or damaged file is rebuilt."""
+    from . import cache
+
+    hit, rec = cache.load("cbuild-index", cache.key_of("cbuild-index", os.path.abspath(path)))
+    return bool(hit and isinstance(rec, str) and cache.trusted_file(path, rec))
+
+
+def _record_build(path: str) -> None:
+    from . import cache
+
+    cache.store("cbuild-index", cache.key_of("cbuild-index", os.path.abspath(path)), cache.file_sha256(path))
 
 
 # --------------------------------------------------------------------------- CPython extension
@@ -474,10 +502,9 @@ def _compile_extension(h: str, c: str):
     key = hashlib.sha256("\0".join((h, c, _EXT_TEMPLATE, cc, *flags, np.__version__)).encode()).hexdigest()[:24]
     name = f"_idapbc_ctrl_{key}"
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
-    d = cache_dir()
+    d = _private_cache_dir()
     path = os.path.join(d, name + suffix)
-    if not os.path.exists(path):
-        os.makedirs(d, exist_ok=True)
+    if not _trusted_build(path):
         with tempfile.TemporaryDirectory(dir=d) as tmp:
             for fname, text in (("controller.h", h), ("controller.c", c),
                                 ("module.c", _EXT_TEMPLATE.replace("@NAME@", name))):
@@ -489,6 +516,7 @@ def _compile_extension(h: str, c: str):
             if res.returncode != 0:
                 raise CodegenError(f"{cc} failed on the controller extension: {res.stderr.strip()[:500]}")
             os.replace(out, path)
+        _record_build(path)
     spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None  # path is an extension module built above
     mod = importlib.util.module_from_spec(spec)

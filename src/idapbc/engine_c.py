@@ -45,7 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from . import cache
+from . import _ctext, cache
+from ._memo import Memo
 from .errors import IDAPBCError, SimulationInputError
 
 #: Solvers the C loop implements (the others need ``engine='jax'``).
@@ -305,7 +306,9 @@ def _simd_tail(solver: str, reps, reduced, outputs=None) -> tuple[str, str]:
 
     def vec_body(fname: str, reps_, reduced_, out: str):
         """(lines, vector functions it calls), or (None, the functions without a vector form)."""
-        texts = [(str(s_), pr.doprint(e)) for s_, e in reps_] + [(None, pr.doprint(e)) for e in reduced_]
+        names = {"y", "prm"} | {str(s_) for s_, _ in reps_}
+        texts = [(str(s_), _ctext.check_expression(pr.doprint(e), names)) for s_, e in reps_] \
+            + [(None, _ctext.check_expression(pr.doprint(e), names)) for e in reduced_]
         called = {m for _, t in texts for m in re.findall(r"\b([A-Za-z_]\w*)\s*\(", t)}
         other = sorted(called - set(_VEC1 + _VEC2 + _INLINE))
         if other:
@@ -426,15 +429,6 @@ def expressions(plant, controller, varying=()) -> dict:
             "mon": [hdot, diss] + list(R), "dz": int(R.shape[0]), "pch": pch}
 
 
-# sympy.ccode prints sqrt(2), pi... as M_SQRT2, M_PI..., which strict C99 <math.h> does not define.
-_MATH_CONSTANTS = [f"#ifndef {name}\n#define {name} {value!r}\n#endif" for name, value in (
-    ("M_E", 2.718281828459045), ("M_LOG2E", 1.4426950408889634), ("M_LOG10E", 0.4342944819032518),
-    ("M_LN2", 0.6931471805599453), ("M_LN10", 2.302585092994046), ("M_PI", 3.141592653589793),
-    ("M_PI_2", 1.5707963267948966), ("M_PI_4", 0.7853981633974483), ("M_1_PI", 0.3183098861837907),
-    ("M_2_PI", 0.6366197723675814), ("M_2_SQRTPI", 1.1283791670955126), ("M_SQRT2", 1.4142135623730951),
-    ("M_SQRT1_2", 0.7071067811865476))]
-
-
 def generate(plant, controller, solver: str = "tsit5", varying=()) -> CLoop:
     """The C source of the closed loop of ``controller`` on ``plant`` (plant values folded in,
     except ``varying``), as a :class:`CLoop` (not compiled yet)."""
@@ -460,7 +454,7 @@ def generate(plant, controller, solver: str = "tsit5", varying=()) -> CLoop:
     vd_repl = {s: yb[i] for i, s in enumerate(ex["vd_q"])}
 
     def body(fname: str, exprs, out: str, mapping=None) -> list[str]:
-        exprs = [sp.sympify(e).xreplace(mapping or repl) for e in exprs]
+        exprs = [_ctext.numeric_atoms(sp.sympify(e).xreplace(mapping or repl)) for e in exprs]
         free = set().union(*(e.free_symbols for e in exprs)) - {yb, pb} if exprs else set()
         free = {s for s in free if not isinstance(s, sp.Indexed) and s not in (yb.label, pb.label)}
         if free:
@@ -470,17 +464,19 @@ def generate(plant, controller, solver: str = "tsit5", varying=()) -> CLoop:
         # restrict: the outputs never alias the inputs, so the states need not be reloaded after each store
         lines = [f"static void {fname}(const double *restrict y, const double *restrict prm, double *restrict {out}) {{",
                  "    (void)y; (void)prm;"]
-        lines += [f"    const double {s} = {sp.ccode(e, standard='c99')};" for s, e in reps]
-        lines += [f"    {out}[{i}] = {sp.ccode(e, standard='c99')};" for i, e in enumerate(reduced)]
+        names = {"y", "prm"} | {str(s) for s, _ in reps}
+        lines += [f"    const double {s} = {_ctext.expression(e, names)};" for s, e in reps]
+        lines += [f"    {out}[{i}] = {_ctext.expression(e, names)};" for i, e in enumerate(reduced)]
         return lines + ["}"]
 
     printed: dict = {}
 
-    head = [f"/* idapbc C engine (ABI {ABI}): {plant.system.name} / {controller.key}, solver {solver};",
+    head = [f"/* idapbc C engine (ABI {ABI}): {_ctext.comment_line(plant.system.name)} / "
+            f"{_ctext.comment_line(controller.key)}, solver {_ctext.comment_line(solver)};",
             " * generated from the SymPy closed loop (sympy.cse + sympy.ccode). Do not edit. */",
             f"#define DIM {dim}", f"#define NP {max(len(varying), 1)}", f"#define NPOST {len(ex['post'])}",
             f"#define NMON {2 + ex['dz'] ** 2}", f"#define NQ {len(ex['vd_q'])}", f"#define NVD {len(ex['vd'])}",
-            "#include <math.h>", *_MATH_CONSTANTS]
+            "#include <math.h>", *_ctext.math_constant_lines()]
     head += _tableau_header(solver) + _step_header(solver=solver)
     try:
         code = body("rhs", ex["field"], "f") + body("post", ex["post"], "o") + body("mon", ex["mon"], "o") \
@@ -535,9 +531,24 @@ def library_key(source: str, cc: str, flags) -> str:
     return hashlib.sha256("\0".join((source, cc, *flags, str(ABI))).encode()).hexdigest()
 
 
-def _sha(path: str) -> str:
-    with open(path, "rb") as fh:
-        return hashlib.sha256(fh.read()).hexdigest()
+def _private_cache() -> bool:
+    """Whether the artefact cache is on and its directory private to this user (libraries are kept
+    there only then)."""
+    if not cache.enabled():
+        return False
+    directory = cache.artefact_dir()
+    try:
+        os.makedirs(directory, mode=0o700, exist_ok=True)
+        cache.check_private_dir(directory)
+    except OSError:
+        return False
+    return True
+
+
+def _build_dir() -> str:
+    """The artefact cache when private (:func:`_private_cache`), else a fresh private temporary
+    directory that :func:`load_library` removes once the library is loaded."""
+    return cache.artefact_dir() if _private_cache() else tempfile.mkdtemp(prefix="idapbc-c-")
 
 
 def _declare(lib) -> Any:
@@ -579,16 +590,24 @@ def load_library(source: str, target=()):
     if hit is not None:
         return hit
     index = cache.load("clib-index", index_key(source, target))
-    if index[0]:  # the warm path: no compiler call at all
-        path, digest = index[1]["path"], index[1]["sha256"]
+    if index[0] and isinstance(index[1], dict):  # the warm path: no compiler call at all
+        path, digest = index[1].get("path"), index[1].get("sha256")
         try:
-            if os.path.exists(path) and _sha(path) == digest:
+            # loaded only when the file is ours, regular, and its digest is the one recorded at build time
+            if isinstance(path, str) and isinstance(digest, str) and cache.trusted_file(path, digest):
                 lib = _declare(ctypes.CDLL(path))
                 _LIBS[source] = lib
                 return lib
         except (OSError, CEngineUnavailable):
             pass
-    lib = _declare(ctypes.CDLL(build(source, target)))
+    path = build(source, target)
+    try:
+        lib = _declare(ctypes.CDLL(path))
+    finally:
+        if os.path.basename(os.path.dirname(path)).startswith("idapbc-c-"):  # a temporary build: no file needed
+            import shutil
+
+            shutil.rmtree(os.path.dirname(path), ignore_errors=True)
     _LIBS[source] = lib
     return lib
 
@@ -606,8 +625,7 @@ def build(source: str, target=()) -> str:
         flags += tuple(target) + (() if omp else ("-fopenmp-simd",))
         libs = ["-lmvec", "-lm"]
     key = library_key(source, cc, flags)
-    directory = cache.artefact_dir() if cache.enabled() else tempfile.mkdtemp(prefix="idapbc-c-")
-    os.makedirs(directory, mode=0o700, exist_ok=True)
+    directory = _build_dir()
     path = os.path.join(directory, f"clib-{key[:32]}.so")
     fd, tmp_src = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=".c")
     tmp_lib = tmp_src[:-2] + ".so"
@@ -622,7 +640,9 @@ def build(source: str, target=()) -> str:
         for p in (tmp_src, tmp_lib):
             if os.path.exists(p):
                 os.unlink(p)
-    cache.store("clib-index", index_key(source, target), {"path": path, "sha256": _sha(path), "flags": flags, "cc": cc})
+    if _private_cache():
+        cache.store("clib-index", index_key(source, target),
+                    {"path": path, "sha256": cache.file_sha256(path), "flags": flags, "cc": cc})
     return path
 
 
@@ -713,19 +733,19 @@ def _load_variant(loop: CLoop) -> tuple[Any, int, str]:
 
 # --------------------------------------------------------------------------- in-process API
 
-_loops: dict = {}
+_loops = Memo()
 
 
 def c_loop(plant, controller, solver: str = "tsit5", varying=()) -> CLoop:
     """The :class:`CLoop` of ``controller`` on ``plant`` (memoised per controller and plant values)."""
-    key = (id(controller), plant.system.name, tuple(plant.values), plant.u_max, solver, tuple(varying))
-    hit = _loops.get(key)
-    if hit is not None and hit[0] is controller:
-        return hit[1]
-    loop = generate(plant, controller, solver, varying)
-    loop.library()  # compile now: errors surface here
-    _loops[key] = (controller, loop)
-    return loop
+    key = (plant.system.name, tuple(plant.values), plant.u_max, solver, tuple(varying))
+
+    def build():
+        loop = generate(plant, controller, solver, varying)
+        loop.library()  # compile now: errors surface here
+        return loop
+
+    return _loops.get(controller, key, build)
 
 
 def solution_from(loop: CLoop, out: dict, opts, meta: dict):

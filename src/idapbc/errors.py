@@ -89,3 +89,8 @@ class ModelFileError(IDAPBCError, ValueError):
 
 class SweepError(IDAPBCError, ValueError):
     """Bad sweep specification, or a resume that does not match the stored sweep."""
+
+
+class CodegenError(IDAPBCError, RuntimeError):
+    """Code generation or compilation of a controller failed (e.g. no C compiler, or text that is not a
+    number or a checked identifier would reach the generated C)."""

@@ -51,6 +51,7 @@ import numpy as np
 
 from . import cache
 from . import defaults as D
+from ._memo import Memo
 from .errors import IDAPBCError
 
 #: Bumped when a :class:`JaxPlan`'s layout or meaning changes.
@@ -524,18 +525,14 @@ def solver_program(plant, controller, loop, opts, jitted):
 
 # --------------------------------------------------------------------------- the warm run
 
-_REALISED: dict = {}
+_REALISED = Memo()
 
 
 def realise(plan: JaxPlan):
     """The plan's scenario realised (SymPy): for --out's figures and the rare outcome that needs it."""
-    key = id(plan)
-    hit = _REALISED.get(key)
-    if hit is None or hit[0] is not plan:
-        from .scenario import Scenario
+    from .scenario import Scenario
 
-        _REALISED[key] = hit = (plan, Scenario.from_dict(plan.scenario).realise())
-    return hit[1]
+    return _REALISED.get(plan, "realised", lambda: Scenario.from_dict(plan.scenario).realise())
 
 
 def run_plan(plan: JaxPlan):

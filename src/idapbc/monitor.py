@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from ._memo import Memo
+
 #: A storage rise above its running minimum of more than this times max(|H|) is a violation.
 RISE_RTOL = 1e-6
 
@@ -41,23 +43,22 @@ def _jax_parts(loop):
             jax.jit(jax.vmap(hdot, in_axes=(0, None))), jax.jit(loop.theta))
 
 
-_cache: dict = {}
+_cache = Memo()
 
 
 def _claimed_functions(controller):
+    return _cache.get(controller, "claimed", lambda: _build_claimed(controller))
+
+
+def _build_claimed(controller):
     from .symbolic import numpy_function
 
-    hit = _cache.get(id(controller))
-    if hit is not None and hit[0] is controller:
-        return hit[1]
     pch = controller.closed_loop()
     sub = controller.subs()
     groups = [pch.x, pch.theta]
     diss = numpy_function(groups, pch.dissipation.subs(sub))
     R = numpy_function(groups, pch.R.subs(sub))
-    fns = (pch, diss, R)
-    _cache[id(controller)] = (controller, fns)
-    return fns
+    return pch, diss, R
 
 
 def md_equals_m(design) -> bool:

@@ -33,6 +33,7 @@ import numpy as np
 
 from . import defaults
 from . import metrics as _metrics
+from ._memo import Memo
 
 VERDICTS = ("converged", "settled_elsewhere", "diverging", "oscillating", "not_settled", "failed")
 
@@ -131,16 +132,16 @@ def slowest_mode(eigs: Sequence[complex] | None, zero_rtol: float = ZERO_EIG_RTO
             "structural_zeros": int(ev.size - keep.size)}
 
 
-_vd_cache: dict = {}
+_vd_cache = Memo()
 
 
 def _vd_fns(design, vd_values: Mapping[str, float] | None):
     """``vd_functions`` of the design, built once per design and values (a sweep classifies
     many rest points; lambdifying Vd, its gradient and Hessian each time would dominate)."""
-    key = (id(design), tuple(sorted((vd_values or {}).items())))
-    hit = _vd_cache.get(key)
-    if hit is not None and hit[0] is design:
-        return hit[1]
+    return _vd_cache.get(design, tuple(sorted((vd_values or {}).items())), lambda: _build_vd_fns(design, vd_values))
+
+
+def _build_vd_fns(design, vd_values):
     # a design may bring its own compiled functions (the C engine's, idapbc.engine_c)
     custom = getattr(type(design), "critical_functions", None)
     if custom is not None:
@@ -150,8 +151,7 @@ def _vd_fns(design, vd_values: Mapping[str, float] | None):
 
         fns = vd_functions(design, vd_values)[:3]
     vqe = fns[0](np.asarray(design.q_e, float))
-    _vd_cache[key] = (design, (*fns, vqe))
-    return _vd_cache[key][1]
+    return (*fns, vqe)
 
 
 def _critical_info(design, q, vd_values: Mapping[str, float] | None) -> dict:

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
+from ._memo import Memo
 from .errors import ParameterError, SimulationInputError
 
 #: Relative tolerance of the bisection on the parameter.
@@ -54,21 +55,20 @@ def _plant(controller, plant):
     raise SimulationInputError(f"plant must be a Plant or a MechanicalSystem, got {type(plant).__name__}")
 
 
-_jac_cache: dict = {}
+_jac_cache = Memo()
 
 
 def _jax_fns(loop):
+    return _jac_cache.get(loop, "jac", lambda: _build_jax_fns(loop))
+
+
+def _build_jax_fns(loop):
     import jax
 
-    hit = _jac_cache.get(id(loop))
-    if hit is not None and hit[0] is loop:
-        return hit[1]
     rhs = jax.jit(lambda y, prm: loop.rhs(0.0, y, prm))
     jac = jax.jit(jax.jacfwd(lambda y, prm: loop.rhs(0.0, y, prm)))
     theta = jax.jit(loop.theta)
-    fns = (rhs, jac, theta)
-    _jac_cache[id(loop)] = (loop, fns)
-    return fns
+    return rhs, jac, theta
 
 
 def equilibrium(controller, plant=None, *, xi_e=None) -> dict:
