@@ -117,7 +117,8 @@ def test_hostile_model_text_runs_no_code_in_the_c_engine_or_the_export(where, tm
         if exp.returncode == 0:
             c = out / "controller.c"
             assert c.exists()
-            assert "__attribute__((constructor))" not in c.read_text()
+            pre = subprocess.run([CC, "-std=c99", "-E", "-P", str(c)], capture_output=True, text=True)
+            assert pre.returncode == 0 and "constructor" not in pre.stdout and "pwned" not in pre.stdout
             res = subprocess.run([CC, "-std=c99", "-fsyntax-only", "-Wall", str(c)], capture_output=True, text=True)
             assert res.returncode == 0, res.stderr
             assert "__attribute__" not in res.stderr
