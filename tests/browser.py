@@ -22,13 +22,25 @@ from urllib.parse import unquote, urlparse
 
 LAPTOP = (1366, 850)
 
-_PROBE = """<script>
+_PROBE = r"""<script>
 window.addEventListener('load', function () {
   var imgs = Array.prototype.map.call(document.images, function (i) {
     return [i.getAttribute('src').slice(0, 80), i.complete && i.naturalWidth > 0]; });
+  // a Markdown table that did not become a table: a paragraph of "| a | b |" rows
+  var raw = Array.prototype.filter.call(document.querySelectorAll('p'), function (p) {
+    var t = p.textContent.trim(); return t.charAt(0) === '|' && /\|\s*-{3,}/.test(t); }).map(function (p) {
+    return p.textContent.trim().slice(0, 80); });
+  // ids in the first column of a table headed "id" that wrap onto a second line
+  var wrapped = [];
+  Array.prototype.forEach.call(document.querySelectorAll('table'), function (t) {
+    var h = t.querySelector('th'); if (!h || h.textContent.trim() !== 'id') return;
+    Array.prototype.forEach.call(t.querySelectorAll('tbody tr td:first-child code'), function (c) {
+      if (c.getClientRects().length > 1) wrapped.push(c.textContent.slice(0, 80)); });
+  });
   var d = document.createElement('pre'); d.id = 'idapbc-probe'; d.style.display = 'none';
   d.textContent = JSON.stringify({images: imgs, scroll_width: document.documentElement.scrollWidth,
-                                  inner_width: window.innerWidth});
+                                  inner_width: window.innerWidth, tables: document.querySelectorAll('table').length,
+                                  raw_tables: raw, wrapped_ids: wrapped});
   document.body.appendChild(d);
 });
 </script>"""
@@ -124,6 +136,8 @@ def check_page(page: Path, root: Path, shots: Path) -> list[str]:
     problems = [f"{page.name}: broken link {b}" for b in broken_links(page, root)]
     result = probe(page, screenshot_to=shots / page.relative_to(root).with_suffix(".png"))
     problems += [f"{page.name}: image did not load: {src}" for src, ok in result["images"] if not ok]
+    problems += [f"{page.name}: a table renders as text: {t}" for t in result.get("raw_tables", [])]
+    problems += [f"{page.name}: a claim id wraps onto two lines: {t}" for t in result.get("wrapped_ids", [])]
     if result["scroll_width"] > result["inner_width"] + 1:
         problems.append(f"{page.name}: wider than a laptop window ({result['scroll_width']} px > "
                         f"{result['inner_width']} px)")

@@ -108,5 +108,6 @@ def reproduced(request):
     run["stdout"].close()
     run["stderr"].seek(0)
     err = run["stderr"].read()
+    (run["out"] / "stderr.txt").write_text(err)
     assert rc == 0, f"idapbc reproduce all --quick exited {rc}:\n{err[-4000:]}"
     return run["out"]

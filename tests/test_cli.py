@@ -41,7 +41,9 @@ def test_simulate_acrobot_json_contract(capsys):
                        "3.141592653589793,0,0,0", "--t1", "20", "--json")
     assert code == 0
     data = json.loads(out)
-    assert data["status"] == "success"
+    # the controller's verdict first; the solver's status under its own name
+    assert list(data)[:2] == ["verdict", "solver_status"] and "status" not in data
+    assert data["solver_status"] == "success" and data["verdict"] == data["outcome"]["verdict"]
     t = np.array(data["t"])
     assert t.shape == (201,) and t[0] == 0.0 and t[-1] == 20.0
     np.testing.assert_allclose(np.diff(t), 0.1, rtol=1e-12)

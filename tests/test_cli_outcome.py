@@ -36,8 +36,8 @@ def test_simulate_disk_ida_pbc_with_friction_diverges(capsys):
     so although the solver finished; text states the verdict first and flags the certificate."""
     argv = ("simulate", "disk-on-disk", "--controller", "ida-pbc", "--friction", "0.01", "--t1", "100")
     data = run_json(capsys, *argv)
-    assert data["status"] == "success"
-    assert data["outcome"]["verdict"] == "diverging"
+    assert data["solver_status"] == "success" and "status" not in data
+    assert data["verdict"] == data["outcome"]["verdict"] == "diverging"
     for key in ("final_error", "time_to_converge", "storage_max_increase"):
         assert key in data["outcome"]
     S = np.array(data["storage"])
@@ -76,7 +76,7 @@ def test_simulate_acrobot_gamma20_settles_elsewhere(capsys):
     data = run_json(capsys, "simulate", "acrobot", "--controller", "adaptive-friction", "--friction", "2",
                     "--gamma", "20", "--t1", "60")
     out = data["outcome"]
-    assert data["status"] == "success" and out["verdict"] == "settled_elsewhere"
+    assert data["solver_status"] == "success" and data["verdict"] == out["verdict"] == "settled_elsewhere"
     assert np.allclose(np.abs(out["point"]), [5.955, 9.601], atol=0.01)
     assert out["critical_kind"] == "minimum" and out["Vd_minus_Vd_qe"] < 0
     assert min(out["hessian_eigenvalues"]) > 0

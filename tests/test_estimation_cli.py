@@ -51,7 +51,7 @@ def test_acrobot_drem_done_when(capsys):
     out = _run_json(capsys, ["simulate", "acrobot", "--controller", "adaptive-friction", "--estimator", "drem",
                              "--friction", "2", "--x0", f"{PI},0,0,0", "--t1", "20", "--json"])
     est = out["estimation"]
-    assert out["status"] == "success" and est["estimator"] == "drem" and est["mode"] == "ce"
+    assert out["solver_status"] == "success" and est["estimator"] == "drem" and est["mode"] == "ce"
     assert est["finite_time"] is True  # the CE + DREM default, recorded in the scenario as well
     assert out["scenario"]["estimator_gains"]["finite_time"] is True
     assert abs(est["estimate_final"][0] - 2.0) <= 0.01 * 2.0

@@ -52,7 +52,7 @@ def test_toy_controller_and_system_through_the_cli(plugins, capsys):
     more = _json(capsys, common + ["--controller", "toy-damped"])  # the registered default, scale 2
     assert more["scenario"]["gains"]["scale"] == 2.0
     for run in (base, same, more):
-        assert run["status"] == "success"
+        assert run["solver_status"] == "success"
         hd = np.array(run["Hd"])
         assert np.all(np.diff(hd) <= 1e-9 * hd[0])  # Hd decreases for any scale > 0
     # scale 1 is classical IDA-PBC; scale 2 damps differently

@@ -200,7 +200,8 @@ def test_simulate_mjcf_on_mujoco(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     code, out, _ = run(capsys, "simulate", "robot.xml", "--plant", "mujoco", "--t1", "3", "--json")
     d = json.loads(out)
-    assert code == 0 and d["status"] == "success" and d["plant"] == "mujoco"
+    assert code == 0 and d["solver_status"] == "success" and d["plant"] == "mujoco"
+    assert list(d)[0] == "verdict" and d["verdict"] == d["outcome"]["verdict"] and "status" not in d
     assert d["outcome"]["verdict"] in ("not_settled", "converged", "oscillating")
     assert np.isclose(d["sample_period"], 0.002) and np.isclose(d["t"][-1], 3.0)
     u = np.asarray(d["u"])

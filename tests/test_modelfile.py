@@ -210,7 +210,7 @@ def test_cli_simulate_json(capsys):
     rc = cli.main(["simulate", ACROBOT_TOML, "--t1", "2", "--samples", "21", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0
-    assert out["status"] == "success" and out["t_final"] == 2.0
+    assert out["solver_status"] == "success" and out["t_final"] == 2.0
     assert out["x"][0] == pytest.approx([math.pi, 0.0, 0.0, 0.0])
     assert np.all(np.isfinite(np.array(out["x"])))
 

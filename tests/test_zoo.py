@@ -468,7 +468,7 @@ def test_inertia_wheel_from_2p5_rad_ends_at_another_minimum_of_vd(iwp):
 @pytest.mark.parametrize("name", ["cart-pole", "ball-and-beam"])
 def test_md_of_q_systems_converge_from_registered_x0(name, capsys):
     rc, out, _ = _cli(capsys, ["simulate", name, "--controller", "ida-pbc", "--json"])
-    assert rc == 0 and json.loads(out)["status"] in ("success", 0)
+    assert rc == 0 and json.loads(out)["solver_status"] == "success"
     verdict, _ = _verdict(name, "ida-pbc")
     assert verdict == "converged"
 

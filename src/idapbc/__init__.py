@@ -33,7 +33,17 @@ from .errors import (
     SweepError,
 )
 
-__version__ = "0.1.0"
+def _installed_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("idapbc")
+    except PackageNotFoundError:  # a source tree on sys.path without an install
+        return "0+unknown"
+
+
+__version__ = _installed_version()
+del _installed_version
 
 #: Public names imported on first access: name -> module.
 _LAZY = {

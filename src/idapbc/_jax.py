@@ -10,14 +10,10 @@ from __future__ import annotations
 
 import os
 
-from .errors import IDAPBCError
+from .errors import IDAPBCError, PrecisionError  # noqa: F401  (PrecisionError re-exported)
 
 #: The CPU device count :func:`configure` requested (None: none requested).
 CPU_DEVICES_REQUESTED: int | None = None
-
-
-class PrecisionError(IDAPBCError, RuntimeError):
-    """64-bit floats are needed but JAX runs with 32-bit floats."""
 
 
 def _request_cpu_devices(count: int | None) -> int | None:

@@ -20,7 +20,7 @@ from typing import Any
 _MISSING = object()
 
 #: Default number of entries a :class:`Memo` keeps (each compiled program holds an executable).
-DEFAULT_MAXSIZE = 24
+DEFAULT_MAXSIZE = 12
 
 
 class Memo:

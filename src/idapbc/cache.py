@@ -34,16 +34,13 @@ import warnings
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from .errors import UntrustedFile
+
 _MAGIC = b"IDAPBC-CACHE-2\n"
 _DISABLED = False
 
 #: The largest entry (or compiled library) the cache reads; anything longer is ignored and rebuilt.
 MAX_ENTRY_BYTES = 256 * 2 ** 20
-
-
-class UntrustedFile(OSError):
-    """A cache file that is not a regular file owned by this user (or is too long, or sits in a
-    directory that other users can write)."""
 
 
 def _euid() -> int | None:

@@ -47,7 +47,7 @@ import numpy as np
 
 from . import _ctext, cache
 from ._memo import Memo
-from .errors import IDAPBCError, SimulationInputError
+from .errors import CEngineUnavailable, CEngineUnsupported, IDAPBCError, SimulationInputError  # noqa: F401
 
 #: Solvers the C loop implements (the others need ``engine='jax'``).
 C_SOLVERS = ("tsit5", "dopri5")
@@ -56,14 +56,6 @@ ABI = 4
 _FLAGS = ("-std=c99", "-O3", "-fPIC", "-shared")
 _SUPPORTS = ("--engine c supports continuous-time tsit5/dopri5 runs of the registered controllers "
              "(no sample period, noise, estimator or MuJoCo plant)")
-
-
-class CEngineUnsupported(SimulationInputError):
-    """The run asks for something the C engine does not implement (use ``engine='jax'``)."""
-
-
-class CEngineUnavailable(IDAPBCError, RuntimeError):
-    """No working C compiler (or the generated code does not compile)."""
 
 
 # --------------------------------------------------------------------------- the compiled loop

@@ -94,3 +94,36 @@ class SweepError(IDAPBCError, ValueError):
 class CodegenError(IDAPBCError, RuntimeError):
     """Code generation or compilation of a controller failed (e.g. no C compiler, or text that is not a
     number or a checked identifier would reach the generated C)."""
+
+
+class PrecisionError(IDAPBCError, RuntimeError):
+    """64-bit floats are needed but JAX runs with 32-bit floats."""
+
+
+class CEngineUnsupported(SimulationInputError):
+    """The run asks for something the C engine does not implement (use ``engine='jax'``)."""
+
+
+class CEngineUnavailable(IDAPBCError, RuntimeError):
+    """No working C compiler (or the generated code does not compile)."""
+
+
+class NoClosedForm(DesignError):
+    """SymPy found no closed form (or ran past its budget): the numeric path may take over."""
+
+
+class ExportUnsupported(IDAPBCError, RuntimeError):
+    """This run cannot be served by an exported plan (it takes the traced path)."""
+
+    #: whether the reason belongs to the scenario (stored, so later runs skip the attempt) rather
+    #: than to this process (host callbacks traced under an earlier Equinox mode: not stored)
+    persistent = True
+
+
+class ReproduceError(IDAPBCError):
+    """An experiment of ``reproduce all`` failed; the partial report was written."""
+
+
+class UntrustedFile(IDAPBCError, OSError):
+    """A cache file that is not a regular file owned by this user (or is too long, or sits in a
+    directory that other users can write)."""

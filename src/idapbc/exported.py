@@ -52,20 +52,12 @@ import numpy as np
 from . import cache
 from . import defaults as D
 from ._memo import Memo
-from .errors import IDAPBCError
+from .errors import ExportUnsupported, IDAPBCError  # noqa: F401  (ExportUnsupported re-exported)
 
 #: Bumped when a :class:`JaxPlan`'s layout or meaning changes.
 FORMAT = 3
 KIND = "jplan"
 LIN_KIND = "jlin"  # a classical controller's linearisation at q_e, beside its plan (same key parts)
-
-
-class ExportUnsupported(Exception):
-    """This run cannot be served by an exported plan (it takes the traced path)."""
-
-    #: whether the reason belongs to the scenario (stored, so later runs skip the attempt) rather
-    #: than to this process (host callbacks traced under an earlier Equinox mode: not stored)
-    persistent = True
 
 
 def enabled() -> bool:

@@ -659,7 +659,7 @@ class _Loader:
         number = None
         why = ""
         try:
-            # Bounded: sp.N of sin(exp(exp(exp(exp(exp(1)))))) never returns (issue 16).
+            # Bounded: sp.N of sin(exp(exp(exp(exp(exp(1)))))) never returns (docs/input-safety.md).
             z = numeric_value(expr.xreplace(subs), "constant")
             if abs(z.imag) <= 1e-12 * max(1.0, abs(z.real)):
                 number = z.real

@@ -5,15 +5,21 @@ finished.  :func:`classify` looks at the sampled trajectory and returns one verd
 (definitions and tolerances: docs/outcomes.md):
 
 * ``converged``: at t1, ``|q - q_e|`` (angles wrapped) <= tol and ``|p|`` <= tol, with
-  ``tol = idapbc.defaults.CONVERGENCE_TOL``, and the storage settled (its change over the
-  final window is at most ``STORAGE_SETTLE_RTOL`` of its change over the run);
+  ``tol = idapbc.defaults.CONVERGENCE_TOL``, the storage settled (its change over the
+  final window is at most ``STORAGE_SETTLE_RTOL`` of its change over the run), the error
+  did not grow (its largest value over the final window is at most ``GROWTH_FACTOR`` times
+  its initial value: a start inside the tolerance that grows is not converged), and, where
+  the closed loop's linearisation at the equilibrium is known, it is not unstable (a positive
+  spectral abscissa: such an equilibrium is never ``converged``, however long it stays in
+  the tolerance);
 * ``settled_elsewhere``: at rest (``|p|`` <= tol and q moved by <= tol over the final
   window) at a point other than q_e that is (to first order) a critical point of Vd; the
   point, its Vd and the kind of critical point (Hessian) are in ``detail``;
 * ``diverging``: the solver stopped on divergence or a non-finite state, or the storage
   grew by more than ``GROWTH_FACTOR`` times its initial value and is still growing, or the
   storage rose at some time and the (unwrapped) distance of (q, p) from (q_e, 0) grew by
-  more than ``GROWTH_FACTOR`` and is still growing;
+  more than ``GROWTH_FACTOR`` times its initial value (from a start inside the tolerance
+  too) and is still growing;
 * ``oscillating``: bounded and not at rest, and the error envelope over the last quarter
   of the run is at least ``OSCILLATION_RATIO`` of that over the third quarter (no decay);
 * ``not_settled``: bounded, not at rest, and still decaying: the horizon is too short.  With
@@ -39,10 +45,17 @@ VERDICTS = ("converged", "settled_elsewhere", "diverging", "oscillating", "not_s
 
 #: Fraction of the horizon at the end of the run that must be at rest / settled.
 FINAL_WINDOW = 0.1
-#: Storage settled: |S(t1) - S(t1 - window)| <= this times max|S(0) - S(t1)| (+ 1e-12).
+#: Storage settled: |S(t1) - S(t1 - window)| <= this times |S(0) - S(t1)| (+ the roundoff floor below).
 STORAGE_SETTLE_RTOL = 0.05
-#: Growth by more than this factor (storage or distance) counts as diverging.
+#: Roundoff floor of the storage test, times max(1, |S(0)|) (was 1e-12, which called every storage
+#: below 1e-12 settled, however it moved).
+STORAGE_SETTLE_ATOL = 1e-14
+#: Growth by more than this factor (storage or distance) counts as diverging; an error that grew by
+#: more than this factor from its initial value is never converged.
 GROWTH_FACTOR = 10.0
+#: Growth is measured relative to the initial error, floored at this times tol (a start at the
+#: equilibrium itself, or within the integrator's tolerances of it, has no meaningful ratio).
+GROWTH_FLOOR_RTOL = 1e-6
 #: Envelope ratio (last quarter / third quarter) at or above which a run is oscillating.
 OSCILLATION_RATIO = 0.9
 #: Eigenvalues with |lambda| below this (relative to the largest) are structural zeros
@@ -90,10 +103,23 @@ class Outcome:
                 text += (f", Vd - Vd(q_e) = {d['Vd_minus_Vd_qe']:.6g}, a {d.get('critical_kind')} of Vd "
                          f"(Hessian eigenvalues {', '.join(f'{v:.4g}' for v in d['hessian_eigenvalues'])})")
         elif self.verdict == "not_settled":
+            why = d.get("not_converged_because") or []
+            lin = d.get("linearisation") or {}
+            if why:
+                parts = {"unstable_equilibrium": "the equilibrium is linearly unstable (spectral abscissa "
+                                                 f"{lin.get('max_real_part', float('nan')):+.3g})",
+                         "error_grew": f"the error grew {d.get('error_growth', float('nan')):.3g}-fold from its "
+                                       "initial value",
+                         "storage_not_settled": "the storage is still changing"}
+                text += "; within tol at t1 but " + ", ".join(parts[w] for w in why if w in parts)
             if d.get("slowest_time_constant") is not None:
                 text += (f"; slowest mode time constant {d['slowest_time_constant']:.4g} s, horizon needed "
                          f"about {d.get('horizon_needed'):.4g} s (ran to {d.get('t_end'):.4g} s)")
-            else:
+            elif lin and not lin.get("stable", True):
+                if "unstable_equilibrium" not in why:
+                    text += (f"; the linearisation at the equilibrium is unstable (spectral abscissa "
+                             f"{lin.get('max_real_part', float('nan')):+.3g})")
+            elif not why:
                 text += "; still decaying at the end of the horizon"
         elif self.verdict == "diverging":
             text += f"; {d.get('reason', '')}"
@@ -130,6 +156,66 @@ def slowest_mode(eigs: Sequence[complex] | None, zero_rtol: float = ZERO_EIG_RTO
     return {"eigenvalue": [float(lam.real), float(lam.imag)], "time_constant": tau,
             "stable": bool(np.all(keep.real < 0)), "max_real_part": float(keep.real.max()),
             "structural_zeros": int(ev.size - keep.size)}
+
+
+def unstable_mode(mode: Mapping | None, zero_rtol: float = ZERO_EIG_RTOL) -> bool:
+    """Whether :func:`slowest_mode`'s summary shows a positive spectral abscissa (an unstable
+    equilibrium); False without a linearisation.  A real part below ``zero_rtol`` times the
+    slowest non-structural |lambda| is a marginal pair, not a growing one."""
+    if mode is None:
+        return False
+    lam = mode["eigenvalue"]
+    return bool(mode["max_real_part"] > zero_rtol * max(abs(complex(lam[0], lam[1])), 1e-300))
+
+
+_lin_cache = Memo()
+
+
+def equilibrium_eigs(controller, plant):
+    """Eigenvalues of a classical controller's closed loop linearised at (q_e, 0) on ``plant``
+    (:func:`idapbc.robustness.linearise`), None where there is no equilibrium or the controller
+    has states (the adaptive loops' equilibrium depends on the estimate a run ends with).
+    Cached per controller and plant: every converged run asks for it."""
+    if getattr(controller, "n_states", 1) != 0:
+        return None
+
+    def build():
+        from .robustness import linearise
+
+        try:
+            return plant, np.asarray(linearise(controller, plant)["eigenvalues"])
+        except Exception:  # noqa: BLE001 - as outcome_for: the equilibrium may not exist for this plant
+            return plant, None
+
+    hit = _lin_cache.get(controller, ("classical", id(plant)), build)
+    return hit[1] if hit[0] is plant else build()[1]
+
+
+def _plan_eigs(design):
+    """The linearisation a warm path keeps beside its plan, for a classical controller: the C
+    engine's ``Plan.eigs`` (computed when the plan is built), the JAX exported plan's cached
+    ``LIN_KIND`` entry (the one its not_settled verdicts read; built once per plan).  None for
+    any other design (the traced path passes ``jacobian_eigs`` itself: :func:`outcome_for`)."""
+    plan = getattr(design, "_plan", None) if "_plan" in getattr(design, "__dict__", {}) else None
+    if plan is None:
+        return None
+    import sys
+
+    # the plan's own module is loaded already; importing the other one could load JAX into a
+    # warm C-engine process, which must not need it
+    engine_c, exported = sys.modules.get(f"{__package__}.engine_c"), sys.modules.get(f"{__package__}.exported")
+    try:
+        if engine_c is not None and isinstance(plan, engine_c.Plan):
+            return plan.eigs if plan.loop.k == 0 else None
+        if exported is not None and isinstance(plan, exported.JaxPlan):
+            if plan.dims[1]:
+                return None
+            from . import cache
+
+            return cache.cached(exported.LIN_KIND, plan.parts, lambda: exported._linearisation(plan, None))
+    except Exception:  # noqa: BLE001 - no linearisation: the verdict rests on the trajectory
+        return None
+    return None
 
 
 _vd_cache = Memo()
@@ -173,15 +259,18 @@ def _critical_info(design, q, vd_values: Mapping[str, float] | None) -> dict:
 
 def classify(t, x, storage, q_e, angles, *, status="success", design=None, jacobian_eigs=None,
              tol: float = defaults.CONVERGENCE_TOL, vd_values: Mapping[str, float] | None = None,
-             window: float = FINAL_WINDOW) -> Outcome:
+             window: float = FINAL_WINDOW, plan_linearisation: bool = True) -> Outcome:
     """Verdict of one sampled run (module docstring; docs/outcomes.md).
 
     ``t``: (T,) sample times; ``x``: (T, D) states (q, p, xi...) with n = len(q_e); ``storage``:
     (T,) the controller's storage (Hd, eq. 4, or H_z); ``status``: the solver status;
     ``design``: the IDA-PBC design, to locate and classify a rest point on Vd;
-    ``jacobian_eigs``: eigenvalues of the closed loop linearised at its equilibrium, for the
+    ``jacobian_eigs``: eigenvalues of the closed loop linearised at its equilibrium: an
+    unstable one (positive spectral abscissa) is never ``converged``, and they give the
     slowest time constant of ``not_settled``; ``vd_values``: parameter values for Vd
-    (default nominal).
+    (default nominal).  ``plan_linearisation``: without ``jacobian_eigs``, a run that would be
+    ``converged`` reads the linearisation a warm path's plan keeps for a classical controller
+    (:func:`_plan_eigs`; one cached value per plan).
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
@@ -220,15 +309,27 @@ def classify(t, x, storage, q_e, angles, *, status="success", design=None, jacob
     ttc = float(_metrics.settling_time(t, err, tol))
     ds_end = abs(S[-1] - S[w0])
     ds_run = abs(S[0] - S[-1])
-    settled = ds_end <= STORAGE_SETTLE_RTOL * ds_run + 1e-12 * max(1.0, abs(S[0]))
-    base.update({"storage_initial": float(S[0]), "storage_final": float(S[-1]), "storage_settled": bool(settled)})
-    if err_q[-1] <= tol and err_p[-1] <= tol and settled:
+    settled = ds_end <= STORAGE_SETTLE_RTOL * ds_run + STORAGE_SETTLE_ATOL * max(1.0, abs(S[0]))
+    # growth of the error relative to its own initial value (not to tol: a start inside the
+    # tolerance that grows 200-fold is not converged)
+    e_growth = float(np.max(err[w0:]) / max(float(err[0]), GROWTH_FLOOR_RTOL * tol))
+    grew = e_growth > GROWTH_FACTOR
+    base.update({"storage_initial": float(S[0]), "storage_final": float(S[-1]), "storage_settled": bool(settled),
+                 "error_growth": e_growth})
+    within = bool(err_q[-1] <= tol and err_p[-1] <= tol)
+    if within and settled and not grew and jacobian_eigs is None and plan_linearisation and design is not None:
+        jacobian_eigs = _plan_eigs(design)
+    mode = slowest_mode(jacobian_eigs)
+    unstable = unstable_mode(mode)
+    if within and settled and not grew and not unstable:
         return Outcome("converged", fe, ttc, max_rise, base)
+    if within:  # inside the tolerance at t1 and still not converged: say why
+        base["not_converged_because"] = [why for why, bad in (
+            ("storage_not_settled", not settled), ("error_grew", grew), ("unstable_equilibrium", unstable)) if bad]
 
     drift = float(np.max(np.linalg.norm(q[w0:] - q[-1], axis=-1)))
     at_rest = bool(np.max(err_p[w0:]) <= tol and drift <= tol)
     base.update({"at_rest": at_rest, "final_window_drift": drift})
-    mode = slowest_mode(jacobian_eigs)
     if mode is not None:
         base["linearisation"] = mode
 
@@ -246,7 +347,7 @@ def classify(t, x, storage, q_e, angles, *, status="success", design=None, jacob
     half = T // 2
     s_scale = max(abs(S[0]), 1e-300)
     s_growth = (S[-1] - S[0]) / s_scale
-    d_growth = dist[-1] / max(dist[0], tol)
+    d_growth = dist[-1] / max(dist[0], GROWTH_FLOOR_RTOL * tol)  # from its initial value, inside tol too
     still_s = S[-1] > S[half]
     still_d = dist[-1] > dist[half]
     base.update({"storage_growth": float(s_growth), "distance_growth": float(d_growth)})
@@ -281,6 +382,18 @@ def outcome_for(solution, controller=None, *, plant=None, linearise: bool = True
     q_e = design.q_e if design is not None else (0.0,) * solution.q.shape[1]
     angles = design.system.angles if design is not None else (False,) * solution.q.shape[1]
     out = classify(solution.t, solution.x, solution.Hd, q_e, angles, status=solution.status, design=design, tol=tol)
+    if linearise and controller is not None and out.verdict == "converged" and solution.xi.shape[1] == 0:
+        # an unstable equilibrium is never converged (classical controllers: one cached
+        # linearisation at q_e; the warm paths read the one beside their plan, _plan_eigs)
+        from .systems.plant import Plant
+
+        if plant is None:
+            plant = Plant.of(controller.system, values=solution.plant_values) if solution.plant_values else \
+                Plant.of(controller.system)
+        eigs = equilibrium_eigs(controller, plant)
+        if eigs is not None:
+            out = classify(solution.t, solution.x, solution.Hd, q_e, angles, status=solution.status, design=design,
+                           tol=tol, jacobian_eigs=eigs)
     if linearise and controller is not None and out.verdict in ("not_settled", "oscillating"):
         from .robustness import linearise as _lin
         from .systems.plant import Plant
@@ -310,7 +423,7 @@ def classify_batch(t, y, storage, q_e, angles, *, statuses=None, design=None, ja
     B = y.shape[0]
     statuses = ["success"] * B if statuses is None else list(statuses)
     outs = [classify(t, y[i], S[i], q_e, angles, status=statuses[i], design=design, jacobian_eigs=jacobian_eigs,
-                     tol=tol) for i in range(B)]
+                     tol=tol, plan_linearisation=False) for i in range(B)]
     verdicts = np.array([o.verdict for o in outs], dtype=object)
     tally = {v: int(np.sum(verdicts == v)) for v in VERDICTS if np.any(verdicts == v)}
     return {"verdicts": verdicts, "outcomes": outs, "tally": tally}
@@ -346,13 +459,18 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
     rest = any_f & ~stopped & ~failed
     w0 = int(np.searchsorted(t, t[-1] - FINAL_WINDOW * (t[-1] - t[0])))
     w0 = min(max(w0, 0), T - 2)
-    with np.errstate(invalid="ignore"):
-        err_q = np.linalg.norm(_metrics.coordinate_error(y[:, -1, :n], q_e, angles), axis=-1) \
-            if error_norm is None else np.asarray(error_norm)[:, -1]
-        err_p = np.linalg.norm(y[:, -1, n:2 * n], axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # classify's error max(e_q, |p|) at t0 and over the final window (its growth test)
+        picks = np.r_[0, w0:T]
+        eq_w = np.linalg.norm(_metrics.coordinate_error(y[:, picks, :n], q_e, angles), axis=-1) \
+            if error_norm is None else np.asarray(error_norm)[:, picks]
+        ep_w = np.linalg.norm(y[:, picks, n:2 * n], axis=-1)
+        err_w = np.maximum(eq_w, ep_w)
+        err_q, err_p = eq_w[:, -1], ep_w[:, -1]
         settled = np.abs(S[:, -1] - S[:, w0]) <= STORAGE_SETTLE_RTOL * np.abs(S[:, 0] - S[:, -1]) \
-            + 1e-12 * np.maximum(1.0, np.abs(S[:, 0]))
-    converged = rest & (err_q <= tol) & (err_p <= tol) & settled
+            + STORAGE_SETTLE_ATOL * np.maximum(1.0, np.abs(S[:, 0]))
+        grew = np.max(err_w[:, 1:], axis=1) / np.maximum(err_w[:, 0], GROWTH_FLOOR_RTOL * tol) > GROWTH_FACTOR
+    converged = rest & (err_q <= tol) & (err_p <= tol) & settled & ~grew
     out[converged] = "converged"
     # The remaining branches of classify (without a linearisation), on the rows still undecided.
     idx = np.flatnonzero(rest & ~converged)
@@ -378,7 +496,7 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
             picks = y[idx[:, None], [0, half, T - 1], :2 * n]
             dist = np.linalg.norm(np.concatenate([picks[..., :n] - q_e, picks[..., n:]], axis=-1), axis=-1)
             s_growth = (SS[:, -1] - SS[:, 0]) / np.maximum(np.abs(SS[:, 0]), 1e-300)
-            d_growth = dist[:, 2] / np.maximum(dist[:, 0], tol)
+            d_growth = dist[:, 2] / np.maximum(dist[:, 0], GROWTH_FLOOR_RTOL * tol)
             rose = max_rise > 1e-6 * np.maximum(np.max(np.abs(SS), axis=1), 1e-300)
             growing = ((s_growth > GROWTH_FACTOR) & (SS[:, -1] > SS[:, half])) | \
                 (rose & (d_growth > GROWTH_FACTOR) & (dist[:, 2] > dist[:, 1]))
@@ -389,7 +507,8 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
                                                           "not_settled")).astype(object)
         out[idx] = verdict
         for i in idx[elsewhere]:
-            out[i] = classify(t, y[i], S[i], q_e, angles, status=st[i], design=design, tol=tol).verdict
+            out[i] = classify(t, y[i], S[i], q_e, angles, status=st[i], design=design, tol=tol,
+                              plan_linearisation=False).verdict
     return out
 
 

@@ -18,9 +18,11 @@ from .fileio import jsonable
 #: Implicit solvers for stiff problems (the advice suggests one when another ran out of steps).
 STIFF_SOLVERS = ("kvaerno5",)
 
-#: The paper's name of each controller's storage function: H_z for the controllers with a
-#: state transformation (Prop. 1, eq. 22; Prop. 3, eq. 44), Hd (eq. 4; Prop. 2's eq. 37) otherwise.
-STORAGE_NAMES = {"adaptive-friction": "H_z", "adaptive-potential-st": "H_z"}
+#: The paper's name of each controller's storage function: H_z for the controllers whose storage
+#: includes the estimate error (Prop. 1, eq. 22; Prop. 3, eq. 44; the certainty-equivalence laws'
+#: Hd + theta_tilde^T Gamma^-1 theta_tilde / 2), Hd (eq. 4; Prop. 2) otherwise.
+STORAGE_NAMES = {"adaptive-friction": "H_z", "adaptive-friction-ce": "H_z", "adaptive-potential-ce": "H_z",
+                 "adaptive-potential-st": "H_z"}
 
 
 def storage_name(controller_key: str) -> str:
@@ -196,7 +198,7 @@ class Result:
         return input_metrics(self.t, self.u, self.u_max)
 
     def _common_dict(self) -> dict[str, Any]:
-        # "storage" holds Hd or H_z, named by "storage_name" (issue 14); "Hd" stays as a
+        # "storage" holds Hd or H_z, named by "storage_name"; "Hd" stays as a
         # deprecated alias only where it does hold Hd.
         out = {"system": self.system, "controller": self.controller, "columns": self.columns,
                "t": self.t, "x": self.y, "u": self.u, "storage": self.Hd, "storage_name": self.storage_name,

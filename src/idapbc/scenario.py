@@ -147,7 +147,7 @@ class Scenario:
     max_steps: int = D.MAX_STEPS
     samples: int = D.SAMPLES
     divergence: float = D.DIVERGENCE
-    # Parameter estimator driving the adaptive controller (issue 12, docs/estimation.md): None is the
+    # Parameter estimator driving the adaptive controller (docs/estimation.md): None is the
     # paper's law; a registered estimator key (gradient, drem, concurrent) with its mode and gains.
     estimator: str | None = None
     estimator_mode: str | None = None

@@ -730,7 +730,7 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
             prefetch.join()
     elapsed = time.perf_counter() - started
     results = load_results(directory, spec)
-    from .estimation.summary import sweep_arrays  # final estimates vs true values (issue 12)
+    from .estimation.summary import sweep_arrays  # final estimates vs true values (docs/estimation.md)
 
     results.update(sweep_arrays(ctx.controller, results, ctx.x0.size))
     atomic_write_bytes(os.path.join(directory, "results.npz"), _npz_bytes(results))
@@ -782,14 +782,21 @@ def summarize(results: Mapping[str, np.ndarray], spec: SweepSpec, ctx: SweepCont
     _CODES = list(Status)  # as idapbc.simulate._CODES, without importing JAX
     codes = results["codes"]
     N = int(codes.size)
-    converged = results["metric_converged"].astype(bool)
+    endpoint = results["metric_converged"].astype(bool)  # |q(t1) - q_e|, |p(t1)| <= tol only
     counts = {s.label: int(np.sum(codes == i)) for i, s in enumerate(_CODES) if np.any(codes == i)}
     extra = {}
-    if "verdict" in results:  # chunks written before the verdicts (issue 10) have none
+    # success: the verdict "converged" (within tol at t1, storage settled, error not grown 10-fold
+    # from its start: idapbc.outcome), not the end-point test, which accepts a run that stays in
+    # the tolerance while it grows; chunks written before the verdicts have only the end-point test
+    converged, rule = endpoint, f"|q(t1) - q_e| <= {spec.tol:g} (angles modulo 2 pi) and |p(t1)| <= {spec.tol:g}"
+    if "verdict" in results:  # chunks written before the verdicts (docs/outcomes.md) have none
         from .outcome import VERDICTS
 
         v = np.asarray(results["verdict"])
         extra["verdicts"] = {name: int(np.sum(v == i)) for i, name in enumerate(VERDICTS) if np.any(v == i)}
+        converged = v == VERDICTS.index("converged")
+        rule = f"verdict converged (docs/outcomes.md; tol {spec.tol:g})"
+        extra["endpoint_within_tol_rate"] = float(endpoint.mean())
     from .estimation.summary import sweep_summary
 
     est = sweep_summary(ctx.controller, results, ctx.x0.size)
@@ -800,7 +807,7 @@ def summarize(results: Mapping[str, np.ndarray], spec: SweepSpec, ctx: SweepCont
         "swept": spec.swept_names, **extra, "status_counts": counts,
         "success_rate": float(converged.mean()),
         "integration_success_rate": float(np.mean(codes == 0)),
-        "convergence": f"|q(t1) - q_e| <= {spec.tol:g} (angles modulo 2 pi) and |p(t1)| <= {spec.tol:g}",
+        "convergence": rule,
         "convergence_tol": spec.tol, "settling_band": spec.band,
         "settling_time": _percentiles(results["metric_settling_time"]),
         "estimate_error": _percentiles(results["metric_estimate_error"]),

@@ -24,8 +24,8 @@ register_system(
     controller_defaults={"adaptive-potential-st": {"psi1_gain": Derived(
         "idapbc.controllers.gains:damping_matched_psi1_gain", "K1 matched to the injected damping at q_e")}})
 
-# Issue 11 systems.  Their designs are derived here, not transcribed from the publications (whose
-# texts were not available): docs/systems/*.md.  The data repeat each design module's ZOO_INFO
+# Zoo systems beyond the paper.  Their designs are derived here, not transcribed from the
+# publications: docs/systems/*.md.  The data repeat each design module's ZOO_INFO
 # (literals, so that registering imports no SymPy); tests/test_zoo.py checks that they agree.
 register_system(
     "inertia-wheel", title="inertia-wheel pendulum (Ortega et al. 2002), constant Md",

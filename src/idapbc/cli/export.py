@@ -19,9 +19,11 @@ OPTIONS = [
 
 
 def register(sub) -> None:
+    from ..registry import systems
+
     p = sub.add_parser("export", help="write a controller as C code", description=__doc__,
                        formatter_class=HelpFormatter)
-    p.add_argument("system", help="zoo name (acrobot, disk-on-disk) or a .toml model file")
+    p.add_argument("system", help=f"a registered system ({', '.join(systems())}) or a .toml model file")
     add_options(p, OPTIONS)
     p.set_defaults(func=run)
 

@@ -40,9 +40,12 @@ def options() -> list[Option]:
 
 
 def register(sub) -> None:
+    from ..registry import systems
+
     p = sub.add_parser("simulate", help="simulate a closed loop", description=__doc__, formatter_class=HelpFormatter)
     p.add_argument("system", nargs="?", default=None,
-                   help="zoo name (acrobot, disk-on-disk) or a .toml model file (default: the --scenario's)")
+                   help=f"a registered system ({', '.join(systems())}) or a .toml model file "
+                   "(default: the --scenario's)")
     add_options(p, options())
     p.set_defaults(func=run)
 
@@ -124,16 +127,18 @@ def emit(args, sol, summary, scenario: dict, realised, estimation, engine=("jax"
         r = realised()
         files = [csv_path] + plot_solution(sol, args.out, system=r.plant.system, q_e=r.controller.design.q_e)
         atomic_write_text(os.path.join(args.out, "solution.json"),
-                          json.dumps(dict(sol.to_dict(), outcome=outcome, certificate=certificate, scenario=scenario,
-                                          **recorded), allow_nan=False, default=json_default))
+                          json.dumps(dict(_verdict_first(sol.to_dict(), outcome), outcome=outcome, certificate=certificate,
+                                          scenario=scenario, **recorded), allow_nan=False, default=json_default))
     if args.json:
-        out = sol.to_dict()
+        out = _verdict_first(sol.to_dict(), outcome)
         out["outcome"] = outcome
         out["certificate"] = certificate
         out["scenario"] = scenario
         out.update(recorded)
         if estimation is not None:
-            out["estimation"] = estimation
+            from ..estimation.summary import estimation_block
+
+            out["estimation"] = estimation_block(estimation, sol.t)
         out["files"] = files
         sys.stdout.write(json.dumps(out, allow_nan=False, default=json_default) + "\n")
     else:
@@ -157,6 +162,12 @@ def emit(args, sol, summary, scenario: dict, realised, estimation, engine=("jax"
     if args.strict and (summary["outcome"]["verdict"] != "converged" or certificate.get("certificate_holds") is False):
         return 4
     return 0
+
+
+def _verdict_first(d: dict, outcome: dict) -> dict:
+    """The run's JSON with the controller's verdict as its first field and the solver's status
+    (``Solution.to_dict()``'s ``status``: did the integration finish) renamed ``solver_status``."""
+    return {"verdict": outcome["verdict"], "solver_status": d.pop("status"), **d}
 
 
 def run_mujoco(args, realised) -> int:
@@ -188,7 +199,7 @@ def run_mujoco(args, realised) -> int:
     out = classify(ms.t, ms.x, ms.Hd, design.q_e, design.system.angles, status=status, design=design)
     inputs = input_metrics(ms.t, ms.u, mm.plant.u_max if mm.plant.u_max else realised.plant.u_max)
     inputs["saturated_fraction"] = ms.saturated  # MuJoCo clamps ctrl itself: counted per period
-    res = {"status": status, "plant": "mujoco", "system": realised.system_name,
+    res = {"verdict": out.verdict, "solver_status": status, "plant": "mujoco", "system": realised.system_name,
            "controller": realised.controller.key, "columns": ms.columns, "t": ms.t, "x": ms.x, "u": ms.u,
            "u_commanded": ms.u_commanded, "H": ms.H, "Hd": ms.Hd, "inputs": inputs, "contacts": ms.contacts,
            "sample_period": ms.dt, "outcome": out.to_dict(), "scenario": sc.to_dict()}

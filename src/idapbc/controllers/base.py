@@ -329,7 +329,7 @@ def require_valid_design(design, who: str, overrides=None) -> None:
 
     ``overrides`` are parameter values the controller believes instead of the nominal ones
     (``IDAPBC(model_values=...)``, ``--believe``); the design is verified at those values too,
-    since a design valid at nominal values can fail at others (issue 13, "no bypass")."""
+    since a design valid at nominal values can fail at others (no bypass)."""
     if not isinstance(design, IDAPBCDesign):
         raise ExpressionTypeError(f"{who}: design must be an IDAPBCDesign, got {type(design).__name__}")
     design.assert_valid()

@@ -51,7 +51,7 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-from ..errors import DesignError
+from ..errors import DesignError, NoClosedForm  # noqa: F401  (NoClosedForm re-exported)
 from ..symbolic import Matrix, gradient, hessian, numeric_zero_certificate, simplify_residual
 from ..systems.mechanical import MechanicalSystem
 from ..systems.parameters import Parameter
@@ -216,10 +216,6 @@ def _real_logs(expr: sp.Expr, at: Mapping) -> sp.Expr:
             return e
         return sp.log(-e.args[0]) if v.real < 0 and abs(v.imag) <= 1e-12 * max(1.0, abs(v.real)) else e
     return expr.replace(lambda e: isinstance(e, sp.log), fix)
-
-
-class NoClosedForm(DesignError):
-    """SymPy found no closed form (or ran past its budget): the numeric path may take over."""
 
 
 def _antiderivative(expr: sp.Expr, var: sp.Symbol, sub: Mapping, at: Mapping, what: str,

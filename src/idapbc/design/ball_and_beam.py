@@ -1,5 +1,5 @@
 """IDA-PBC for the ball-and-beam with Md(q1) and J2(q, p), derived here along the route of
-Ortega et al. (2002) / Acosta et al. (2005) (the printed design was not available).
+Ortega et al. (2002) / Acosta et al. (2005) (not compared with the printed design).
 
 With N = [n1(q1), n2] the first row of Md M^-1 (M = diag(1, L^2 + q1^2)), the pt1^2 coefficient of
 the kinetic-energy matching form is ``n1 n1' - 2 q1 n2^2``: with n2 = kappa constant,

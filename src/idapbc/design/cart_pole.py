@@ -1,5 +1,5 @@
 """IDA-PBC for the cart-pole with Md(q1) and J2(q, p): the constructive route of Acosta, Ortega,
-Astolfi & Mahindrakar (IEEE TAC 50(12), 2005), derived here (the printed design was not available).
+Astolfi & Mahindrakar (IEEE TAC 50(12), 2005), derived here (not compared with the printed design).
 
 With G_perp = [1, 0] write the first row of ``Md M^-1`` as ``N = [n1(q1), n2(q1)]`` and
 ``J2 = [[0, j], [-j, 0]]``, ``j = alpha(q)^T Md^-1 p``.  In ``pt = Md^-1 p`` the kinetic-energy

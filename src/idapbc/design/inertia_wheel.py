@@ -10,8 +10,8 @@ equation holds trivially and the potential-energy matching PDE has the constant 
 and with ``Phi(z) = kp z^2 / 2`` the Hessian of Vd at 0 is positive definite iff
 ``kp > 0`` and ``(I1 - I2) m3 / (a1 - a2) < 0``, i.e. ``a2 > a1`` (I1 > I2 always).  With
 ``a1 > 0`` and ``a1 a3 > a2^2`` (Md > 0) this is the feasible set; the constants and these
-conditions are derived here (and checked in tests/test_zoo.py), not transcribed: the text of
-the publication was not available.  Gains are illustrative, chosen so that the linearised
+conditions are derived here (and checked in tests/test_zoo.py), not transcribed from the
+publication.  Gains are illustrative, chosen so that the linearised
 closed loop at the upright is well damped; see docs/systems/inertia-wheel.md.
 """
 

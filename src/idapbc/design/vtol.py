@@ -1,8 +1,8 @@
 """IDA-PBC for the planar VTOL aircraft with a constant Md and J2 = 0: derived here.
 
 Acosta, Ortega, Astolfi & Mahindrakar (IEEE TAC 50(12), 2005, §VI) design the VTOL with their
-constructive method; their printed design was not available here, so this module derives one
-(docs/systems/vtol.md).  With M = I and V = g y (:func:`idapbc.systems.vtol.vtol`):
+constructive method; this module derives a design independently, not transcribed from the printed
+one (docs/systems/vtol.md).  With M = I and V = g y (:func:`idapbc.systems.vtol.vtol`):
 
 * G_perp(theta) = [cos theta, sin theta, -eps] (up to a factor), and the kinetic-energy matching
   ``G_perp {grad_q(p^T M^-1 p) - Md M^-1 grad_q(p^T Md^-1 p)} = 0`` holds for every constant Md

@@ -135,7 +135,7 @@ def stress_unmatched(design, *, t1: float, samples: int) -> list[dict]:
     return out
 
 
-#: The Prop. 1 case with a large adaptation gain (issue 10): it settles at another minimum of Vd.
+#: The Prop. 1 case with a large adaptation gain (docs/outcomes.md): it settles at another minimum of Vd.
 GAMMA_LARGE = 20.0
 GAMMA_LARGE_T1 = 60.0
 #: Friction range of the robustness margin of classical IDA-PBC (the Acrobot's matched friction).
@@ -154,7 +154,7 @@ def friction_margin(design, *, quick: bool) -> dict:
 
 
 def gamma_large_case(design, *, samples: int) -> dict:
-    """Prop. 1 with Gamma = 20, friction r = 2, from the hanging position (issue 10)."""
+    """Prop. 1 with Gamma = 20, friction r = 2, from the hanging position (docs/outcomes.md)."""
     from ..monitor import monitor_solution
 
     c = AdaptiveFriction(design, gamma=GAMMA_LARGE, psi1_gain=0.0)
@@ -177,7 +177,7 @@ TORQUE_T1 = 40.0
 
 
 def torque_limit_study(design, *, quick: bool) -> dict:
-    """Issue 13: the swing-up's peak torque with the paper's gains, a gain search for a smaller
+    """Torque limits (docs/machines.md): the swing-up's peak torque with the paper's gains, a gain search for a smaller
     peak (``idapbc.torque.search_gains`` over ``acrobot_candidates(seed=0, count=8)``; ``quick``
     runs only the paper's gains and the set the full search picks, index 5), and both gain sets
     under ``|u| <= TORQUE_BOUND`` (saturation in the plant)."""

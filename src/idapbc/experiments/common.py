@@ -193,7 +193,8 @@ def md_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
             return "n/a"
         return str(v).replace("|", "\\|")
 
-    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    lines = ["| " + " | ".join(str(h).replace("|", "\\|") for h in headers) + " |",
+             "|" + "|".join("---" for _ in headers) + "|"]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in rows]
     return "\n".join(lines)
 
@@ -227,10 +228,86 @@ def settling_text(ts, t1) -> str:
 
 
 def progress_step(progress, text: str) -> None:
-    """Advance a progress bar (tqdm) by one step, showing ``text``; nothing without one."""
-    if progress is not None:
+    """Advance ``progress`` (a :class:`Progress`, or a tqdm bar) by one stage, showing ``text``; nothing without one."""
+    if progress is None:
+        return
+    if isinstance(progress, (Progress, QueueProgress)):
+        progress.step(text)
+    else:
         progress.set_postfix_str(text, refresh=False)
         progress.update(1)
+
+
+def _duration(seconds: float) -> str:
+    seconds = max(0.0, float(seconds))
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    m, s_ = divmod(int(round(seconds)), 60)
+    return f"{m} min {s_:02d} s"
+
+
+class Progress:
+    """Stage-by-stage progress of a long run, one line per finished stage on ``stream``.
+
+    ``stages``: ``(experiment, expected cost)`` of each stage (seconds on the reference 2-core
+    machine, or any consistent weights).  Each line gives the stage, the elapsed time and an
+    estimate of the time left: the remaining expected cost scaled by how fast this run has gone so
+    far (stages of experiments that run side by side count as they finish).
+    """
+
+    def __init__(self, stages: Sequence[tuple[str, float]], *, stream=None, enabled: bool = True):
+        self.stages = [[name, float(w), False] for name, w in stages]
+        self.started = time.monotonic()
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled
+
+    @property
+    def done(self) -> int:
+        return sum(1 for st in self.stages if st[2])
+
+    def _weights(self) -> tuple[float, float]:
+        total = sum(st[1] for st in self.stages) or 1.0
+        return sum(st[1] for st in self.stages if st[2]), total
+
+    def left(self) -> float | None:
+        """Estimated seconds left (None before the first stage has finished)."""
+        done, total = self._weights()
+        if done <= 0:
+            return None
+        return (time.monotonic() - self.started) / done * max(total - done, 0.0)
+
+    def skip(self, name: str, text: str) -> None:
+        """Every stage of ``name`` already done (a resumed run): counted, not timed."""
+        self.stages = [st for st in self.stages if st[0] != name]
+        self._print(f"{text} (kept from the earlier run)")
+
+    def step(self, text: str, name: str | None = None) -> None:
+        """One stage of ``name`` (default: the next stage in order) finished."""
+        for st in self.stages:
+            if not st[2] and (name is None or st[0] == name):
+                st[2] = True
+                break
+        left = self.left()
+        tail = "" if left is None or self.done >= len(self.stages) else f", about {_duration(left)} left"
+        self._print(f"{text} done ({_duration(time.monotonic() - self.started)} elapsed{tail})")
+
+    def note(self, text: str) -> None:
+        self._print(text)
+
+    def _print(self, text: str) -> None:
+        if self.enabled:
+            width = len(str(len(self.stages)))
+            print(f"reproduce [{self.done:>{width}}/{len(self.stages)}] {text}", file=self.stream, flush=True)
+
+
+class QueueProgress:
+    """A worker process's :class:`Progress`: its stage lines go to the parent through ``queue``."""
+
+    def __init__(self, queue, name: str):
+        self.queue, self.name = queue, name
+
+    def step(self, text: str) -> None:
+        self.queue.put((self.name, text))
 
 
 def run_metadata(started: float, *, solver: dict, seeds: dict | None = None) -> dict:

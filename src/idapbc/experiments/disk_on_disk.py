@@ -106,7 +106,7 @@ def _fig8(results, theta, path):
     return save_figure(fig, path)
 
 
-#: Friction study of Prop. 1 on the disk-on-disk (issue 10): matched friction on the actuated disk.
+#: Friction study of Prop. 1 on the disk-on-disk (docs/outcomes.md): matched friction on the actuated disk.
 FRICTION_RANGE = (0.0, 0.02)
 FRICTION_HIGH = 0.01
 FRICTION_T1 = 100.0
@@ -219,7 +219,7 @@ def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int 
     metrics["prop3"]["psi4"] = psi4_monitor(ctrls["prop3"][0], long["prop3"])
     for key in ("prop2", "prop3"):
         metrics[key]["certificate"] = monitor_solution(long[key], ctrls[key][0], plant, series=False)
-    # A second start for Prop. 3's certificate: Psi4 < 0 lets H_z rise away from rest (issue 10).
+    # A second start for Prop. 3's certificate: Psi4 < 0 lets H_z rise away from rest (docs/outcomes.md).
     c3, xi3, _ = ctrls["prop3"]
     far = run_case(Case("prop3_far", "", plant, c3, CERT_X0, t1, xi0=xi3), samples=samples // 2 + 1)
     metrics["prop3"]["certificate_far"] = dict(monitor_solution(far, c3, plant, series=False), x0=list(CERT_X0),
@@ -280,7 +280,7 @@ def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int 
 
 
 #: Progress stages of :func:`run`.
-STAGES = 6
+STAGES = 5
 
 
 def initial_condition_set(design, plant, ctrls, *, long_t1: float, samples: int, quick: bool) -> list[dict]:

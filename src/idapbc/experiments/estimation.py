@@ -1,4 +1,4 @@
-"""Experiment: estimates that converge (issue 12): DREM, gradient and concurrent learning.
+"""Experiment: estimates that converge (docs/estimation.md): DREM, gradient and concurrent learning.
 
 Scenarios (docs/estimation.md §7):
 * Acrobot swing-up, plant friction r = 2, x0 = (pi, 0, 0, 0), r_hat(0) = 0, t1 = 20 s;
@@ -27,7 +27,7 @@ from ..estimation.stack import simulate_with_stack
 from ..fileio import atomic_write_text
 from ..simulate import simulate
 from ..systems.plant import Plant
-from .common import CONVERGED_TOL, md_table, sanitize, write_json
+from .common import CONVERGED_TOL, md_table, progress_step, sanitize, write_json
 
 R_TRUE = 2.0
 ACROBOT_X0 = (np.pi, 0.0, 0.0, 0.0)
@@ -138,7 +138,7 @@ def _q_momentum_ok(design):
     return True
 
 
-def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=None, quick=False):
+def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=None, quick=False, full=True):
     """Default eps (1e-6) and eps at the regressor's noise floor (``regressor_noise_floor``), first-order
     filters; then, at the floor, the second-order filter (``filter_order=2``) and, where the regression
     allows it (constant M, no p in a or Phi), the momentum taken from q (``q_momentum``; §2.1)."""
@@ -151,7 +151,7 @@ def _noise_study(design, base, plant, x0, t1, true, seeds, samples, theta_hat0=N
         cases.append(("drem", True, floor, 2, True))
     # quick: finite-time DREM at the floor, first-order and (where it applies) momentum from q
     quick_cases = [c for c in cases if c[2] == floor and c[0] == "drem" and (c[3] == 1 or c[4])]
-    for est, ft, eps, order, qm in (quick_cases if quick else cases):
+    for est, ft, eps, order, qm in (cases if full and not quick else quick_cases):
         finals = []
         for seed in seeds:
             ctrl = EstimatedController(design, base=base, estimator=est, finite_time=ft, theta_hat0=theta_hat0,
@@ -223,7 +223,7 @@ def _paper_law(design, base, plant, x0, t1, true, q_e, angles, samples, theta_ha
 
 
 def _references(design, plant, x0, t1, true, q_e, angles, samples):
-    """The same start with the friction known (issue 12, item 1 of the follow-up): the CE law of
+    """The same start with the friction known (docs/estimation.md §8.1): the CE law of
     Prop. 1 with its estimate clamped at the true value from t = 0 (the DREM-FT controller started
     at r_hat = r, whose estimate then never moves), and plain IDA-PBC, which ignores the friction."""
     from ..controllers.classical import IDAPBC
@@ -274,8 +274,21 @@ def _no_excitation(design, base, plant, q_e, t1, true, samples, theta_hat0=None,
             "max_abs_Delta": float(np.max(np.abs(exc))), "status": sol.status.value}
 
 
-def run(out_dir: str, quick: bool = False, link_prefix: str = "") -> dict:
+#: Progress stages of :func:`run` (one more with ``noise_levels``).
+STAGES = 5
+
+
+def run(out_dir: str, quick: bool = False, link_prefix: str = "", *, noise_levels_study: bool = False,
+        progress=None) -> dict:
     """Run the study, write figures, ``metrics.json`` and ``estimation.md`` into ``out_dir``.
+
+    The noise study runs finite-time DREM with eps at the regressor's noise floor (and, where the
+    regression allows it, the momentum taken from q) over 4 seeds.  ``noise_levels_study``: every
+    noise-study setting (default eps, gradient, the second-order filter) and the estimate error
+    against the noise level, lambda and the filters over 8 seeds (:func:`noise_levels`, about 230
+    closed loops, each compiled anew: about 20 minutes on a 2-core machine); ``idapbc reproduce
+    estimation --noise-levels`` runs it.
+    ``progress``: advanced by one per stage (:data:`STAGES`, plus one with ``noise_levels_study``).
 
     Returns the numbers plus ``claims`` (rows: id, statement, where, measured, verdict, why),
     ``figures`` (names in ``out_dir``) and ``markdown``, the report section, whose figure links are
@@ -299,14 +312,18 @@ def run(out_dir: str, quick: bool = False, link_prefix: str = "") -> dict:
     res["acrobot"], f, ca = _scenario("acrobot", ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, ad.q_e,
                                   ad.system.angles, 401, out_dir, variants=variants)
     figs += f
+    progress_step(progress, "estimation: Acrobot estimators")
     res["disk_on_disk"], f, cd = _scenario("disk_on_disk", dd, "adaptive-potential", dp, DISK_X0, t_d, theta, dd.q_e,
                                        dd.system.angles, 601, out_dir, theta_hat0=[theta / 2], variants=variants)
     figs += f
+    progress_step(progress, "estimation: disk-on-disk estimators")
     res["noise"] = {
-        "acrobot": _noise_study(ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, seeds, 201, quick=quick),
+        "acrobot": _noise_study(ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, seeds, 201, quick=quick,
+                                full=noise_levels_study),
         "disk_on_disk": _noise_study(dd, "adaptive-potential", dp, DISK_X0, t_d, theta, seeds, 201,
-                                     theta_hat0=[theta / 2], quick=quick),
+                                     theta_hat0=[theta / 2], quick=quick, full=noise_levels_study),
     }
+    progress_step(progress, f"estimation: noise study ({len(seeds)} seeds)")
     res["paper_law"] = {
         "acrobot": _paper_law(ad, "adaptive-friction", ap, ACROBOT_X0, t_a, R_TRUE, ad.q_e, ad.system.angles, 401),
         "disk_on_disk": _paper_law(dd, "adaptive-potential", dp, DISK_X0, t_d, theta, dd.q_e, dd.system.angles, 601,
@@ -316,15 +333,18 @@ def run(out_dir: str, quick: bool = False, link_prefix: str = "") -> dict:
     res["long_horizon"] = {"acrobot": _long_horizon(ad, ap, ACROBOT_X0, 40.0, R_TRUE, ad.q_e, ad.system.angles,
                                                     801 if quick else 4001,
                                                     ctrl=ca.get(("drem", "ce", True)))}
+    progress_step(progress, "estimation: the paper's laws, references, longer horizon")
     res["no_excitation"] = {
         "acrobot": _no_excitation(ad, "adaptive-friction", ap, ad.q_e, 10.0, R_TRUE, 401,
                                   ctrl=ca.get(("drem", "ce", True))),
         "disk_on_disk": _no_excitation(dd, "adaptive-potential", dp, dd.q_e, 10.0, theta, 601, theta_hat0=[theta / 2],
                                        ctrl=cd.get(("drem", "ce", True))),
     }
-    if not quick:  # bias and spread against the noise level and lambda (docs/estimation.md §8), then the filters of §2.1
+    progress_step(progress, "estimation: no excitation")
+    if noise_levels_study:  # bias and spread against the noise level and lambda (docs/estimation.md §8), then the filters of §2.1
         res["noise_levels"] = noise_levels() + noise_levels(lams=(5.0,), extra=((0.0, 1e-3, 5.0),),
                                                             filters=((2, False), (2, True)))
+        progress_step(progress, "estimation: noise levels (8 seeds)")
     res["figures"] = [os.path.basename(p) for p in figs]
     res["claims"] = claims(res)
     res["elapsed_s"] = time.time() - started
@@ -374,7 +394,7 @@ def claims(res: dict) -> list[dict]:
                 "statement": statement,
                 "where": ("paper Prop. 1, eq. 21 (r_hat -> r)" if sysname == "acrobot" else
                           "paper Prop. 2, eq. 36 (theta_hat -> theta)") if paper else
-                         "issue 12; idapbc.estimation (docs/estimation.md §3)",
+                         "idapbc.estimation (docs/estimation.md §3)",
                 "estimator": row["estimator"],
                 "measured": f"{row['estimator']}: final {row['final_estimate']:.6g} (true {true:.6g}, rel. error "
                             f"{row['relative_error']:.2e}), within 1% from t = {_fmt_t(row['within_1pct_from'])}, "
@@ -391,7 +411,7 @@ def claims(res: dict) -> list[dict]:
             within = abs(best[1]["relative_bias"]) <= 0.01
             out.append({"id": f"estimation-{_slug(sysname)}-noise", "statement":
                         f"{sysname}: under band-limited (5-50 rad/s) measurement noise of RMS {NOISE['sigma_q']:g} rad on q "
-                        f"and {NOISE['sigma_p']:g} on p, with first-order filters, the estimate is unbiased to 1%", "where": "issue 12 (noise study)", "estimator": best[0],
+                        f"and {NOISE['sigma_p']:g} on p, with first-order filters, the estimate is unbiased to 1%", "where": "docs/estimation.md §8 (noise study)", "estimator": best[0],
                         "measured": f"best of {len(first)} first-order settings, {best[0]}: bias {100 * best[1]['relative_bias']:+.2f}%, "
                                     f"spread {100 * best[1]['spread_std'] / true:.2f}% over seeds {best[1]['seeds']} "
                                     f"(std. error of the bias ~{100 * best[1]['spread_std'] / true / np.sqrt(len(best[1]['seeds'])):.2g}%)",
@@ -416,7 +436,7 @@ def claims(res: dict) -> list[dict]:
             still = ne["max_abs_Delta"] == 0.0 and ne["final_estimate"] == ne["initial_estimate"]
             out.append({"id": f"estimation-{_slug(sysname)}-no-excitation", "statement":
                         f"{sysname}: at rest at q_e nothing is learnt (no excitation, Delta = 0)",
-                        "where": "issue 12 (identifiability)", "estimator": "drem finite-time (CE)",
+                        "where": "docs/estimation.md §8 (no excitation: identifiability)", "estimator": "drem finite-time (CE)",
                         "measured": f"estimate {ne['initial_estimate']:.6g} -> {ne['final_estimate']:.6g} (true "
                                     f"{ne['true']:.6g}), max |Delta| = {ne['max_abs_Delta']:.3g}",
                         "verdict": "reproduced" if still else "not reproduced",
@@ -431,7 +451,7 @@ def _noise_row(sysname, key, v, true, rid) -> dict:
     within = abs(v["relative_bias"]) <= 0.01
     return {"id": rid, "statement": f"{sysname}: under band-limited (5-50 rad/s) measurement noise of RMS "
             f"{v['sigma_q']:g} rad on q and {v['sigma_p']:g} on p, with the {_filter_label(v['filter_order'], v['q_momentum'])}, "
-            "the estimate is unbiased to 1%", "where": "issue 12 (noise study); docs/estimation.md §2.1",
+            "the estimate is unbiased to 1%", "where": "docs/estimation.md §2.1 (noise study)",
             "estimator": key,
             "measured": f"{key}: bias {100 * v['relative_bias']:+.2f}%, spread {100 * rel_sd:.2f}% over seeds "
                         f"{v['seeds']} (std. error of the bias ~{100 * rel_sd / np.sqrt(max(n, 1)):.2g}%)",
@@ -452,7 +472,7 @@ def _noise_level_row(r) -> dict:
             "statement": f"disk_on_disk: under band-limited (5-50 rad/s) noise of RMS {r['sigma_q']:g} rad on q and "
                          f"{r['sigma_p']:g} on p (lambda = {r['lam']:g} rad/s, {fl}, eps at the noise floor "
                          f"{r['eps']:.2g}) the finite-time DREM estimate is unbiased to 1%",
-            "where": "issue 12 (noise study); docs/estimation.md §8.2", "estimator": "drem finite-time (CE)",
+            "where": "docs/estimation.md §8.2 (noise study)", "estimator": "drem finite-time (CE)",
             "measured": f"mean rel. error {100 * r['mean']:+.2f}% (std. error {100 * r['se']:.2g}%), std over seeds "
                         f"{100 * r['std']:.2f}%, RMS {100 * r['rms']:.2f}% (n = {len(r['seeds'])} seeds)",
             "verdict": "reproduced" if ok else "not reproduced",
@@ -474,7 +494,7 @@ def _long_horizon_claim(sysname, lh) -> dict:
     return {"id": f"estimation-{_slug(sysname)}-states-converged-{lh['t1']:g}s", "statement":
             f"{sysname}: run to t1 = {lh['t1']:g} s, the states with the estimator converge to within {lh['tol']:g} "
             "no more than 1 s after the same loop with the friction known (the paper's gains)",
-            "where": "issue 12 (done-when 1, longer horizon)", "estimator": main["loop"],
+            "where": "docs/estimation.md §8.1.1 (done-when 1, longer horizon)", "estimator": main["loop"],
             "measured": "; ".join(d(r) for r in (main, known)) + f"; known-friction loop's slowest eigenvalue "
                         f"{lh['slowest_eigenvalue']:.3f} s^-1 (time constant {lh['time_constant']:.2f} s)",
             "verdict": "reproduced" if ok else "not reproduced",
@@ -485,7 +505,7 @@ def _long_horizon_claim(sysname, lh) -> dict:
 
 
 def _states_claim(sysname, res, refs) -> dict:
-    """Issue 12's done-when for the Acrobot also asks for the states converged (the outcome module's
+    """Done-when 1 for the Acrobot (docs/estimation.md §8.1) also asks for the states converged (the outcome module's
     tolerance) at t1; the rows with the friction known say whether the paper's controller can."""
     tl = res["settings"][sysname]["t1"]
     main = next((r for r in res[sysname] if "finite-time" in r["estimator"]), res[sysname][0])
@@ -503,7 +523,7 @@ def _states_claim(sysname, res, refs) -> dict:
                                               "converges" if not conv else "states converged at t1")
     return {"id": f"estimation-{_slug(sysname)}-states-converged", "statement":
             f"{sysname}: with the estimator the states converge (|q - q_e|, |p| <= {CONVERGED_TOL:g}, the outcome "
-            f"module's tolerance) by t1 = {tl:g} s (issue 12 done-when)", "where": "issue 12 (done-when 1)",
+            f"module's tolerance) by t1 = {tl:g} s (done-when 1)", "where": "docs/estimation.md §8.1 (done-when 1)",
             "estimator": main["estimator"], "measured": "; ".join(desc(r) for r in [main] + list(refs)),
             "verdict": "reproduced" if conv else "not reproduced", "why": why}
 

@@ -7,13 +7,13 @@ import html
 import importlib.resources
 import os
 import re
-import sys
 import time
 from typing import Any
 
+from ..errors import ReproduceError
 from ..fileio import atomic_write_text
 from . import acrobot, disk_on_disk, zoo
-from .common import claims_table, progress_step, run_metadata, sanitize, solver_prose, tally, write_json
+from .common import Progress, claims_table, progress_step, run_metadata, sanitize, solver_prose, tally, write_json
 
 
 def paper_notes() -> str:
@@ -22,15 +22,6 @@ def paper_notes() -> str:
         return importlib.resources.files("idapbc").joinpath("data/paper-notes.md").read_text(encoding="utf-8")
     except (FileNotFoundError, OSError):  # pragma: no cover - broken install
         return "(paper notes not found in this installation)"
-
-
-def _estimation_module():
-    """The estimation experiment (issue 12: DREM / concurrent estimators), if this install has it."""
-    try:
-        from . import estimation  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    return estimation if hasattr(estimation, "run") else None
 
 
 def claim_lines(summary: dict) -> list[str]:
@@ -43,60 +34,228 @@ def claim_lines(summary: dict) -> list[str]:
     return out
 
 
-def run_all(out_dir: str, *, quick: bool = False, reading: str = "plant-half", progress: bool = True) -> dict:
-    """Both experiments, the zoo systems (and the estimation experiment where installed), the combined report
-    (report.md, report.html) and summary.json.  ``progress``: a tqdm bar on stderr."""
-    from tqdm.auto import tqdm
+#: Expected cost of each experiment in seconds on the reference 2-core machine (full, quick): the
+#: weights of the progress estimate, split evenly over the experiment's stages.
+_COST = {"acrobot": (85.0, 45.0), "disk-on-disk": (55.0, 35.0), "zoo": (70.0, 45.0), "estimation": (130.0, 60.0),
+         "report": (5.0, 5.0)}
 
+_STAMP = ".complete.json"
+
+
+def _stamp(quick: bool, reading: str, noise_levels: bool = False) -> dict:
+    from ..cache import version
+
+    return {"quick": quick, "reading": reading, "noise_levels": noise_levels, "version": version()}
+
+
+def _kept(directory: str, stamp: dict) -> dict | None:
+    """The payload of an experiment that an earlier run with the same options and code completed."""
+    import json
+
+    try:
+        with open(os.path.join(directory, _STAMP), encoding="utf-8") as fh:
+            done = json.load(fh)
+        if done.get("stamp") != stamp:
+            return None
+        with open(os.path.join(directory, "metrics.json"), encoding="utf-8") as fh:
+            payload = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if done.get("markdown") is not None:
+        payload["report_markdown"] = done["markdown"]
+    return payload
+
+
+def _complete(directory: str, stamp: dict, markdown: str | None = None) -> None:
+    write_json(os.path.join(directory, _STAMP), {"stamp": stamp, "markdown": markdown})
+
+
+def _run_one(name: str, directory: str, quick: bool, reading: str, noise_levels: bool, progress) -> dict:
+    """One experiment of :func:`run_all` (in this process or a worker)."""
+    if name == "acrobot":
+        return acrobot.run(directory, reading=reading, quick=quick, progress=progress)
+    if name == "disk-on-disk":
+        return disk_on_disk.run(directory, quick=quick, progress=progress)
+    if name == "zoo":
+        return zoo.run(directory, quick=quick, progress=progress)
+    from . import estimation
+
+    res = estimation.run(directory, quick=quick, noise_levels_study=noise_levels, progress=progress)
+    return {"claims": res["claims"], "report_markdown": res["markdown"], "metadata": {}}
+
+
+def _worker(name: str, directory: str, quick: bool, reading: str, noise_levels: bool, queue) -> dict:
+    """Entry point of a worker process: a fresh interpreter, configured as the CLI configures it."""
+    import idapbc
+
+    idapbc.configure()
+    from .common import QueueProgress
+
+    queue.put((name, None))  # started
+    return _run_one(name, directory, quick, reading, noise_levels, QueueProgress(queue, name))
+
+
+def _default_jobs() -> int:
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(2, n))
+
+
+def run_all(out_dir: str, *, quick: bool = False, reading: str = "plant-half", progress: bool = True,
+            resume: bool = True, noise_levels: bool = False, jobs: int | None = None, stream=None) -> dict:
+    """Both experiments, the zoo systems and the estimation experiment, the combined report
+    (report.md, report.html) and summary.json.
+
+    ``jobs``: experiments run side by side in that many worker processes (default: 2 where two
+    cores are available, else 1; ``1`` runs them in this process).  ``progress``: one line per
+    finished stage on stderr (or ``stream``) with the time elapsed and an estimate of the time left.
+    ``noise_levels``: the estimation experiment's full noise study too (about 20 minutes more on 2
+    cores).  ``resume``: an experiment that an earlier run into ``out_dir`` completed with the same
+    options and the same code is kept, not run again.  When an experiment fails, the others still
+    run, the report of those that finished is written with the failure named in it, and
+    :class:`ReproduceError` says which experiment failed and why.
+    """
     started = time.time()
     os.makedirs(out_dir, exist_ok=True)
-    # --- hook (issue 12): the estimation experiment's section, included when the module exists.
-    estimation = _estimation_module()
-    total = acrobot.STAGES + disk_on_disk.STAGES + zoo.STAGES + 1 + (1 if estimation is not None else 0)
-    with tqdm(total=total, desc="reproduce", unit="stage", file=sys.stderr, disable=not progress,
-              leave=False) as bar:
-        acro = acrobot.run(os.path.join(out_dir, "acrobot"), reading=reading, quick=quick, progress=bar)
-        disk = disk_on_disk.run(os.path.join(out_dir, "disk-on-disk"), quick=quick, progress=bar)
-        zoo_payload = zoo.run(os.path.join(out_dir, "zoo"), quick=quick, progress=bar)
-        est = None
-        if estimation is not None:
-            est = estimation.run(os.path.join(out_dir, "estimation"), quick=quick)
-            progress_step(bar, "estimation")
-        meta = run_metadata(started, solver=dict(acro["metadata"]["solver"]),
-                            seeds={"note": "the paper experiments are deterministic"})
-        md = combined_markdown(acro, disk, meta, estimation=est, zoo_payload=zoo_payload)
-        atomic_write_text(os.path.join(out_dir, "report.md"), md)
-        atomic_write_text(os.path.join(out_dir, "report.html"),
-                          markdown_to_html(md, out_dir, title="idapbc: reproduction"))
-        progress_step(bar, "report")
-    summary: dict[str, Any] = {"experiments": ["acrobot", "disk-on-disk"], "metadata": meta, "quick": quick}
-    for name, payload in (("acrobot", acro), ("disk-on-disk", disk)):
-        summary[name] = {"claims": [{k: c[k] for k in ("id", "short", "statement", "where", "verdict", "horizon",
-                                                       "outcome")} for c in payload["claims"]],
-                         "tally": tally(payload["claims"])}
-    summary["disk-on-disk"]["parameter_checks"] = disk["parameter_checks"]
-    summary["experiments"].append("zoo")
-    summary["zoo"] = {"claims": [{k: c[k] for k in ("id", "short", "statement", "where", "verdict", "horizon", "outcome")}
-                                 for c in zoo_payload["claims"]], "tally": tally(zoo_payload["claims"])}
-    if est is not None:
-        summary["experiments"].append("estimation")
-        summary["estimation"] = {"claims": [{k: c.get(k) for k in ("id", "short", "statement", "where", "verdict")}
-                                            for c in est.get("claims", [])], "tally": tally(est.get("claims", []))}
+    jobs = _default_jobs() if jobs is None else max(1, int(jobs))
+    from . import estimation
+
+    k = 1 if quick else 0
+    plan = [("acrobot", acrobot.STAGES), ("disk-on-disk", disk_on_disk.STAGES), ("zoo", zoo.STAGES),
+            ("estimation", estimation.STAGES + noise_levels)]
+    stages: list[tuple[str, float]] = []
+    for name, count in plan + [("report", 1)]:
+        stages += [(name, _COST[name][k] / count)] * count
+    if noise_levels:
+        stages[-2] = ("estimation", 1200.0)  # the noise-level study, the estimation experiment's last stage
+    bar = Progress(stages, stream=stream, enabled=progress)
+    stamp = _stamp(quick, reading, noise_levels)
+    payloads: dict[str, dict] = {}
+    failures: list[tuple[str, str]] = []
+    todo = []
+    for name, count in plan:
+        kept = _kept(os.path.join(out_dir, name), stamp) if resume else None
+        if kept is not None:
+            payloads[name] = kept
+            bar.skip(name, f"{name}: {count} stage(s)")
+        else:
+            todo.append(name)
+
+    def finished(name: str, payload: dict | None, exc: BaseException | None) -> None:
+        if exc is not None:
+            failures.append((name, f"{type(exc).__name__}: {exc}".splitlines()[0][:300]))
+            bar.note(f"{name}: FAILED ({failures[-1][1]})")
+            return
+        assert payload is not None
+        payloads[name] = payload
+        _complete(os.path.join(out_dir, name), stamp,
+                  payload.get("report_markdown") if name == "estimation" else None)
+
+    if jobs == 1 or len(todo) <= 1:
+        for name in todo:
+            bar.note(f"{name}: running")
+            try:
+                finished(name, _run_one(name, os.path.join(out_dir, name), quick, reading, noise_levels, bar), None)
+            except KeyboardInterrupt:
+                raise
+            except Exception as exc:  # noqa: BLE001 - reported in the partial report, then raised as one line
+                finished(name, None, exc)
+    else:
+        _run_parallel(todo, out_dir, quick, reading, noise_levels, jobs, bar, finished)
+    meta = run_metadata(started, solver=dict(payloads["acrobot"]["metadata"]["solver"]) if "acrobot" in payloads
+                        else {}, seeds={"note": "the paper experiments are deterministic"})
+    meta["jobs"] = jobs
+    failed = failures[0] if failures else None
+    md = combined_markdown(payloads.get("acrobot"), payloads.get("disk-on-disk"), meta,
+                           estimation=payloads.get("estimation"), zoo_payload=payloads.get("zoo"), failed=failed)
+    atomic_write_text(os.path.join(out_dir, "report.md"), md)
+    atomic_write_text(os.path.join(out_dir, "report.html"), markdown_to_html(md, out_dir, title="idapbc: reproduction"))
+    progress_step(bar, "report")
+    summary: dict[str, Any] = {"experiments": [], "metadata": meta, "quick": quick}
+    keys = ("id", "short", "statement", "where", "verdict", "horizon", "outcome")
+    for name in ("acrobot", "disk-on-disk", "zoo", "estimation"):
+        if name not in payloads:
+            continue
+        claims = payloads[name].get("claims", [])
+        summary["experiments"].append(name)
+        summary[name] = {"claims": [{k_: c.get(k_) for k_ in keys} for c in claims], "tally": tally(claims)}
+    if "disk-on-disk" in payloads:
+        summary["disk-on-disk"]["parameter_checks"] = payloads["disk-on-disk"]["parameter_checks"]
+    if failures:
+        summary["failed"] = [{"experiment": n, "error": e} for n, e in failures]
     write_json(os.path.join(out_dir, "summary.json"), sanitize(summary))
+    if failures:
+        names = ", ".join(n for n, _ in failures)
+        raise ReproduceError(f"the {names} experiment(s) failed ({failures[0][1]}); the report of the experiments "
+                             f"that finished is in {os.path.join(out_dir, 'report.html')}; rerun the same command "
+                             "to resume from the failed experiment(s)")
     return summary
+
+
+def _run_parallel(todo, out_dir, quick, reading, noise_levels, jobs, bar, finished) -> None:
+    """The experiments of ``todo`` in ``jobs`` worker processes (spawned: JAX is not fork-safe), the
+    costliest first; each worker's stage lines reach ``bar`` through a queue."""
+    import multiprocessing
+    import queue as queue_mod
+    import threading
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("spawn")
+    order = sorted(todo, key=lambda n: -_COST[n][0])
+    with ctx.Manager() as manager:
+        q = manager.Queue()
+        stop = threading.Event()
+
+        def relay() -> None:
+            while not stop.is_set():
+                try:
+                    name, text = q.get(timeout=0.2)
+                except queue_mod.Empty:
+                    continue
+                except (EOFError, OSError):
+                    return
+                if text is None:
+                    bar.note(f"{name}: running")
+                else:
+                    bar.step(text, name)
+
+        listener = threading.Thread(target=relay, daemon=True)
+        listener.start()
+        try:
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+                futures = {}
+                for name in order:
+                    futures[pool.submit(_worker, name, os.path.join(out_dir, name), quick, reading, noise_levels,
+                                        q)] = name
+                from concurrent.futures import as_completed
+
+                for fut in as_completed(futures):
+                    exc = fut.exception()
+                    finished(futures[fut], None if exc is not None else fut.result(), exc)
+        finally:
+            while True:  # the last stage lines before the listener stops
+                try:
+                    name, text = q.get_nowait()
+                except (queue_mod.Empty, EOFError, OSError):
+                    break
+                if text is not None:
+                    bar.step(text, name)
+            stop.set()
+            listener.join(2)
 
 
 def _prefix_images(md: str, prefix: str) -> str:
     return re.sub(r"!\[([^\]]*)\]\(([^)]+)\)", lambda m: f"![{m.group(1)}]({prefix}/{m.group(2)})", md)
 
 
-def combined_markdown(acro: dict, disk: dict, meta: dict, *, estimation: dict | None = None,
-                      zoo_payload: dict | None = None) -> str:
-    a_md = acrobot.report_markdown(acro).replace("# ", "## ", 1)
-    d_md = disk_on_disk.report_markdown(disk).replace("# ", "## ", 1)
-    a_md = re.sub(r"^## (?!Acrobot)", "### ", a_md, flags=re.M)
-    d_md = re.sub(r"^## (?!Disk)", "### ", d_md, flags=re.M)
+def combined_markdown(acro: dict | None, disk: dict | None, meta: dict, *, estimation: dict | None = None,
+                      zoo_payload: dict | None = None, failed: tuple[str, str] | None = None) -> str:
+    """The combined report; an experiment that did not run (``None``) is named as missing, and
+    ``failed`` (experiment, error) heads the report when a run stopped early."""
     versions = ", ".join(f"{k} {v}" for k, v in meta["versions"].items())
+    solver = solver_prose(meta["solver"]) if meta.get("solver") else "n/a"
     head = [
         "# Reproduction of Ryalat, Laila, ElMoaqet, \"Adaptive IDA-PBC for underactuated mechanical systems\" "
         "(IJCAS 2021)", "",
@@ -105,20 +264,33 @@ def combined_markdown(acro: dict, disk: dict, meta: dict, *, estimation: dict | 
         "Produced by `idapbc reproduce all`. Every number below comes from the simulations of this run; "
         "every formula used was derived and verified by the library (see the paper notes at the end).", "",
         f"Run: {meta['date_utc']} UTC, wall time {meta['wall_time_s']} s, Python {meta['python']}, "
-        f"JAX backend {meta['jax_backend']}; {versions}. Solver: {solver_prose(meta['solver'])}. "
-        "Seeds: none needed (deterministic scenarios).", "",
-        "## Claims at a glance", "", "### Acrobot with friction (§6.2)", "", claims_table(acro["claims"]), "",
-        "### Disk-on-disk with an uncertain potential (§7.2)", "", claims_table(disk["claims"]), "",
-        "Tally (claims only; parameter values such as theta = 0.0477 are checked separately): "
-        + "; ".join(f"{name}: " + ", ".join(f"{v} {k}" for k, v in tally(p["claims"]).items())
-                    for name, p in (("Acrobot", acro), ("disk-on-disk", disk))), "",
-    ]
-    if zoo_payload is not None:
-        head += ["### Zoo systems (issue 11; initial states our choice)", "", claims_table(zoo_payload["claims"]), ""]
+        f"JAX backend {meta['jax_backend']}; {versions}. Solver: {solver}. "
+        "Seeds: none needed (deterministic scenarios).", ""]
+    if failed is not None:
+        head += [f"**This report is partial: the {failed[0]} experiment failed ({failed[1]}).** The sections below "
+                 "are those of the experiments that finished; rerunning the same command resumes from the failed "
+                 "experiment.", ""]
+    head += ["## Claims at a glance", ""]
+    for title, payload in (("Acrobot with friction (§6.2)", acro), ("Disk-on-disk with an uncertain potential (§7.2)",
+                                                                     disk),
+                           ("Zoo systems (initial states our choice)", zoo_payload)):
+        head += [f"### {title}", "", claims_table(payload["claims"]) if payload is not None else "(not run)", ""]
+    done = [(name, p) for name, p in (("Acrobot", acro), ("disk-on-disk", disk)) if p is not None]
+    if done:
+        head += ["Tally (claims only; parameter values such as theta = 0.0477 are checked separately): "
+                 + "; ".join(f"{name}: " + ", ".join(f"{v} {k}" for k, v in tally(p["claims"]).items())
+                             for name, p in done), ""]
+    body = ""
+    if acro is not None:
+        a_md = re.sub(r"^## (?!Acrobot)", "### ", acrobot.report_markdown(acro).replace("# ", "## ", 1), flags=re.M)
+        body += _prefix_images(a_md, "acrobot") + "\n\n"
+    if disk is not None:
+        d_md = re.sub(r"^## (?!Disk)", "### ", disk_on_disk.report_markdown(disk).replace("# ", "## ", 1), flags=re.M)
+        body += _prefix_images(d_md, "disk-on-disk")
     notes = re.sub(r"^# ", "## ", paper_notes(), flags=re.M)
     notes = re.sub(r"^## (?!Paper)", "### ", notes, flags=re.M)
     est_md = ""
-    if estimation is not None:  # hook (issue 12): the estimation experiment's own report section
+    if estimation is not None:  # the estimation experiment's own report section
         est_md = estimation.get("report_markdown") or ""
         if not est_md:
             from . import estimation as _est  # type: ignore[attr-defined]
@@ -127,11 +299,10 @@ def combined_markdown(acro: dict, disk: dict, meta: dict, *, estimation: dict | 
         est_md = re.sub(r"^# ", "## ", est_md, count=1, flags=re.M)
         est_md = "\n\n" + _prefix_images(re.sub(r"^## (?!Estimation)", "### ", est_md, flags=re.M), "estimation")
     zoo_md = ""
-    if zoo_payload is not None:  # issue 11: the zoo systems, classical IDA-PBC and Prop. 1
+    if zoo_payload is not None:  # the zoo systems, classical IDA-PBC and Prop. 1
         zoo_md = re.sub(r"^## (?!Zoo)", "### ", zoo.report_markdown(zoo_payload).replace("# ", "## ", 1), flags=re.M)
         zoo_md = "\n\n" + _prefix_images(zoo_md, "zoo")
-    return "\n".join(head) + "\n" + _prefix_images(a_md, "acrobot") + "\n\n" + _prefix_images(d_md, "disk-on-disk") \
-        + zoo_md + est_md + "\n\n" + notes + "\n"
+    return "\n".join(head) + "\n" + body + zoo_md + est_md + "\n\n" + notes + "\n"
 
 
 # --------------------------------------------------------------------------- Markdown -> HTML
@@ -141,6 +312,7 @@ _STYLE = (
     "table{border-collapse:collapse;margin:0.5em 0;font-size:0.85em;display:block;overflow-x:auto}"
     "td,th{border:1px solid #bbb;padding:3px 6px;vertical-align:top}th{background:#eee}"
     "img{max-width:100%;height:auto}code{background:#f4f4f4;overflow-wrap:anywhere}"
+    "td:first-child code{white-space:nowrap;overflow-wrap:normal}"
     "pre{overflow-x:auto}nav.toc{background:#f8f8f8;border:1px solid #ddd;padding:0.3em 1em;margin:1em 0}"
     ".verdict{padding:0 0.3em;border-radius:3px;white-space:nowrap}"
     ".v-reproduced{background:#d4edda;color:#155724}.v-not-reproduced{background:#f8d7da;color:#721c24}"

@@ -1,8 +1,7 @@
-"""Issue 11, item 3: the zoo systems (cart-pole, inertia wheel, ball-and-beam, VTOL, Pendubot)
+"""The zoo systems beyond the paper (cart-pole, inertia wheel, ball-and-beam, VTOL, Pendubot)
 with classical IDA-PBC and Prop. 1, one figure per system.
 
-Scenario (every choice is ours; the publications' initial conditions were not available here,
-see the "Comparison with the publication" section of each docs/systems/<sys>.md):
+Scenario (every choice is ours, not the publications'; see the "Comparison with the publication" section of each docs/systems/<sys>.md):
 
 * the system's registered design, initial state x0 and horizon t1 (``ZOO_INFO`` of its design
   module, registered in :mod:`idapbc.zoo`), the library's default solver settings;
@@ -39,7 +38,7 @@ from .common import (
     write_outputs,
 )
 
-#: The zoo systems of issue 11 (the paper's own acrobot and disk-on-disk have their experiments).
+#: The zoo systems beyond the paper (the paper's own acrobot and disk-on-disk have their experiments).
 SYSTEMS = ("cart-pole", "inertia-wheel", "ball-and-beam", "vtol", "pendubot")
 #: Matched viscous friction on each input (eq. 13) for the Prop. 1 runs (and the classical contrast).
 FRICTION = 0.5
@@ -47,7 +46,7 @@ FRICTION = 0.5
 STAGES = len(SYSTEMS)
 
 X0_NOTE = ("initial state x0 is our choice (the ZOO_INFO of the system's design module): the publications' initial "
-           "conditions were not available here (docs/systems/<sys>.md, \"Comparison with the publication\")")
+           "conditions were not available to this reproduction (docs/systems/<sys>.md, \"Comparison with the publication\")")
 
 #: (key, controller, with friction, line role, full report only)
 RUNS = (("ida-pbc", "ida-pbc", False, "nominal", False),
@@ -121,7 +120,7 @@ def figure(name: str, runs: list[dict], path: str) -> str:
                 ax.set_ylabel(what)
         col[3].set_xlabel("$t$ [s]")
     x0 = ", ".join(f"{v:g}" for v in runs[0]["metrics"]["x0"])
-    fig.suptitle(f"{name}: x0 = ({x0}) (our choice; the publication's x0 was not available), "
+    fig.suptitle(f"{name}: x0 = ({x0}) (our choice, not the publication's), "
                  f"t1 = {runs[0]['metrics']['t1']:g} s; dotted: q_e", fontsize=10)
     return save_figure(fig, path)
 
@@ -138,7 +137,7 @@ def make_claims(name: str, rows: list[dict]) -> list[Claim]:
         x0 = ", ".join(f"{v:g}" for v in m["x0"])
         claims.append(Claim(
             f"{what} stabilises the {name} at q_e from the stated x0 = ({x0}){fr}",
-            f"issue 11 item 3; docs/systems/{name}.md",
+            f"docs/systems/{name}.md",
             f"{m['outcome_text']} ({m['t1']:g} s run, status {m['status']})",
             "reproduced" if ok else "not reproduced",
             ("outcome verdict converged: final |q - q_e| and |p| within the tolerance" if ok else
@@ -193,7 +192,7 @@ def _storage_cell(m: dict) -> str:
 
 
 def report_markdown(payload: dict) -> str:
-    lines = ["# Zoo systems: classical IDA-PBC and Prop. 1 (issue 11)", "",
+    lines = ["# Zoo systems: classical IDA-PBC and Prop. 1", "",
              f"Produced by `idapbc reproduce zoo{' --quick' if payload['quick'] else ''}`. Each system runs its "
              f"registered design from its registered x0 over its registered t1: `ida-pbc` without friction and, "
              f"where the system registers it, `adaptive-friction-ce` (Prop. 1 with Psi1 = 0) with matched "

@@ -1,6 +1,6 @@
 """Positive (semi)definiteness of a matrix function over a box, without trusting a few samples.
 
-Sampling 64 random points misses an M(q) that is indefinite on a small region (issue 16).  Two
+Sampling 64 random points misses an M(q) that is indefinite on a small region.  Two
 routes, cheapest first:
 
 * **proof** (symmetric, n <= 3, entries polynomial in sin/cos of the variables): every leading

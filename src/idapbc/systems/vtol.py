@@ -14,7 +14,7 @@ i.e. M = I, V = g y and the input matrix
 
 which depends on the unactuated geometry: the one system of the zoo without the paper's
 Assumption 1 (constant G), so classical IDA-PBC only.  The hover equilibrium is q = 0 with
-u = (g, 0).  Nominal values are assumptions (the publication was not available here): see
+u = (g, 0).  Nominal values are assumptions, not taken from the publication: see
 docs/systems/vtol.md.
 """
 
@@ -28,7 +28,7 @@ import sympy as sp
 from .mechanical import MechanicalSystem
 from .parameters import Parameter
 
-_SRC = "assumed value (docs/systems/vtol.md; the publication's values were not available)"
+_SRC = "assumed value, not the publication's (docs/systems/vtol.md)"
 
 
 @cache
