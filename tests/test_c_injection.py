@@ -144,3 +144,26 @@ def test_hostile_text_through_the_python_api_compiled_controller(where, tmp_path
         ref, _ = ctrl.numeric(backend="python")(q, np.zeros(2), np.zeros(0))
         np.testing.assert_allclose(u, ref, rtol=1e-12, atol=1e-12)
         assert not marker.exists(), f"code from the model file ran ({where}, payload {i})"
+
+
+def test_integers_beyond_int64_give_one_law_in_every_engine(tmp_path, monkeypatch):
+    """A Vd with 2**64 inside: the JAX engine runs (no OverflowError), and the exported C, the
+    compiled law and the Python law agree."""
+    from idapbc import simulate
+    from idapbc.controllers import IDAPBC
+    from idapbc.modelfile import load_model
+
+    monkeypatch.setenv("IDAPBC_CACHE_DIR", str(tmp_path / "cache"))
+    path = tmp_path / "big.toml"
+    path.write_text(TWO.replace('Vd = "k*(q1**2 + q2**2)/2"',
+                                'Vd = "k*(q1**2 + q2**2)/2 + cos(18446744073709551616*q1)/18446744073709551616**3"'))
+    ctrl = IDAPBC(load_model(str(path)).design)
+    sol = simulate(ctrl.system, ctrl, [0.3, -0.2, 0, 0], 0.5, engine="jax")
+    assert sol.success
+    q, p = np.array([0.3, -0.2]), np.array([0.1, 0.2])
+    ref, _ = ctrl.numeric(backend="python")(q, p, np.zeros(0))
+    if CC is not None:
+        got, _ = ctrl.numeric(backend="c")(q, p, np.zeros(0))
+        np.testing.assert_allclose(got, ref, rtol=1e-12)
+        c_sol = simulate(ctrl.system, ctrl, [0.3, -0.2, 0, 0], 0.5, engine="c")
+        np.testing.assert_allclose(c_sol.y, sol.y, rtol=1e-9, atol=1e-12)

@@ -22,6 +22,7 @@ import numpy as np
 import sympy as sp
 from jax import lax
 
+from ._ctext import numeric_atoms
 from ._memo import Memo
 from .controllers.base import Controller
 from .errors import ParameterError, SimulationInputError
@@ -154,7 +155,7 @@ def _build_field(plant: Plant, controller: Controller, varying: tuple, fixed: tu
     args = args[:dim] + [by_name[v] for v in varying]
     # Dummies avoid clashes between user symbol names and the printer's CSE names.
     dummies = [sp.Dummy(f"a{i}") for i in range(len(args))]
-    exprs = [sp.sympify(e).xreplace(dict(zip(args, dummies))) for e in exprs]
+    exprs = [numeric_atoms(sp.sympify(e).xreplace(dict(zip(args, dummies)))) for e in exprs]
     leaves = _transcendental_leaves(exprs)
     tsyms = [sp.Dummy(f"t{i}") for i in range(len(leaves))]
     phase1 = sp.lambdify(dummies, leaves, modules="jax", cse=True) if leaves else None

@@ -17,6 +17,7 @@ import numpy as np
 import sympy as sp
 from sympy import ImmutableMatrix as Matrix
 
+from ._ctext import numeric_atoms
 from ._npcall import _real, numpy_call  # noqa: F401  (_real re-exported)
 from .errors import DimensionError, ExpressionTypeError
 
@@ -596,7 +597,8 @@ def _lambdify(args: Sequence[Sequence[sp.Symbol]], expr: Any, module: str):
     entries = list(Matrix(expr)) if is_matrix else [as_expr(expr, "expression to compile")]
     dummies = [[sp.Dummy() for _ in group] for group in args]
     flat_subs = {s: d for group, dgroup in zip(args, dummies) for s, d in zip(group, dgroup)}
-    entries = [e.xreplace(flat_subs) for e in entries]
+    # integers beyond 2**53 become doubles first: an int64 constant would overflow (or silently wrap)
+    entries = [numeric_atoms(e.xreplace(flat_subs)) for e in entries]
     fn = sp.lambdify([d for dgroup in dummies for d in dgroup], entries, modules=module, cse=True)
     return fn, shape, bool(entries), [len(group) for group in args]
 
