@@ -167,3 +167,17 @@ def test_integers_beyond_int64_give_one_law_in_every_engine(tmp_path, monkeypatc
         np.testing.assert_allclose(got, ref, rtol=1e-12)
         c_sol = simulate(ctrl.system, ctrl, [0.3, -0.2, 0, 0], 0.5, engine="c")
         np.testing.assert_allclose(c_sol.y, sol.y, rtol=1e-9, atol=1e-12)
+
+
+@needs_cc
+def test_exported_zoo_controllers_are_strict_c99(tmp_path):
+    """sympy prints sqrt(2) as M_SQRT2, which strict C99 <math.h> does not define: the export defines it."""
+    from idapbc import registry
+    from idapbc.codegen import export_c
+    from idapbc.controllers import IDAPBC
+
+    design = registry.system("pendubot").design()
+    _, c = export_c(IDAPBC(design), tmp_path)
+    res = subprocess.run([CC, "-std=c99", "-pedantic", "-Wall", "-Werror", "-c", c, "-o", str(tmp_path / "o.o")],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
