@@ -216,3 +216,18 @@ def test_simulate_mjcf_on_mujoco(tmp_path, capsys, monkeypatch):
     assert code == 0 and np.abs(x_mj[i1, :2] - q_ref).max() < 0.01 * np.abs(q_ref).max()
     code, _, err = run(capsys, "simulate", "acrobot", "--plant", "mujoco")
     assert code == 2 and "MJCF" in err
+
+
+def test_mujoco_plant_refuses_a_torque_limit_it_does_not_apply_and_writes_out(tmp_path, capsys, monkeypatch):
+    _robot(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(capsys, "simulate", "robot.xml", "--plant", "mujoco", "--t1", "0.2", "--u-max", "2")
+    assert code == 2 and "--u-max" in err and "ctrlrange" in err and len(err.strip().splitlines()) == 1
+    code, out, _ = run(capsys, "simulate", "robot.xml", "--plant", "mujoco", "--t1", "0.2", "--out", "mj_run",
+                       "--json")
+    d = json.loads(out)
+    assert code == 0 and sorted(os.path.basename(f) for f in d["files"]) == ["solution.json", "trajectory.csv"]
+    rows = (tmp_path / "mj_run" / "trajectory.csv").read_text().splitlines()
+    assert rows[0].startswith("t,") and len(rows) == len(d["t"]) + 1
+    saved = json.loads((tmp_path / "mj_run" / "solution.json").read_text())
+    assert saved["verdict"] == d["verdict"] and saved["inputs"] == d["inputs"]

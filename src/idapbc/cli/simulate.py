@@ -192,6 +192,14 @@ def run_mujoco(args, realised) -> int:
     from ..plants.mujoco import simulate_mujoco
 
     mm = load_mjcf_cached(sc.system, file_hash(sc.system))
+    if sc.u_max is not None:  # MuJoCo clamps the input itself: a limit it does not apply is refused, not recorded
+        have = np.maximum(-mm.u_limits[:, 0], mm.u_limits[:, 1])  # MuJoCo's ctrlrange x gear
+        want = np.broadcast_to(np.asarray(sc.u_max, float), have.shape)
+        if not np.allclose(want, have):
+            shown = ", ".join("none" if np.isinf(v) else f"{v:g}" for v in have)
+            raise SimulationInputError(
+                f"--u-max: MuJoCo applies the MJCF's actuator limits ({shown} N m, ctrlrange times gear), not "
+                f"{', '.join(f'{v:g}' for v in want)}; drop --u-max, or set ctrlrange in the MJCF")
     ms = simulate_mujoco(mm, realised.controller, realised.x0, realised.t1, dt=sc.sample_period, xi0=realised.xi0)
     finite = bool(np.all(np.isfinite(ms.x)))
     status = "success" if finite and ms.t[-1] >= realised.t1 - ms.dt else "nonfinite"
@@ -203,9 +211,45 @@ def run_mujoco(args, realised) -> int:
            "controller": realised.controller.key, "columns": ms.columns, "t": ms.t, "x": ms.x, "u": ms.u,
            "u_commanded": ms.u_commanded, "H": ms.H, "Hd": ms.Hd, "inputs": inputs, "contacts": ms.contacts,
            "sample_period": ms.dt, "outcome": out.to_dict(), "scenario": sc.to_dict()}
+    files = []
+    if args.out:
+        files = _write_mujoco_run(args.out, res)
+    res["files"] = files
     if args.json:
         sys.stdout.write(json.dumps(jsonable(res), allow_nan=False, default=json_default) + "\n")
     else:
         print(f"{res['system']} / {res['controller']} on MuJoCo: {status}, verdict {out.verdict} "
-              f"(final error {out.final_error:.3g}); peak |u| {inputs['peak_abs_u']:.4g}; {ms.contacts} contact periods")
+              f"(final error {out.final_error:.3g}); peak |u| {inputs['peak_abs_u']:.4g} N m, saturated "
+              f"{100 * inputs['saturated_fraction']:.1f}% of the periods; {ms.contacts} contact periods")
+        for f in files:
+            print(f"  wrote {f}")
     return 0 if status == "success" else 3
+
+
+def _write_mujoco_run(out_dir: str, res: dict) -> list[str]:
+    """``--out`` of a MuJoCo run: ``trajectory.csv`` (t, the state, the applied u) and ``solution.json``."""
+    import json
+    import os
+
+    import numpy as np
+
+    from ..errors import OutputError
+    from ..fileio import atomic_write_text, json_default, jsonable
+
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out: cannot use {out_dir!r} as the output directory ({exc.strerror or exc})") from None
+    if not os.path.isdir(out_dir):
+        raise OutputError(f"--out: {out_dir!r} is not a directory")
+    u = np.asarray(res["u"], float).reshape(len(res["t"]), -1)
+    cols = ["t", *res["columns"], *(f"u{i + 1}" for i in range(u.shape[1]))]
+    rows = np.column_stack([np.asarray(res["t"], float), np.asarray(res["x"], float), u])
+    csv = ",".join(cols) + "\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in rows) + "\n"
+    paths = [os.path.join(out_dir, "trajectory.csv"), os.path.join(out_dir, "solution.json")]
+    try:
+        atomic_write_text(paths[0], csv)
+        atomic_write_text(paths[1], json.dumps(jsonable(res), allow_nan=False, default=json_default))
+    except OSError as exc:
+        raise OutputError(f"--out: cannot write into {out_dir!r} ({exc.strerror or exc})") from None
+    return paths
