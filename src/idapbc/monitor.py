@@ -82,7 +82,14 @@ def _notes(controller, plant) -> list[str]:
         if np.any(np.atleast_1d(plant.joint_friction) != 0):
             notes.append("joint friction on an unactuated coordinate is unmatched; no controller of the paper "
                          "accounts for it")
+    if plant.u_max is not None:
+        notes.append(CLIP_NOTE + f" ({', '.join(f'{v:g}' for v in np.atleast_1d(plant.u_max))}): where the law asks "
+                     "for more, the applied input is not the law's and dH/dt departs from the claimed dissipation")
     return notes
+
+
+#: The start of the note that names the input clip (:func:`report` words its mismatch note by it).
+CLIP_NOTE = "the plant clips the input at |u| <= u_max"
 
 
 def monitor(controller, plant, t, x, *, series: bool = True) -> dict[str, Any]:
@@ -159,8 +166,10 @@ def report(controller_key: str, equation: str, blocks_spec, notes: list, t, fin,
         message = f"certificate not confirmed: {why}"
     notes = list(notes)
     if mismatch > 1e-6 and not positive_claim:
+        clipped = any(str(n).startswith(CLIP_NOTE) for n in notes)
         notes.append(f"measured dH/dt differs from the claimed -grad H^T R grad H by up to {mismatch:.3g} "
-                     "(relative): the plant is not the model the claim assumes")
+                     "(relative): " + ("the input clip (see above), or a plant that differs from the model the "
+                                       "claim assumes" if clipped else "the plant is not the model the claim assumes"))
     fdm = np.abs(fd - measured)[1:-1]
     out = {
         "controller": controller_key, "equation": equation, "certificate_holds": bool(holds),

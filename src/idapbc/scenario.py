@@ -317,7 +317,8 @@ class Scenario:
                              lambda: _with_report(load_model(self.system)))
             if b.design is None:
                 raise SimulationInputError(f"system: {self.system}: the model file has no [design] section; "
-                                           "add one to verify or simulate")
+                                           f"synthesise one with `idapbc design {self.system} --out designed.toml`, "
+                                           "then simulate designed.toml (or write the section by hand)")
             x0 = tuple(b.x0) if b.x0 is not None else (0.0,) * (2 * b.system.n)
             return b.name, b.system, b.design, {"x0": x0, "t1": b.t1 or 10.0, "uncertain": tuple(b.uncertain),
                                                 "controller_defaults": {}, "hash": now}

@@ -149,6 +149,11 @@ def emit(args, sol, summary, scenario: dict, realised, estimation, engine=("jax"
         for note in certificate.get("notes", []):
             print(safe_text(f"  note: {note}"))
         print(f"  final state {dict(zip(sol.columns, np.round(sol.x[-1], 6).tolist()))}")
+        inputs = sol.input_metrics()
+        if inputs.get("u_max") is not None:  # a torque-limited run: how hard the limit bit
+            print(f"  input: peak |u| {inputs['peak_abs_u']:.4g} (limit {', '.join(f'{v:g}' for v in inputs['u_max'])}), "
+                  f"RMS {inputs['rms_u']:.4g}; clipped at the limit in {100 * inputs['saturated_fraction']:.1f}% of "
+                  "the samples")
         print(f"  storage {sol.storage_name} {sol.Hd[0]:.6g} -> {sol.Hd[-1]:.6g}; {sol.steps} steps "
               f"({sol.options.solver}, rtol {sol.options.rtol:g}, atol {sol.options.atol:g}; engine {used})")
         if estimation is not None:
