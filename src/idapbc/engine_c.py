@@ -1,7 +1,7 @@
 """The C engine: the closed loop printed as C, integrated by a C Runge-Kutta loop (no JAX).
 
 Why: a warm ``idapbc simulate`` or ``sweep`` through JAX pays the JAX import and tracing
-(seconds) for milliseconds of integration (benchmarks/README.md, issue 15).  This engine
+(seconds) for milliseconds of integration (benchmarks/README.md).  This engine
 prints the *same* SymPy expressions the JAX engine integrates (:func:`idapbc.compile.
 closed_loop_expressions`: the plant field of eq. 12 with the control law substituted, plus
 the update law; the plant energy H of eq. 2; the controller's storage Hd of eq. 4 or H_z;

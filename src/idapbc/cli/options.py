@@ -330,7 +330,7 @@ def scenario_from_args(args, *, sweep: bool = False):
 
     base = Scenario.from_file(args.scenario) if getattr(args, "scenario", None) else None
     if base is None and not args.system:
-        raise SimulationInputError("system: give a system (a zoo name or a .toml model file) or --scenario FILE")
+        raise SimulationInputError("system: give a system (a registered system such as acrobot, or a .toml model file) or --scenario FILE")
     changes: dict[str, Any] = {}
     if args.system and (base is None or args.system != base.system):
         changes["system"] = args.system

@@ -44,9 +44,11 @@ def options() -> list[Option]:
 
 
 def register(sub) -> None:
+    from ..registry import systems
+
     p = sub.add_parser("robustness", help="stability margin of a plant parameter (linearisation, bisection)",
                        description=__doc__, formatter_class=HelpFormatter)
-    p.add_argument("system", help="zoo name (acrobot, disk-on-disk) or a .toml model file")
+    p.add_argument("system", help=f"a registered system ({', '.join(systems())}) or a .toml model file")
     add_options(p, options())
     p.set_defaults(func=run)
 

@@ -35,10 +35,12 @@ def options():
 
 
 def register(sub) -> None:
+    from ..registry import systems
+
     p = sub.add_parser("sweep", help="Monte-Carlo or grid robustness sweep (resumable, chunked)",
                        description=__doc__, formatter_class=HelpFormatter)
     p.add_argument("system", nargs="?", default=None,
-                   help="zoo name (acrobot, disk-on-disk) or a .toml model file (default: the --scenario's)")
+                   help=f"a registered system ({', '.join(systems())}) or a .toml model file (default: the --scenario's)")
     add_options(p, options())
     p.add_argument("--scheduler", default=None, metavar="local:N|tcp://HOST:PORT",
                    help="run the chunks as Dask tasks: an embedded LocalCluster of N workers, or an existing "

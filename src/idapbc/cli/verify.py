@@ -87,9 +87,11 @@ def qualify_local_minimum(report, analysis):
 
 
 def register(sub) -> None:
+    from ..registry import systems
+
     p = sub.add_parser("verify", help="verify an IDA-PBC design (matching equations, equilibrium)",
                        description=__doc__, formatter_class=HelpFormatter)
-    p.add_argument("system", help="zoo name (acrobot, disk-on-disk) or a .toml model file")
+    p.add_argument("system", help=f"a registered system ({', '.join(systems())}) or a .toml model file")
     add_options(p, OPTIONS)
     p.set_defaults(func=run)
 

@@ -126,7 +126,7 @@ def solver_prose(solver: dict) -> str:
 
 def case_metrics(sol: Solution, q_e, angles, *, theta_true=None,
                  band_fraction: float = D.SETTLING_BAND_FRACTION, controller=None, plant=None) -> dict:
-    """The per-case metrics of the issue: outcome verdict, final error, settling time
+    """The per-case metrics: outcome verdict, final error, settling time
     (:data:`SETTLING_DEFINITION`), int u^2, max |u|, final estimate and the storage check.
 
     With ``controller`` the run's outcome verdict (:func:`idapbc.outcome.outcome_for`) is added.
