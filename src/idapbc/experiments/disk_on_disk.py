@@ -83,9 +83,11 @@ def psi4_monitor(controller, sol) -> dict:
     f = controller.psi4_function()
     vals = f(sol.q, sol.p)[:, 0, 0]
     neg = vals < 0
+    q_e = np.asarray(controller.design.q_e, float)
+    at_rest = float(np.asarray(f(q_e[None], np.zeros((1, q_e.size))))[0, 0, 0])
     return {"fraction_negative": float(neg.mean()), "fraction_positive": float((vals > 0).mean()), "min": float(vals.min()), "max": float(vals.max()),
             "first_negative_t": float(sol.t[np.argmax(neg)]) if neg.any() else None,
-            "at_end": float(vals[-1])}
+            "at_end": float(vals[-1]), "at_rest": at_rest}
 
 
 def _fig8(results, theta, path):
@@ -460,16 +462,20 @@ def make_claims(metrics, ic_rows, gain_rows, friction, *, theta, t1, long_t1) ->
             + ("; Prop. 3's z3 block Gamma Psi4 Gamma is indefinite" if key == "prop3" else ""),
             id=f"disk.{key}.certificate", short=f"{prop} certificate dH/dt <= 0", horizon=long_t1))
     mon = p3["psi4"]
+    best = max(r["psi4_fraction_positive"] for r in gain_rows)
+    achieved = mon["fraction_negative"] == 0.0 or best == 1.0  # Psi4 > 0 along a whole run, by some gain of the set
+    rest = mon.get("at_rest")
     claims.append(Claim(
         "Psi1, Psi2 can be chosen such that Psi4 > 0 (condition of Prop. 3)",
         "Prop. 3, eq. 48",
         f"Psi4 < 0 on {100 * mon['fraction_negative']:.1f}% of the trajectory (min {mon['min']:.3g}, max "
-        f"{mon['max']:.3g}); at rest Psi4(q_e, 0) = -Xi2^2 kv (G^T Md^-1 G)^2 <= 0 for every gain; no gain of the set "
-        f"has Psi4 > 0 along the whole run (largest positive fraction "
-        f"{max(r['psi4_fraction_positive'] for r in gain_rows):.2f})",
-        "not reproduced",
-        "Psi4 depends on the state and cannot be positive near the equilibrium; dH_z/dt <= 0 is not guaranteed "
-        "(measured H_z increases are listed in the gain table)", id="disk.prop3.psi4-positive",
+        f"{mon['max']:.3g}); at rest Psi4(q_e, 0) = {'n/a' if rest is None else f'{rest:.3g}'} "
+        f"(= -Xi2^2 kv (G^T Md^-1 G)^2, <= 0 for every gain); largest fraction of a run with Psi4 > 0 over the "
+        f"gain set {best:.2f}",
+        "reproduced" if achieved else "not reproduced",
+        ("a gain of the set keeps Psi4 > 0 along its whole run" if achieved else
+         "Psi4 depends on the state and cannot be positive near the equilibrium; dH_z/dt <= 0 is not guaranteed "
+         "(measured H_z increases are listed in the gain table)"), id="disk.prop3.psi4-positive",
         short="Psi4 > 0 achievable", horizon=long_t1))
     return claims
 

@@ -239,7 +239,7 @@ def _references(design, plant, x0, t1, true, q_e, angles, samples):
 
 
 def _long_horizon(design, plant, x0, t1, true, q_e, angles, samples, ctrl=None, tol=CONVERGED_TOL):
-    """The done-when's Acrobot start run for longer (``t1`` > 20 s): the finite-time DREM loop (``ctrl``,
+    """The Acrobot swing-up start run for longer (``t1`` > 20 s): the finite-time DREM loop (``ctrl``,
     the scenario's own if given) and the loop with the friction known (Prop. 1's CE law with r_hat = r from
     t = 0), the state error at 20 s / t1 and the time from which it stays <= tol; plus the slowest
     eigenvalue of the known-friction loop (= frictionless IDA-PBC with the paper's gains, linearised at
@@ -420,7 +420,8 @@ def claims(res: dict) -> list[dict]:
                                + ("" if within else "; not within 1% under this noise" if sysname != "disk_on_disk" else
                                   "; but the p noise enters y = lambda (p - p_f) - a_f at about the size of the signal "
                                   "Phi_f theta (SNR ~ 1): a seed-to-seed spread with a heavy tail, not an "
-                                  "errors-in-variables bias (q-only noise: -0.1%; docs/estimation.md §8.2); see the momentum-from-q row")})
+                                  f"errors-in-variables bias ({_q_only_text(res)}; docs/estimation.md §8.2); see the "
+                                  "momentum-from-q row")})
             for key, v in noise.items():
                 if v.get("filter_order", 1) == 1 and not v.get("q_momentum"):
                     continue
@@ -430,7 +431,7 @@ def claims(res: dict) -> list[dict]:
                 out.append(_noise_level_row(r))
         lh = res.get("long_horizon", {}).get(sysname)
         if lh:
-            out.append(_long_horizon_claim(sysname, lh))
+            out.append(_long_horizon_claim(sysname, lh, res))
         ne = res.get("no_excitation", {}).get(sysname)
         if ne:
             still = ne["max_abs_Delta"] == 0.0 and ne["final_estimate"] == ne["initial_estimate"]
@@ -442,6 +443,15 @@ def claims(res: dict) -> list[dict]:
                         "verdict": "reproduced" if still else "not reproduced",
                         "why": "the regressor vanishes at rest (G^T M^-1 p = 0 for friction, F(q_e) = 0 for theta)"})
     return out
+
+
+def _q_only_text(res) -> str:
+    """The q-only noise case of the noise-level study, as measured in this run (if it ran)."""
+    row = next((r for r in res.get("noise_levels", []) if r["sigma_p"] == 0 and r["sigma_q"] > 0
+                and r.get("filter_order", 1) == 1 and not r.get("q_momentum")), None)
+    if row is None:
+        return "the q-only noise case is in the noise-level study, reproduce estimation --noise-levels"
+    return f"q-only noise: {100 * row['mean']:+.1f}% over {len(row['seeds'])} seeds"
 
 
 def _noise_row(sysname, key, v, true, rid) -> dict:
@@ -481,8 +491,10 @@ def _noise_level_row(r) -> dict:
                     "(docs/estimation.md §8.2)" if not ok else "within 1% at this noise level")}
 
 
-def _long_horizon_claim(sysname, lh) -> dict:
-    """The done-when's states claim over a longer horizon (additional row; the 20 s row stays)."""
+def _long_horizon_claim(sysname, lh, res=None) -> dict:
+    """The states claim over a longer horizon (additional row; the 20 s row stays)."""
+    ft = next((r for r in (res or {}).get(sysname, []) if "finite-time" in r["estimator"]), None)
+    est_from = None if ft is None else ft.get("within_1pct_from")
     main, known = lh["rows"][0], lh["rows"][1]
     ok = (main["settled_from"] is not None and known["settled_from"] is not None
           and main["settled_from"] <= known["settled_from"] + 1.0)
@@ -494,14 +506,15 @@ def _long_horizon_claim(sysname, lh) -> dict:
     return {"id": f"estimation-{_slug(sysname)}-states-converged-{lh['t1']:g}s", "statement":
             f"{sysname}: run to t1 = {lh['t1']:g} s, the states with the estimator converge to within {lh['tol']:g} "
             "no more than 1 s after the same loop with the friction known (the paper's gains)",
-            "where": "docs/estimation.md §8.1.1 (done-when 1, longer horizon)", "estimator": main["loop"],
+            "where": "docs/estimation.md §8.1.1 (longer horizon)", "estimator": main["loop"],
             "measured": "; ".join(d(r) for r in (main, known)) + f"; known-friction loop's slowest eigenvalue "
                         f"{lh['slowest_eigenvalue']:.3f} s^-1 (time constant {lh['time_constant']:.2f} s)",
             "verdict": "reproduced" if ok else "not reproduced",
             "why": (f"the paper's gains settle the Acrobot from (pi, 0, 0, 0) with time constant {lh['time_constant']:.2f} s: "
                     f"err(20 s) = {known['err_20']:.3g} even with the friction known, so 0.01 is reached only at "
                     f"{_fmt_t(known['settled_from'])}; the estimator adds {_fmt_t((main['settled_from'] or float('nan')) - (known['settled_from'] or float('nan')))}"
-                    " (its own 0.7 s transient). Gains and tolerance unchanged.")}
+                    + (f" (its estimate is within 1% from t = {_fmt_t(est_from)})" if est_from is not None else "")
+                    + ". Gains and tolerance unchanged.")}
 
 
 def _states_claim(sysname, res, refs) -> dict:
@@ -523,7 +536,7 @@ def _states_claim(sysname, res, refs) -> dict:
                                               "converges" if not conv else "states converged at t1")
     return {"id": f"estimation-{_slug(sysname)}-states-converged", "statement":
             f"{sysname}: with the estimator the states converge (|q - q_e|, |p| <= {CONVERGED_TOL:g}, the outcome "
-            f"module's tolerance) by t1 = {tl:g} s (done-when 1)", "where": "docs/estimation.md §8.1 (done-when 1)",
+            f"module's tolerance) by t1 = {tl:g} s", "where": "docs/estimation.md §8.1",
             "estimator": main["estimator"], "measured": "; ".join(desc(r) for r in [main] + list(refs)),
             "verdict": "reproduced" if conv else "not reproduced", "why": why}
 
@@ -570,7 +583,7 @@ def report_markdown(res: dict, link_prefix: str = "") -> str:
                                "relative bias", "spread (std)", "relative spread"], rows))
         lh = res.get("long_horizon", {}).get(sysname)
         if lh:
-            lines += ["", f"Longer horizon (t1 = {lh['t1']:g} s; the 20 s rows above stay the done-when): state error "
+            lines += ["", f"Longer horizon (t1 = {lh['t1']:g} s; the 20 s rows above are the main criterion): state error "
                       f"max(|q - q_e|, |p|); the known-friction loop's slowest eigenvalue is "
                       f"{lh['slowest_eigenvalue']:.3f} s^-1 (time constant {lh['time_constant']:.2f} s), paper's gains "
                       "unchanged:", "",
