@@ -6,6 +6,11 @@ import tempfile
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# Hermetic: one artefact and compile cache per test run (never the developer's ~/.cache/idapbc),
+# shared by the subprocesses the tests start; removed at the end of the run.
+_CACHE = tempfile.mkdtemp(prefix="idapbc-test-cache-")
+os.environ["IDAPBC_CACHE_DIR"] = _CACHE
+os.environ.pop("IDAPBC_NO_CACHE", None)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -71,6 +76,8 @@ def pytest_collection_finish(session):
 
 
 def pytest_sessionfinish(session):
+    import shutil
+
     proc = _REPRODUCE.get("proc")
     if proc is not None and proc.poll() is None:  # e.g. -x stopped the session first
         proc.kill()
@@ -78,6 +85,8 @@ def pytest_sessionfinish(session):
     for name in ("stdout", "stderr"):
         if name in _REPRODUCE:
             _REPRODUCE[name].close()
+    if not hasattr(session.config, "workerinput"):
+        shutil.rmtree(_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -137,14 +137,14 @@ def test_damaged_library_is_rebuilt(acrobot, monkeypatch):
     with open(path + ".new", "wb") as fh:  # a new file: this process keeps its mapped copy intact
         fh.write(data)
     os.replace(path + ".new", path)
-    assert engine_c._sha(path) != index[1]["sha256"]
+    assert engine_c.cache.file_sha256(path) != index[1]["sha256"]
     engine_c._LIBS.clear()
     fresh = engine_c.CLoop(**{k: v for k, v in loop.__dict__.items() if k != "_lib"})
     out = fresh.rhs(np.array([[0.3, 0.1, 0.0, 0.0]]))
     assert np.all(np.isfinite(out))
     index2 = engine_c.cache.load("clib-index", engine_c.cache.key_of(
         "clib-index", engine_c.hashlib.sha256(loop.source.encode()).hexdigest()))
-    assert engine_c._sha(index2[1]["path"]) == index2[1]["sha256"]
+    assert engine_c.cache.file_sha256(index2[1]["path"]) == index2[1]["sha256"]
 
 
 def _cli(cache_dir, args):

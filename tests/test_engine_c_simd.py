@@ -181,11 +181,13 @@ def test_scalar_switch_and_labels(friction_loop, monkeypatch):
 def test_no_vector_form_falls_back_to_scalar():
     import sympy as sp
 
-    x = sp.Symbol("x")
+    x = sp.IndexedBase("y", shape=(1,))[0]  # the generator's state array: any other name is refused
     tail, reason = engine_c._simd_tail("tsit5", [], [sp.gamma(x) + sp.sin(x)])  # tgamma: not in libmvec
     assert tail == "" and "tgamma" in reason
     tail, reason = engine_c._simd_tail("tsit5", [], [sp.sin(x) ** 2 + sp.atan2(x, 2)])
-    assert reason == "" and "idapbc_v_atan2(" in tail and "(idapbc_v_sin(x) * idapbc_v_sin(x))" in tail
+    assert reason == "" and "idapbc_v_atan2(" in tail and "(idapbc_v_sin(y[0][l]) * idapbc_v_sin(y[0][l]))" in tail
+    with pytest.raises(engine_c.IDAPBCError, match="not a generated variable"):
+        engine_c._simd_tail("tsit5", [], [sp.sin(sp.Symbol("x"))])
     w, flags, note = engine_c.simd_choice("")
     assert w == 0 and note
 

@@ -45,7 +45,7 @@ def math_constant_lines() -> list[str]:
 #: Functions an expression may call (what sympy.ccode prints for the supported elementary functions).
 MATH_FUNCTIONS = frozenset("""
 sin cos tan exp log fabs atan atan2 sinh cosh tanh asin acos asinh acosh atanh sqrt cbrt pow fmax fmin floor ceil
-copysign hypot exp2 log2 log10 log1p expm1 fmod
+copysign hypot exp2 log2 log10 log1p expm1 fmod tgamma lgamma erf erfc trunc exp10 round
 """.split())
 
 _SAFE_COMMENT = set("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789 _.,:;=+-()[]{}<>^'\"#!%&|~@$/")

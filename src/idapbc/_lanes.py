@@ -1,15 +1,15 @@
 """The lane engine: explicit Runge-Kutta with a step size per lane, over columns of lanes.
 
-Each lane integrates one trajectory with its own step size and accept/reject decision, with
-diffrax's algorithm taken from diffrax's own objects: the Butcher tableau and error weights
-(``diffrax.Tsit5.tableau`` / ``diffrax.Dopri5.tableau``), the dense output (Tsit5's
-``_Tsit5Interpolation`` polynomials evaluated by diffrax's code; Dopri5's ``c_mid``), the
-step-size controller constants (a ``diffrax.PIDController``'s ``safety``, ``factormin``,
-``factormax``, ``icoeff``; only pure integral control is implemented and anything else is
-refused), diffrax's ``_clip_to_end`` rule, and the first step ``dt0`` that both paths are
-given explicitly (:data:`idapbc.defaults.DT0`).  ``tests/test_batch.py`` checks that a batch
-takes exactly the steps of :func:`idapbc.simulate`, so a diffrax release that changes its
-algorithm fails a test instead of silently changing results.
+Each lane integrates one trajectory with its own step size and accept/reject decision.  The
+algorithm is this engine's own: the tableaux and the dense output (Tsit5's continuous extension,
+Dopri5's ``c_mid``) are the data of :mod:`idapbc._butcher`, the step-size control is pure
+integral control with the RMS norm, with constants read from a public ``diffrax.PIDController``
+(``safety``, ``factormin``, ``factormax``, ``icoeff``; anything but pure integral control is
+refused), a step ending within ``CLIP_ULPS`` of t1 is clipped onto it, and the first step is the
+``dt0`` both paths are given explicitly (:data:`idapbc.defaults.DT0`).  These are the choices
+``diffeqsolve`` makes, so ``tests/test_batch.py`` can check that a batch takes exactly the steps
+of :func:`idapbc.simulate`: a diffrax release that changes its algorithm fails a test instead
+of silently changing results.
 
 Kept because it measured faster than ``jax.vmap`` of diffrax on the same fused field
 (benchmarks/README.md, "Engine decision").
@@ -20,57 +20,30 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, cast
 
 import diffrax
-import equinox.internal as eqxi
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import _jax  # noqa: F401  (64-bit floats)
+from . import (
+    _butcher,
+    _jax,  # noqa: F401  (64-bit floats)
+)
 from .errors import SimulationInputError
 from .results import Status
 
 #: Solvers the lane engine implements.
 LANE_SOLVERS = ("tsit5", "dopri5")
 
-# diffrax._integrate.loop rounds a step ending within 100 ULP of t1 onto t1 (computed there
-# inline, so the count cannot be read from an object; the identical-steps test guards it).
-_CLIP_ULPS = 100
-
-
-@dataclass(frozen=True)
-class Tableau:
-    name: str
-    a: np.ndarray  # (6, 7) stage coefficients, row i builds the input of stage i + 1
-    b_error: np.ndarray  # (7,)
-    error_order: float
-    c_mid: np.ndarray | None  # dopri5 dense output; None for tsit5's own interpolant
-
-
-def tableau(name: str) -> Tableau:
-    """Coefficients read from diffrax's solver classes."""
-    cls = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5}[name]
-    # Both solvers carry a plain ButcherTableau; diffrax types the attribute as a union (and
-    # interpolation_cls as a callable), so cast to read their coefficients.
-    tab = cast(diffrax.ButcherTableau, cls.tableau)
-    a = np.zeros((6, 7))
-    for i, row in enumerate(tab.a_lower):
-        a[i, :len(row)] = np.asarray(row, dtype=float)
-    order = cast(float, cls().error_order(diffrax.ODETerm(lambda t, y, args: y)))
-    c_mid = np.asarray(cast(Any, cls.interpolation_cls).c_mid, dtype=float) if name == "dopri5" else None
-    return Tableau(name, a, np.asarray(tab.b_error, dtype=float), float(order), c_mid)
+_CLIP_ULPS = _butcher.CLIP_ULPS
+Tableau = _butcher.Tableau
+tableau = _butcher.tableau
 
 
 def _tsit5_weights(theta):
-    """Weights ``(7, W)`` of Tsitouras' continuous extension at ``theta`` in [0, 1], from
-    diffrax's ``_Tsit5Interpolation`` itself (y0 = 0, k = identity: its output is the weights)."""
-    from diffrax._solver.tsit5 import _Tsit5Interpolation
-
-    interp = _Tsit5Interpolation(t0=0.0, t1=1.0, y0=jnp.zeros(7), y1=None, k=jnp.eye(7))
-    return jax.vmap(interp.evaluate)(theta).T
+    """Weights ``(7, W)`` of Tsitouras' continuous extension at ``theta`` in [0, 1]."""
+    return _butcher.tsit5_weights(theta, jnp)
 
 
 @dataclass(frozen=True)
@@ -94,9 +67,7 @@ class StepControl:
 
 
 def _clip_to_end(tprev, tnext, t1, floor, keep):
-    from diffrax._integrate import _clip_to_end as clip
-
-    return clip(tprev, tnext, t1, floor, keep)
+    return _butcher.clip_to_end(tprev, tnext, t1, floor, keep, jnp)
 
 
 def _combine(coef, K):
@@ -157,7 +128,7 @@ def lane_program(columns: Callable, D: int, P: int, tab: Tableau, opts, lanes: i
         Nq = jnp.minimum(n_valid.reshape(-1)[0], N)  # rows past Nq are padding: never integrated
         ts = jnp.linspace(t0, t1, S)
         flag = (t1 == t1) if barrier else None  # a runtime True for the cond barrier in the field
-        floor = lax.fori_loop(0, _CLIP_ULPS, lambda i, x: eqxi.prevbefore(x), t1)
+        floor = lax.fori_loop(0, _CLIP_ULPS, lambda i, x: _butcher.prev_float(x, jnp), t1)
         Acoef = jnp.asarray(A)
         lane0 = dict(
             sid=jnp.full((W,), N, i64), active=jnp.zeros((W,), bool),

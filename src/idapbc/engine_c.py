@@ -239,8 +239,8 @@ def supported(controller=None, *, solver: str = "tsit5", sample_period=None, noi
 
 
 def _tableau_header(solver: str) -> list[str]:
-    """The tableau and dense-output weights, read from diffrax (as the lane engine does)."""
-    from ._lanes import tableau
+    """The tableau and dense-output weights (:mod:`idapbc._butcher`, as the lane engine uses them)."""
+    from ._butcher import tableau
 
     tab = tableau(solver)
     lines = [f"#define TSIT5 {1 if solver == 'tsit5' else 0}"]
@@ -279,7 +279,7 @@ def _simd_tail(solver: str, reps, reduced, outputs=None) -> tuple[str, str]:
 
     from sympy.printing.c import C99CodePrinter
 
-    from ._lanes import tableau
+    from ._butcher import tableau
 
     class Printer(C99CodePrinter):
         def _print_Pow(self, expr):  # x**2 as x*x, as GCC folds the scalar pow(x, 2) (a call here)

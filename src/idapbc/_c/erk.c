@@ -27,7 +27,7 @@ enum { OK = 0, MAX_STEPS = 1, DIVERGED = 2 };
 
 static void interpolate(const double *y, const double *y1, double k[7][DIM], double th, double *out) {
 #if TSIT5
-    /* diffrax._solver.tsit5._Tsit5Interpolation.evaluate, term for term */
+    /* Tsitouras' continuous extension (idapbc._butcher.tsit5_weights), term for term */
     const double t = th, t2 = t * t;
     const double b[7] = {
         -1.0530884977290216 * t * (t - 1.3299890189751412) * (t2 - 1.4364028541716351 * t + 0.7139816917074209),
@@ -44,7 +44,7 @@ static void interpolate(const double *y, const double *y1, double k[7][DIM], dou
         out[i] = y[i] + s;
     }
 #else
-    /* diffrax._solver.dopri5._Dopri5Interpolation (4th order, c_mid) */
+    /* Shampine's 4th-order dense output of Dormand-Prince (c_mid, idapbc._butcher) */
     for (int i = 0; i < DIM; i++) {
         const double ym = y[i] + MID_SUM(i);
         const double f0 = k[0][i], f1 = k[6][i];
