@@ -33,6 +33,7 @@ from .errors import (
     SweepError,
 )
 
+
 def _installed_version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 

@@ -305,7 +305,9 @@ def _compile_shared(h: str, c: str) -> str:
     source and flags); returns its path.  Raises :class:`CodegenError` without a compiler."""
     cc = c_compiler()
     if cc is None:
-        raise CodegenError("no C compiler found (set CC or install cc/gcc); use backend='python'")
+        from .engine_c import compiler_problem
+
+        raise CodegenError(f"{compiler_problem()}; or use backend='python'")
     key = hashlib.sha256("\0".join((h, c, cc, *_CFLAGS)).encode()).hexdigest()[:24]
     d = _private_cache_dir()
     lib = os.path.join(d, f"ctrl_{key}.so")
@@ -493,7 +495,9 @@ def _compile_extension(h: str, c: str):
 
     cc = c_compiler()
     if cc is None:
-        raise CodegenError("no C compiler found (set CC or install cc/gcc); use backend='python'")
+        from .engine_c import compiler_problem
+
+        raise CodegenError(f"{compiler_problem()}; or use backend='python'")
     py_inc = sysconfig.get_paths().get("include", "")
     if not os.path.exists(os.path.join(py_inc, "Python.h")):
         raise CodegenError(f"no Python headers (Python.h) in {py_inc}")

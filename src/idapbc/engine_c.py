@@ -498,7 +498,7 @@ def compiler() -> str | None:
     import shutil
 
     env = os.environ.get("CC")
-    if env and shutil.which(env):
+    if env:  # the user's choice: used when it is an executable, never silently replaced by another
         return shutil.which(env)
     for name in ("cc", "gcc", "clang"):
         path = shutil.which(name)
@@ -609,7 +609,7 @@ def build(source: str, target=()) -> str:
     ``target``: the ISA flags of a SIMD build (linked with libmvec)."""
     cc = compiler()
     if cc is None:
-        raise CEngineUnavailable("no C compiler found (set CC or install cc/gcc)")
+        raise CEngineUnavailable(compiler_problem())
     omp = _openmp_works(cc)
     flags = _FLAGS + (("-fopenmp",) if omp else ())
     libs = ["-lm"]
@@ -799,7 +799,7 @@ def solution_meta(plant, controller, t0: float, t1: float) -> dict:
 def simulate_c(plant, controller, start: np.ndarray, t0: float, t1: float, opts):
     """One trajectory with the C engine (``simulate(..., engine='c')`` after its checks)."""
     if not available():
-        raise CEngineUnavailable("no C compiler found (set CC or install cc/gcc)")
+        raise CEngineUnavailable(compiler_problem())
     reason = supported(controller, solver=opts.solver)
     if reason:
         raise CEngineUnsupported(reason)
@@ -811,6 +811,15 @@ def simulate_c(plant, controller, start: np.ndarray, t0: float, t1: float, opts)
 def available() -> bool:
     """Whether a C compiler is on the PATH (the engine may still fail on odd expressions)."""
     return compiler() is not None
+
+
+def compiler_problem() -> str:
+    """Why :func:`compiler` found none, in one line with what to do."""
+    env = os.environ.get("CC")
+    if env:
+        more = " (CC must name one program, without flags)" if " " in env.strip() else ""
+        return f"CC={env!r} is not an executable on the PATH{more}; set CC to a C compiler or unset it"
+    return "no C compiler found (set CC or install cc/gcc)"
 
 
 # --------------------------------------------------------------------------- the warm CLI path

@@ -272,8 +272,9 @@ def engine_option() -> Option:
     """``--engine`` of simulate and sweep (:mod:`idapbc.engine_c`; docs/scale.md)."""
     return Option(("--engine",), None, "integration engine: jax (diffrax) | c (the closed loop as generated C, "
                   "compiled once with the system C compiler and kept in the artefact cache; a warm run imports no "
-                  "JAX; continuous-time tsit5/dopri5 runs only) | auto (c where it applies and a compiler is found, "
-                  "else jax)", "jax", {"choices": list(ENGINE_CHOICES), "default": "jax"})
+                  "JAX; continuous-time tsit5/dopri5 runs only) | auto (the default: c where it applies and a "
+                  "compiler is found, else jax; the engine used is recorded in every output)", "auto",
+                  {"choices": list(ENGINE_CHOICES), "default": "auto"})
 
 
 def c_engine(engine: str, build):
@@ -284,8 +285,9 @@ def c_engine(engine: str, build):
     from .. import engine_c
 
     if not engine_c.available():
-        exc = engine_c.CEngineUnavailable("no C compiler found (set CC or install cc/gcc)")
-        engine_c.note_fallback(exc)
+        exc = engine_c.CEngineUnavailable(engine_c.compiler_problem())
+        if engine == "c":  # asked for by name: say so; auto records the reason in the output only
+            engine_c.note_fallback(exc)
         return None, str(exc)
     try:
         return build(), None
