@@ -49,9 +49,14 @@ class SolverOptions:
             raise SimulationInputError(f"solver must be one of {sorted(SOLVER_NAMES)}, got {self.solver!r}")
         for name in ("rtol", "atol", "dt0", "divergence"):
             finite_positive(name, getattr(self, name), sep=" ")
-        integer_at_least("max_steps", self.max_steps, 1, sep=" ")
+        # int32 step counters in diffrax's loop, C longs in the C engine: beyond 2**31 - 1 both would wrap
+        integer_at_least("max_steps", self.max_steps, 1, sep=" ", high=MAX_STEPS_LIMIT)
         integer_at_least("samples", self.samples, 2, sep=" ")
         return self
+
+
+#: The largest step budget accepted (a run that needs more steps than this is not a practical run).
+MAX_STEPS_LIMIT = 2 ** 31 - 1
 
 
 @dataclass(frozen=True, kw_only=True)
