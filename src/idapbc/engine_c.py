@@ -728,12 +728,15 @@ def _load_variant(loop: CLoop) -> tuple[Any, int, str]:
 _loops = Memo()
 
 
-def c_loop(plant, controller, solver: str = "tsit5", varying=()) -> CLoop:
-    """The :class:`CLoop` of ``controller`` on ``plant`` (memoised per controller and plant values)."""
-    key = (plant.system.name, tuple(plant.values), plant.u_max, solver, tuple(varying))
+def c_loop(plant, controller, solver: str = "tsit5", varying=(), variant: str | None = None) -> CLoop:
+    """The :class:`CLoop` of ``controller`` on ``plant`` (memoised per controller and plant values);
+    ``variant``: ``c`` or ``c-simdW`` (default: the widest this machine runs, :func:`simd_choice`)."""
+    key = (plant.system.name, tuple(plant.values), plant.u_max, solver, tuple(varying), variant)
 
     def build():
         loop = generate(plant, controller, solver, varying)
+        if variant is not None:
+            loop.use(variant)
         loop.library()  # compile now: errors surface here
         return loop
 
@@ -763,7 +766,7 @@ def solution_from(loop: CLoop, out: dict, opts, meta: dict):
                     message=status.advice(t_final, opts, worst), t_final=t_final, steps=int(out["steps"][0]),
                     coordinate_names=meta["coordinate_names"], momentum_names=meta["momentum_names"],
                     state_names=meta["state_names"], system=meta["system"], controller=meta["controller"],
-                    options=opts, plant_values=meta["plant_values"], u_max=meta["u_max"])
+                    options=opts, plant_values=meta["plant_values"], u_max=meta["u_max"], engine=loop.engine_label)
 
 
 def batch_arrays(loop: CLoop, out: dict, prm) -> dict:
@@ -803,7 +806,7 @@ def simulate_c(plant, controller, start: np.ndarray, t0: float, t1: float, opts)
     reason = supported(controller, solver=opts.solver)
     if reason:
         raise CEngineUnsupported(reason)
-    loop = c_loop(plant, controller, opts.solver)
+    loop = c_loop(plant, controller, opts.solver, variant="c")  # one trajectory: lanes would idle (and cost a build)
     out = loop.run(start[None, :], None, t0, t1, opts, threads=1)
     return solution_from(loop, out, opts, solution_meta(plant, controller, t0, t1))
 

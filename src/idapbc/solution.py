@@ -76,6 +76,8 @@ class Solution(Result):
     steps: int
     plant_values: dict = field(default_factory=dict)
     sampling: dict | None = None  # sample period and noise of a sampled-data run
+    #: The engine that integrated the run: ``jax`` (diffrax) or ``c`` / ``c-simdW`` (the generated C).
+    engine: str = "jax"
 
     @property
     def success(self) -> bool:

@@ -31,6 +31,7 @@ from ..plotting import plot_series, reference_line, save_figure, style, subplots
 from ..systems.plant import Plant
 from .common import (
     CONVERGED_TOL,
+    ENGINE,
     SETTLING_DEFINITION,
     Case,
     Claim,
@@ -189,7 +190,7 @@ def torque_limit_study(design, *, quick: bool) -> dict:
     cands = acrobot_candidates(0, 8)
     if quick:
         cands = [cands[0], cands[5]]
-    search = search_gains(design, Plant.of(s), X0, TORQUE_T1, cands, samples=4001)
+    search = search_gains(design, Plant.of(s), X0, TORQUE_T1, cands, samples=4001, engine=ENGINE)
     best = search.best.setting if search.best is not None else None
     bounded = Plant.of(s, u_max=TORQUE_BOUND)
     runs = {}
@@ -197,7 +198,7 @@ def torque_limit_study(design, *, quick: bool) -> dict:
         if gains is None:
             continue
         ctrl = IDAPBC(design, model_values=dict(gains))
-        sol = simulate(bounded, ctrl, X0, TORQUE_T1, samples=4001)
+        sol = simulate(bounded, ctrl, X0, TORQUE_T1, samples=4001, engine=ENGINE)
         out = outcome_for(sol, ctrl, plant=bounded, linearise=False)
         m = sol.input_metrics()
         runs[name] = {"gains": dict(gains), "verdict": out.verdict, "final_error": float(out.final_error),

@@ -107,21 +107,30 @@ class Claim:
     outcome: str | None = None
 
 
+#: The engine of the experiments' runs: the generated C where it applies and a compiler is found
+#: (a new controller costs about half of a JAX compilation), diffrax otherwise.  The two agree to
+#: rounding (tests/test_engine_c.py); the reports name the engine of each run's solver settings.
+ENGINE = "auto"
+
+
 def run_case(case: Case, *, samples: int, rtol: float = D.RTOL, atol: float = D.ATOL,
              solver: str = D.SOLVER) -> Solution:
     return simulate(case.plant, case.controller, case.x0, case.t1, xi0=case.xi0, samples=samples,
-                    solver=solver, rtol=rtol, atol=atol)
+                    solver=solver, rtol=rtol, atol=atol, engine=ENGINE)
 
 
 def solver_settings(sol: Solution, **extra) -> dict:
     """The solver settings a solution ran with (for metadata and report prose)."""
     o = sol.options
-    return dict({"solver": o.solver, "rtol": o.rtol, "atol": o.atol, "max_steps": o.max_steps}, **extra)
+    return dict({"solver": o.solver, "rtol": o.rtol, "atol": o.atol, "max_steps": o.max_steps,
+                 "engine": getattr(sol, "engine", "jax")}, **extra)
 
 
 def solver_prose(solver: dict) -> str:
     """``Tsit5, rtol 1e-08, atol 1e-10`` from :func:`solver_settings`'s dict."""
-    return f"{solver['solver'].capitalize()} (diffrax), rtol {solver['rtol']:g}, atol {solver['atol']:g}"
+    engine = solver.get("engine", "jax")
+    by = "diffrax" if engine == "jax" else "the generated C engine, diffrax's method"
+    return f"{solver['solver'].capitalize()} ({by}), rtol {solver['rtol']:g}, atol {solver['atol']:g}"
 
 
 def case_metrics(sol: Solution, q_e, angles, *, theta_true=None,

@@ -85,26 +85,55 @@ def _row(label, sol, est, exc, true, q_e, angles):
             "peak_excitation": float(np.nanmax(np.abs(exc)))}
 
 
-def _figure(title, curves, true, path, exc_label="excitation"):
-    from matplotlib.figure import Figure  # a bare Figure: no pyplot, no global backend change
+#: Axis label (mathtext, with its unit) of each estimator's excitation signal.  The estimators use the
+#: normalised regressor Phi_f / m, m^2 = eps + |Phi_f|^2 (idapbc.estimation.estimators), which is
+#: dimensionless: det(Phi_f^T Phi_f) and lambda_min(S) are pure numbers, Delta = Phi_e, the filtered
+#: integral of phi phi^T, is in seconds.
+EXCITATION_LABELS = {"Delta": r"DREM $|\Delta|$ [s]",
+                     "det(Phi_f^T Phi_f)": r"gradient $\det(\bar\Phi_f^\top \bar\Phi_f)$ [1]",
+                     "lambda_min(S)": r"concurrent $\lambda_{\min}(S)$ [1]", "det(S)": r"concurrent $\det S$ [1]"}
+_LINES = ("-", "--", "-.", (0, (1, 1)), (0, (5, 1, 1, 1)))
 
-    fig = Figure(figsize=(7.5, 6))
-    ax1, ax2 = fig.subplots(2, 1, sharex=True)
-    for label, t, est, exc in curves:
-        ax1.plot(t, est, label=label)
-        ax2.semilogy(t, np.maximum(np.abs(exc), 1e-12), label=label)
-    ax1.axhline(true, color="k", ls=":", lw=1, label="true value")
-    ax1.set_ylabel("estimate")
-    ax1.set_title(title)
-    ax1.legend(fontsize=7)
-    ax2.set_ylim(1e-10, None)
-    ax2.set_ylabel(exc_label + " (log)")
-    ax2.set_xlabel("t [s]")
-    for a in (ax1, ax2):
+
+def _estimate_axis(design, base, name: str) -> tuple[str, str]:
+    """(mathtext symbol, unit) of the estimated parameter: the friction r (eq. 13) or a potential parameter."""
+    from ..plotting import math_label, quantity_units
+
+    if base == "adaptive-friction":
+        return r"$\hat r$", quantity_units(design.system)["friction"][0]
+    unit = next((p.unit for p in design.system.parameters if p.name == name), "1")
+    return math_label(f"{name}_hat"), unit
+
+
+def _figure(title, curves, true, path, exc_label="excitation", *, symbol="estimate", unit="1"):
+    """The estimate of every estimator against the true value (top, in the parameter's unit), and
+    beneath one log-scale panel per kind of excitation signal (:data:`EXCITATION_LABELS`); one
+    legend below the panels.  ``curves``: (label, t, estimate, excitation[, excitation name]).
+    Writes ``path + ".png"`` and the vector copy ``path + ".pdf"``; returns both names."""
+    from ..plotting import legend_below, reference_line, save_figure, subplots
+
+    kinds = list(dict.fromkeys(c[4] if len(c) > 4 else exc_label for c in curves))
+    fig, axes = subplots(1 + len(kinds), 1, figsize=(7.5, 3.0 + 1.7 * len(kinds)), sharex=True, squeeze=False,
+                         gridspec_kw={"height_ratios": [1.6] + [1.0] * len(kinds)})
+    axes = axes[:, 0]
+    for k, c in enumerate(curves):
+        label, t, est, exc = c[:4]
+        line = dict(color=f"C{k % 10}", ls=_LINES[k % len(_LINES)], lw=1.3)
+        axes[0].plot(t, est, label=label, **line)
+        ax = axes[1 + kinds.index(c[4] if len(c) > 4 else exc_label)]
+        ax.semilogy(t, np.maximum(np.abs(exc), 1e-12), label=label, **line)
+    reference_line(axes[0], true, f"true value {true:.4g} {unit}")
+    axes[0].set_ylabel(f"{symbol} [{unit}]")
+    axes[0].set_title(title, fontsize=10)
+    for ax, kind in zip(axes[1:], kinds):
+        ax.set_ylim(1e-10, None)
+        ax.set_ylabel(EXCITATION_LABELS.get(kind, kind), fontsize=9)
+    axes[-1].set_xlabel("$t$ [s]")
+    for a in axes:
         a.grid(True, alpha=0.3)
+    legend_below(fig, axes, ncols=2)
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    fig.savefig(path + ".png", dpi=110, bbox_inches="tight")
-    fig.savefig(path + ".pdf", bbox_inches="tight")
+    save_figure(fig, path + ".png")
     return [path + ".png", path + ".pdf"]
 
 
@@ -116,10 +145,10 @@ def _scenario(name, design, base, plant, x0, t1, true, q_e, angles, samples, out
         ctrls[(est, mode, ft)] = ctrl
         sol, e, exc, _ = _run(plant, ctrl, x0, t1, samples)
         rows.append(_row(_label(est, mode, ft), sol, e, exc, true, q_e, angles))
-        curves.append((_label(est, mode, ft), sol.t, e, exc))
-    figs = _figure(f"{name}: estimate (top); excitation (bottom): |Delta| (DREM),\n"
-                   "det(phi phi^T) (gradient), lambda_min(S) (concurrent)", curves, true,
-                   os.path.join(out_dir, f"estimation_{name}"))
+        curves.append((_label(est, mode, ft), sol.t, e, exc, ctrl.estimator_object.excitation_name))
+    symbol, unit = _estimate_axis(design, base, ctrl.uncertain_symbols[0].name)
+    figs = _figure(f"{name.replace('_', '-')}: estimate {symbol} of each estimator (top), their excitation (below)",
+                   curves, true, os.path.join(out_dir, f"estimation_{name}"), symbol=symbol, unit=unit)
     return rows, figs, ctrls
 
 
@@ -295,7 +324,7 @@ def run(out_dir: str, quick: bool = False, link_prefix: str = "", *, noise_level
     ``link_prefix + name`` (e.g. ``"estimation/"`` when the report sits one directory above)."""
     started = time.time()
     os.makedirs(out_dir, exist_ok=True)
-    seeds = (0, 1) if quick else (0, 1, 2, 3)
+    seeds = (0, 1, 2, 3) if noise_levels_study else (0, 1)
     ad = acrobot_design()
     ap = Plant.of(ad.system, friction=R_TRUE)
     dd = disk_on_disk_design()
