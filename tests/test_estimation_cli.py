@@ -57,11 +57,15 @@ def test_acrobot_drem_done_when(capsys):
     assert abs(est["estimate_final"][0] - 2.0) <= 0.01 * 2.0
     assert est["true"] == [2.0] and est["within_1pct_from"][0] is not None and est["within_1pct_from"][0] < 20
     assert est["estimate_initial"] == [0.0] and est["excitation"] == "Delta" and est["excitation_max_abs"] > 0.1
-    # the states: within the experiments' tolerance 0.05, and the outcome module's verdict is reported
-    # (at t1 = 20 s it is not_settled: 0.037 > its tol 0.01; see test_acrobot_drem_outcome_converges_later)
+    # the estimate's own verdict: within 1% from 0.7 s on
+    assert est["estimate_verdict"] == "converged" and est["estimate_tol"] == 0.01
+    assert est["estimate_within_from"] == est["within_1pct_from"][0]
+    # the states: within the experiments' tolerance 0.05, and the outcome module's verdict is reported,
+    # named as the states' (at t1 = 20 s it is not_settled: 0.037 > its tol 0.01; see
+    # test_acrobot_drem_outcome_converges_later)
     eq, ep = _final_state_error(out)
     assert eq < 0.05 and ep < 0.05
-    assert est["outcome"] in ("converged", "not_settled")
+    assert "outcome" not in est and est["state_verdict"] == out["verdict"] == "not_settled"
 
 
 def test_disk_on_disk_drem_done_when(capsys):
@@ -72,6 +76,7 @@ def test_disk_on_disk_drem_done_when(capsys):
     assert est["unknowns"] == ["theta"] and est["estimate_initial"] == [0.02385]
     assert math.isclose(est["true"][0], THETA, rel_tol=1e-12)
     assert abs(est["estimate_final"][0] - THETA) <= 0.01 * THETA
+    assert est["estimate_verdict"] == "converged"
     # --theta-hat0 gave the estimate only; the realised xi0 is the whole estimator state
     assert len(out["scenario"]["xi0"]) == len(out["columns"]) - 4 > 1
 
@@ -162,7 +167,8 @@ def test_concurrent_through_the_cli_uses_the_stack(capsys):
 def test_acrobot_drem_outcome_converges_later(capsys):
     out = _run_json(capsys, ["simulate", "acrobot", "--controller", "adaptive-friction", "--estimator", "drem",
                              "--friction", "2", "--x0", f"{PI},0,0,0", "--t1", "30", "--json"])
-    assert out["estimation"]["outcome"] == "converged"
+    assert out["estimation"]["state_verdict"] == out["verdict"] == "converged"
+    assert out["estimation"]["estimate_verdict"] == "converged"
 
 
 @pytest.mark.slow

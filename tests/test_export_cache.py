@@ -17,7 +17,8 @@ from idapbc import cache, exported
 
 CLEARS_JAX_CACHES = True  # tests/conftest.py runs this module after the others (see equinox_nan_mode)
 
-ARGV = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.0,0.1,0,0", "--t1", "3", "--json"]
+# The exported JAX programs serve the JAX engine: these runs ask for it by name (the default is auto).
+ARGV = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.0,0.1,0,0", "--t1", "3", "--json", "--engine", "jax"]
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -271,7 +272,7 @@ def test_warm_process_imports_neither_sympy_nor_diffrax(traced, cache_dir, monke
     """The whole point: a warm process loads the plan (and XLA's executable) and derives nothing;
     the verdict (not_settled at t1 = 20) reports the stored linearisation."""
     argv = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.141592653589793,0,0,0", "--t1", "20",
-            "--json"]
+            "--json", "--engine", "jax"]
     _run()  # the plan exists: x0 and t1 are arguments of its programs
     monkeypatch.setenv("IDAPBC_NO_EXPORT", "1")
     reference = _run(argv)

@@ -7,8 +7,8 @@ finished.  :func:`classify` looks at the sampled trajectory and returns one verd
 * ``converged``: at t1, ``|q - q_e|`` (angles wrapped) <= tol and ``|p|`` <= tol, with
   ``tol = idapbc.defaults.CONVERGENCE_TOL``, the storage settled (its change over the
   final window is at most ``STORAGE_SETTLE_RTOL`` of its change over the run), the error
-  did not grow (its largest value over the final window is at most ``GROWTH_FACTOR`` times
-  its initial value: a start inside the tolerance that grows is not converged), and, where
+  did not grow (``max(|q - q_e|, |p|)`` at t1 is at most ``GROWTH_FACTOR`` times its initial
+  value: a start inside the tolerance that grows is not converged), and, where
   the closed loop's linearisation at the equilibrium is known, it is not unstable (a positive
   spectral abscissa: such an equilibrium is never ``converged``, however long it stays in
   the tolerance);
@@ -113,8 +113,9 @@ class Outcome:
                          "storage_not_settled": "the storage is still changing"}
                 text += "; within tol at t1 but " + ", ".join(parts[w] for w in why if w in parts)
             if d.get("slowest_time_constant") is not None:
-                text += (f"; slowest mode time constant {d['slowest_time_constant']:.4g} s, horizon needed "
-                         f"about {d.get('horizon_needed'):.4g} s (ran to {d.get('t_end'):.4g} s)")
+                text += f"; slowest mode time constant {d['slowest_time_constant']:.4g} s"
+                if d.get("horizon_needed") is not None:
+                    text += f", horizon needed about {d['horizon_needed']:.4g} s (ran to {d.get('t_end'):.4g} s)"
             elif lin and not lin.get("stable", True):
                 if "unstable_equilibrium" not in why:
                     text += (f"; the linearisation at the equilibrium is unstable (spectral abscissa "
@@ -312,7 +313,8 @@ def classify(t, x, storage, q_e, angles, *, status="success", design=None, jacob
     settled = ds_end <= STORAGE_SETTLE_RTOL * ds_run + STORAGE_SETTLE_ATOL * max(1.0, abs(S[0]))
     # growth of the error relative to its own initial value (not to tol: a start inside the
     # tolerance that grows 200-fold is not converged)
-    e_growth = float(np.max(err[w0:]) / max(float(err[0]), GROWTH_FLOOR_RTOL * tol))
+    e0 = max(float(err[0]), GROWTH_FLOOR_RTOL * tol)
+    e_growth = float(err[-1] / e0)
     grew = e_growth > GROWTH_FACTOR
     base.update({"storage_initial": float(S[0]), "storage_final": float(S[-1]), "storage_settled": bool(settled),
                  "error_growth": e_growth})
@@ -367,7 +369,10 @@ def classify(t, x, storage, q_e, angles, *, status="success", design=None, jacob
     if mode is not None and mode["stable"] and math.isfinite(mode["time_constant"]):
         tau = mode["time_constant"]
         base["slowest_time_constant"] = tau
-        base["horizon_needed"] = float(t[-1] + tau * max(0.0, math.log(max(err[-1], tol) / tol)))
+        # the error must come below tol; inside tol already, below GROWTH_FACTOR times its start
+        target = tol if not within else GROWTH_FACTOR * e0 if grew else None
+        if target is not None:
+            base["horizon_needed"] = float(t[-1] + tau * max(0.0, math.log(max(err[-1], target) / target)))
     if ratio >= OSCILLATION_RATIO and not at_rest:
         return Outcome("oscillating", fe, float("nan"), max_rise, base)
     return Outcome("not_settled", fe, float("nan"), max_rise, base)
@@ -460,16 +465,16 @@ def verdicts_batch(t, y, storage, q_e, angles, *, statuses, design=None,
     w0 = int(np.searchsorted(t, t[-1] - FINAL_WINDOW * (t[-1] - t[0])))
     w0 = min(max(w0, 0), T - 2)
     with np.errstate(invalid="ignore", divide="ignore"):
-        # classify's error max(e_q, |p|) at t0 and over the final window (its growth test)
-        picks = np.r_[0, w0:T]
-        eq_w = np.linalg.norm(_metrics.coordinate_error(y[:, picks, :n], q_e, angles), axis=-1) \
-            if error_norm is None else np.asarray(error_norm)[:, picks]
-        ep_w = np.linalg.norm(y[:, picks, n:2 * n], axis=-1)
+        # classify's error max(e_q, |p|) at t0 and t1 (its growth test)
+        ends = [0, T - 1]
+        eq_w = np.linalg.norm(_metrics.coordinate_error(y[:, ends, :n], q_e, angles), axis=-1) \
+            if error_norm is None else np.asarray(error_norm)[:, ends]
+        ep_w = np.linalg.norm(y[:, ends, n:2 * n], axis=-1)
         err_w = np.maximum(eq_w, ep_w)
         err_q, err_p = eq_w[:, -1], ep_w[:, -1]
         settled = np.abs(S[:, -1] - S[:, w0]) <= STORAGE_SETTLE_RTOL * np.abs(S[:, 0] - S[:, -1]) \
             + STORAGE_SETTLE_ATOL * np.maximum(1.0, np.abs(S[:, 0]))
-        grew = np.max(err_w[:, 1:], axis=1) / np.maximum(err_w[:, 0], GROWTH_FLOOR_RTOL * tol) > GROWTH_FACTOR
+        grew = err_w[:, 1] / np.maximum(err_w[:, 0], GROWTH_FLOOR_RTOL * tol) > GROWTH_FACTOR
     converged = rest & (err_q <= tol) & (err_p <= tol) & settled & ~grew
     out[converged] = "converged"
     # The remaining branches of classify (without a linearisation), on the rows still undecided.

@@ -25,8 +25,8 @@ from .options import (
 
 OUTPUT_OPTIONS = [
     Option(("--out",), None, "directory for figures, trajectory.csv and solution.json", "no files"),
-    Option(("--json",), None, "print one JSON object (status, outcome, certificate, t, x, u, storage, "
-           "storage_name, ..., scenario)", None, {"action": "store_true", "default": False}),
+    Option(("--json",), None, "print one JSON object (verdict first, then solver_status, outcome, certificate, "
+           "t, x, u, storage, storage_name, ..., scenario, engine)", None, {"action": "store_true", "default": False}),
     Option(("--strict",), None, "exit with status 4 when the verdict is not 'converged' or the certificate "
            "is violated", None, {"action": "store_true", "default": False}),
     Option(("--plant",), None, "who steps the plant: model (the library's integrator) or mujoco (MuJoCo steps "
@@ -65,8 +65,10 @@ def run(args) -> int:
         ran = exported.run_cli(scenario)  # the exported programs (idapbc.exported); warm: no tracing, no SymPy
         if ran is not None:
             plan, sol, summary = ran
+            warn_at_rest_at_target(plan.scenario.get("x0"), plan.q_e)
             return emit(args, sol, summary, plan.scenario, lambda: exported.realise(plan), None, engine=("jax", note))
     realised = scenario.realise()
+    warn_at_rest_at_target(realised.x0, realised.controller.design.q_e)
     if getattr(args, "plant", "model") == "mujoco":
         return run_mujoco(args, realised)
     sol = realised.simulate()
@@ -75,6 +77,23 @@ def run(args) -> int:
     summary = run_summary(sol, realised.controller, realised.plant)
     return emit(args, sol, summary, realised.scenario.to_dict(), lambda: realised,
                 realised.estimation_summary(sol), engine=("jax", note))  # estimation: None without --estimator
+
+
+def warn_at_rest_at_target(x0, q_e) -> bool:
+    """One line on stderr when the run starts at q_e with zero momentum: the closed loop is then at
+    rest at its target from t = 0, and the run can only report "converged from t = 0".  Returns
+    whether it warned."""
+    import sys
+
+    if x0 is None or q_e is None or len(x0) < 2 * len(q_e):
+        return False
+    n = len(q_e)
+    if any(abs(float(x0[i]) - float(q_e[i])) > 1e-12 for i in range(n)) or any(float(v) != 0.0 for v in x0[n:2 * n]):
+        return False
+    hint = ",".join(f"{float(q_e[0]) + 0.3:g}" if i == 0 else f"{float(v):g}" for i, v in enumerate(x0))
+    print(f"idapbc: warning: x0 is q_e with zero momentum: the loop starts at rest at its target and can only "
+          f"report \"converged from t = 0\"; give --x0 to start elsewhere (e.g. --x0 {hint})", file=sys.stderr)
+    return True
 
 
 def run_c(args, scenario, engine: str) -> tuple[int | None, str | None]:
@@ -91,6 +110,7 @@ def run_c(args, scenario, engine: str) -> tuple[int | None, str | None]:
     if plan is None:
         return None, why
     sol, summary = engine_c.run_plan(plan)
+    warn_at_rest_at_target(plan.scenario.get("x0"), plan.q_e)
     return emit(args, sol, summary, plan.scenario, lambda: engine_c._realise(plan), None, engine=(plan.loop.engine_label, None)), \
         None
 
