@@ -10,3 +10,17 @@ def test_max_steps_beyond_the_step_counters_is_refused(engine, capsys):
     assert main(["simulate", "acrobot", "--max-steps", str(10 ** 19), "--t1", "1", "--engine", engine]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "max_steps must be at most 2147483647" in err
+
+
+def test_definiteness_has_a_stated_tolerance():
+    """A smallest eigenvalue of 6.25e-18 against entries of size 1 is singular in double precision."""
+    import sympy as sp
+
+    from idapbc.systems.definiteness import PD_RTOL, check_definite
+
+    q = sp.Symbol("q")
+    assert not check_definite(sp.Matrix([[1, 0], [0, 6.25e-18]]), [q], [-2], [2]).ok
+    assert check_definite(sp.Matrix([[1, 0], [0, 1e-4]]), [q], [-2], [2]).ok
+    # state dependent, found by the search: 1e-13 + (q - 1)^2 on the diagonal is positive, but below tolerance at q = 1
+    tiny = check_definite(sp.Matrix([[1, 0], [0, sp.Rational(1, 10 ** 13) + (q - 1) ** 2]]), [q], [-2], [2])
+    assert not tiny.ok and tiny.min_eig < PD_RTOL

@@ -86,10 +86,19 @@ def _minor_bound(minor: sp.Expr, variables: Sequence[sp.Symbol], deadline: float
     return low / den_v if den_v > 0 else None
 
 
+#: Positive definite means a smallest eigenvalue above this times the matrix's size (its largest
+#: |eigenvalue| or entry, at least 1): a matrix conditioned worse than 1e12 is singular in double
+#: precision, and its inverse (M^-1, Md^-1 in every law) would be noise.
+PD_RTOL = 1e-12
+
+
 def check_definite(mat, variables: Sequence[sp.Symbol], lows, highs, *, semidefinite: bool = False,
-                   seed: int = 0, grid: int = GRID_POINTS, tol: float = 0.0) -> Definiteness:
+                   seed: int = 0, grid: int = GRID_POINTS, tol: float | None = None) -> Definiteness:
     """Decide whether the numeric-coefficient matrix function ``mat(variables)`` is positive
-    definite (``semidefinite``: PSD up to ``tol`` times its size) on the box [lows, highs]."""
+    definite (smallest eigenvalue above ``tol`` times its size; default :data:`PD_RTOL`) or, with
+    ``semidefinite``, PSD down to ``-tol`` times its size (default 0) on the box [lows, highs]."""
+    if tol is None:
+        tol = 0.0 if semidefinite else PD_RTOL
     mat = Matrix(mat)
     variables = list(variables)
     lows, highs = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
@@ -118,8 +127,8 @@ def check_definite(mat, variables: Sequence[sp.Symbol], lows, highs, *, semidefi
             if bound is None or bound <= 0:
                 break
         proven = [b for b in bounds if b is not None and b > 0]
-        if len(proven) == n:
-            at0 = np.array(mat.subs({v: 0 for v in sym}).evalf(), dtype=float)
+        at0 = np.array(mat.subs({v: 0 for v in sym}).evalf(), dtype=float) if len(proven) == n else None
+        if at0 is not None and min(proven) > tol * max(float(np.abs(at0).max()), 1.0) ** n:
             return Definiteness(True, True, float(min(proven)), float(np.abs(at0).max()), {},
                                 "proven: leading principal minors bounded below with |sin|, |cos| <= 1")
     f = numpy_function([sym], mat)
