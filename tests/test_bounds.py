@@ -24,3 +24,16 @@ def test_definiteness_has_a_stated_tolerance():
     # state dependent, found by the search: 1e-13 + (q - 1)^2 on the diagonal is positive, but below tolerance at q = 1
     tiny = check_definite(sp.Matrix([[1, 0], [0, sp.Rational(1, 10 ** 13) + (q - 1) ** 2]]), [q], [-2], [2])
     assert not tiny.ok and tiny.min_eig < PD_RTOL
+
+
+def test_a_pole_of_the_inertia_at_the_origin_is_refused(tmp_path, capsys):
+    from pathlib import Path
+
+    from idapbc.cli import main
+
+    text = (Path(__file__).parent / "data" / "two-pendulums.toml").read_text()
+    path = tmp_path / "pole.toml"
+    path.write_text(text.replace('inertia = [["a", 0], [0, "a"]]', 'inertia = [["1/q1**2", 0], [0, "a"]]'))
+    assert main(["verify", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "not positive definite" in err and "'q1': 0.0" in err

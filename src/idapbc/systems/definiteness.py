@@ -93,10 +93,12 @@ PD_RTOL = 1e-12
 
 
 def check_definite(mat, variables: Sequence[sp.Symbol], lows, highs, *, semidefinite: bool = False,
-                   seed: int = 0, grid: int = GRID_POINTS, tol: float | None = None) -> Definiteness:
+                   seed: int = 0, grid: int = GRID_POINTS, tol: float | None = None,
+                   points=None) -> Definiteness:
     """Decide whether the numeric-coefficient matrix function ``mat(variables)`` is positive
     definite (smallest eigenvalue above ``tol`` times its size; default :data:`PD_RTOL`) or, with
-    ``semidefinite``, PSD down to ``-tol`` times its size (default 0) on the box [lows, highs]."""
+    ``semidefinite``, PSD down to ``-tol`` times its size (default 0) on the box [lows, highs].
+    ``points``: states (one value per variable) where the matrix must also be finite, e.g. q_e and x0."""
     if tol is None:
         tol = 0.0 if semidefinite else PD_RTOL
     mat = Matrix(mat)
@@ -115,6 +117,19 @@ def check_definite(mat, variables: Sequence[sp.Symbol], lows, highs, *, semidefi
         ok = eig.min() >= -tol * max(scale, 1.0) if semidefinite else eig.min() > tol * max(scale, 1.0)
         return Definiteness(bool(ok), True, float(eig.min()), scale, {}, "constant matrix")
     sym = [variables[i] for i in dep]
+    # A pole (an infinite entry) at the origin, the box's centre or a given point is never definite,
+    # whatever the minors' bounds around it say.
+    probe = [np.zeros(len(variables)), (lows + highs) / 2] + [np.asarray(p, float) for p in (points or ())]
+    for x in probe:
+        vals = mat.subs({v: float(x[i]) for i, v in enumerate(variables)})
+        try:
+            arr = np.array(vals.evalf(), dtype=complex)
+        except (TypeError, ValueError):
+            arr = np.array([[np.nan]])
+        if not np.all(np.isfinite(arr)) or np.abs(arr.imag).max(initial=0.0) > 0:
+            at = {names[i]: float(x[i]) for i in dep}
+            return Definiteness(False, False, float("nan"), float("nan"), at,
+                                "an entry is not finite (a pole) or not real there")
     if not semidefinite and n <= 3 and sum(sp.count_ops(e) for e in mat) <= 400:
         from .. import defaults
 
