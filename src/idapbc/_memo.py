@@ -60,7 +60,11 @@ class Memo:
             if hit is not None and hit[0]() is owner:
                 return hit[1]
             oid = id(owner)
-            self._data[slot] = (weakref.ref(owner, lambda _r, oid=oid: dead.append(oid)), value)
+
+            def gone(_ref: weakref.ref, oid: int = oid) -> None:
+                dead.append(oid)
+
+            self._data[slot] = (weakref.ref(owner, gone), value)
             while len(self._data) > self.maxsize:
                 evicted.append(self._data.popitem(last=False))
         del evicted  # released outside the lock (freeing may run weakref callbacks)

@@ -24,8 +24,8 @@ def finite_positive(name: str, value, *, sep: str = ": ") -> float:
 def integer_at_least(name: str, value, low: int, *, sep: str = ": ", high: int | None = None) -> int:
     """``value`` as an int when it is an integer (Python or NumPy, not a bool) >= ``low`` (and
     <= ``high``), else ``NAME: must be an integer >= LOW, got VALUE``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < low:
         raise SimulationInputError(f"{name}{sep}must be an integer >= {low}, got {value!r}")
-    if high is not None and value > high:
+    if high is not None and int(value) > high:
         raise SimulationInputError(f"{name}{sep}must be at most {high}, got {value!r}")
     return int(value)

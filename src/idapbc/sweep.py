@@ -784,7 +784,7 @@ def summarize(results: Mapping[str, np.ndarray], spec: SweepSpec, ctx: SweepCont
     N = int(codes.size)
     endpoint = results["metric_converged"].astype(bool)  # |q(t1) - q_e|, |p(t1)| <= tol only
     counts = {s.label: int(np.sum(codes == i)) for i, s in enumerate(_CODES) if np.any(codes == i)}
-    extra = {}
+    extra: dict[str, Any] = {}
     # success: the verdict "converged" (within tol at t1, storage settled, error not grown 10-fold
     # from its start: idapbc.outcome), not the end-point test, which accepts a run that stays in
     # the tolerance while it grows; chunks written before the verdicts have only the end-point test

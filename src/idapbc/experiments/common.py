@@ -265,7 +265,7 @@ class Progress:
     """
 
     def __init__(self, stages: Sequence[tuple[str, float]], *, stream=None, enabled: bool = True):
-        self.stages = [[name, float(w), False] for name, w in stages]
+        self.stages: list[list[Any]] = [[name, float(w), False] for name, w in stages]
         self.started = time.monotonic()
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = enabled
