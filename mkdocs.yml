@@ -4,6 +4,11 @@ repo_name: idapbc
 docs_dir: docs
 site_dir: site
 strict: true
+# docs/hooks/ holds build code, not pages
+exclude_docs: |
+  hooks/
+hooks:
+  - docs/hooks/sphinx_roles.py
 theme:
   name: material
   features:
@@ -26,6 +31,8 @@ plugins:
           paths: [src]
           options:
             show_source: false
+            # numpy splits the sections; the Sphinx roles in the text (:class:`X`, :func:`f`, ...) are
+            # rendered by docs/hooks/sphinx_roles.py as code, linked where the target is on the API page
             docstring_style: numpy
             docstring_options:
               warn_unknown_params: false

@@ -96,7 +96,8 @@ def test_gain_override_and_its_bounds(tmp_path, capsys):
 def test_dm_control_geometry_exits_2_with_the_reason(tmp_path, capsys):
     src = model_only(tmp_path, "dm.toml", **DM_CONTROL)
     rc, summary, err = run_json(capsys, ["design", str(src), "--json"])
-    assert rc == 2 and len(err.strip().splitlines()) == 1
+    lines = err.strip().splitlines()  # a headline, one reason per line, what to try last
+    assert rc == 2 and lines[0].startswith("idapbc: error: no IDA-PBC") and lines[-1].startswith("  try:")
     assert "(sqrt c2 - sqrt c1)(c4 sqrt c2 - c5 sqrt c1) > 0" in err
     assert err.count("Phi(z) is constant along w") == 2  # both roots, each with its reason
     assert summary["feasible"] is False and not any(r["feasible"] for r in summary["roots"])

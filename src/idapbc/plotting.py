@@ -126,35 +126,124 @@ def plot_series(cases: Sequence[tuple[str, Any]], attr: str, path: str, *, title
     return save_figure(fig, path)
 
 
+#: Names written as Greek letters by :func:`math_label`.
+GREEK = ("alpha", "beta", "gamma", "delta", "epsilon", "zeta", "eta", "theta", "iota", "kappa", "lambda", "mu",
+         "nu", "xi", "pi", "rho", "sigma", "tau", "upsilon", "phi", "chi", "psi", "omega")
+
+
+def _sym(base: str) -> str:
+    return "\\" + base if base in GREEK else base
+
+
 def math_label(name: str) -> str:
-    """``q1`` -> ``$q_{1}$``, ``r_hat`` -> ``$\\hat{r}$``: a mathtext label for a variable name."""
+    """A mathtext label for a variable name: ``q1`` -> ``$q_{1}$``, ``r_hat`` -> ``$\\hat{r}$``,
+    ``theta`` -> ``$\\theta$``, ``p_theta`` -> ``$p_{\\theta}$``, ``x`` -> ``$x$``; other names as given."""
     m = re.fullmatch(r"([A-Za-z]+)_?(\d+)", name)
     if m:
-        return f"${m.group(1)}_{{{m.group(2)}}}$"
+        return f"${_sym(m.group(1))}_{{{m.group(2)}}}$"
     m = re.fullmatch(r"([A-Za-z]+?)(\d*)_hat", name)
     if m:
-        sym = "\\" + m.group(1) if m.group(1) in ("theta", "zeta", "gamma") else m.group(1)
-        return f"$\\hat{{{sym}}}" + (f"_{{{m.group(2)}}}$" if m.group(2) else "$")
+        return f"$\\hat{{{_sym(m.group(1))}}}" + (f"_{{{m.group(2)}}}$" if m.group(2) else "$")
+    m = re.fullmatch(r"([A-Za-z])_([A-Za-z]+|\d+)", name)
+    if m and (len(m.group(2)) == 1 or m.group(2) in GREEK or m.group(2).isdigit()):
+        return f"${m.group(1)}_{{{_sym(m.group(2))}}}$"
+    if name in GREEK or re.fullmatch(r"[A-Za-z]", name):
+        return f"${_sym(name)}$"
     return name
 
 
-def _units(system, n: int, m: int) -> tuple[list[str], list[str], list[str]]:
-    """Units of q, p and u: angles in rad (momenta kg m^2/s, torques N m), lengths in m (kg m/s, N).
-    Without the system (``None``) the units stay generic (SI)."""
-    if system is None:
-        return ["SI"] * n, ["SI"] * n, ["SI"] * m
-    angles = list(system.angles)
-    qu = ["rad" if a else "m" for a in angles]
-    pu = ["kg m$^2$/s" if a else "kg m/s" for a in angles]
+def storage_label(name: str) -> str:
+    """The mathtext name of a run's storage (``Solution.storage_name``: ``"Hd"`` or ``"H_z"``, or a
+    longer label that starts with one): ``$H_d$`` or ``$H_z$``."""
+    head = str(name).split(" ")[0]
+    return {"Hd": "$H_d$", "H_d": "$H_d$", "H_z": "$H_z$", "Hz": "$H_z$", "Hd_a": "$H_{d,a}$"}.get(head, math_label(head))
+
+
+def _normalised(system) -> bool:
+    """Whether M is a matrix of pure numbers (no parameter): the model is then normalised per unit mass
+    or inertia (the PVTOL's M = I), its momenta are velocities and its inputs accelerations."""
+    import sympy as sp
+
+    return not (sp.Matrix(system.M).free_symbols - set(system.q))
+
+
+def quantity_units(system) -> dict:
+    """Units of the quantities of a run of ``system``, for axis labels (mathtext):
+
+    * ``q``: ``system.coordinate_units`` (rad for angles, m otherwise by default);
+    * ``p``: kg m^2/s per rad, kg m/s per m (a normalised model, M of pure numbers: rad/s, m/s);
+    * ``u``: N m for an input that acts on angles only, N on lengths only (normalised: the
+      acceleration of the coordinate it drives with a parameter-free entry of G, rad/s^2 or m/s^2);
+    * ``friction``: of the viscous friction coefficient r on each input (eq. 13): N m s/rad, N s/m
+      (normalised: 1/s);
+    * ``storage``: J (normalised: J/kg).
+    """
     import numpy as _np
 
+    n, m = system.n, system.m
+    angles = list(system.angles)
+    qu = list(system.coordinate_units) if system.coordinate_units else ["rad" if a else "m" for a in angles]
+    norm = _normalised(system)
+    if norm:
+        pu = [f"{u}/s" for u in qu]
+    else:
+        pu = ["kg m$^2$/s" if u == "rad" else "kg m/s" if u == "m" else f"kg m {u}/s" for u in qu]
     # G(q) (the VTOL): its structure at a generic q, where no entry vanishes by accident
-    G = _np.array(system.G.subs(system.nominal_subs()).subs({v: 0.5 for v in system.q}), dtype=float)
-    uu = []
+    Gs = system.G
+    G = _np.array(Gs.subs(system.nominal_subs()).subs({v: 0.5 for v in system.q}), dtype=float)
+    params = {p.symbol for p in system.parameters}
+    uu, fu = [], []
     for j in range(m):
-        acts = [angles[i] for i in range(n) if abs(G[i, j]) > 0]
-        uu.append("N m" if acts and all(acts) else "N" if acts and not any(acts) else "N m or N")
-    return qu, pu, uu
+        rows = [i for i in range(n) if abs(G[i, j]) > 0]
+        if norm:
+            plain = [i for i in rows if not (Gs[i, j].free_symbols & params)] or rows
+            unit = f"{qu[plain[0]]}/s$^2$" if plain else "1"
+            uu.append(unit)
+            fu.append("1/s")
+            continue
+        kinds = {qu[i] for i in rows}
+        if kinds == {"rad"}:
+            uu.append("N m")
+            fu.append("N m s/rad")
+        elif kinds == {"m"}:
+            uu.append("N")
+            fu.append("N s/m")
+        else:
+            uu.append("N m or N")
+            fu.append("SI")
+    return {"q": qu, "p": pu, "u": uu, "friction": fu, "storage": "J/kg" if norm else "J"}
+
+
+def _units(system, n: int, m: int) -> tuple[list[str], list[str], list[str]]:
+    """Units of q, p and u (:func:`quantity_units`).  Without the system (``None``) the units stay
+    generic (SI)."""
+    if system is None:
+        return ["SI"] * n, ["SI"] * n, ["SI"] * m
+    u = quantity_units(system)
+    return u["q"], u["p"], u["u"]
+
+
+def friction_text(value: float, system) -> str:
+    """``$r$ = 0.5 N s/m``: a viscous friction value with its unit (one per input when they differ)."""
+    units = quantity_units(system)["friction"]
+    if len(set(units)) == 1:
+        return f"$r$ = {value:g} {units[0]}"
+    return f"$r$ = {value:g} (" + ", ".join(f"{u} on $u_{{{j + 1}}}$" for j, u in enumerate(units)) + ")"
+
+
+def legend_below(fig, axes, *, ncols: int | None = None, fontsize: float = 8, extra=()) -> None:
+    """One legend for the whole figure, below its axes (off the data): the distinct labels of
+    ``axes`` in order of appearance, then ``extra`` (handle, label) pairs."""
+    seen: dict[str, Any] = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab and not lab.startswith("_") and lab not in seen:
+                seen[lab] = h
+    for h, lab in extra:
+        seen.setdefault(lab, h)
+    if seen:
+        fig.legend(list(seen.values()), list(seen), loc="outside lower center", fontsize=fontsize, frameon=False,
+                   ncols=ncols or min(len(seen), 2))
 
 
 def plot_solution(sol, directory: str, prefix: str = "", system=None, q_e=None) -> list[str]:
@@ -175,11 +264,12 @@ def plot_solution(sol, directory: str, prefix: str = "", system=None, q_e=None) 
                     ylabels=[f"$u_{{{i + 1}}}$ [{uu[i]}]" for i in range(sol.u.shape[1])]),
     ]
     fig, ax = subplots(figsize=(7, 3))
-    ax.plot(sol.t, sol.Hd, label="closed-loop storage ($H_d$ or $H_z$)", **style("adaptive"))
+    name = storage_label(getattr(sol, "storage_name", "Hd"))
+    ax.plot(sol.t, sol.Hd, label=f"closed-loop storage {name}", **style("adaptive"))
     ax.set_xlabel("$t$ [s]")
-    ax.set_ylabel("storage [J]")
+    ax.set_ylabel(f"{name} [{quantity_units(system)['storage'] if system is not None else 'J'}]")
+    ax.set_title(f"{sol.system}: closed-loop storage")
     ax.grid(True, alpha=0.3)
-    ax.legend()
     out.append(save_figure(fig, os.path.join(directory, f"{prefix}storage.png")))
     if sol.xi.shape[1]:
         out.append(plot_series(case, "xi", os.path.join(directory, f"{prefix}estimates.png"),

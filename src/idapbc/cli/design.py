@@ -20,8 +20,34 @@ Methods (n = 2, one input):
 * ``auto`` (default): constant-md when a root is feasible, else acosta2005; the JSON summary keeps
   the constant-Md diagnosis.
 
+``--potential`` picks the family of Phi(z), the free part of Vd (constant-md only):
+
+* ``quadratic`` (default): Phi = k_lin (z - z_e) + k_z (z - z_e)^2/2; gains k_z, kv.
+* ``swing-up``: Phi = k_lin (z - z_e) + k0 cos(z - z_e) + ku (z - z_e)^2/2, the family of the
+  paper's Acrobot Vd (§6.1, eq. 57; z scaled so that its coefficient of the unactuated coordinate
+  is 1).  Gains k0, ku, kv: by default the curvature Phi''(z_e) = ku - k0 is twice its smallest
+  admissible value (the rule of k_z), split as the paper's k0 : ku = -350 : 10; kv is tuned as
+  for quadratic.  Override with ``--gain k0=... --gain ku=...``.
+
+k_lin is fixed by grad Vd(q_e) = 0.  The defaults are those of
+:func:`idapbc.design.synthesis.synthesise`: the same call gives the same design.
+
+MODEL may be an MJCF file (.xml, needs MuJoCo): a two-link chain actuated at the elbow is
+imported in the paper's Acrobot form (c1..c5 fitted, :func:`idapbc.plants.mujoco.as_acrobot`),
+any other planar chain as imported; the written file is a TOML model file.
+
 The written model file adds a ``[design]`` table (explicit Md, Vd, and J2 and box where the
-method has them) that ``idapbc verify`` certifies.
+method has them) that ``idapbc verify`` certifies, and, unless the model has one, a
+``[simulation]`` table: x0 is q_e displaced on the first coordinate by the largest of 0.3, 0.2, 0.1,
+0.05, 0.02, 0.01, 0.005 (rad or m), at rest, whose Vd(q0) is below the lowest other critical value
+of Vd and its minimum on the box boundary (the Vd analysis of ``idapbc verify``): Hd, non-increasing,
+then keeps the state near q_e; t1 is ten
+time constants of the slowest mode of the closed loop linearised at (q_e, 0), rounded up to 5 s
+(10 s at least, 1000 s at most).  A comment in the file says so.
+
+When no method works, the command exits 2.  A single reason is one line; several (each root of
+the constant-Md method, each method of ``auto``) are a headline and one reason per line, each the
+method's own, the last saying what would make a design possible.
 """
 
 from __future__ import annotations
@@ -30,6 +56,12 @@ from .options import HelpFormatter, Option, add_options
 
 GAIN_NAMES = ("k_z", "kv")
 ACOSTA_GAINS = ("kappa", "m0", "k_z", "kv")
+#: The Phi families and their gains (idapbc.design.synthesis.POTENTIALS; kept here so that --help
+#: imports no SymPy).
+POTENTIAL_GAINS = {"quadratic": ("k_z",), "swing-up": ("k0", "ku")}
+#: x0 of the written [simulation]: q_e plus the largest of these offsets (rad or m) on the first
+#: coordinate for which the region the closed loop cannot leave passes the checks (:func:`initial_state`).
+X0_OFFSETS = (0.3, 0.2, 0.1, 0.05, 0.02, 0.01, 0.005)
 
 OPTIONS = [
     Option(("--qe",), None, "target equilibrium q_e, comma-separated", "the origin"),
@@ -39,8 +71,12 @@ OPTIONS = [
            "(solve_ivp + polynomial fits; the design is then checked numerically, not proven), or auto: "
            "symbolic, numeric where SymPy finds no closed form", "auto",
            {"choices": ("auto", "symbolic", "numeric"), "default": "auto"}),
-    Option(("--gain",), None, "override a default gain, NAME=VALUE (k_z, kv; acosta2005 also kappa, m0); "
-           "repeatable", None,
+    Option(("--potential",), None, "family of Phi(z), the free part of Vd (constant-md): quadratic = k_lin (z - z_e) "
+           "+ k_z (z - z_e)^2/2 (gains k_z, kv); swing-up = k_lin (z - z_e) + k0 cos(z - z_e) + ku (z - z_e)^2/2, "
+           "the paper's Acrobot family (gains k0, ku, kv; default ku - k0 = twice its smallest admissible value, "
+           "split as the paper's k0 : ku = -350 : 10)", "quadratic", {"default": "quadratic", "metavar": "FAMILY"}),
+    Option(("--gain",), None, "override a default gain, NAME=VALUE (k_z, kv; swing-up k0, ku, kv; acosta2005 "
+           "kappa, m0, k_z, kv); repeatable", None,
            {"action": "append", "metavar": "NAME=VALUE"}),
     Option(("--out",), None, "write the model file with its [design] here", "print it"),
     Option(("--json",), None, "print one JSON object (roots, choices, gains, eigenvalues, the model file)", None,
@@ -51,7 +87,8 @@ OPTIONS = [
 def register(sub) -> None:
     p = sub.add_parser("design", help="synthesise an IDA-PBC for a model file (constant Md or Md(q))",
                        description=__doc__, formatter_class=HelpFormatter)
-    p.add_argument("model", help="a .toml model file with [system] and [parameters] (no [design])")
+    p.add_argument("model", help="a .toml model file with [system] and [parameters] (no [design]), or an MJCF "
+                   "(.xml) file")
     add_options(p, OPTIONS)
     p.set_defaults(func=run)
 
@@ -109,52 +146,276 @@ def _root_dicts(diags):
              "reason": d.reason} for d in diags]
 
 
-def _constant_md(system, q_e, gains, summary, method):
-    """The constant-Md design, or None with ``summary["constant_md"]`` saying why (``auto`` only)."""
-    from ..design.synthesis import diagnose, synthesise, tune_kv
+def _constant_md(system, q_e, gains, summary, method, potential):
+    """The constant-Md design, or None with ``summary["constant_md"]`` saying why (``auto``; for
+    ``constant-md`` the DesignError is raised, and ``run`` prints the refusal, one reason per root
+    when the roots were diagnosed)."""
+    from ..design.synthesis import diagnose, gain_rules, synthesise
     from ..errors import DesignError, SimulationInputError
 
     try:
         diags = diagnose(system, q_e=q_e)
     except DesignError as exc:
+        summary["constant_md"] = {"feasible": False, "reason": str(exc)}
         if method == "constant-md":
             raise
-        summary["constant_md"] = {"feasible": False, "reason": str(exc)}
         return None
     summary["roots"] = _root_dicts(diags)
-    if method == "auto" and not any(d.feasible for d in diags):
+    summary["_diags"] = diags
+    if not any(d.feasible for d in diags):
         from ..design.synthesis import _acrobot_hint
 
         reasons = "; ".join(f"root md11 = {d.m1}: {d.reason}" for d in diags)
         summary["constant_md"] = {"feasible": False,
                                   "reason": f"no feasible root: {reasons}{_acrobot_hint(system)}"}
-        return None
-    extra = sorted(set(gains) - set(GAIN_NAMES))
+        if method == "auto":
+            return None
+        raise DesignError(f"no constant-Md IDA-PBC for {system.name}: {summary['constant_md']['reason']}")
+    own = POTENTIAL_GAINS[potential] + ("kv",)
+    extra = sorted(set(gains) - set(own))
     if extra:
+        other = sorted(k for k in extra if any(k in g for f, g in POTENTIAL_GAINS.items() if f != potential))
+        if other:
+            raise SimulationInputError(f"--gain: {', '.join(other)}: gain(s) of another Phi family; with "
+                                       f"--potential {potential} the gains are {', '.join(own)}")
         raise SimulationInputError(f"--gain: {', '.join(extra)} are acosta2005 gains, but the constant-Md method "
                                    "was used; give --method acosta2005 to use them")
-    design = synthesise(system, q_e=q_e, method="constant-md", k_z=gains.get("k_z"))
-    kv = gains.get("kv")
-    if kv is None:
-        kv, _ = tune_kv(design)
-    import dataclasses
-
-    design = dataclasses.replace(design, parameters=tuple(
-        dataclasses.replace(p, value=float(kv)) if p.name == "kv" else p for p in design.parameters))
-    summary["rules"] = {
-        "k_z": "user (--gain)" if "k_z" in gains else "default: twice the smallest k_z with Hess Vd(q_e) > 0",
-        "k_lin": "fixed by grad Vd(q_e) = 0", "kv": "user (--gain)" if "kv" in gains else
-        "default: maximises the decay rate of the linearised closed loop (log grid 0.01..1000)"}
+    design = synthesise(system, q_e=q_e, method="constant-md", gains=gains, potential=potential)
+    summary["rules"] = gain_rules(potential, gains)
     summary["chosen_root"] = next(i for i, d in enumerate(diags) if d.feasible)
     summary["md11"] = str(design.constant("md11"))
-    summary["_diags"] = diags
     return design
+
+
+def _factor_line(system) -> tuple[str, str] | None:
+    """(condition, what to try) for the Acrobot family (idapbc.design.synthesis._acrobot_hint), or None."""
+    import numpy as np
+
+    names = set(system.parameter_names)
+    if not ({"c1", "c2", "c3", "c4", "c5"} <= names and list(system.G) == [0, 1]):
+        return None
+    v = system.values()
+    r1, r2 = np.sqrt(v["c1"]), np.sqrt(v["c2"])
+    a, b = r2 - r1, v["c4"] * r2 - v["c5"] * r1
+    cond = (f"constant Md (Acrobot family) needs (sqrt c2 - sqrt c1)(c4 sqrt c2 - c5 sqrt c1) > 0; here the "
+            f"factors are {a:.4g} and {b:.4g} (c1 = {v['c1']:.4g}, c2 = {v['c2']:.4g}, c4/c5 = "
+            f"{v['c4'] / v['c5']:.4g}, sqrt(c1/c2) = {r1 / r2:.4g})")
+    fix = ("try: an arm whose two factors have the same sign, i.e. c1 < c2 with c4/c5 > sqrt(c1/c2), or c1 > c2 "
+           "with c4/c5 < sqrt(c1/c2) (more inertia or mass in the lower link); or write a [design] by hand "
+           "(docs/model-files.md)")
+    return cond, fix
+
+
+def refusal_lines(system, q_e, summary: dict, acosta_reason: str | None) -> list[str]:
+    """The refusal of ``idapbc design`` when no method gives a design: a headline, then one reason per
+    line (each the method's own), the last line what would make a design possible."""
+    qe = "(" + ", ".join(f"{v:g}" for v in (q_e if q_e is not None else (0.0,) * system.n)) + ")"
+    tried = "neither constant Md nor Md(q) (acosta2005) gives one" if acosta_reason else \
+        "the constant-Md method gives none"
+    lines = [f"no IDA-PBC for {system.name} at q_e = {qe}: {tried}"]
+    diags = summary.get("_diags")
+    if diags:
+        lines += [f"constant Md, root md11 = {d.m1}: {d.reason}" for d in diags]
+    elif "constant_md" in summary:
+        lines.append(f"constant Md: {summary['constant_md']['reason']}")
+    factors = _factor_line(system) if diags else None
+    if factors:
+        lines.append(factors[0])
+    if acosta_reason:
+        lines.append(f"Md(q) (acosta2005): {acosta_reason}")
+    text = " ".join(lines)
+    if factors:
+        lines.append(factors[1])
+    elif "cannot be an equilibrium" in text:
+        lines.append("try: a q_e with G_perp grad V(q_e) = 0 (--qe), where the unactuated force vanishes")
+    else:
+        lines.append("try: another q_e (--qe), or write a [design] table by hand (docs/model-files.md)")
+    return lines
+
+
+def _refuse(lines: list[str]) -> int:
+    import sys
+
+    from ..fileio import safe_text
+
+    print("idapbc: error: " + safe_text(lines[0]), file=sys.stderr)
+    for line in lines[1:]:
+        print("  " + safe_text(line), file=sys.stderr)
+    return 2
+
+
+def _toml_list(items) -> str:
+    return "[" + ", ".join(items) + "]"
+
+
+def system_toml(system, comment: str) -> str:
+    """``[system]`` and ``[parameters]`` of ``system`` in the model-file format (docs/model-files.md)."""
+    n, m = system.n, system.m
+    lines = [f"# {line}" for line in comment.splitlines()] + ["", "version = 1", "", "[system]",
+                                                              f"name = {_toml_str(system.name)}"]
+    if system.description:
+        lines.append(f"description = {_toml_str(system.description)}")
+    if system.source:
+        lines.append(f"source = {_toml_str(system.source)}")
+    lines += [f"coordinates = {_toml_list(_toml_str(q.name) for q in system.q)}",
+              f"angles = {_toml_list('true' if a else 'false' for a in system.angles)}",
+              "inertia = [" + ", ".join(_toml_list(_toml_str(str(system.M[i, j])) for j in range(n))
+                                        for i in range(n)) + "]",
+              f"potential = {_toml_str(str(system.V))}",
+              "input = [" + ", ".join(_toml_list(_toml_str(str(system.G[i, j])) for j in range(m))
+                                      for i in range(n)) + "]"]
+    for p in system.parameters:
+        lines += ["", f"[parameters.{p.name}]", f"value = {float(p.value)!r}", f"unit = {_toml_str(p.unit)}",
+                  f"kind = {_toml_str(p.kind)}", f"description = {_toml_str(p.description)}",
+                  f"source = {_toml_str(p.source)}"]
+    return "\n".join(lines) + "\n"
+
+
+def _mjcf_model(path: str):
+    """(model-file text, note) of an MJCF file: the Acrobot form when it has one, else the chain as imported."""
+    import os
+
+    from ..errors import ModelError
+    from ..scenario import file_hash, load_mjcf_cached
+
+    try:
+        mm = load_mjcf_cached(path, file_hash(path))
+        form = "the paper's Acrobot form (eqs. 55-56; c1..c5 fitted to the MJCF, idapbc.plants.mujoco.as_acrobot)"
+    except ModelError as exc:
+        from ..plants.mujoco import load_mjcf
+
+        mm = load_mjcf(path)
+        form = f"the planar chain as imported (it has no Acrobot form: {exc})"
+    friction = [float(v) for v in mm.plant.joint_friction]
+    comment = (f"Written by `idapbc design` from the MJCF file {os.path.basename(path)}, in {form}.")
+    if any(friction):
+        comment += ("\nThe MJCF's joint damping is a plant property this file does not carry: add it with "
+                    f"`idapbc simulate FILE --joint-friction {','.join(f'{v:g}' for v in friction)}`.")
+    return system_toml(mm.system, comment), form
+
+
+def initial_state(design) -> tuple[list[float], str]:
+    """x0 of the written [simulation] and how it was chosen: q_e displaced on the first coordinate by
+    the largest offset of :data:`X0_OFFSETS` (at most half the way to the edge of the design's box)
+    whose start lies in the region the closed loop cannot leave, at rest.
+
+    Started at rest, Hd(x0) = Vd(q0), and Hd does not increase (eq. 4), so the state stays in the
+    connected part of {Vd <= Vd(q0)} around q_e.  When Vd(q0) is below every other critical value of
+    Vd above Vd(q_e) and below Vd's minimum on the boundary of the box (the global analysis of Vd that
+    ``idapbc verify`` runs, :func:`idapbc.design.critical_points.analyse_vd`, on its default box, or
+    the design's box), that part lies inside the box, where the design's checks hold, and holds no
+    critical point of Vd but q_e."""
+    import numpy as np
+
+    from ..design.critical_points import analyse_vd
+
+    s = design.system
+    n = s.n
+    q_e = np.array(design.q_e, dtype=float)
+    unit = s.coordinate_units[0] if s.coordinate_units else ("rad" if s.angles[0] else "m")
+    an = analyse_vd(design)
+    f = _vd_function(design)
+    v_e = float(an.Vd_qe)
+    others = [float(p.Vd) for p in an.points if not p.is_target and p.Vd > v_e + 1e-9 * max(1.0, abs(v_e))]
+    barrier = min(others, default=np.inf)
+    inside = _sublevel_inside(design, an.box)
+    room = 0.5 * (float(an.box[0][1]) - q_e[0])  # half the way to the box's edge at most
+    chosen = None
+    for delta in sorted({min(d, room) for d in X0_OFFSETS}, reverse=True):
+        q0 = q_e.copy()
+        q0[0] += delta
+        if f(q0) < barrier and inside(f(q0)):
+            chosen = delta
+            break
+    delta = chosen if chosen is not None else min(X0_OFFSETS)
+    x0 = [float(v) for v in q_e] + [0.0] * n
+    x0[0] += delta
+    box = "the design's box" if getattr(design, "box", ()) else "the box of `idapbc verify`'s Vd analysis"
+    start = f"x0 = q_e + {delta:.4g} {unit} on {s.q[0].name} (the first coordinate), at rest"
+    gap = "no other critical value" if not np.isfinite(barrier) else f"{barrier - v_e:.4g}"
+    if chosen is not None:
+        why = (f"{start}, the largest of {', '.join(f'{d:g}' for d in X0_OFFSETS)} with Hd(x0) - Vd(q_e) = "
+               f"{f(np.array(x0[:n])) - v_e:.4g} below the lowest other critical value of Vd ({gap} above "
+               f"Vd(q_e)) and {{Vd <= Hd(x0)}} around q_e inside {box}: Hd, non-increasing, keeps the state "
+               "near q_e (larger starts may converge too: try --x0)")
+    else:
+        why = (f"{start}: even this start has Hd(x0) above the lowest other critical value of Vd ({gap} above "
+               f"Vd(q_e)) or {{Vd <= Hd(x0)}} reaching the edge of {box}, so nothing confines the state near q_e; "
+               "choose x0 yourself")
+    return x0, why
+
+
+#: Points per axis of the grid on which :func:`_sublevel_inside` follows the sublevel set of Vd.
+BASIN_GRID = 241
+
+
+def _sublevel_inside(design, box):
+    """``inside(level)``: whether the connected part of {Vd <= level} around q_e stays off the edge of
+    ``box`` (sampled on a :data:`BASIN_GRID`-per-axis grid; n = 2, else always True)."""
+    import numpy as np
+    from scipy import ndimage
+
+    from ..symbolic import numpy_function
+
+    s = design.system
+    if s.n != 2:
+        return lambda level: True
+    axes = [np.linspace(lo, hi, BASIN_GRID) for lo, hi in box]
+    Q = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    with np.errstate(all="ignore"):
+        V = np.broadcast_to(np.asarray(numpy_function([s.q], design.numeric(design.Vd))(Q), dtype=float),
+                            Q.shape[:-1])
+    V = np.where(np.isfinite(V), V, np.inf)
+    ie = tuple(int(np.argmin(np.abs(ax - v))) for ax, v in zip(axes, design.q_e))
+
+    def inside(level: float) -> bool:
+        lab, _ = ndimage.label(V <= level)
+        if lab[ie] == 0:
+            return True  # below the grid's value at q_e: a part smaller than one cell
+        comp = lab == lab[ie]
+        return not (comp[0].any() or comp[-1].any() or comp[:, 0].any() or comp[:, -1].any())
+    return inside
+
+
+def _vd_function(design):
+    import numpy as np
+
+    from ..symbolic import numpy_function
+
+    fn = numpy_function([design.system.q], design.numeric(design.Vd))
+    return lambda q: float(np.asarray(fn(np.asarray(q, dtype=float)), dtype=float))
+
+
+def settle_time(decay_rate: float) -> tuple[float, str]:
+    """t1 of the written [simulation]: ten time constants of the slowest linearised mode, rounded up
+    to 5 s, at least 10 s and at most 1000 s; and how it was chosen."""
+    import math
+
+    if not (decay_rate > 0 and math.isfinite(decay_rate)):
+        return 100.0, "t1 = 100 s: the linearised closed loop has no positive decay rate to size it by"
+    tau = 1.0 / decay_rate
+    t1 = min(1000.0, max(10.0, 5.0 * math.ceil(10.0 * tau / 5.0)))
+    why = (f"t1 = {t1:g} s: ten time constants of the slowest mode of the closed loop linearised at (q_e, 0) "
+           f"(decay rate {decay_rate:.4g} 1/s, time constant {tau:.3g} s), rounded up to 5 s"
+           + (" (capped at 1000 s)" if t1 == 1000.0 and 10 * tau > 1000 else ""))
+    return t1, why
+
+
+def simulation_table(design, decay_rate: float) -> tuple[str, dict]:
+    """The ``[simulation]`` table of a designed file (x0 and t1 with a comment saying how they were chosen)."""
+    x0, why_x0 = initial_state(design)
+    t1, why_t1 = settle_time(decay_rate)
+    import textwrap
+
+    comment = textwrap.wrap(f"Chosen by `idapbc design`: {why_x0}; {why_t1}.", width=100)
+    text = "\n".join(["", *(f"# {line}" for line in comment), "[simulation]",
+                      "x0 = [" + ", ".join(repr(v) for v in x0) + "]", f"t1 = {t1!r}"]) + "\n"
+    return text, {"x0": x0, "t1": t1, "x0_rule": why_x0, "t1_rule": why_t1}
 
 
 def run(args) -> int:
     import json
     import sys
-    import tomllib
 
     import numpy as np
 
@@ -163,50 +424,81 @@ def run(args) -> int:
     from ..errors import DesignError, SimulationInputError
     from ..fileio import atomic_write_text, json_default
     from ..modelfile import load_model, loads_model
+    from ..scenario import file_hash, is_mjcf
     from .options import assignments, floats
 
-    bundle = load_model(args.model)
-    with open(args.model, "rb") as fh:
-        text = fh.read().decode("utf-8")
-    if "design" in tomllib.loads(text):
-        raise DesignError(f"{args.model}: already has a [design] table; give a model with only [system] and "
-                          "[parameters] (and optionally [simulation]) to synthesise one")
+    if args.potential not in POTENTIAL_GAINS:
+        raise SimulationInputError(f"--potential: unknown family {args.potential!r}; the families are "
+                                   f"{', '.join(POTENTIAL_GAINS)} (see 'idapbc design --help')")
+    source = None
+    if is_mjcf(args.model):
+        file_hash(args.model)  # refuses a FIFO, a device or a directory before MuJoCo reads it
+        text, source = _mjcf_model(args.model)
+        bundle = loads_model(text, source=args.model)
+    else:
+        bundle = load_model(args.model)
+        with open(args.model, "rb") as fh:
+            text = fh.read().decode("utf-8")
+        if "design" in _toml_keys(text):
+            raise DesignError(f"{args.model}: already has a [design] table; give a model with only [system] and "
+                              "[parameters] (and optionally [simulation]) to synthesise one")
     system = bundle.system
     q_e = floats(args.qe, "--qe") if args.qe else None
     gains = assignments(args.gain, "--gain")
-    known = GAIN_NAMES if args.method == "constant-md" else ACOSTA_GAINS if args.method == "acosta2005" else \
-        tuple(dict.fromkeys(GAIN_NAMES + ACOSTA_GAINS))
+    own = POTENTIAL_GAINS[args.potential] + ("kv",)
+    known = own if args.method == "constant-md" else ACOSTA_GAINS if args.method == "acosta2005" else \
+        tuple(dict.fromkeys(own + ACOSTA_GAINS))
     for k in gains:
         if k not in known:
-            raise SimulationInputError(f"--gain: unknown gain {k!r}; the synthesis's gains are {', '.join(known)}")
+            raise SimulationInputError(f"--gain: unknown gain {k!r}; the synthesis's gains are {', '.join(known)}"
+                                       + ("" if args.potential == "swing-up" or k not in ("k0", "ku") else
+                                          " (k0, ku are the gains of --potential swing-up)"))
+    if args.method == "acosta2005" and args.potential != "quadratic":
+        raise SimulationInputError(f"--potential {args.potential}: applies to the constant-Md method; acosta2005 "
+                                   "builds its own quadratic Phi (drop --potential or give --method constant-md)")
     summary: dict = {"model": args.model, "system": system.name, "method": args.method,
-                     "method_requested": args.method}
+                     "method_requested": args.method, "potential": args.potential}
+    if source is not None:
+        summary["mjcf"] = source
 
-    def fail(exc):
+    def fail(exc, lines=None):
         if args.json:
             summary.pop("_diags", None)
-            summary.update(feasible=False, reason=str(exc))
+            summary.update(feasible=False, reason=" ".join(lines) if lines else str(exc))
+            if lines:
+                summary["reasons"] = lines[1:]
             sys.stdout.write(json.dumps(summary, default=json_default) + "\n")
 
     report = None
     try:
         design = None
         if args.method in ("auto", "constant-md"):
-            design = _constant_md(system, q_e, gains, summary, args.method)
+            design = _constant_md(system, q_e, gains, summary, args.method, args.potential)
         if design is None:
             summary["method"] = "acosta2005"
             try:
-                design, report = acosta_design(system, q_e=q_e, gains=gains, ode=args.ode)
+                if args.potential != "quadratic":
+                    raise DesignError(f"not tried: acosta2005 builds its own quadratic Phi, not the "
+                                      f"{args.potential} family (drop --potential {args.potential} to try it)")
+                design, report = acosta_design(system, q_e=q_e,
+                                               gains={k: v for k, v in gains.items() if k in ACOSTA_GAINS},
+                                               ode=args.ode)
             except DesignError as exc:
                 if "constant_md" not in summary:
                     raise
-                raise DesignError(f"no IDA-PBC for {system.name}: constant Md: {summary['constant_md']['reason']}; "
-                                  f"Md(q) (acosta2005): {exc}") from None
+                lines = refusal_lines(system, q_e, summary, str(exc))
+                fail(exc, lines)
+                return _refuse(lines)
             summary["rules"] = report.rules
             summary["acosta2005"] = report.as_dict()
         else:
             summary["method"] = "constant-md"
     except (DesignError, SimulationInputError) as exc:
+        if isinstance(exc, DesignError) and summary.get("_diags") and args.method == "constant-md":
+            # every root infeasible: one reason per root (a single reason stays one line)
+            lines = refusal_lines(system, q_e, summary, None)
+            fail(exc, lines)
+            return _refuse(lines)
         fail(exc)
         raise
     diags = summary.pop("_diags", None)
@@ -222,6 +514,12 @@ def run(args) -> int:
         summary.update(J2=str(design.J2[0, 1]), box=[list(b) for b in design.box])
     rules = summary["rules"]
     model_text = text.rstrip("\n") + "\n" + design_table(design, summary)
+    if bundle.x0 is None and bundle.t1 is None and "simulation" not in _toml_keys(text):
+        sim_text, summary["simulation"] = simulation_table(design, summary["decay_rate"])
+        model_text += sim_text
+    else:
+        summary["simulation"] = {"x0": None if bundle.x0 is None else list(bundle.x0), "t1": bundle.t1,
+                                 "x0_rule": "kept from the model file", "t1_rule": "kept from the model file"}
     check = loads_model(model_text, source=args.out or "<design>").design.verify(symbolic=False, samples=64)
     summary["numeric_check_passed"] = check.passed
     if args.out:
@@ -232,6 +530,8 @@ def run(args) -> int:
         sys.stdout.write(json.dumps(summary, allow_nan=False, default=json_default) + "\n")
     else:
         out = sys.stdout if args.out else sys.stderr
+        if source is not None:
+            print(f"MJCF: {source}", file=out)
         if "constant_md" in summary:
             print(f"constant Md: infeasible: {summary['constant_md']['reason']}", file=out)
         for i, d in enumerate(diags or []):
@@ -245,8 +545,20 @@ def run(args) -> int:
             print(f"  {k} = {v:.6g}" + (f"  ({rules[k]})" if k in rules else ""), file=out)
         print(f"  linearised decay rate {summary['decay_rate']:.4g} 1/s; numeric check "
               f"{'passed' if check.passed else 'FAILED'}", file=out)
+        sim = summary["simulation"]
+        print(f"  [simulation] {sim['x0_rule']}; {sim['t1_rule']}", file=out)
         if args.out:
             print(f"wrote {args.out}", file=out)
         else:
             sys.stdout.write(model_text)
     return 0 if check.passed else 1
+
+
+def _toml_keys(text: str) -> set:
+    """Top-level keys of a TOML text (empty when it does not parse: the model loader then says why)."""
+    import tomllib
+
+    try:
+        return set(tomllib.loads(text))
+    except tomllib.TOMLDecodeError:
+        return set()

@@ -86,6 +86,16 @@ def qualify_local_minimum(report, analysis):
     return VerificationReport(report.subject, checks)
 
 
+def mjcf_note(path: str, design, passed: bool) -> str:
+    """Two lines for an MJCF system: which design ``verify`` applied, and why."""
+    gains = ", ".join(f"{p.name} = {float(p.value):g}" for p in design.parameters)
+    fitted = ", ".join(f"{k} = {v:.4g}" for k, v in design.system.values().items() if k in ("c1", "c2", "c3", "c4", "c5"))
+    return (f"design: {design.name} with the paper's §6.2 gains ({gains}), applied to the Acrobot form fitted to "
+            f"the MJCF ({fitted}): an MJCF file gets the library's Acrobot design, derived for the paper's arm\n"
+            f"(verify checks a design, it does not make one; `idapbc design {path} --out designed.toml` synthesises "
+            f"one for this geometry{'' if passed else ', or says why none exists'})\n")
+
+
 def register(sub) -> None:
     from ..registry import systems
 
@@ -103,7 +113,7 @@ def run(args) -> int:
     import sympy as sp
 
     from ..fileio import json_default, safe_text
-    from ..scenario import Scenario, is_model_file
+    from ..scenario import Scenario, is_mjcf, is_model_file
 
     scenario = Scenario.from_model_file(args.system) if is_model_file(args.system) else Scenario(args.system)
     from .. import cache
@@ -146,6 +156,8 @@ def run(args) -> int:
              "control_law": law, "vd_analysis": None if analysis is None else analysis.to_dict(),
              "warnings": [] if analysis is None else list(analysis.warnings)}, allow_nan=False, default=json_default) + "\n")
         return 0 if report.passed else 1
+    if is_mjcf(args.system):
+        print(safe_text(mjcf_note(args.system, design, report.passed)))
     print(safe_text(report.format()))
     if analysis is not None:
         print("\nglobal analysis of Vd (eq. 5 asks only for a local minimum at q_e):")

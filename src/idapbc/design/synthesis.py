@@ -16,13 +16,16 @@ Method (the §6.1 route, generalised):
 4. Feasibility, for each root: Md > 0 for some values of the free entries, and a strict minimum of
    Vd at q_e.  Phi(z) is constant along w, so it cannot change the curvature of Vd along w: a
    minimum needs ``kappa = w^T Hess(Vd_p)(q_e) w = w^T grad f(q_e) > 0`` (f the right-hand side of
-   ``w^T grad Vd = f``), and then ``Phi = k (z - z_e)^2 / 2`` with k large enough gives one.
+   ``w^T grad Vd = f``), and then ``Phi = k (z - z_e)^2 / 2`` with k large enough gives one (or
+   the paper's swing-up family ``k0 cos(z - z_e) + ku (z - z_e)^2 / 2`` with ``ku - k0`` large
+   enough: :data:`POTENTIALS`).
    ``grad Vd(q_e) = 0`` is possible only if ``G_perp grad V(q_e) = 0`` (q_e assignable).
 
 The free entries are searched over a small grid of values of both signs (:data:`GRID`), then
 at random (log-uniform magnitudes).  Gains
-(k, kv) are a default, not a tuning: they make Vd have a minimum and inject damping; check the
-closed loop by simulation.
+(k_z or k0, ku, and kv) are a default, not a tuning: they make Vd have a minimum and inject damping
+(kv maximises the linearised decay rate, :func:`tune_kv`); check the closed loop by simulation.
+:func:`synthesise` has the defaults of ``idapbc design``.
 """
 
 from __future__ import annotations
@@ -149,42 +152,112 @@ def _acrobot_hint(system: MechanicalSystem) -> str:
             f"{b:.4g}")
 
 
-def synthesise(system: MechanicalSystem, *, q_e: Sequence[float] | None = None, method: str = "constant-md",
-               kv: float = 1.0, k_z: float | None = None, gains: dict | None = None) -> IDAPBCDesign:
-    """IDA-PBC for a system with n = 2, m = 1.
+#: The families of Phi(z), the free part of Vd (``potential`` of :func:`synthesise`,
+#: ``idapbc design --potential``), with their gains.
+POTENTIALS = {
+    "quadratic": "Phi(z) = k_lin (z - z_e) + k_z (z - z_e)^2 / 2 (gains k_z, kv)",
+    "swing-up": "Phi(z) = k_lin (z - z_e) + k0 cos(z - z_e) + ku (z - z_e)^2 / 2, the family of the paper's "
+                "Acrobot Vd (§6.1, eq. 57), z scaled so that its coefficient of the unactuated coordinate is 1 "
+                "(gains k0, ku, kv)",
+}
+#: Gains of each family (besides kv, and k_lin, which grad Vd(q_e) = 0 fixes).
+POTENTIAL_GAINS = {"quadratic": ("k_z",), "swing-up": ("k0", "ku")}
+#: ``ku / (ku - k0)`` of the swing-up family's default gains: the paper's §6.2 ratio (k0 = -350, ku = 10).
+SWING_UP_KU_SHARE = 10.0 / 360.0
 
-    ``method``: ``"constant-md"`` (module docstring), ``"acosta2005"`` (Md(q_r) and J2(q, p),
-    :func:`idapbc.design.acosta.acosta_design`; ``gains`` overrides its kappa, m0, k_z, kv, whose
-    defaults come from the linearisation; ``kv`` is not used there) or ``"auto"`` (constant Md when
-    feasible, else acosta2005).  For constant Md, ``k_z`` (default: twice the smallest value giving
-    a strict minimum of Vd) must exceed that minimum; call :func:`diagnose` for the per-root report.
+
+def gain_rules(potential: str = "quadratic", given=()) -> dict[str, str]:
+    """How each gain of a constant-Md design was chosen, in words (``rules`` of ``idapbc design
+    --json``): ``given`` names the gains the caller set."""
+    if potential not in POTENTIALS:
+        raise DesignError(f"unknown potential family {potential!r}; the families are {', '.join(POTENTIALS)}")
+    user = "user (--gain)"
+    rules = {"k_lin": "fixed by grad Vd(q_e) = 0"}
+    if potential == "quadratic":
+        rules["k_z"] = user if "k_z" in given else "default: twice the smallest k_z with Hess Vd(q_e) > 0"
+    else:
+        rules["k0"] = user if "k0" in given else ("default: -(1 - 1/36) x twice the smallest Phi''(z_e) with "
+                                                  "Hess Vd(q_e) > 0 (the paper's ratio k0 : ku = -350 : 10)")
+        rules["ku"] = user if "ku" in given else ("default: 1/36 x twice the smallest Phi''(z_e) with Hess Vd(q_e) "
+                                                  "> 0 (the paper's ratio k0 : ku = -350 : 10)")
+    rules["kv"] = user if "kv" in given else \
+        "default: maximises the decay rate of the linearised closed loop (log grid 0.01..1000)"
+    return rules
+
+
+def synthesise(system: MechanicalSystem, *, q_e: Sequence[float] | None = None, method: str = "auto",
+               kv: float | None = None, k_z: float | None = None, gains: dict | None = None,
+               potential: str = "quadratic", ode: str = "auto") -> IDAPBCDesign:
+    """IDA-PBC for a system with n = 2, m = 1: the Python route to ``idapbc design``, with the
+    command's defaults (the same call gives the same design as the command without options).
+
+    Parameters
+    ----------
+    system: the :class:`MechanicalSystem` (n = 2 coordinates, m = 1 input).
+    q_e: the target equilibrium (default the origin); it must be assignable
+        (``G_perp grad V(q_e) = 0``).
+    method: ``"auto"`` (default, as ``idapbc design``: constant Md when a root of the direction
+        conditions is feasible, else acosta2005), ``"constant-md"`` (the module docstring; raises
+        when no root is feasible) or ``"acosta2005"`` (Md(q_r) and J2(q, p),
+        :func:`idapbc.design.acosta.acosta_design`).
+    kv: the damping-injection gain Kv.  Default None: the value of :data:`KV_GRID` that maximises
+        the decay rate of the closed loop linearised at (q_e, 0) (:func:`tune_kv`; acosta2005
+        tunes it with its other gains).
+    k_z: the stiffness of the quadratic Phi (default: twice the smallest value that gives Vd a
+        strict minimum at q_e; a smaller value raises :class:`DesignError` naming the bound).
+    gains: overrides by name, as ``idapbc design --gain NAME=VALUE``: ``k_z``, ``kv`` (quadratic),
+        ``k0``, ``ku``, ``kv`` (swing-up), or acosta2005's ``kappa``, ``m0``, ``k_z``, ``kv``;
+        ``kv`` and ``k_z`` above are shorthands for the same entries.
+    potential: the family of Phi(z), the free part of Vd (:data:`POTENTIALS`): ``"quadratic"``
+        (default) or ``"swing-up"``, the paper's ``k0 cos(z) + ku z^2 / 2``, whose default gains
+        split twice the smallest admissible curvature ``Phi''(z_e) = ku - k0`` in the paper's ratio
+        ``k0 : ku = -350 : 10``.  Constant Md only (acosta2005 builds its own quadratic Phi).
+    ode: acosta2005 only: how the kinetic-energy ODE is solved (``"auto"``, ``"symbolic"``,
+        ``"numeric"``; ``idapbc design --ode``).
+
+    Returns the :class:`IDAPBCDesign` (a :class:`~idapbc.design.acosta.BoxedDesign` for
+    acosta2005).  Call :func:`diagnose` for the per-root report of the constant-Md method.
     Raises :class:`DesignError` with the reasons when no design is feasible.
     """
     if method in ("acosta2005", "auto"):
-        return synthesise_auto(system, q_e=q_e, method=method, kv=kv, k_z=k_z, gains=gains)[0]
-    design, _ = _synthesise(system, q_e=q_e, method=method, kv=kv, k_z=k_z)
+        return synthesise_auto(system, q_e=q_e, method=method, kv=kv, k_z=k_z, gains=gains, potential=potential,
+                               ode=ode)[0]
+    design, _ = _synthesise(system, q_e=q_e, method=method, gains=_merged(gains, kv, k_z), potential=potential)
     return design
 
 
+def _merged(gains, kv, k_z) -> dict:
+    out = dict(gains or {})
+    for name, v in (("kv", kv), ("k_z", k_z)):
+        if v is not None:
+            out.setdefault(name, v)
+    return out
+
+
 def synthesise_auto(system: MechanicalSystem, *, q_e: Sequence[float] | None = None, method: str = "auto",
-                    kv: float = 1.0, k_z: float | None = None, gains: dict | None = None):
+                    kv: float | None = None, k_z: float | None = None, gains: dict | None = None,
+                    potential: str = "quadratic", ode: str = "auto"):
     """``(design, method_used, constant_md_reason, acosta_report)`` for ``method`` "auto" or
-    "acosta2005" (see :func:`synthesise`); ``constant_md_reason`` is why constant Md was not used
-    (None when it was, or when acosta2005 was asked for)."""
+    "acosta2005" (parameters as :func:`synthesise`); ``constant_md_reason`` is why constant Md was
+    not used (None when it was, or when acosta2005 was asked for)."""
     from .acosta import acosta_design
 
+    if potential not in POTENTIALS:
+        raise DesignError(f"unknown potential family {potential!r}; the families are {', '.join(POTENTIALS)}")
+    allg = _merged(gains, kv, k_z)
     reason = None
     if method == "auto":
         try:
-            design, _ = _synthesise(system, q_e=q_e, method="constant-md", kv=kv, k_z=k_z)
+            design, _ = _synthesise(system, q_e=q_e, method="constant-md", gains=allg, potential=potential)
             return design, "constant-md", None, None
         except DesignError as exc:
             reason = str(exc)
-    acosta_gains = dict(gains or {})
-    if k_z is not None:
-        acosta_gains.setdefault("k_z", k_z)
+    acosta_gains = {k: v for k, v in allg.items() if k in ("kappa", "m0", "k_z", "kv")}
     try:
-        design, report = acosta_design(system, q_e=q_e, gains=acosta_gains)
+        if potential != "quadratic":
+            raise DesignError(f"the {potential} family of Phi applies to the constant-Md method only; acosta2005 "
+                              "builds its own quadratic Phi (give potential 'quadratic')")
+        design, report = acosta_design(system, q_e=q_e, gains=acosta_gains, ode=ode)
     except DesignError as exc:
         if reason is None:
             raise
@@ -264,9 +337,20 @@ def _roots(system, q_e):
     return [d for d, *_ in out], out
 
 
-def _synthesise(system, *, q_e, method, kv, k_z=None):
+def _synthesise(system, *, q_e, method, gains=None, potential="quadratic"):
     if method != "constant-md":
         raise DesignError(f"method must be 'auto', 'constant-md' or 'acosta2005', got {method!r}")
+    if potential not in POTENTIALS:
+        raise DesignError(f"unknown potential family {potential!r}; the families are {', '.join(POTENTIALS)}")
+    gains = dict(gains or {})
+    known = POTENTIAL_GAINS[potential] + ("kv",)
+    wrong = sorted(set(gains) - set(known))
+    if wrong:
+        raise DesignError(f"gain(s) {', '.join(wrong)} do not belong to the constant-Md design with the {potential} "
+                          f"Phi, whose gains are {', '.join(known)}")
+    for name, v in gains.items():
+        if not np.isfinite(v):
+            raise DesignError(f"gain {name} must be a finite number, got {v!r}")
     q_e = _qe(system, q_e)
     diags, full = _roots(system, q_e)
     feasible = [item for item in full if item[0].feasible]
@@ -279,8 +363,13 @@ def _synthesise(system, *, q_e, method, kv, k_z=None):
     Md = Md.xreplace(psub)
     Vd_p = sol.particular.xreplace(psub)
     z = sol.homogeneous[0]
-    at = dict(zip(system.q, q_e))
     num = system.nominal_subs() | {p.symbol: p.value for p in params}
+    if potential == "swing-up":  # cos(z) is not scale-free: z's coefficient of the unactuated coordinate is 1
+        gp = np.array(system.G_perp.subs(system.nominal_subs()), dtype=float).ravel()
+        order = sorted(range(system.n), key=lambda i: -abs(gp[i]))
+        coef = next((sp.diff(z, system.q[i]) for i in order if float(sp.diff(z, system.q[i]).subs(num)) != 0), 1)
+        z = sp.expand(z / coef)
+    at = dict(zip(system.q, q_e))
     a = np.array([float(sp.diff(z, q).subs(num)) for q in system.q])
     z_e = float(z.subs(at).subs(num))
     g_p = np.array(gradient(Vd_p, system.q).subs(at).subs(num), dtype=float).ravel()
@@ -289,20 +378,49 @@ def _synthesise(system, *, q_e, method, kv, k_z=None):
     adj = np.array([[H_p[1, 1], -H_p[0, 1]], [-H_p[1, 0], H_p[0, 0]]])
     k_min = max(0.0, -np.linalg.det(H_p) / float(a @ adj @ a))
     k = 2.0 * k_min if k_min > 0 else max(abs(np.trace(H_p)), 1e-6)
-    if k_z is not None:
-        if not (np.isfinite(k_z) and k_z > k_min and k_z > 0):
-            raise DesignError(f"k_z = {k_z:g} gives Vd no strict minimum at q_e: it must be > {max(k_min, 0.0):.6g} "
-                              f"(the Hessian of Vd is positive definite iff k_z > {k_min:.6g} and k_z > 0)")
-        k = float(k_z)
-    params += [Parameter("k_z", k, "J", "gain of Phi(z) = k_z (z - z_e)^2 / 2 (twice the minimum)", _SRC, "positive"),
-               Parameter("k_lin", k1, "J", "linear term of Phi, from grad Vd(q_e) = 0", _SRC),
-               Parameter("kv", kv, "1", "damping injection gain Kv", _SRC, "positive")]
-    ks, k1s, kvs = (p.symbol for p in params[-3:])
-    Vd = Vd_p + k1s * (z - z_e) + ks * (z - z_e) ** 2 / 2
+    bound = (f"(the Hessian of Vd is positive definite iff Phi''(z_e) > {k_min:.6g} and Phi''(z_e) > 0)")
+    if potential == "quadratic":
+        if "k_z" in gains:
+            k_z = float(gains["k_z"])
+            if not (k_z > k_min and k_z > 0):
+                raise DesignError(f"k_z = {k_z:g} gives Vd no strict minimum at q_e: it must be > "
+                                  f"{max(k_min, 0.0):.6g} (the Hessian of Vd is positive definite iff k_z > "
+                                  f"{k_min:.6g} and k_z > 0)")
+            k = k_z
+        params += [Parameter("k_z", k, "J", "gain of Phi(z) = k_z (z - z_e)^2 / 2 (twice the minimum)", _SRC,
+                             "positive")]
+    else:
+        k0 = float(gains.get("k0", -(1.0 - SWING_UP_KU_SHARE) * k))
+        ku = float(gains.get("ku", SWING_UP_KU_SHARE * k))
+        if not (ku - k0 > k_min and ku - k0 > 0):
+            raise DesignError(f"k0 = {k0:g}, ku = {ku:g} give Vd no strict minimum at q_e: Phi''(z_e) = ku - k0 = "
+                              f"{ku - k0:g} must be > {max(k_min, 0.0):.6g} {bound}")
+        params += [Parameter("k0", k0, "J", "gain of the cos(z - z_e) term of Phi (swing-up family, eq. 57)", _SRC),
+                   Parameter("ku", ku, "J", "gain of the (z - z_e)^2 / 2 term of Phi (swing-up family, eq. 57)",
+                             _SRC)]
+    kv = gains.get("kv")
+    if kv is not None and not kv > 0:
+        raise DesignError(f"kv = {kv:g}: the damping gain must be > 0")
+    params += [Parameter("k_lin", k1, "J", "linear term of Phi, from grad Vd(q_e) = 0", _SRC),
+               Parameter("kv", 1.0 if kv is None else float(kv), "1", "damping injection gain Kv", _SRC, "positive")]
+    k1s, kvs = params[-2].symbol, params[-1].symbol
+    dz = z - z_e
+    if potential == "quadratic":
+        Vd = Vd_p + k1s * dz + params[-3].symbol * dz ** 2 / 2
+    else:
+        k0s, kus = params[-4].symbol, params[-3].symbol
+        Vd = Vd_p + k1s * dz + k0s * sp.cos(dz) + kus * dz ** 2 / 2
     consts = (("md11", Md[0, 0]), ("kappa", diag.kappa.xreplace(psub)))
     consts += (("k_z_min", sp.Float(k_min)),)
     design = IDAPBCDesign(system, Md, Vd, sp.Matrix([[kvs]]), None, q_e, tuple(params), consts,
-                          name=f"constant-Md IDA-PBC for {system.name} (synthesised)")
+                          name=f"constant-Md IDA-PBC for {system.name} (synthesised"
+                               + (", swing-up Phi)" if potential == "swing-up" else ")"))
+    if kv is None:
+        import dataclasses
+
+        tuned, _ = tune_kv(design)
+        design = dataclasses.replace(design, parameters=tuple(
+            dataclasses.replace(p, value=float(tuned)) if p.name == "kv" else p for p in design.parameters))
     return design, diags
 
 

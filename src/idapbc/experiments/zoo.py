@@ -90,39 +90,76 @@ def _finite(sol, attr):
     return np.asarray(sol.t)[ok], y[ok]
 
 
-def figure(name: str, runs: list[dict], path: str) -> str:
-    """q, p, u and the storage against t, one column per run; verdicts in the titles."""
-    k = len(runs)
-    fig, axes = subplots(4, k, figsize=(4.2 * k, 8.5), sharex="col", squeeze=False)
+#: Figure labels of the controllers of :data:`RUNS`.
+_CONTROLLER_TEXT = {"ida-pbc": "IDA-PBC", "adaptive-friction-ce": "Prop. 1 (CE, $\\Psi_1 = 0$)"}
+
+
+def _run_label(m: dict, system) -> str:
+    """A run's legend entry: controller, friction with its unit, verdict."""
+    from ..plotting import friction_text
+
+    ctrl = _CONTROLLER_TEXT.get(m["controller"], m["controller"])
+    fr = f"friction {friction_text(m['friction'], system)}" if m["friction"] else "no friction"
+    return f"{ctrl}, {fr}: {m['verdict']} (final $|q - q_e|$ = {m['final_error']:.2g})"
+
+
+def draw(name: str, runs: list[dict]):
+    """The figure of one zoo system (a :class:`~matplotlib.figure.Figure`; :func:`figure` saves it):
+    one panel per quantity with its unit (each q_i beside its p_i, then each input u_j and each
+    storage, H_d and H_z apart), the runs overlaid in the line styles of
+    :data:`idapbc.plotting.ROLE_STYLES`, q_e dotted, one legend below the panels."""
+    import math
+
+    from ..plotting import legend_below, quantity_units, reference_line, storage_label, style
+
     s = runs[0]["system"]
-    qn = [math_label(c.name) for c in s.q]
-    pn = [math_label(c.name) for c in s.p]
-    for j, run in enumerate(runs):
-        m, sol = run["metrics"], run["solution"]
-        col = axes[:, j]
-        t, q = _finite(sol, "q")
-        for i in range(s.n):
-            col[0].plot(t, q[:, i], label=qn[i])
-            col[0].axhline(float(run["q_e"][i]), color=f"C{i}", ls=":", lw=0.8)
-        t, p = _finite(sol, "p")
-        for i in range(s.n):
-            col[1].plot(t, p[:, i], label=pn[i])
-        t, u = _finite(sol, "u")
-        for i in range(u.shape[1]):
-            col[2].plot(t, u[:, i], label=f"$u_{i + 1}$")
-        t, H = _finite(sol, "Hd")
-        col[3].plot(t, H, color="black", label=m["storage_name"])
-        col[0].set_title(f"{m['label']}\n{m['verdict']}, final |q - q_e| = {m['final_error']:.2g}", fontsize=9)
-        for ax, what in zip(col, ("q", "p", "u", "storage")):
-            ax.grid(True, alpha=0.3)
-            ax.legend(fontsize=7, loc="best")
-            if j == 0:
-                ax.set_ylabel(what)
-        col[3].set_xlabel("$t$ [s]")
+    units = quantity_units(s)
+    n, m = s.n, runs[0]["solution"].u.shape[1]
+    storages = list(dict.fromkeys(storage_label(r["solution"].storage_name) for r in runs))
+    bottom = [("u", j) for j in range(m)] + [("storage", lab) for lab in storages]
+    nrows = n + math.ceil(len(bottom) / 2)
+    fig, axes = subplots(nrows, 2, figsize=(8.4, 1.75 * nrows + 1.4), sharex=True, squeeze=False)
+    panels: list[tuple] = [("q", i, axes[i, 0]) for i in range(n)] + [("p", i, axes[i, 1]) for i in range(n)]
+    cells = [axes[n + k // 2, k % 2] for k in range(2 * (nrows - n))]
+    panels += [(kind, key, ax) for (kind, key), ax in zip(bottom, cells)]
+    for ax in cells[len(bottom):]:
+        ax.set_visible(False)
+    for kind, key, ax in panels:
+        for run in runs:
+            sol, st = run["solution"], style(run["metrics"]["role"])
+            label = _run_label(run["metrics"], s)
+            if kind == "storage":
+                if storage_label(sol.storage_name) != key:
+                    continue
+                t, y = _finite(sol, "Hd")
+            else:
+                t, y = _finite(sol, kind)
+                y = y.reshape(len(t), -1)[:, key]
+            ax.plot(t, y, label=label, **st)
+        if kind == "q":
+            reference_line(ax, float(runs[0]["q_e"][key]), "$q_e$ (target)")
+            ax.set_ylabel(f"{math_label(s.q[key].name)} [{units['q'][key]}]")
+        elif kind == "p":
+            ax.set_ylabel(f"{math_label(s.p[key].name)} [{units['p'][key]}]")
+        elif kind == "u":
+            ax.set_ylabel(f"$u_{{{key + 1}}}$ [{units['u'][key]}]")
+        else:
+            ax.set_ylabel(f"{key} [{units['storage']}]")
+        ax.grid(True, alpha=0.3)
+    for col in range(2):
+        shown = [axes[r, col] for r in range(nrows) if axes[r, col].get_visible()]
+        shown[-1].set_xlabel("$t$ [s]")
+        shown[-1].xaxis.set_tick_params(labelbottom=True)
     x0 = ", ".join(f"{v:g}" for v in runs[0]["metrics"]["x0"])
-    fig.suptitle(f"{name}: x0 = ({x0}) (our choice, not the publication's), "
-                 f"t1 = {runs[0]['metrics']['t1']:g} s; dotted: q_e", fontsize=10)
-    return save_figure(fig, path)
+    fig.suptitle(f"{name}: $x_0$ = ({x0}) (our choice, not the publication's), "
+                 f"$t_1$ = {runs[0]['metrics']['t1']:g} s", fontsize=10)
+    legend_below(fig, [ax for _, _, ax in panels], ncols=1)
+    return fig
+
+
+def figure(name: str, runs: list[dict], path: str) -> str:
+    """Draw (:func:`draw`) and save the figure of one zoo system; returns ``path``."""
+    return save_figure(draw(name, runs), path)
 
 
 def make_claims(name: str, rows: list[dict]) -> list[Claim]:
@@ -220,8 +257,9 @@ def report_markdown(payload: dict) -> str:
                   "inside the design's box, or not compact (Vd bounded along a direction), the claim has no "
                   "certificate from this x0 (docs/adaptive-general.md, \"Where Prop. 1 certifies nothing\")."]
     lines += ["", "## Claims", "", claims_table(payload["claims"]), "", "## Figures", "",
-              "One figure per system: q, p, u and the storage (Hd for ida-pbc, H_z for Prop. 1) against t, one "
-              "column per run, the verdict in each column's title. The initial state is ours, not the "
+              "One figure per system: each coordinate q_i beside its momentum p_i, then each input u_j and "
+              "each storage (Hd for ida-pbc, H_z for Prop. 1, in separate panels) against t, with units; the runs "
+              "overlaid, their verdicts in the legend below. The initial state is ours, not the "
               "publication's.", ""]
     for name, fname in payload["figures"].items():
         lines += [f"![{name}]({fname})", ""]
