@@ -12,7 +12,8 @@ def test_parse(text, kind):
     assert parse_scheduler(text).kind == kind
 
 
-@pytest.mark.parametrize("text", ["local:0", "local:x", "local", "http://x", "cluster", "local:99999"])
+@pytest.mark.parametrize("text", ["local:0", "local:x", "local", "http://x", "cluster", "local:99999", "local:64",
+                                  "inproc://x", "tls://127.0.0.1:8786", "tcp://host-without-port"])
 def test_bad_scheduler_is_one_line_error(text):
     with pytest.raises(SweepError) as err:
         parse_scheduler(text)

@@ -5,7 +5,8 @@
 * ``None`` or ``"inprocess"``: chunks run one after another in this process;
 * ``"local:N"``: an embedded :class:`distributed.LocalCluster` with N single-threaded worker
   processes, started and stopped around the sweep;
-* ``"tcp://HOST:PORT"`` (or ``tls://``): an existing Dask scheduler.
+* ``"tcp://HOST:PORT"``: an existing Dask scheduler (``tls://`` needs credentials idapbc does
+  not take, ``inproc://`` exists only inside one process: both are refused).
 
 Chunks are tasks.  Each task receives only plain data (the sweep's serialised description and
 the chunk index), rebuilds what it needs, and returns the chunk's arrays to the client, which
@@ -26,7 +27,8 @@ from typing import Any
 from .errors import SweepError
 
 _LOCAL = re.compile(r"^local:(\d+)$")
-_REMOTE = re.compile(r"^(tcp|tls|inproc)://\S+$")
+_REMOTE = re.compile(r"^tcp://[^\s/:]+:\d{1,5}$")
+_OTHER = re.compile(r"^(tls|inproc|ucx|ws|wss)://")
 
 
 @dataclass(frozen=True)
@@ -57,12 +59,19 @@ def parse_scheduler(text: str | None) -> Scheduler:
         raise SweepError(f"scheduler must be a string such as 'local:2' or 'tcp://host:8786', got {text!r}")
     m = _LOCAL.match(text)
     if m:
-        n = int(m.group(1))
-        if not 1 <= n <= 1024:
-            raise SweepError(f"scheduler local:N needs 1 <= N <= 1024 workers, got {n}")
+        import os
+
+        n, cores = int(m.group(1)), os.cpu_count() or 1
+        if not 1 <= n <= 2 * cores:
+            raise SweepError(f"scheduler local:N needs 1 <= N <= {2 * cores} workers on this machine ({cores} cores; "
+                             f"each worker holds its own compiled loop), got {n}")
         return Scheduler("local", workers=n)
     if _REMOTE.match(text):
         return Scheduler("remote", address=text)
+    if _OTHER.match(text):
+        raise SweepError(f"scheduler {text!r}: only tcp://HOST:PORT schedulers are supported (tls:// needs "
+                         "credentials idapbc does not take, inproc:// lives in one process); use local:N or a "
+                         "tcp:// address, e.g. through an SSH tunnel")
     raise SweepError(f"scheduler {text!r} not understood; use 'inprocess', 'local:N' or 'tcp://HOST:PORT'")
 
 
