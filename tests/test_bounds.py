@@ -37,3 +37,23 @@ def test_a_pole_of_the_inertia_at_the_origin_is_refused(tmp_path, capsys):
     assert main(["verify", str(path)]) == 2
     err = capsys.readouterr().err
     assert "not positive definite" in err and "'q1': 0.0" in err
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "format-true", "deep", "huge-int"])
+def test_hostile_scenario_files_are_one_line_errors(kind, tmp_path, capsys):
+    import os
+
+    path = tmp_path / "s.json"
+    if kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "dev-zero":
+        os.symlink("/dev/zero", path)
+    elif kind == "format-true":
+        path.write_text('{"format": true, "system": "acrobot"}')
+    elif kind == "deep":
+        path.write_text("[" * 100000 + "]" * 100000)
+    else:
+        path.write_text('{"system": "acrobot", "t1": ' + "9" * 500 + "}")
+    assert main(["simulate", "--scenario", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("idapbc: error:"), err

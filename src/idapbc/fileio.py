@@ -18,6 +18,39 @@ MEMORY_SHARE = 0.25
 _CONTROL = {c: f"\\x{c:02x}" for c in [*range(0x00, 0x20), *range(0x7F, 0xA0)] if c not in (0x09, 0x0A)}
 
 
+def read_input_file(path: str, *, limit: int, what: str, error=ValueError) -> bytes:
+    """The bytes of an input file that must be a regular file of at most ``limit`` bytes: a FIFO,
+    device or directory is refused at once (never opened for a blocking read), and a longer file
+    (``/dev/zero`` behind a symlink included) is refused after ``limit + 1`` bytes."""
+    import stat
+
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise error(f"{what}: cannot read {path} ({exc.strerror or exc})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise error(f"{what}: {path} is not a regular file (a FIFO, device or directory); give a file")
+        if st.st_size > limit:
+            raise error(f"{what}: {path} is {st.st_size} bytes; at most {limit} are read")
+        chunks, left = [], limit + 1
+        while left > 0:
+            b = os.read(fd, min(left, 1 << 20))
+            if not b:
+                break
+            chunks.append(b)
+            left -= len(b)
+        data = b"".join(chunks)
+        if len(data) > limit:
+            raise error(f"{what}: {path} is longer than {limit} bytes")
+        return data
+    except OSError as exc:
+        raise error(f"{what}: cannot read {path} ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+
+
 def safe_text(text) -> str:
     """``text`` with every C0/C1 control character (ESC, BEL, CR, DEL...) but newline and tab
     written as a ``\\x..`` escape, so that names from a model file cannot drive the terminal."""

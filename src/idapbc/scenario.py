@@ -252,7 +252,7 @@ class Scenario:
             raise SimulationInputError(f"scenario: expected a mapping, got {type(data).__name__}")
         data = dict(data)
         fmt = data.pop("format", FORMAT)
-        if fmt != FORMAT:
+        if type(fmt) is not int or fmt != FORMAT:  # True == 1 in Python: a bool is not a format number
             raise SimulationInputError(f"format: this idapbc reads scenario format {FORMAT}, got {fmt!r}")
         known = {f.name for f in fields(cls)}
         bad = sorted(set(data) - known)
@@ -260,18 +260,20 @@ class Scenario:
             raise SimulationInputError(f"scenario: unknown field(s) {', '.join(bad)}; known: {', '.join(sorted(known))}")
         if "system" not in data:
             raise SimulationInputError("system: a scenario needs a system (a registered name or a model file)")
-        return cls(**data)
+        try:
+            return cls(**data)
+        except (OverflowError, RecursionError) as exc:
+            raise SimulationInputError(f"scenario: a value is out of range or nested too deeply ({exc})") from None
 
     @classmethod
     def from_file(cls, path: str) -> Scenario:
         """A scenario file (``.json`` or ``.toml``), or an earlier ``--json`` output with a
         ``scenario`` key."""
+        from .fileio import read_input_file
+
         path = str(path)
-        try:
-            with open(path, "rb") as fh:
-                raw = fh.read()
-        except OSError as exc:
-            raise SimulationInputError(f"scenario: cannot read {path} ({exc.strerror})") from None
+        # a scenario is small; an earlier --json output carries its trajectory too (64 MiB is ample)
+        raw = read_input_file(path, limit=64 * 2 ** 20, what="scenario", error=SimulationInputError)
         if path.endswith(".toml"):
             import tomllib
 
@@ -284,6 +286,8 @@ class Scenario:
                 data = json.loads(raw)
             except (json.JSONDecodeError, UnicodeDecodeError) as exc:
                 raise SimulationInputError(f"scenario: {path} is not valid JSON ({exc})") from None
+            except RecursionError:
+                raise SimulationInputError(f"scenario: {path} is nested too deeply to be a scenario") from None
         if isinstance(data, Mapping) and "scenario" in data:
             data = data["scenario"]
         elif isinstance(data, Mapping) and "system" not in data:
