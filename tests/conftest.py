@@ -6,11 +6,14 @@ import tempfile
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
-# Hermetic: one artefact and compile cache per test run (never the developer's ~/.cache/idapbc),
-# shared by the subprocesses the tests start; removed at the end of the run.
-_CACHE = tempfile.mkdtemp(prefix="idapbc-test-cache-")
-os.environ["IDAPBC_CACHE_DIR"] = _CACHE
-os.environ.pop("IDAPBC_NO_CACHE", None)
+# IDAPBC_TEST_CACHE_DIR=fresh: one artefact and compile cache for this test run alone (shared by
+# the subprocesses the tests start, removed at the end). The default keeps the user's cache: a
+# cold cache makes the suite several times slower (every design derived, every program compiled).
+_CACHE = None
+if os.environ.get("IDAPBC_TEST_CACHE_DIR") == "fresh":
+    _CACHE = tempfile.mkdtemp(prefix="idapbc-test-cache-")
+    os.environ["IDAPBC_CACHE_DIR"] = _CACHE
+    os.environ.pop("IDAPBC_NO_CACHE", None)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -85,7 +88,7 @@ def pytest_sessionfinish(session):
     for name in ("stdout", "stderr"):
         if name in _REPRODUCE:
             _REPRODUCE[name].close()
-    if not hasattr(session.config, "workerinput"):
+    if _CACHE is not None and not hasattr(session.config, "workerinput"):
         shutil.rmtree(_CACHE, ignore_errors=True)
 
 
