@@ -57,3 +57,14 @@ def test_hostile_scenario_files_are_one_line_errors(kind, tmp_path, capsys):
     assert main(["simulate", "--scenario", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("idapbc: error:"), err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--sample-period", "2.5e-6", "--t1", "20"], "8000000 periods"),
+    (["--controller", "adaptive-friction", "--estimator", "concurrent", "--est-record-every", "1e-6", "--t1", "1"],
+     "recording periods"),
+])
+def test_period_options_that_would_run_for_hours_are_refused(argv, needle, capsys):
+    assert main(["simulate", "acrobot", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err

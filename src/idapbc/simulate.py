@@ -215,6 +215,8 @@ def _solution(out: dict, plant: Plant, controller: Controller, loop: CompiledLoo
 
 # --------------------------------------------------------------------------- sampled data
 
+#: The most sample periods a sampled-data run integrates (one adaptive solve per period).
+MAX_PERIODS = 1_000_000
 _CHUNK = 128  # periods per jitted scan (one compilation per loop and options, whatever T)
 _sampled = Memo()
 
@@ -315,7 +317,7 @@ def simulate_sampled(plant: Plant, controller: Controller, start: np.ndarray, t0
     std, seed = _noise_spec(noise)
     T = float(sample_period)
     N = int(math.ceil((t1 - t0) / T - 1e-9))
-    if N > 10_000_000:
+    if N > MAX_PERIODS:  # one solve per period: beyond this a run takes hours
         raise SimulationInputError(f"sample_period = {T:g} gives {N} periods over [{t0:g}, {t1:g}]; use a larger period")
     n = plant.system.n
     loop = compile_loop(plant, controller)

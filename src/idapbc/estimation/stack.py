@@ -24,6 +24,9 @@ from ..errors import SimulationInputError
 from ..simulate import Solution, simulate
 from ..symbolic import Matrix, numpy_function
 
+#: The most recording periods :func:`simulate_with_stack` integrates (one solve each).
+MAX_SEGMENTS = 20_000
+
 
 def _lam_min(S):
     return float(np.linalg.eigvalsh(S).min()) if S.size else 0.0
@@ -66,6 +69,12 @@ def simulate_with_stack(plant, controller, x0, t1: float, *, xi0=None, samples_p
     iS = [names.index(v.name) for v in est.S]
     iSy = [names.index(v.name) for v in est.S_y]
     dt = est.record_every
+    segments = (t1 - 0.0) / dt
+    if segments > MAX_SEGMENTS:  # one integration per recording period: more is hours of work
+        from ..errors import GainError
+
+        raise GainError(f"record_every = {dt:g} s gives {segments:.3g} recording periods over [0, {t1:g}]; at most "
+                        f"{MAX_SEGMENTS} are run: give a larger record_every (e.g. {t1 / 1000:g})")
     t, x, xi = 0.0, np.asarray(x0, float), np.asarray(controller.default_xi0() if xi0 is None else xi0, float)
     stack: list = []
     parts: list = []
