@@ -118,7 +118,8 @@ def test_damaged_chunk_is_an_error_not_a_traceback_when_loading(base, tmp_path):
     out = tmp_path / "copy"
     shutil.copytree(base["out"], out)
     stored = json.loads((out / "manifest.json").read_text())["spec"]
-    spec = SweepSpec(stored["scenario"], n=4, chunk_size=2, params=(parse_range("c4=1:3", "p"),))
+    spec = SweepSpec(stored["scenario"], n=4, chunk_size=2, params=(parse_range("c4=1:3", "p"),),
+                     engine=stored.get("engine", "jax"))  # the engine that ran (the CLI's default is auto)
     assert spec.to_dict() == stored
     load_results(str(out), spec)
     _flip(out / "chunks" / "chunk_00001.npz", 0.02)  # in the zip headers: BadZipFile before
