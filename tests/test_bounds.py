@@ -68,3 +68,14 @@ def test_period_options_that_would_run_for_hours_are_refused(argv, needle, capsy
     assert main(["simulate", "acrobot", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_abs_in_vd_is_a_one_line_refusal_not_a_traceback(tmp_path, capsys):
+    from pathlib import Path
+
+    text = (Path(__file__).parent / "data" / "two-pendulums.toml").read_text()
+    path = tmp_path / "absvd.toml"
+    path.write_text(text.replace('Vd = "k*(q1**2 + q2**2)/2"', 'Vd = "k*(abs(q1) + q1**2 + q2**2)/2"'))
+    assert main(["verify", str(path)]) in (1, 2)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "DiracDelta" in err and "smooth" in err

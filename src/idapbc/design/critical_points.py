@@ -24,6 +24,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import sympy as sp
 
 from ..errors import DesignError
 from ..rest_points import EIG_TOL, classify_hessian
@@ -156,8 +157,18 @@ def vd_functions(design, overrides: Mapping[str, float] | None = None):
     s = design.system
     Vd = design.numeric(design.Vd, overrides)
     f = numpy_function([s.q], Vd)
-    g = numpy_function([s.q], gradient(Vd, s.q))
-    h = numpy_function([s.q], hessian(Vd, s.q))
+    grad, hess = gradient(Vd, s.q), hessian(Vd, s.q)
+    # abs, sign, Heaviside...: derivatives with distributions (DiracDelta) have no value to compute
+    odd = sorted({type(a).__name__ for e in list(grad) + list(hess) for a in e.atoms(sp.Function)
+                  if isinstance(a, (sp.DiracDelta, sp.Heaviside, sp.sign))})
+    if odd:
+        from ..errors import DesignError
+
+        raise DesignError(f"Vd is not twice differentiable everywhere (its derivatives contain {', '.join(odd)}, "
+                          "from abs or sign): the critical-point analysis needs a smooth Vd; use a smooth one "
+                          "(e.g. sqrt(q**2 + eps**2) instead of abs(q))")
+    g = numpy_function([s.q], grad)
+    h = numpy_function([s.q], hess)
     return (lambda q: float(f(np.asarray(q, float))), lambda q: np.asarray(g(np.asarray(q, float))).reshape(-1),
             lambda q: np.asarray(h(np.asarray(q, float))), f, g, h)
 
