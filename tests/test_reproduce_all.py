@@ -70,9 +70,10 @@ def test_a_failed_experiment_leaves_the_partial_report_and_a_clear_message(repro
         report.run_all(str(out), quick=True, jobs=1, stream=io.StringIO())
     md = (out / "report.md").read_text()
     assert "This report is partial: the zoo experiment failed" in md
-    heads = re.findall(r"^## (.+)$", md, flags=re.M)
-    assert any(h.startswith("Acrobot") for h in heads) and any(h.startswith("Estimates that converge") for h in heads)
-    assert not any(h.startswith("Zoo") for h in heads)  # the failed experiment's section is absent
+    heads = re.findall(r"^##+ (.+)$", md, flags=re.M)
+    assert any(h.startswith("Acrobot with friction (§6.2, Figs") for h in heads)
+    assert any(h.startswith("Estimates that converge") for h in heads)
+    assert not any(h.startswith("Zoo systems: classical") for h in heads)  # the failed experiment's section
     assert "### Zoo systems (initial states our choice)\n\n(not run)" in md
     assert (out / "report.html").exists()
     # the rerun resumes: only the failed experiment runs again
