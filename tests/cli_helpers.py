@@ -4,8 +4,14 @@ import contextlib
 import io
 import json
 import os
+import re
+from pathlib import Path
 
+import idapbc
 from idapbc.cli import main
+
+#: The shipped Acrobot model file (the paper's parameters, its design and simulation tables).
+ACROBOT_TOML = Path(idapbc.__file__).parent / "data" / "acrobot.toml"
 
 
 def main_json(argv):
@@ -44,3 +50,14 @@ def cache_dir_env(path):
             os.environ.pop("IDAPBC_CACHE_DIR", None)
         else:
             os.environ["IDAPBC_CACHE_DIR"] = old
+
+
+def model_only(tmp_path, name, **values) -> Path:
+    """The shipped Acrobot file without its [design] and [simulation], with other parameter values."""
+    text = ACROBOT_TOML.read_text().split("[design]")[0]
+    for k, v in values.items():
+        text, n = re.subn(rf"(\[parameters\.{k}\]\nvalue = )[0-9.]+", rf"\g<1>{v}", text)
+        assert n == 1
+    path = tmp_path / name
+    path.write_text(text)
+    return path

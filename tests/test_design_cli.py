@@ -1,30 +1,19 @@
 """``idapbc design``: synthesis from a model file with only [system] and [parameters]."""
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import idapbc
+from cli_helpers import ACROBOT_TOML, model_only
 from idapbc.cli import main
 
 idapbc.configure()
 
-ACROBOT_TOML = Path(idapbc.__file__).parent / "data" / "acrobot.toml"
+
 DM_CONTROL = dict(g=9.81, c1=1.346, c2=0.345, c3=0.5, c4=1.5, c5=0.5)
-
-
-def model_only(tmp_path, name, **values) -> Path:
-    """The shipped Acrobot file without its [design] and [simulation], with other parameter values."""
-    text = ACROBOT_TOML.read_text().split("[design]")[0]
-    for k, v in values.items():
-        text, n = re.subn(rf"(\[parameters\.{k}\]\nvalue = )[0-9.]+", rf"\g<1>{v}", text)
-        assert n == 1
-    path = tmp_path / name
-    path.write_text(text)
-    return path
 
 
 def run_json(capsys, argv):

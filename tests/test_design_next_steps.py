@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 import idapbc
+from cli_helpers import model_only
 from idapbc.cli import main
 
 idapbc.configure()
 
 ROOT = Path(__file__).resolve().parents[1]
-ACROBOT_TOML = Path(idapbc.__file__).parent / "data" / "acrobot.toml"
 
 #: A two-link arm in MJCF with a long lower link (c1 < c2): a constant-Md design exists.
 LONG_ARM_XML = """<mujoco model="long-arm">
@@ -40,17 +40,6 @@ LONG_ARM_XML = """<mujoco model="long-arm">
   <actuator><motor name="elbow" joint="elbow" gear="2" ctrllimited="true" ctrlrange="-1 1"/></actuator>
 </mujoco>
 """
-
-
-def model_only(tmp_path, name, **values) -> Path:
-    """The shipped Acrobot file without its [design] and [simulation], with other parameter values."""
-    text = ACROBOT_TOML.read_text().split("[design]")[0]
-    for k, v in values.items():
-        text, n = re.subn(rf"(\[parameters\.{k}\]\nvalue = )[0-9.]+", rf"\g<1>{v}", text)
-        assert n == 1
-    path = tmp_path / name
-    path.write_text(text)
-    return path
 
 
 def run_cli(argv):

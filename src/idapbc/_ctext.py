@@ -54,16 +54,8 @@ _SAFE_COMMENT = set("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456
 def comment_line(text: str) -> str:
     """``text`` as one safe comment line: characters that could end a C comment, splice lines or
     form a trigraph are written as ``<U+XXXX>``, and so is everything outside printable ASCII."""
-    out = []
-    for ch in str(text):
-        if ch in _SAFE_COMMENT:
-            out.append(ch)
-        else:
-            out.append(f"<U+{ord(ch):04X}>")
-    s = "".join(out)
-    # "/" next to "/" cannot open anything inside a block comment, but a line ending in "/" next to a
-    # following line's "*" could only matter with splicing, which cannot happen without a backslash.
-    return s
+    # without "*" no comment can close; without "\\" (or "??/") no line can splice
+    return "".join(ch if ch in _SAFE_COMMENT else f"<U+{ord(ch):04X}>" for ch in str(text))
 
 
 def comment(text: str, prefix: str = " * ") -> str:
@@ -141,8 +133,12 @@ def expression(expr, names: frozenset | set) -> str:
     return check_expression(text, names)
 
 
+def finite_double(value) -> float:
+    """``value`` as a finite double (a :class:`CodegenError` beyond double range)."""
+    return float(_exact_double(value))
+
+
 def number(value) -> str:
     """A double literal for ``value`` (finite), round-tripping exactly."""
-    f = float(_exact_double(value))
-    text = repr(f)
+    text = repr(finite_double(value))
     return text if any(ch in text for ch in ".e") else text + ".0"

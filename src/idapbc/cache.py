@@ -53,41 +53,32 @@ def check_private_dir(directory: str) -> None:
     st = os.lstat(directory)
     if not stat.S_ISDIR(st.st_mode):
         raise UntrustedFile(f"{directory} is not a directory")
-    uid = _euid()
-    if uid is not None and st.st_uid != uid:
+    if _euid() not in (None, st.st_uid):
         raise UntrustedFile(f"{directory} belongs to another user")
     if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
         raise UntrustedFile(f"{directory} is writable by other users")
 
 
+def private_dir(directory: str) -> str:
+    """``directory``, created with mode 0700 if missing, checked by :func:`check_private_dir`."""
+    os.makedirs(directory, mode=0o700, exist_ok=True)
+    check_private_dir(directory)
+    return directory
+
+
+_REFUSED = {"not_regular": "is not a regular file", "owner": "belongs to another user"}
+
+
 def read_private(path: str, limit: int = MAX_ENTRY_BYTES) -> bytes:
     """The bytes of ``path`` if it is a regular file owned by this user, at most ``limit`` long, in
     a private directory (:func:`check_private_dir`); never follows a symlink, never blocks on a FIFO."""
+    from .fileio import FileRefused, read_regular
+
     check_private_dir(os.path.dirname(os.path.abspath(path)))
-    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
-    fd = os.open(path, flags)
     try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise UntrustedFile(f"{path} is not a regular file")
-        uid = _euid()
-        if uid is not None and st.st_uid != uid:
-            raise UntrustedFile(f"{path} belongs to another user")
-        if st.st_size > limit:
-            raise UntrustedFile(f"{path} is longer than {limit} bytes")
-        chunks, left = [], limit + 1
-        while left > 0:
-            b = os.read(fd, min(left, 1 << 20))
-            if not b:
-                break
-            chunks.append(b)
-            left -= len(b)
-        data = b"".join(chunks)
-        if len(data) > limit:
-            raise UntrustedFile(f"{path} is longer than {limit} bytes")
-        return data
-    finally:
-        os.close(fd)
+        return read_regular(path, limit, follow_symlinks=False, owner=_euid())
+    except FileRefused as exc:
+        raise UntrustedFile(f"{path} {_REFUSED.get(exc.kind, f'is longer than {limit} bytes')}") from None
 
 
 def file_sha256(path: str, limit: int = MAX_ENTRY_BYTES) -> str:
@@ -113,8 +104,7 @@ def _secret() -> bytes:
     hit = _SECRET.get(root)
     if hit is not None:
         return hit
-    os.makedirs(root, mode=0o700, exist_ok=True)
-    check_private_dir(root)
+    private_dir(root)
     path = os.path.join(root, ".key")
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600)
@@ -253,8 +243,7 @@ def store(kind: str, key: str, obj: Any) -> bool:
         return False
     directory = artefact_dir()
     try:
-        os.makedirs(directory, mode=0o700, exist_ok=True)
-        check_private_dir(directory)
+        private_dir(directory)
         data = _encode(key, obj)
         fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-")
         try:

@@ -136,7 +136,7 @@ def _law_code(controller) -> LawCode:
         prm = info.get(sym)
         note = f"{sym.name}" + (f" [{prm.unit}] {prm.description}" if prm is not None else "")
         csym = sp.Symbol(cname, real=True)
-        consts.append((cname, float(_ctext.number(sub[sym])), note))
+        consts.append((cname, _ctext.finite_double(sub[sym]), note))
         csyms.append(csym)
         repl[sym] = csym
     repl.update(zip(s.q, q))
@@ -333,9 +333,8 @@ def _private_cache_dir() -> str:
     from . import cache
 
     d = cache_dir()
-    os.makedirs(d, mode=0o700, exist_ok=True)
     try:
-        cache.check_private_dir(d)
+        cache.private_dir(d)
     except cache.UntrustedFile as exc:
         raise CodegenError(f"will not build or load compiled code in {d}: {exc}; set IDAPBC_CACHE_DIR to a folder "
                            "only you can write") from None

@@ -528,19 +528,21 @@ def _private_cache() -> bool:
     there only then)."""
     if not cache.enabled():
         return False
-    directory = cache.artefact_dir()
     try:
-        os.makedirs(directory, mode=0o700, exist_ok=True)
-        cache.check_private_dir(directory)
+        cache.private_dir(cache.artefact_dir())
     except OSError:
         return False
     return True
 
 
+#: Prefix of the private temporary build directories (removed once their library is loaded).
+_TMP_PREFIX = "idapbc-c-"
+
+
 def _build_dir() -> str:
     """The artefact cache when private (:func:`_private_cache`), else a fresh private temporary
     directory that :func:`load_library` removes once the library is loaded."""
-    return cache.artefact_dir() if _private_cache() else tempfile.mkdtemp(prefix="idapbc-c-")
+    return cache.artefact_dir() if _private_cache() else tempfile.mkdtemp(prefix=_TMP_PREFIX)
 
 
 def _declare(lib) -> Any:
@@ -596,7 +598,7 @@ def load_library(source: str, target=()):
     try:
         lib = _declare(ctypes.CDLL(path))
     finally:
-        if os.path.basename(os.path.dirname(path)).startswith("idapbc-c-"):  # a temporary build: no file needed
+        if os.path.basename(os.path.dirname(path)).startswith(_TMP_PREFIX):  # a temporary build: no file needed
             import shutil
 
             shutil.rmtree(os.path.dirname(path), ignore_errors=True)

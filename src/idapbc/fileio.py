@@ -18,22 +18,32 @@ MEMORY_SHARE = 0.25
 _CONTROL = {c: f"\\x{c:02x}" for c in [*range(0x00, 0x20), *range(0x7F, 0xA0)] if c not in (0x09, 0x0A)}
 
 
-def read_input_file(path: str, *, limit: int, what: str, error=ValueError) -> bytes:
-    """The bytes of an input file that must be a regular file of at most ``limit`` bytes: a FIFO,
-    device or directory is refused at once (never opened for a blocking read), and a longer file
-    (``/dev/zero`` behind a symlink included) is refused after ``limit + 1`` bytes."""
+class FileRefused(OSError):
+    """:func:`read_regular` refused a file: ``kind`` is ``not_regular``, ``owner`` or ``too_long``
+    (``size``: its length, when known)."""
+
+    def __init__(self, kind: str, size: int | None = None):
+        super().__init__(kind)
+        self.kind, self.size = kind, size
+
+
+def read_regular(path: str, limit: int, *, follow_symlinks: bool = True, owner: int | None = None) -> bytes:
+    """The bytes of ``path`` if it is a regular file (owned by ``owner`` when given) of at most
+    ``limit`` bytes; :class:`FileRefused` otherwise.  A FIFO, device or directory is refused before
+    any read (opened non-blocking), and a file that grows past its stated size is cut at
+    ``limit + 1`` bytes and refused."""
     import stat
 
-    try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-    except OSError as exc:
-        raise error(f"{what}: cannot read {path} ({exc.strerror or exc})") from None
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | (0 if follow_symlinks else getattr(os, "O_NOFOLLOW", 0))
+    fd = os.open(path, flags)
     try:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
-            raise error(f"{what}: {path} is not a regular file (a FIFO, device or directory); give a file")
+            raise FileRefused("not_regular")
+        if owner is not None and st.st_uid != owner:
+            raise FileRefused("owner")
         if st.st_size > limit:
-            raise error(f"{what}: {path} is {st.st_size} bytes; at most {limit} are read")
+            raise FileRefused("too_long", st.st_size)
         chunks, left = [], limit + 1
         while left > 0:
             b = os.read(fd, min(left, 1 << 20))
@@ -43,12 +53,24 @@ def read_input_file(path: str, *, limit: int, what: str, error=ValueError) -> by
             left -= len(b)
         data = b"".join(chunks)
         if len(data) > limit:
-            raise error(f"{what}: {path} is longer than {limit} bytes")
+            raise FileRefused("too_long")
         return data
-    except OSError as exc:
-        raise error(f"{what}: cannot read {path} ({exc.strerror or exc})") from None
     finally:
         os.close(fd)
+
+
+def read_input_file(path: str, *, limit: int, what: str, error=ValueError, noun: str = "file") -> bytes:
+    """:func:`read_regular` for a user's input file, with its refusals as one-line ``error``s
+    naming ``what`` (the option or field) and ``noun`` (what to give instead)."""
+    try:
+        return read_regular(path, limit)
+    except FileRefused as exc:
+        if exc.kind == "not_regular":
+            raise error(f"{what}: {path} is not a regular file (a FIFO, device or directory); give a {noun}") from None
+        size = f"{exc.size} bytes" if exc.size is not None else f"longer than {limit} bytes"
+        raise error(f"{what}: {path} is {size}; a {noun} is at most {limit} bytes") from None
+    except OSError as exc:
+        raise error(f"{what}: cannot read {path} ({exc.strerror or exc})") from None
 
 
 def safe_text(text) -> str:

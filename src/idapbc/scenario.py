@@ -102,19 +102,10 @@ def load_mjcf_cached(path: str, digest: str):
 def file_hash(path: str) -> str:
     """sha256 of a file's bytes (hex).  Only a regular file of at most 16 MiB is read: a FIFO, a
     device (/dev/zero) or a directory is refused before anything is read, so nothing blocks."""
-    import stat
+    from .fileio import read_input_file
 
-    try:
-        st = os.stat(path)
-        if not stat.S_ISREG(st.st_mode):
-            raise SimulationInputError(f"system: {path} is not a regular file (a FIFO, device or directory); "
-                                       "give a model file")
-        if st.st_size > 16 * 2 ** 20:
-            raise SimulationInputError(f"system: {path} is {st.st_size} bytes; a model file is at most 16 MiB")
-        with open(path, "rb") as fh:
-            return hashlib.sha256(fh.read(16 * 2 ** 20 + 1)).hexdigest()
-    except OSError as exc:
-        raise SimulationInputError(f"system: cannot read the model file {path} ({exc.strerror})") from None
+    return hashlib.sha256(read_input_file(path, limit=16 * 2 ** 20, what="system", error=SimulationInputError,
+                                          noun="model file")).hexdigest()
 
 
 @dataclass(frozen=True)

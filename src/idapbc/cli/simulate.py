@@ -133,15 +133,9 @@ def emit(args, sol, summary, scenario: dict, realised, estimation, engine=("jax"
     outcome, certificate = summary["outcome"], summary["certificate"]
     files = []
     if args.out:
-        from ..errors import OutputError
         from ..plotting import plot_solution
 
-        try:
-            os.makedirs(args.out, exist_ok=True)
-        except OSError as exc:  # a file, a dangling symlink or a device in the way
-            raise OutputError(f"--out: cannot use {args.out!r} as the output directory ({exc.strerror or exc})") from None
-        if not os.path.isdir(args.out):
-            raise OutputError(f"--out: {args.out!r} is not a directory")
+        _out_dir(args.out)
         csv_path = os.path.join(args.out, "trajectory.csv")
         sol.to_csv(csv_path)
         r = realised()
@@ -187,6 +181,20 @@ def emit(args, sol, summary, scenario: dict, realised, estimation, engine=("jax"
     if args.strict and (summary["outcome"]["verdict"] != "converged" or certificate.get("certificate_holds") is False):
         return 4
     return 0
+
+
+def _out_dir(path: str) -> None:
+    """Create ``--out`` (or refuse it in one line: a file, a dangling symlink or a device in the way)."""
+    import os
+
+    from ..errors import OutputError
+
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"--out: cannot use {path!r} as the output directory ({exc.strerror or exc})") from None
+    if not os.path.isdir(path):
+        raise OutputError(f"--out: {path!r} is not a directory")
 
 
 def _verdict_first(d: dict, outcome: dict) -> dict:
@@ -261,12 +269,7 @@ def _write_mujoco_run(out_dir: str, res: dict) -> list[str]:
     from ..errors import OutputError
     from ..fileio import atomic_write_text, json_default, jsonable
 
-    try:
-        os.makedirs(out_dir, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"--out: cannot use {out_dir!r} as the output directory ({exc.strerror or exc})") from None
-    if not os.path.isdir(out_dir):
-        raise OutputError(f"--out: {out_dir!r} is not a directory")
+    _out_dir(out_dir)
     u = np.asarray(res["u"], float).reshape(len(res["t"]), -1)
     cols = ["t", *res["columns"], *(f"u{i + 1}" for i in range(u.shape[1]))]
     rows = np.column_stack([np.asarray(res["t"], float), np.asarray(res["x"], float), u])
