@@ -47,10 +47,11 @@ idapbc.configure()  # first: 64-bit floats, one CPU device per core
 import jax  # noqa: E402
 import sympy as sp  # noqa: E402
 
-import idapbc.batch as batch  # noqa: E402
-from idapbc import Plant, simulate, zoo  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
-from idapbc.simulate import SolverOptions  # noqa: E402
+import idapbc.sim.batch as batch  # noqa: E402
+from idapbc import Plant, simulate  # noqa: E402
+from idapbc.control.controllers import make_controller  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
+from idapbc.sim.runner import SolverOptions  # noqa: E402
 
 T1, RTOL, ATOL, SAMPLES = 20.0, 1e-8, 1e-10, 201
 
@@ -233,8 +234,8 @@ def main(argv=None) -> int:
     t_eng, _ = best_of(lambda: jax.block_until_ready(prog(y0d, pd, 0.0, T1, nv)), repeats)
     row(f"idapbc lane engine only, N = {N_max}", N_max, t_eng, f"{ndev} device(s), default lanes")
 
-    # (e) the C engine (idapbc.engine_c): the same closed loop printed as C, diffrax's step control
-    from idapbc import engine_c
+    # (e) the C engine (idapbc.sim.engine_c): the same closed loop printed as C, diffrax's step control
+    from idapbc.sim import engine_c
 
     if engine_c.available():
         t0 = time.perf_counter()

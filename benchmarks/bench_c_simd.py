@@ -32,8 +32,8 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), "src"))
 
-from idapbc import engine_c  # noqa: E402
-from idapbc.solution import solver_options  # noqa: E402
+from idapbc.sim import engine_c  # noqa: E402
+from idapbc.sim.solution import solver_options  # noqa: E402
 
 T1, RTOL, ATOL, SAMPLES = 20.0, 1e-8, 1e-10, 201
 
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import idapbc
-    from idapbc.scenario import Scenario
+    from idapbc.runs.scenario import Scenario
 
     idapbc.configure(x64=True)
     r = Scenario(system="acrobot", controller="ida-pbc", t1=T1).realise()

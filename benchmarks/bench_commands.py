@@ -11,7 +11,7 @@ load.  The same script run with ``K`` integrates K trajectories and prints the t
 trajectory without imports (the "SciPy per trajectory" of the sweep target), once with that
 ``math`` right-hand side and once with a NumPy one (``numpy`` functions, an array returned, as
 ``sympy.lambdify`` gives: the issue's stated baseline, and the slower of the two).  ``simulate`` and
-``sweep`` are also run with ``--engine c`` (idapbc.engine_c).  ``--scale N ...`` adds warm
+``sweep`` are also run with ``--engine c`` (idapbc.sim.engine_c).  ``--scale N ...`` adds warm
 ``sweep --engine c`` runs of the C reference's problem (DOPRI5, q1(0) ~ U[-1, 1], no friction)
 against benchmarks/dopri5_ref.c on the sweep's own initial states, 2 threads, in the same loop.
 
@@ -43,9 +43,10 @@ def scipy_script(path: str) -> None:
     import idapbc
 
     idapbc.configure()
-    import idapbc.batch as batch
-    from idapbc import Plant, zoo
-    from idapbc.controllers import make_controller
+    import idapbc.sim.batch as batch
+    from idapbc import Plant
+    from idapbc.control.controllers import make_controller
+    from idapbc.runs import zoo
 
     entry = zoo.get("acrobot")
     plant = Plant.of(entry.model())

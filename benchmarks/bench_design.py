@@ -27,11 +27,12 @@ import idapbc
 idapbc.configure()  # 64-bit floats, one CPU device per core
 import jax  # noqa: E402
 
-import idapbc._lanes as _lanes  # noqa: E402
-import idapbc.batch as batch  # noqa: E402
-from idapbc import Plant, zoo  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
-from idapbc.simulate import SolverOptions  # noqa: E402
+import idapbc.sim._lanes as _lanes  # noqa: E402
+import idapbc.sim.batch as batch  # noqa: E402
+from idapbc import Plant  # noqa: E402
+from idapbc.control.controllers import make_controller  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
+from idapbc.sim.runner import SolverOptions  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -115,7 +116,7 @@ def main(argv=None) -> int:
 
 def _unrolled_program(columns, P, tab, opts, W):
     """The lane program with its 6 stages written out (what a direct port looks like)."""
-    import idapbc._lanes as b
+    import idapbc.sim._lanes as b
 
     orig = b.lax.fori_loop
 

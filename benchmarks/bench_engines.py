@@ -3,7 +3,7 @@
 
 Problem (as benchmarks/bench_acrobot.py): zoo ``acrobot``, controller ``ida-pbc``, no friction,
 q1(0) ~ U[-1, 1] (seed 0), q2 = p = 0, t in [0, 20], rtol 1e-8, atol 1e-10, 201 samples.
-Both engines run through ``simulate_batch`` (same fused field from ``idapbc.compile.fused_field``
+Both engines run through ``simulate_batch`` (same fused field from ``idapbc.control.compile.fused_field``
 with every plant parameter folded, same sharding over the CPU devices, same post-processing of
 u, H, Hd), in one process.  The machine is shared, so each repeat times both engines back to
 back (interleaved, the order alternating) and the figure of merit is the per-repeat ratio;
@@ -23,9 +23,10 @@ import time
 import jax  # noqa: E402
 import numpy as np
 
-import idapbc.batch as batch  # noqa: E402  (first: one CPU device per core)
-from idapbc import Plant, zoo  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
+import idapbc.sim.batch as batch  # noqa: E402  (first: one CPU device per core)
+from idapbc import Plant
+from idapbc.control.controllers import make_controller  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
 
 T1, RTOL, ATOL, SAMPLES = 20.0, 1e-8, 1e-10, 201
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Cold and warm ``idapbc simulate`` with the exported programs (idapbc.exported) against the
+"""Cold and warm ``idapbc simulate`` with the exported programs (idapbc.sim.exported) against the
 traced path and the SciPy one-trajectory script, interleaved in one loop (best of ``--repeats``).
 
 Rows: ``export`` (default JAX engine), ``traced`` (``IDAPBC_NO_EXPORT=1``, as before the

@@ -24,10 +24,10 @@ import idapbc
 if hasattr(idapbc, "configure"):
     idapbc.configure()
 
-from idapbc import zoo  # noqa: E402
-from idapbc.codegen import c_compiler  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
-from idapbc.stepper import NumericController  # noqa: E402
+from idapbc.control.controllers import make_controller  # noqa: E402
+from idapbc.control.stepper import NumericController  # noqa: E402
+from idapbc.native.codegen import c_compiler  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
 
 
 def best(fn, number, repeat, setup="pass"):

@@ -15,7 +15,7 @@ import idapbc  # noqa: E402
 t1 = time.perf_counter()
 idapbc.configure(persistent_cache=True)
 t2 = time.perf_counter()
-from idapbc.scenario import Scenario  # noqa: E402
+from idapbc.runs.scenario import Scenario  # noqa: E402
 
 sc = Scenario("acrobot", controller="ida-pbc", x0=(3.141592653589793, 0, 0, 0), t1=20.0)
 _, _, design, _ = sc.load_system()

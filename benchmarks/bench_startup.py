@@ -49,13 +49,13 @@ def main(argv=None) -> int:
             rows["warm"].append(run(base + ["--out", os.path.join(work, f"w{k}")], env))
         # the share of a run that is not startup: the integration itself, timed in-process
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-c", "import idapbc.batch"], check=True)
+        subprocess.run([sys.executable, "-c", "import idapbc.sim.batch"], check=True)
         imports = time.perf_counter() - t
         print(f"idapbc sweep acrobot --param friction=0:4 --n {a.n} (wall time of the whole process, best of "
               f"{a.repeats}):")
         for name, ts in rows.items():
             print(f"  {name:9s} {min(ts):6.2f} s   (runs: {', '.join(f'{x:.2f}' for x in ts)})")
-        print(f"  (python -c 'import idapbc.batch' alone: {imports:.2f} s)")
+        print(f"  (python -c 'import idapbc.sim.batch' alone: {imports:.2f} s)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0

@@ -85,10 +85,11 @@ def main(argv=None) -> int:
     idapbc.configure()  # 64-bit floats, one CPU device per core; before any other JAX use
     import jax
 
-    import idapbc.batch as batch
-    from idapbc import Plant, Status, simulate, zoo
-    from idapbc.controllers import make_controller
-    from idapbc.simulate import SolverOptions
+    import idapbc.sim.batch as batch
+    from idapbc import Plant, Status, simulate
+    from idapbc.control.controllers import make_controller
+    from idapbc.runs import zoo
+    from idapbc.sim.runner import SolverOptions
     report = {"devices": [str(d) for d in jax.devices()], "platform": jax.devices()[0].platform,
               "jax": jax.__version__}
     print("devices:", report["devices"])

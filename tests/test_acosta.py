@@ -10,10 +10,10 @@ import sympy as sp
 import idapbc
 from cli_helpers import main_json as _main_json
 from idapbc.cli import main
+from idapbc.core.symbolic import gradient, simplify_residual
 from idapbc.design.acosta import BoxedDesign, acosta_design, derive
 from idapbc.errors import DesignError, ModelFileError
-from idapbc.symbolic import gradient, simplify_residual
-from idapbc.systems.cart_pole import cart_pole
+from idapbc.model.systems.cart_pole import cart_pole
 
 idapbc.configure()
 
@@ -77,8 +77,8 @@ def test_synthesise_dispatches_to_acosta(zoo_derivation):
 
 
 def test_class_assumptions_are_named():
-    from idapbc.systems.acrobot import acrobot
-    from idapbc.systems.mechanical import MechanicalSystem
+    from idapbc.model.systems.acrobot import acrobot
+    from idapbc.model.systems.mechanical import MechanicalSystem
 
     with pytest.raises(DesignError, match="depends on the actuated q2"):
         acosta_design(acrobot())
@@ -114,8 +114,8 @@ def test_auto_falls_back_to_acosta_with_the_constant_md_diagnosis(designed):
 
 
 def test_designed_cart_pole_verifies_exactly_and_stabilises(designed):
-    from idapbc.outcome import outcome_for
-    from idapbc.scenario import Scenario
+    from idapbc.analysis.outcome import outcome_for
+    from idapbc.runs.scenario import Scenario
 
     _, _, out = designed
     rc, report = _main_json(["verify", str(out), "--json", "--samples", "40"])
@@ -138,13 +138,13 @@ def test_designed_cart_pole_verifies_exactly_and_stabilises(designed):
 
 
 def report_box(path):
-    from idapbc.modelfile import load_model
+    from idapbc.model.modelfile import load_model
 
     return load_model(str(path)).design.box
 
 
 def test_box_schema_refusals_are_one_line(designed, tmp_path):
-    from idapbc.modelfile import loads_model
+    from idapbc.model.modelfile import loads_model
 
     _, _, out = designed
     text = out.read_text()
@@ -175,7 +175,7 @@ def test_pendubot_is_in_the_class_but_its_potential_matching_is_refused():
     """The Pendubot (G = [1, 0]^T, M(q2)) passes the class check; its dV/dq2 depends on the actuated
     q1 and the characteristics are curved, which this implementation refuses in one line."""
     from idapbc.design.acosta import check_class
-    from idapbc.systems.pendubot import pendubot
+    from idapbc.model.systems.pendubot import pendubot
 
     assert check_class(pendubot()) == (1, 0)
     with pytest.raises(DesignError, match="characteristics .* are curved") as info:

@@ -13,7 +13,7 @@ from cli_helpers import main_json as _main_json
 from idapbc.design.acosta import acosta_design
 from idapbc.design.acosta_numeric import LABEL, TOLERANCE, NumericDesign, fit_integral
 from idapbc.errors import DesignError, ModelFileError
-from idapbc.systems.cart_pole import cart_pole
+from idapbc.model.systems.cart_pole import cart_pole
 
 idapbc.configure()
 
@@ -86,7 +86,7 @@ def test_numeric_design_verifies_numerically_and_says_so(both):
 
 
 def test_numeric_table_schema_refusals(tmp_path):
-    from idapbc.modelfile import loads_model
+    from idapbc.model.modelfile import loads_model
 
     base = HEAVY.read_text() + (
         '\n[design]\nMd = [["1", "0"], ["0", "1"]]\nVd = "q2^2"\nKv = [["1"]]\n'
@@ -106,7 +106,7 @@ def test_dsolve_really_fails_on_the_elliptic_model_and_auto_falls_back():
     """sp.dsolve leaves an integral in the KE ODE's solution (or runs past its budget): auto takes
     the numeric path and says why."""
     from idapbc.design.acosta import derive
-    from idapbc.modelfile import load_model
+    from idapbc.model.modelfile import load_model
 
     s = load_model(str(ELLIPTIC)).system
     d = derive(s, (0.0, 0.0), -3, "auto")
@@ -116,8 +116,8 @@ def test_dsolve_really_fails_on_the_elliptic_model_and_auto_falls_back():
 
 @pytest.mark.slow
 def test_elliptic_model_designs_verifies_numerically_and_stabilises(tmp_path):
-    from idapbc.outcome import outcome_for
-    from idapbc.scenario import Scenario
+    from idapbc.analysis.outcome import outcome_for
+    from idapbc.runs.scenario import Scenario
 
     out = tmp_path / "elliptic.toml"
     rc, summary = _main_json(["design", str(ELLIPTIC), "--method", "acosta2005", "--ode", "numeric", "--out",

@@ -14,11 +14,11 @@ import sympy as sp
 pytest.importorskip("jax")
 from scipy.integrate import solve_ivp  # noqa: E402
 
-from idapbc import zoo  # noqa: E402
-from idapbc.controllers import AdaptiveFriction, AdaptiveFrictionCE, AdaptivePotential, make_controller  # noqa: E402
+from idapbc.control.controllers import AdaptiveFriction, AdaptiveFrictionCE, AdaptivePotential, make_controller  # noqa: E402
+from idapbc.core.symbolic import gradient, jacobian, simplify_residual  # noqa: E402
 from idapbc.errors import DesignError, GainError  # noqa: E402
-from idapbc.symbolic import gradient, jacobian, simplify_residual  # noqa: E402
-from idapbc.systems.plant import Plant  # noqa: E402
+from idapbc.model.systems.plant import Plant  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +99,7 @@ def _numpy_closed_loop(ctrl, r):
 
 @pytest.fixture(scope="module")
 def cp_run(cp_ce):
-    from idapbc.simulate import simulate
+    from idapbc.sim.runner import simulate
 
     plant = Plant.of(cp_ce.system, friction=0.5)
     x0 = zoo.get("cart-pole").x0
@@ -127,7 +127,7 @@ def test_simulated_field_agrees_with_independent_numpy_scipy(cp_ce, cp_run):
 
 # ---------------------------------------------------------------- the Psi1 variant: refused, with evidence
 def _psi1(system):
-    from idapbc.controllers.gains import psi1_matrix
+    from idapbc.control.controllers.gains import psi1_matrix
 
     return psi1_matrix(system, gain=1.0, subs=system.nominal_subs()) if system.constant_input else \
         sp.Matrix(system.G * system.G.T * system.Minv)
@@ -191,7 +191,7 @@ def test_constant_md_prop1_equals_ce_when_psi1_is_zero():
 def test_prop2_certainty_equivalence_extends_to_md_of_q_on_cart_pole():
     """docs/adaptive-general.md, Prop. 2: with u = u_IDA(theta_hat) and theta_hat' = -Gamma K^T Md^-1 p,
     K = F - Md M^-1 F_d, dH_z/dt = -grad_p Hd^T Rd grad_p Hd also for Md(q1), J2(q, p) (theta = g)."""
-    from idapbc.controllers.parametrisation import linear_parametrisation
+    from idapbc.control.controllers.parametrisation import linear_parametrisation
 
     d = zoo.get("cart-pole").design()
     s = d.system
@@ -215,7 +215,7 @@ def test_prop2_certainty_equivalence_extends_to_md_of_q_on_cart_pole():
 @pytest.mark.parametrize("system", ["cart-pole", "ball-and-beam"])
 def test_closed_loop_claim_holds_exactly(system, monkeypatch):
     """certify(symbolic=True): dz/dt - F grad H_z simplifies to 0 with every constant symbolic."""
-    from idapbc import defaults
+    from idapbc.core import defaults
 
     monkeypatch.setattr(defaults, "SYMBOLIC_TIMEOUT_S", 600.0)  # wall time; a loaded machine must not decide
     ctrl = make_controller("adaptive-friction-ce", zoo.get(system).design())

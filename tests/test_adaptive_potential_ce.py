@@ -16,12 +16,12 @@ import sympy as sp
 pytest.importorskip("jax")
 from scipy.integrate import solve_ivp  # noqa: E402
 
-from idapbc import zoo  # noqa: E402
-from idapbc.controllers import AdaptivePotential, AdaptivePotentialCE, make_controller  # noqa: E402
-from idapbc.controllers.adaptive_potential_ce import require_theta_free  # noqa: E402
+from idapbc.control.controllers import AdaptivePotential, AdaptivePotentialCE, make_controller  # noqa: E402
+from idapbc.control.controllers.adaptive_potential_ce import require_theta_free  # noqa: E402
+from idapbc.core.symbolic import gradient, simplify_residual  # noqa: E402
 from idapbc.errors import ParametrisationError  # noqa: E402
-from idapbc.symbolic import gradient, simplify_residual  # noqa: E402
-from idapbc.systems.plant import Plant  # noqa: E402
+from idapbc.model.systems.plant import Plant  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +123,7 @@ def _numpy_closed_loop(ctrl, g_true):
 
 @pytest.fixture(scope="module")
 def cp_run(cp_ce):
-    from idapbc.simulate import simulate
+    from idapbc.sim.runner import simulate
 
     plant = Plant.of(cp_ce.system, values={"g": TRUE_G})
     x0 = zoo.get("cart-pole").x0

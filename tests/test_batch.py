@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from idapbc import ParameterError, Plant, SimulationInputError, Status, simulate, zoo
-from idapbc.batch import BatchSolution, fused_loop, simulate_batch
-from idapbc.controllers import make_controller
+from idapbc import ParameterError, Plant, SimulationInputError, Status, simulate
+from idapbc.control.controllers import make_controller
+from idapbc.runs import zoo
+from idapbc.sim.batch import BatchSolution, fused_loop, simulate_batch
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +171,7 @@ def test_lane_constants_are_diffrax_objects():
     import diffrax
     import jax.numpy as jnp
 
-    from idapbc import _lanes
+    from idapbc.sim import _lanes
 
     w = np.asarray(_lanes._tsit5_weights(jnp.array([0.0, 1.0])))
     np.testing.assert_allclose(w[:, 0], 0.0, atol=1e-15)

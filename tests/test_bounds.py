@@ -16,7 +16,7 @@ def test_definiteness_has_a_stated_tolerance():
     """A smallest eigenvalue of 6.25e-18 against entries of size 1 is singular in double precision."""
     import sympy as sp
 
-    from idapbc.systems.definiteness import PD_RTOL, check_definite
+    from idapbc.model.systems.definiteness import PD_RTOL, check_definite
 
     q = sp.Symbol("q")
     assert not check_definite(sp.Matrix([[1, 0], [0, 6.25e-18]]), [q], [-2], [2]).ok

@@ -1,4 +1,4 @@
-"""The engines' Runge-Kutta coefficients are data (idapbc._butcher): checked against diffrax's
+"""The engines' Runge-Kutta coefficients are data (idapbc.sim._butcher): checked against diffrax's
 public tableaux, the exact Dormand-Prince rationals and the order conditions."""
 
 from fractions import Fraction
@@ -7,7 +7,7 @@ import diffrax
 import numpy as np
 import pytest
 
-from idapbc import _butcher
+from idapbc.sim import _butcher
 
 
 @pytest.mark.parametrize("name, cls", [("tsit5", diffrax.Tsit5), ("dopri5", diffrax.Dopri5)])

@@ -5,7 +5,7 @@ import warnings
 
 import pytest
 
-from idapbc import cache
+from idapbc.core import cache
 
 
 @pytest.fixture(autouse=True)

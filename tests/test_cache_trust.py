@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from idapbc import cache
+from idapbc.core import cache
 
 
 @pytest.fixture
@@ -102,7 +102,7 @@ def test_pickle_payloads_still_round_trip(root):
 
 
 def _c_compiler():
-    from idapbc.engine_c import compiler
+    from idapbc.sim.engine_c import compiler
 
     return compiler()
 
@@ -114,9 +114,10 @@ def test_a_planted_or_truncated_library_is_rebuilt_not_loaded(root, tmp_path, da
 
     import numpy as np
 
-    from idapbc import engine_c, simulate
-    from idapbc.controllers import IDAPBC
+    from idapbc import simulate
+    from idapbc.control.controllers import IDAPBC
     from idapbc.design.acrobot import acrobot_design
+    from idapbc.sim import engine_c
 
     engine_c._LIBS.clear()
     engine_c._loops.clear()
@@ -148,9 +149,10 @@ def test_a_planted_or_truncated_library_is_rebuilt_not_loaded(root, tmp_path, da
 def test_no_cache_leaves_no_temporary_directory(tmp_path, monkeypatch):
     import tempfile
 
-    from idapbc import engine_c, simulate
-    from idapbc.controllers import IDAPBC
+    from idapbc import simulate
+    from idapbc.control.controllers import IDAPBC
     from idapbc.design.acrobot import acrobot_design
+    from idapbc.sim import engine_c
 
     monkeypatch.setenv("IDAPBC_NO_CACHE", "1")
     monkeypatch.setenv("TMPDIR", str(tmp_path))
@@ -170,7 +172,7 @@ def test_a_library_planted_in_the_compiled_law_cache_is_not_loaded(tmp_path):
     env = dict(os.environ, IDAPBC_CACHE_DIR=str(tmp_path / "c"))
     env.pop("IDAPBC_NO_CACHE", None)
     script = ("import idapbc, numpy as np; idapbc.configure()\n"
-              "from idapbc.controllers import IDAPBC\nfrom idapbc.design.acrobot import acrobot_design\n"
+              "from idapbc.control.controllers import IDAPBC\nfrom idapbc.design.acrobot import acrobot_design\n"
               "f = IDAPBC(acrobot_design()).numeric(backend='c')\n"
               "print(repr(float(f(np.array([0.3, 0.1]), np.zeros(2), np.zeros(0))[0][0])))\n")
     first = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)

@@ -160,14 +160,14 @@ def test_error_messages_keep_every_line():
 
 
 def _system_for(controller):
-    from idapbc import registry
+    from idapbc.core import registry
 
     return next(name for name, e in registry.systems().items() if controller in e.controllers)
 
 
 def _base_args(option):
     """Arguments under which ``option`` applies (a controller taking the gain, states for xi0)."""
-    from idapbc import registry
+    from idapbc.core import registry
 
     if option.flag == "--believe":  # its example believes the disk-on-disk's theta
         return ["disk-on-disk"]
@@ -239,7 +239,7 @@ def test_every_sweep_option_is_documented_and_honoured():
 
 
 def test_help_shows_defaults(capsys):
-    from idapbc import defaults as D
+    from idapbc.core import defaults as D
 
     assert main(["simulate", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())

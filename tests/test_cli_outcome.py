@@ -115,7 +115,7 @@ def _independent_vd(design):
 def test_verify_acrobot_lists_the_lower_minimum_and_warns(capsys):
     """The Done-when of issue 10 (with 256 Sobol starts plus the 17 x 17 grid, to stay cheap;
     the default 1024 in the slow test below)."""
-    from idapbc import zoo
+    from idapbc.runs import zoo
 
     data = run_json(capsys, "verify", "acrobot", "--starts", "256")
     va = data["vd_analysis"]
@@ -140,7 +140,7 @@ def test_verify_acrobot_text_says_the_minimum_is_only_local(capsys):
 def test_verify_disk_box_options(capsys):
     """--box-scale scales the documented default box, --box sets one coordinate's interval;
     every reported critical point is one (independent SymPy gradient)."""
-    from idapbc import zoo
+    from idapbc.runs import zoo
 
     data = run_json(capsys, "verify", "disk-on-disk", "--starts", "64", "--box-scale", "0.5",
                     "--box", "q1=-3:3", "--samples", "20")
@@ -163,7 +163,7 @@ def _independent_disk_field():
     """The disk-on-disk's classical IDA-PBC closed loop with friction r, assembled here from
     the model (M, V, G) and the design (Md, Vd, Kv, J2) by eqs. 8, 10, 12, 13, as a NumPy
     function f(x, r); returns it and the equilibrium (q_e, 0)."""
-    from idapbc import zoo
+    from idapbc.runs import zoo
 
     design = zoo.get("disk-on-disk").design()
     s = design.system
@@ -225,7 +225,7 @@ def test_sweep_tallies_verdicts(tmp_path, capsys):
     """Friction 0, 0.005 (below the critical 0.0075) and 0.01, 0.015, 0.02 (above): the chunk
     arrays hold one verdict per sample, the summary tallies them, and exactly the samples above
     the critical friction diverge."""
-    from idapbc.outcome import VERDICTS
+    from idapbc.analysis.outcome import VERDICTS
 
     out = str(tmp_path / "fr")
     code = main(["sweep", "disk-on-disk", "--controller", "ida-pbc", "--param", "friction=0:0.02", "--grid",
@@ -247,9 +247,9 @@ def test_sweep_tallies_verdicts(tmp_path, capsys):
 
 def test_plot_sweep_colours_basin_maps_by_verdict(tmp_path, monkeypatch):
     """With verdicts in the results, plot_sweep's basin map is the verdict map of every sample."""
-    import idapbc.sweep as sw
-    from idapbc.outcome import VERDICTS
-    from idapbc.scenario import Scenario
+    import idapbc.runs.sweep as sw
+    from idapbc.analysis.outcome import VERDICTS
+    from idapbc.runs.scenario import Scenario
 
     spec = sw.SweepSpec(Scenario("acrobot"), n=9, grid=True,
                         x0_ranges=(sw.parse_range("q1=-1:1", "x"), sw.parse_range("q2=-1:1", "x")))

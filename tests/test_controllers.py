@@ -5,9 +5,9 @@ import pytest
 import sympy as sp
 
 from idapbc import CertificationError, GainError, ParametrisationError
-from idapbc.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, AdaptivePotentialST, make_controller
-from idapbc.controllers.parametrisation import linear_parametrisation
-from idapbc.symbolic import simplify_residual
+from idapbc.control.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, AdaptivePotentialST, make_controller
+from idapbc.control.controllers.parametrisation import linear_parametrisation
+from idapbc.core.symbolic import simplify_residual
 
 
 def test_classical_certifies_symbolically(acrobot_design, disk_design):

@@ -1,4 +1,4 @@
-"""Global analysis of Vd (idapbc.design.critical_points) and the certified basin (idapbc.basin)."""
+"""Global analysis of Vd (idapbc.design.critical_points) and the certified basin (idapbc.analysis.basin)."""
 
 import json
 import math
@@ -12,11 +12,12 @@ import idapbc
 if hasattr(idapbc, "configure"):
     idapbc.configure()
 
-from idapbc import Plant, simulate, zoo  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
+from idapbc import Plant, simulate
+from idapbc.analysis.outcome import outcome_for  # noqa: E402
+from idapbc.control.controllers import make_controller  # noqa: E402
 from idapbc.design.critical_points import analyse_vd, classify_hessian  # noqa: E402
 from idapbc.errors import DesignError  # noqa: E402
-from idapbc.outcome import outcome_for  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +113,7 @@ def test_bad_box_is_one_line_error(acro):
 
 @pytest.fixture(scope="module")
 def basin(acro):
-    from idapbc.basin import certified_basin
+    from idapbc.analysis.basin import certified_basin
 
     design, an = acro
     ctrl = make_controller("ida-pbc", design)
@@ -135,7 +136,7 @@ def test_acrobot_basin_level_is_the_lowest_connecting_saddle(basin, acro):
 
 
 def _plot(est):
-    from idapbc.basin import plot_basin
+    from idapbc.analysis.basin import plot_basin
 
     pts = np.array([[0.1, 0.2], [-5.9, 9.6], [3.0, -3.0]])
     return plot_basin(est, empirical=(pts, ["converged", "settled_elsewhere", "diverging"]))
@@ -162,7 +163,7 @@ def test_trajectory_inside_certified_set_converges_and_one_at_another_minimum_do
 
 
 def test_no_certificate_for_classical_with_friction_and_for_prop3(acro):
-    from idapbc.basin import certified_basin
+    from idapbc.analysis.basin import certified_basin
 
     design, an = acro
     ctrl = make_controller("ida-pbc", design)
@@ -179,7 +180,7 @@ def test_no_certificate_for_classical_with_friction_and_for_prop3(acro):
 @pytest.mark.slow
 def test_prop1_certified_set_with_true_friction_converges(acro, basin):
     """Prop. 1, H_z with the true friction: a state inside {H_z < c*} (estimate error included) converges."""
-    from idapbc.basin import certified_basin
+    from idapbc.analysis.basin import certified_basin
 
     design, an = acro
     _ctrl, est0 = basin

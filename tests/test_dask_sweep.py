@@ -44,7 +44,7 @@ def test_worker_task_matches_compute_chunk(tmp_path):
     from idapbc.cli import build_parser
     from idapbc.cli.options import ArgumentParser  # noqa: F401  (the parser below builds the args)
     from idapbc.cli.sweep import build_spec
-    from idapbc.sweep import _WORKER_MEMO, compute_chunk, compute_chunk_task, sample_inputs, spec_from_dict
+    from idapbc.runs.sweep import _WORKER_MEMO, compute_chunk, compute_chunk_task, sample_inputs, spec_from_dict
 
     args = build_parser().parse_args(ARGS[:-2] + ["--out", str(tmp_path)])
     spec, ctx = build_spec(args)
@@ -67,7 +67,7 @@ def test_bad_scheduler_is_one_line_error(tmp_path, capsys):
 def test_c_engine_on_a_local_cluster_is_bit_identical_to_in_process(tmp_path):
     """--engine c with --scheduler local:2: each task carries the C plan; the workers' chunks are
     byte-identical to the in-process C sweep's."""
-    from idapbc import engine_c
+    from idapbc.sim import engine_c
 
     if engine_c.compiler() is None:
         pytest.skip("no C compiler")

@@ -58,8 +58,8 @@ def test_designed_model_verifies_exactly(designed, capsys):
 
 
 def test_designed_model_stabilises(designed):
-    from idapbc.outcome import outcome_for
-    from idapbc.scenario import Scenario
+    from idapbc.analysis.outcome import outcome_for
+    from idapbc.runs.scenario import Scenario
 
     _, _, out = designed
     # From a 0.3 rad offset (from (pi, 0) the default Phi lets the arm wander: docs/tutorials/own-system.md).

@@ -177,7 +177,7 @@ def test_synthesise_has_the_commands_defaults(designed):
     import inspect
 
     from idapbc.design.synthesis import synthesise
-    from idapbc.modelfile import load_model
+    from idapbc.model.modelfile import load_model
 
     summary, _, src = designed
     design = synthesise(load_model(str(src)).system)
@@ -190,7 +190,7 @@ def test_synthesise_has_the_commands_defaults(designed):
 
 def test_synthesise_swing_up_matches_the_command(tmp_path):
     from idapbc.design.synthesis import synthesise
-    from idapbc.modelfile import load_model
+    from idapbc.model.modelfile import load_model
 
     src = model_only(tmp_path, "paper.toml")
     rc, stdout, _ = run_cli(["design", str(src), "--potential", "swing-up", "--json"])
@@ -287,7 +287,7 @@ def test_readme_development_section_says_how_to_build_docs_and_run_everything():
 
 def _fake_runs():
     """Two runs of the cart-pole (an angle and a length), shaped as ``zoo.system_runs`` returns them."""
-    from idapbc.systems.cart_pole import cart_pole
+    from idapbc.model.systems.cart_pole import cart_pole
 
     s = cart_pole()
     t = np.linspace(0, 5, 50)
@@ -324,7 +324,7 @@ def test_zoo_figure_units_one_quantity_per_axis_and_legend_below():
 
 
 def test_estimation_figure_units_and_mathtext(tmp_path, monkeypatch):
-    import idapbc.plotting as plotting
+    import idapbc.analysis.plotting as plotting
     from idapbc.design.acrobot import acrobot_design
     from idapbc.experiments import estimation
 
@@ -349,7 +349,7 @@ def test_estimation_figure_units_and_mathtext(tmp_path, monkeypatch):
 
 
 def test_math_labels():
-    from idapbc.plotting import math_label, storage_label
+    from idapbc.analysis.plotting import math_label, storage_label
 
     assert [math_label(n) for n in ("q1", "r_hat", "theta", "p_theta", "x", "p_x", "theta_hat")] == [
         "$q_{1}$", "$\\hat{r}$", "$\\theta$", "$p_{\\theta}$", "$x$", "$p_{x}$", "$\\hat{\\theta}$"]

@@ -1,4 +1,4 @@
-"""The C engine (idapbc.engine_c) against the JAX engine: same steps, statuses, outputs and verdicts.
+"""The C engine (idapbc.sim.engine_c) against the JAX engine: same steps, statuses, outputs and verdicts.
 
 The C loop prints the same SymPy closed loop the JAX engine integrates and reproduces diffrax's
 step control, so every trajectory must take the same number of steps and agree to rounding
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from cli_helpers import cache_dir_env
-from idapbc import engine_c
+from idapbc.sim import engine_c
 
 pytestmark = pytest.mark.skipif(engine_c.compiler() is None, reason="no C compiler")
 
@@ -32,7 +32,7 @@ def cache_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def acrobot(cache_dir):
-    from idapbc.scenario import Scenario
+    from idapbc.runs.scenario import Scenario
 
     return Scenario(system="acrobot", controller="ida-pbc", t1=20.0).realise()
 
@@ -46,7 +46,7 @@ def _close(a, b, tol=1e-9):
 
 
 def test_simulate_matches_jax(acrobot):
-    from idapbc.simulate import simulate
+    from idapbc.sim.runner import simulate
 
     r = acrobot
     x0 = (3.14159, 0.0, 0.0, 0.0)
@@ -61,8 +61,8 @@ def test_simulate_matches_jax(acrobot):
 def test_batch_matches_lanes_adaptive_and_statuses(cache_dir):
     """An adaptive controller (xi states, theta) with swept friction, plus trajectories stopped by
     the divergence bound: statuses, steps, end states and outputs as the lane engine."""
-    from idapbc.batch import simulate_batch
-    from idapbc.scenario import Scenario
+    from idapbc.runs.scenario import Scenario
+    from idapbc.sim.batch import simulate_batch
 
     r = Scenario(system="acrobot", controller="adaptive-friction", t1=5.0).realise()
     rng = np.random.default_rng(3)
@@ -81,7 +81,7 @@ def test_batch_matches_lanes_adaptive_and_statuses(cache_dir):
     for k in ma:
         _close(ma[k].astype(float), mb[k].astype(float))
     # the sweep's vectorised verdicts are classify()'s, trajectory by trajectory
-    from idapbc.outcome import classify, verdicts_batch
+    from idapbc.analysis.outcome import classify, verdicts_batch
 
     labels = [s.label for s in b.status]
     fast = verdicts_batch(b.t, b.y, b.Hd, b.q_e, b.angles, statuses=labels, design=r.controller.design)
@@ -91,8 +91,8 @@ def test_batch_matches_lanes_adaptive_and_statuses(cache_dir):
 
 
 def test_max_steps_status(acrobot):
-    from idapbc.results import Status
-    from idapbc.simulate import simulate
+    from idapbc.sim.results import Status
+    from idapbc.sim.runner import simulate
 
     sol = simulate(acrobot.plant, acrobot.controller, (1.0, 0, 0, 0), 20.0, max_steps=40, engine="c")
     assert sol.status is Status.MAX_STEPS and sol.steps == 40 and sol.t_final < 20.0
@@ -101,7 +101,7 @@ def test_max_steps_status(acrobot):
 
 def test_unsupported_is_one_line_error(acrobot):
     from idapbc.cli import main
-    from idapbc.simulate import simulate
+    from idapbc.sim.runner import simulate
 
     with pytest.raises(engine_c.CEngineUnsupported, match="--engine c supports"):
         simulate(acrobot.plant, acrobot.controller, (1.0, 0, 0, 0), 1.0, solver="kvaerno5", engine="c")
@@ -113,7 +113,7 @@ def test_unsupported_is_one_line_error(acrobot):
 
 
 def test_no_compiler_falls_back_with_a_note(acrobot, monkeypatch, capsys):
-    from idapbc.simulate import simulate
+    from idapbc.sim.runner import simulate
 
     monkeypatch.setattr(engine_c, "compiler", lambda: None)
     monkeypatch.setattr(engine_c, "_loops", {})
@@ -174,7 +174,7 @@ def test_warm_cli_imports_no_jax_and_matches_jax_engine(cache_dir):
     with contextlib.redirect_stdout(buf):
         assert main([*CMD, *other, "--engine", "jax"]) == 0
     a, b = json.loads(buf.getvalue()), json.loads(out_warm)
-    label = engine_c.cli_plan(__import__("idapbc.scenario").scenario.Scenario("acrobot", controller="ida-pbc")).loop.engine_label
+    label = engine_c.cli_plan(__import__("idapbc.runs.scenario").scenario.Scenario("acrobot", controller="ida-pbc")).loop.engine_label
     assert label in ("c", "c-simd4", "c-simd8")
     assert (a.pop("engine"), b.pop("engine")) == ("jax", label)  # the engine that ran is recorded (c-simdW: SIMD)
     assert "engine_fallback" not in a and "engine_fallback" not in b
@@ -224,8 +224,8 @@ def test_sweep_engine_c_matches_jax(cache_dir, tmp_path):
 
 def test_vectorised_verdicts_equal_classify(acrobot):
     """verdicts_batch (used by the C sweep) against classify() on converging, slow and stopped runs."""
-    from idapbc.batch import simulate_batch
-    from idapbc.outcome import classify, verdicts_batch
+    from idapbc.analysis.outcome import classify, verdicts_batch
+    from idapbc.sim.batch import simulate_batch
 
     rng = np.random.default_rng(1)
     x0 = np.asarray(acrobot.x0) + rng.normal(0.0, 1.5, (40, 4))
@@ -245,7 +245,7 @@ def test_vectorised_verdicts_equal_classify(acrobot):
 
 def test_rest_point_check_without_sympy(acrobot):
     """The C plan's Vd, gradient and Hessian equal the design's vd_functions (the Hessian's kind
-    comes from idapbc.rest_points, which both paths use)."""
+    comes from idapbc.design.rest_points, which both paths use)."""
     from idapbc.design import critical_points as cp
 
     loop = engine_c.generate(acrobot.plant, acrobot.controller)
@@ -263,8 +263,8 @@ def test_pipelined_chunks_equal_one_at_a_time(cache_dir, block_rows):
     """The sweep's pipeline (next block of rows integrating in a thread; 3: chunks of 7 rows in
     blocks of 3, 3 and 1, finished apart and joined) gives each chunk's arrays bit for bit as
     compute_chunk alone does."""
-    from idapbc.scenario import Scenario
-    from idapbc.sweep import SweepSpec, parse_range, sample_inputs
+    from idapbc.runs.scenario import Scenario
+    from idapbc.runs.sweep import SweepSpec, parse_range, sample_inputs
 
     plan = engine_c.cli_plan(Scenario("acrobot", controller="ida-pbc", t1=4.0, samples=21), varying=["friction"])
     spec = SweepSpec(plan.scenario, n=20, chunk_size=7, params=(parse_range("friction=0:4", "p"),), engine="c")
@@ -337,8 +337,8 @@ def test_c_error_norm_is_numpy_error_norm_bit_for_bit(acrobot):
     """The C sweep's |q - q_e| (idapbc_qerr, angles wrapped as numpy.remainder does) equals
     metrics.error_norm exactly, edge values included, for 1 to 4 coordinates; the metrics and
     verdicts given it equal those computed without it."""
-    from idapbc import metrics
-    from idapbc.outcome import verdicts_batch
+    from idapbc.analysis.outcome import verdicts_batch
+    from idapbc.sim import metrics
 
     loop = engine_c.generate(acrobot.plant, acrobot.controller)
     lib, P = loop.library(), engine_c._ptr
@@ -361,7 +361,7 @@ def test_c_error_norm_is_numpy_error_norm_bit_for_bit(acrobot):
             np.testing.assert_array_equal(out, ref)  # NaN where NaN, else the same bits
     # through the loop, on real trajectories (stopped ones NaN-masked), into metrics and verdicts
     x0 = np.asarray(acrobot.x0) + rng.normal(0.0, 1.5, (30, 4))
-    from idapbc.batch import simulate_batch
+    from idapbc.sim.batch import simulate_batch
 
     b = simulate_batch(acrobot.plant, acrobot.controller, x0, 20.0, engine="c", samples=61, max_steps=400,
                        divergence=50.0)

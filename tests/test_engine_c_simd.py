@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from cli_helpers import cache_dir_env
-from idapbc import engine_c
+from idapbc.sim import engine_c
 
 pytestmark = pytest.mark.skipif(engine_c.compiler() is None, reason="no C compiler")
 
@@ -44,7 +44,7 @@ def _scalar(loop):
 
 
 def _opts(t1, **kw):
-    from idapbc.solution import solver_options
+    from idapbc.sim.solution import solver_options
 
     base = dict(solver="tsit5", rtol=1e-8, atol=1e-10, max_steps=100_000, divergence=1e6, samples=41)
     base.update(kw)
@@ -54,7 +54,7 @@ def _opts(t1, **kw):
 @pytest.fixture(scope="module")
 def friction_loop(cache_dir):
     """Acrobot IDA-PBC with friction a varying parameter (per lane: prm[NP][W])."""
-    from idapbc.scenario import Scenario
+    from idapbc.runs.scenario import Scenario
 
     r = Scenario(system="acrobot", controller="ida-pbc", t1=20.0).realise()
     return r, engine_c.generate(r.plant, r.controller, "tsit5", varying=("friction",))
@@ -132,7 +132,7 @@ def test_hot_loop_is_vector_code_calling_libmvec(friction_loop, u_max):
     if u_max is None:
         _, loop = friction_loop
     else:
-        from idapbc.scenario import Scenario
+        from idapbc.runs.scenario import Scenario
 
         r = Scenario(system="acrobot", controller="ida-pbc", t1=20.0, u_max=u_max).realise()
         loop = engine_c.generate(r.plant, r.controller, "tsit5")
@@ -197,9 +197,9 @@ def test_zoo_agrees_with_scalar_and_jax(cache_dir):
     """Every registered system and controller the C engine supports: statuses equal, x(t1)
     within 10 rtol of the scalar engine's and of diffrax's (simulate)."""
     import idapbc
-    from idapbc import registry
-    from idapbc.scenario import Scenario
-    from idapbc.simulate import simulate
+    from idapbc.core import registry
+    from idapbc.runs.scenario import Scenario
+    from idapbc.sim.runner import simulate
 
     idapbc.configure(x64=True)
     seen = 0

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from idapbc.engine_c import compiler
+from idapbc.sim.engine_c import compiler
 
 
 def _simulate(env_extra):
@@ -33,7 +33,7 @@ def test_default_engine_is_c_with_a_compiler_and_jax_without():
 
 
 def test_cc_that_is_not_an_executable_is_never_replaced_silently(monkeypatch):
-    from idapbc import engine_c
+    from idapbc.sim import engine_c
 
     monkeypatch.setenv("CC", "gcc -O2")
     assert engine_c.compiler() is None and "without flags" in engine_c.compiler_problem()

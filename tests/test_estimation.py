@@ -14,15 +14,15 @@ if hasattr(idapbc, "configure"):
     idapbc.configure()
 jax.config.update("jax_enable_x64", True)
 
-from idapbc.controllers.estimated import ESTIMATOR_GAINS, EstimatedController, make_estimated_controller  # noqa: E402
+from idapbc.control.controllers.estimated import ESTIMATOR_GAINS, EstimatedController, make_estimated_controller  # noqa: E402
+from idapbc.control.estimation import NoiseModel, build_regression  # noqa: E402
+from idapbc.control.estimation.stack import keep_point, simulate_with_stack  # noqa: E402
+from idapbc.core.symbolic import Matrix, numpy_function  # noqa: E402
 from idapbc.design.acrobot import acrobot_design  # noqa: E402
 from idapbc.design.disk_on_disk import disk_on_disk_design  # noqa: E402
 from idapbc.errors import CertificationError, GainError, ParameterError  # noqa: E402
-from idapbc.estimation import NoiseModel, build_regression  # noqa: E402
-from idapbc.estimation.stack import keep_point, simulate_with_stack  # noqa: E402
-from idapbc.simulate import simulate  # noqa: E402
-from idapbc.symbolic import Matrix, numpy_function  # noqa: E402
-from idapbc.systems.plant import Plant  # noqa: E402
+from idapbc.model.systems.plant import Plant  # noqa: E402
+from idapbc.sim.runner import simulate  # noqa: E402
 
 X0_ACRO = [np.pi, 0.0, 0.0, 0.0]
 X0_DISK = [0.0, 0.1, 0.0, 0.0]
@@ -150,7 +150,7 @@ def test_certify_names_the_cascade_argument(acro_drem):
 
 @pytest.mark.slow
 def test_composite_certificate_holds_on_the_manifold_only(acro):
-    from idapbc.controllers.base import Controller
+    from idapbc.control.controllers.base import Controller
 
     c = EstimatedController(acro, base="adaptive-friction", mode="composite", estimator="drem")
     assert c.certify(samples=20).passed
@@ -216,8 +216,8 @@ def test_experiment_quick_run_writes_its_outputs(tmp_path):
 def test_sweep_statistics_compare_each_run_with_its_own_plant(acro, acro_drem):
     """estimation.summary: the final estimate of each run against that run's true value; a failed
     run is NaN and not counted; a controller without an estimator gives nothing."""
-    from idapbc.controllers.classical import IDAPBC
-    from idapbc.estimation.summary import format_lines, sweep_arrays, sweep_summary
+    from idapbc.control.controllers.classical import IDAPBC
+    from idapbc.control.estimation.summary import format_lines, sweep_arrays, sweep_summary
 
     rows, true = [], []
     for r in (1.5, 2.5):
@@ -252,7 +252,7 @@ def test_cli_noise_gains_build_the_noise_model(acro):
                         ({"noise_q": 1e-3, "noise": NoiseModel(sigma_q=1e-3)}, "not both")):
         with pytest.raises(GainError, match=needle):
             make_estimated_controller("ce", "adaptive-friction", acro, **bad)
-    from idapbc.scenario import Scenario
+    from idapbc.runs.scenario import Scenario
 
     r = Scenario(system="acrobot", controller="adaptive-friction", estimator="drem",
                  estimator_gains={"noise_p": 1e-3, "noise_seed": 2}).realise()
@@ -351,7 +351,7 @@ def test_q_momentum_and_filter_order_refuse_what_they_cannot_do(acro, disk):
 def _noisy_disk_runs(disk, seeds, t1, **kw):
     """Final relative FT-DREM error and the RMS of the regression residual y - Phi_f theta (row 2) along
     noisy disk-on-disk runs (noise RMS 1e-3 on q and p, eps at the noise floor, as the noise study)."""
-    from idapbc.estimation.noise import regressor_noise_floor
+    from idapbc.control.estimation.noise import regressor_noise_floor
 
     theta = float(Plant.of(disk.system).value("theta"))
     ref = EstimatedController(disk, base="adaptive-potential")
@@ -375,7 +375,7 @@ def _noisy_disk_runs(disk, seeds, t1, **kw):
 def _filter_noise_rms(disk, order, q_momentum, t1=4.0):
     """RMS over [1, t1] s of the residual y - Phi_f theta (row 2) of FilteredRegression's own rates and y,
     driven by measurement noise alone (plant at rest at q_e, u = 0), integrated with SciPy."""
-    from idapbc.estimation.regression import FilteredRegression
+    from idapbc.control.estimation.regression import FilteredRegression
 
     s = disk.system
     reg = build_regression(s, potential=["theta"])

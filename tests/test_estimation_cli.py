@@ -10,7 +10,7 @@ import pytest
 
 from cli_helpers import run_json as _run_json
 from idapbc.cli import main
-from idapbc.scenario import Scenario
+from idapbc.runs.scenario import Scenario
 
 PI = "3.141592653589793"
 THETA = 0.0476766  # the disk-on-disk's nominal theta (the plant's true value)
@@ -33,8 +33,8 @@ def _final_state_error(out):
 
 def test_registry_schema_matches_the_estimated_controller():
     """The CLI's schema (registry) and the controller's ESTIMATOR_GAINS agree on names and defaults."""
-    from idapbc import registry
-    from idapbc.controllers.estimated import ESTIMATOR_GAINS
+    from idapbc.control.controllers.estimated import ESTIMATOR_GAINS
+    from idapbc.core import registry
 
     entries = registry.estimators()
     assert set(entries) == {"gradient", "drem", "concurrent"}

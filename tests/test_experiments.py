@@ -11,7 +11,7 @@ def test_cases_are_scenarios(acrobot_design, disk_design):
 
     from idapbc.experiments import acrobot, disk_on_disk
     from idapbc.experiments.common import Case
-    from idapbc.systems.plant import Plant
+    from idapbc.model.systems.plant import Plant
 
     built = acrobot.cases(acrobot_design) + acrobot.cases(acrobot_design, reading="fixed-estimate")
     built += disk_on_disk._cases(disk_design, Plant.of(disk_design.system), disk_on_disk.X0, 5.0,
@@ -72,7 +72,7 @@ def test_report_files(reproduced):
 
 
 def test_acrobot_metrics_and_verdicts(reproduced):
-    from idapbc import defaults
+    from idapbc.core import defaults
 
     data = json.loads((reproduced / "acrobot" / "metrics.json").read_text())
     assert data["convergence_tol"] == defaults.CONVERGENCE_TOL

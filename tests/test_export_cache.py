@@ -1,4 +1,4 @@
-"""Exported programs (idapbc.exported): a warm ``simulate`` gives bit-identical JSON without tracing,
+"""Exported programs (idapbc.sim.exported): a warm ``simulate`` gives bit-identical JSON without tracing,
 and a damaged, foreign or stale plan is rebuilt with a warning, never used."""
 
 import importlib
@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from cli_helpers import main_json
-from idapbc import cache, exported
+from idapbc.core import cache
+from idapbc.sim import exported
 
 CLEARS_JAX_CACHES = True  # tests/conftest.py runs this module after the others (see equinox_nan_mode)
 
@@ -180,7 +181,7 @@ def test_damaged_or_wrong_plan_is_rebuilt_never_loaded(traced, damage):
 
 
 def test_key_covers_options_and_versions_but_not_the_initial_state(monkeypatch):
-    from idapbc.scenario import Scenario
+    from idapbc.runs.scenario import Scenario
 
     def key(**kw):
         sc = Scenario("acrobot", controller="ida-pbc", **kw)
@@ -204,7 +205,7 @@ def test_raise_mode_is_not_exported(monkeypatch):
     """Equinox's raise mode puts host callbacks into the programs: the traced path runs them."""
     import equinox._errors as errors
 
-    from idapbc.scenario import Scenario
+    from idapbc.runs.scenario import Scenario
 
     monkeypatch.setattr(errors, "EQX_ON_ERROR", "raise")
     assert not exported.exportable()
@@ -237,13 +238,13 @@ def test_programs_traced_in_raise_mode_leave_no_marker(traced, monkeypatch, tmp_
 
 
 def test_sampled_and_estimated_runs_take_the_traced_path():
-    from idapbc.scenario import Scenario
+    from idapbc.runs.scenario import Scenario
 
     assert exported.cli_plan(Scenario("acrobot", controller="ida-pbc", sample_period=0.01)) is None
 
 
 def test_disabled_by_environment(monkeypatch):
-    from idapbc.scenario import Scenario
+    from idapbc.runs.scenario import Scenario
 
     monkeypatch.setenv("IDAPBC_NO_EXPORT", "1")
     assert exported.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
@@ -255,8 +256,8 @@ def test_disabled_by_environment(monkeypatch):
 def test_stored_numpy_code_computes_what_lambdify_computes(acrobot_design):
     """The monitor's claimed dissipation and R, stored as generated source, pickled and rebuilt
     without SymPy, agree bit for bit with a fresh lambdification on random states."""
-    from idapbc.controllers import make_controller
-    from idapbc.symbolic import numpy_function
+    from idapbc.control.controllers import make_controller
+    from idapbc.core.symbolic import numpy_function
 
     ctrl = make_controller("ida-pbc", acrobot_design)
     pch, sub = ctrl.closed_loop(), ctrl.subs()
@@ -292,7 +293,7 @@ def test_warm_process_imports_neither_sympy_nor_diffrax(traced, cache_dir, monke
 
 
 def _simulate_all(ctrl, plant, x0s):
-    from idapbc.simulate import simulate
+    from idapbc.sim.runner import simulate
 
     return [simulate(plant, ctrl, x0, 2.0) for x0 in x0s]
 
@@ -313,9 +314,9 @@ def test_library_simulate_loads_its_exported_program(acrobot_design, monkeypatch
     """idapbc.simulate() in a new process (here: a cleared memo) calls the stored program: the same
     numbers as the traced program, and a damaged entry is rebuilt with a warning."""
     from idapbc import Plant
-    from idapbc.controllers import make_controller
+    from idapbc.control.controllers import make_controller
 
-    sim = importlib.import_module("idapbc.simulate")
+    sim = importlib.import_module("idapbc.sim.runner")
     ctrl = make_controller("ida-pbc", acrobot_design)
     plant = Plant.of(acrobot_design.system, friction=0.3)
     x0s = [(3.0, 0.1, 0.0, 0.0), (1.0, -0.5, 0.2, 0.0)]

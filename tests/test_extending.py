@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from cli_helpers import run_json as _json
-from idapbc import registry
 from idapbc.cli import main
+from idapbc.core import registry
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
 

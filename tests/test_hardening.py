@@ -58,9 +58,9 @@ def _toy_design(system=None, Md=None, Vd=None, **kw) -> IDAPBCDesign:
 
 def _string_entry_points(acrobot_design):
     """(label, callable taking a payload string) for every string-accepting position."""
-    from idapbc.controllers import AdaptiveFriction, AdaptivePotential, make_controller
-    from idapbc.controllers.gains import psi1_matrix
-    from idapbc.symbolic import (
+    from idapbc.control.controllers import AdaptiveFriction, AdaptivePotential, make_controller
+    from idapbc.control.controllers.gains import psi1_matrix
+    from idapbc.core.symbolic import (
         as_expr,
         as_matrix,
         gradient,
@@ -167,7 +167,7 @@ def test_expressions_and_numbers_still_accepted():
     ({"c3": 0.5}, "Vd strict minimum at q_e"),
 ])
 def test_model_values_where_the_design_fails_are_refused(acrobot_design, believed, failing):
-    from idapbc.controllers import make_controller
+    from idapbc.control.controllers import make_controller
 
     report = acrobot_design.verify(overrides=believed, symbolic=False, samples=64)
     assert not report.passed and failing in [c.name for c in report.failures()]
@@ -320,7 +320,7 @@ def test_zoo_inertias_pass_and_the_acrobot_is_proven(acrobot_design, disk_design
 
 
 def test_minor_bound_is_conservative_and_search_decides():
-    from idapbc.systems.definiteness import check_definite
+    from idapbc.model.systems.definiteness import check_definite
 
     # det = 2 + cos q1 - (1 + 0.5 cos q2)^2 >= 1 - 2.25 < 0 by the bound, but is it negative? At
     # q1 = pi, q2 = 0: 1 - 2.25 < 0: indefinite, and the search must find it.
@@ -362,7 +362,7 @@ def test_scalar_friction_applies_to_every_input_of_a_two_input_plant():
 
 
 def test_internal_symbols_cannot_collide():
-    from idapbc.symbolic import simplify_residual
+    from idapbc.core.symbolic import simplify_residual
 
     plant = Plant.of(_toy())
     u1 = sp.Symbol("u1", real=True)
@@ -381,7 +381,7 @@ def _leftovers(directory):
 
 
 def test_output_files_honour_the_umask(tmp_path):
-    from idapbc.fileio import atomic_write_text
+    from idapbc.core.fileio import atomic_write_text
 
     old = os.umask(0o022)
     try:
@@ -399,7 +399,7 @@ def test_output_files_honour_the_umask(tmp_path):
 
 
 def test_write_failures_keep_earlier_results(tmp_path, monkeypatch):
-    from idapbc import fileio
+    from idapbc.core import fileio
 
     target = tmp_path / "results.json"
     fileio.atomic_write_text(target, "earlier")
@@ -425,7 +425,7 @@ def test_write_failures_keep_earlier_results(tmp_path, monkeypatch):
 
 
 def test_write_to_dangling_symlink_device_or_file_as_directory(tmp_path):
-    from idapbc.fileio import atomic_write_text
+    from idapbc.core.fileio import atomic_write_text
 
     link = tmp_path / "out"
     os.symlink(tmp_path / "missing", link)
@@ -442,7 +442,7 @@ def test_write_to_dangling_symlink_device_or_file_as_directory(tmp_path):
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
 def test_write_into_read_only_directory(tmp_path):
-    from idapbc.fileio import atomic_write_text
+    from idapbc.core.fileio import atomic_write_text
 
     ro = tmp_path / "ro"
     ro.mkdir()
@@ -457,7 +457,7 @@ def test_write_into_read_only_directory(tmp_path):
 
 
 def test_psi1_not_psd_in_a_small_region_is_refused():
-    from idapbc.controllers.gains import psi1_matrix
+    from idapbc.control.controllers.gains import psi1_matrix
     from idapbc.errors import GainError
 
     toy = _toy()  # M = I, fully actuated: M^-1 Psi1 = Psi1 and G_perp Psi1 = 0 trivially
@@ -468,8 +468,8 @@ def test_psi1_not_psd_in_a_small_region_is_refused():
 
 
 def test_certification_refines_the_smallest_eigenvalue_between_samples():
-    from idapbc.controllers.base import refine_min_eigenvalue
-    from idapbc.symbolic import numpy_function
+    from idapbc.control.controllers.base import refine_min_eigenvalue
+    from idapbc.core.symbolic import numpy_function
 
     # A 1x1 "R" in (q1, q2; theta) negative only near q = (0.5, -1.1); start from a sample nearby.
     fn = numpy_function([(Q1, Q2), ()], sp.Matrix([[_bump(Q1, Q2)]]))
@@ -483,8 +483,8 @@ def test_certification_refines_the_smallest_eigenvalue_between_samples():
 
 
 def test_adaptive_friction_certification_still_passes(acrobot_design):
-    from idapbc.controllers import AdaptiveFriction
-    from idapbc.controllers.gains import damping_matched_psi1_gain
+    from idapbc.control.controllers import AdaptiveFriction
+    from idapbc.control.controllers.gains import damping_matched_psi1_gain
 
     for ctrl in (AdaptiveFriction(acrobot_design, psi1_gain=damping_matched_psi1_gain(acrobot_design)),):
         report = ctrl.certify(samples=10)
@@ -494,8 +494,8 @@ def test_adaptive_friction_certification_still_passes(acrobot_design):
 # --------------------------------------------------------------------------- 7. symbolic budget
 
 def test_zero_test_over_budget_falls_back_to_a_numeric_certificate():
-    from idapbc import defaults
-    from idapbc.symbolic import simplify_residual
+    from idapbc.core import defaults
+    from idapbc.core.symbolic import simplify_residual
 
     a = sp.Symbol("a", positive=True)
     big = sp.Mul(*[sp.sin(Q1) + sp.cos(Q2) + a * k for k in range(1, 8)])
@@ -512,7 +512,7 @@ def test_zero_test_over_budget_falls_back_to_a_numeric_certificate():
 
 
 def test_verification_report_says_not_proven(monkeypatch, acrobot_design):
-    from idapbc import defaults
+    from idapbc.core import defaults
 
     monkeypatch.setattr(defaults, "SYMBOLIC_MAX_OPS", 5)
     report = acrobot_design.verify(samples=16)
@@ -528,8 +528,8 @@ def _dense(n):
 
 
 def test_dense_inertia_inverse_is_exact_or_refused_within_budget():
+    from idapbc.core.symbolic import simplify_residual
     from idapbc.errors import BudgetError
-    from idapbc.symbolic import simplify_residual
 
     s4 = _dense(4)  # trigsimp of det M is skipped above SYMBOLIC_SIMPLIFY_OPS (it took 47 s)
     prod = s4.M * s4.Minv - sp.eye(4)

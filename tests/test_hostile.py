@@ -113,7 +113,7 @@ def test_damaged_chunks_are_recomputed_with_a_warning(base, tmp_path, capsys):
 
 def test_damaged_chunk_is_an_error_not_a_traceback_when_loading(base, tmp_path):
     from idapbc.errors import SweepError
-    from idapbc.sweep import SweepSpec, load_results, parse_range
+    from idapbc.runs.sweep import SweepSpec, load_results, parse_range
 
     out = tmp_path / "copy"
     shutil.copytree(base["out"], out)
@@ -130,7 +130,7 @@ def test_damaged_chunk_is_an_error_not_a_traceback_when_loading(base, tmp_path):
 def test_concurrent_sweeps_are_refused(base, tmp_path, capsys):
     out = tmp_path / "busy"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys\nfrom idapbc.sweep import sweep_lock\nwith sweep_lock(sys.argv[1]):\n"
+        [sys.executable, "-c", "import sys\nfrom idapbc.runs.sweep import sweep_lock\nwith sweep_lock(sys.argv[1]):\n"
          "    print('locked', flush=True)\n    sys.stdin.read()\n", str(out)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=SRC))
     try:
@@ -142,7 +142,7 @@ def test_concurrent_sweeps_are_refused(base, tmp_path, capsys):
     finally:
         holder.stdin.close()
         holder.wait(timeout=60)
-    from idapbc.sweep import sweep_lock
+    from idapbc.runs.sweep import sweep_lock
 
     with sweep_lock(str(out)):  # released when its holder ends
         pass
@@ -215,7 +215,7 @@ def test_argparse_errors_are_one_line_with_a_hint(capsys):
 
 
 def test_safe_text_escapes_every_control_character():
-    from idapbc.fileio import safe_text
+    from idapbc.core.fileio import safe_text
 
     for c in [*range(0x20), *range(0x7F, 0xA0)]:
         out = safe_text(f"a{chr(c)}b")
@@ -253,7 +253,7 @@ def test_model_file_hash_refuses_fifos_and_devices(tmp_path):
     import pytest as _pytest
 
     from idapbc.errors import IDAPBCError
-    from idapbc.scenario import file_hash
+    from idapbc.runs.scenario import file_hash
 
     fifo = tmp_path / "m.toml"
     os.mkfifo(fifo)
@@ -275,7 +275,7 @@ def test_simulate_out_and_verify_options_are_one_line_errors(capsys):
 # --------------------------------------------------------------------------- budgets (corpus flags)
 # Found by benchmarks/hostile_corpus.py (docs/hostile-corpus.md): sp.N of an exp tower, the
 # definiteness proof of cos(..)**1000, a dense 6x6 M^-1 and 10**400 inside M.  Budgets are shrunk
-# through idapbc.defaults (the documented override) so that each test is quick.
+# through idapbc.core.defaults (the documented override) so that each test is quick.
 
 TWO_QE = TWO.replace(
     "[design.parameters.k]", 'q_e = ["sin(exp(exp(exp(exp(exp(1))))))", 0]\n[design.parameters.k]')
@@ -284,9 +284,9 @@ TWO_QE = TWO.replace(
 def test_exp_tower_constant_is_refused_not_evaluated_for_ever():
     import sympy as sp
 
+    from idapbc.core.symbolic import NumericBudget, numeric_value
     from idapbc.errors import ModelFileError
-    from idapbc.modelfile import loads_model
-    from idapbc.symbolic import NumericBudget, numeric_value
+    from idapbc.model.modelfile import loads_model
 
     with pytest.raises(ModelFileError, match=r"q_e, entry 1: .*does not evaluate to a finite real number.*exp\(exp") as info:
         loads_model(TWO_QE)  # sp.N of it never returned
@@ -311,7 +311,7 @@ def test_exp_tower_through_the_python_api_is_an_error_not_a_hang():
 
     from idapbc import IDAPBCDesign
     from idapbc.errors import DesignError
-    from idapbc.modelfile import loads_model
+    from idapbc.model.modelfile import loads_model
 
     system = loads_model(TWO).system
     q1, q2 = system.q
@@ -325,7 +325,7 @@ def test_exp_tower_through_the_python_api_is_an_error_not_a_hang():
 
 
 def test_exp_tower_vd_fails_verification_instead_of_hanging():
-    from idapbc.modelfile import loads_model
+    from idapbc.model.modelfile import loads_model
 
     text = TWO.replace(
         'Vd = "k*(q1**2 + q2**2)/2"', 'Vd = "k*(q1**2+q2**2)/2 + exp(exp(exp(exp(exp(exp(q1))))))"')
@@ -345,14 +345,14 @@ def _dense_system(n):
 
 
 def test_dense_inertia_inverse_is_refused_past_the_size_budget(monkeypatch):
-    from idapbc import defaults
+    from idapbc.core import defaults
     from idapbc.errors import BudgetError
 
     monkeypatch.setattr(defaults, "SYMBOLIC_MAX_OPS", 200)  # the corpus's 6x6 det has 48 939 > 5000
     with pytest.raises(BudgetError, match=r"M\^-1 of dense4: its determinant has \d+ operations, more than "
                                           "SYMBOLIC_MAX_OPS = 200") as info:
         _ = _dense_system(4).Minv
-    assert "\n" not in str(info.value) and "raise idapbc.defaults.SYMBOLIC_MAX_OPS" in str(info.value)
+    assert "\n" not in str(info.value) and "raise idapbc.core.defaults.SYMBOLIC_MAX_OPS" in str(info.value)
     monkeypatch.setattr(defaults, "SYMBOLIC_MAX_OPS", 5000)
     s3 = _dense_system(3)  # within the budget: the inverse is exact
     import sympy as sp
@@ -364,8 +364,8 @@ def test_dense_inertia_inverse_is_refused_past_the_size_budget(monkeypatch):
 def test_huge_laws_are_named_by_size_not_printed(monkeypatch):
     import sympy as sp
 
-    from idapbc import defaults
-    from idapbc.symbolic import printable
+    from idapbc.core import defaults
+    from idapbc.core.symbolic import printable
 
     x = sp.Symbol("x")
     big = sum(sp.cos(i * x) for i in range(1, 40))
@@ -389,9 +389,9 @@ def test_definiteness_of_cos_power_1000_is_decided_by_the_search(monkeypatch, of
     cases must fail with a point where the entry really is <= 0."""
     import sympy as sp
 
-    from idapbc import defaults
-    from idapbc.symbolic import expanded_ops
-    from idapbc.systems.definiteness import check_definite
+    from idapbc.core import defaults
+    from idapbc.core.symbolic import expanded_ops
+    from idapbc.model.systems.definiteness import check_definite
 
     monkeypatch.setattr(defaults, "DEFINITENESS_PROOF_TIMEOUT_S", 0.05)
     M, (q1, q2) = _narrow(lambda q: sp.Float(offset) - sp.cos(q - sp.Float(0.7)) ** 1000)

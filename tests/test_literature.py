@@ -128,7 +128,7 @@ def test_design_from_published_constants_converges_from_the_published_initial_co
 
     import idapbc
     from idapbc import simulate
-    from idapbc.controllers.classical import IDAPBC
+    from idapbc.control.controllers.classical import IDAPBC
     from idapbc.design.inertia_wheel_published import inertia_wheel_design_published
 
     idapbc.configure()

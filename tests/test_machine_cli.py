@@ -13,8 +13,8 @@ import pytest
 import idapbc
 from idapbc.cli import main
 from idapbc.errors import DesignError, DimensionError, ParameterError, SimulationInputError
-from idapbc.scenario import Scenario
-from idapbc.systems.plant import Plant
+from idapbc.model.systems.plant import Plant
+from idapbc.runs.scenario import Scenario
 
 CC = shutil.which("cc")
 
@@ -132,7 +132,7 @@ def test_cli_sample_period_and_noise(capsys):
 
 @pytest.mark.slow
 def test_small_sample_period_converges(acrobot):
-    from idapbc.outcome import outcome_for
+    from idapbc.analysis.outcome import outcome_for
 
     r = acrobot
     sol = idapbc.simulate(r.plant, r.controller, r.x0, 40.0, sample_period=0.01)

@@ -22,12 +22,12 @@ import sympy as sp
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import idapbc.modelfile as modelfile
+import idapbc.model.modelfile as modelfile
 from idapbc import cli
+from idapbc.core.symbolic import numpy_function
 from idapbc.design.acrobot import acrobot_design
 from idapbc.errors import DimensionError, ModelFileError
-from idapbc.modelfile import ModelBundle, load_model, loads_model, parse_expression
-from idapbc.symbolic import numpy_function
+from idapbc.model.modelfile import ModelBundle, load_model, loads_model, parse_expression
 
 DATA = importlib.resources.files("idapbc") / "data"
 ACROBOT_TOML = str(DATA / "acrobot.toml")

@@ -17,7 +17,7 @@ if hasattr(idapbc, "configure"):
     idapbc.configure()
 
 from idapbc.errors import ModelError  # noqa: E402
-from idapbc.plants.mujoco import as_acrobot, compare_with_mujoco, load_mjcf, simulate_mujoco  # noqa: E402
+from idapbc.model.plants.mujoco import as_acrobot, compare_with_mujoco, load_mjcf, simulate_mujoco  # noqa: E402
 
 SUITE_ACROBOT = os.path.join(os.path.dirname(dm_control.__file__), "suite", "acrobot.xml")
 
@@ -82,7 +82,7 @@ def test_suite_acrobot_matches_mujoco_and_the_lagrangian():
 def test_cartpole_matches_mujoco_and_open_loop_dynamics():
     from scipy.integrate import solve_ivp
 
-    from idapbc.symbolic import numpy_function
+    from idapbc.core.symbolic import numpy_function
 
     mm = load_mjcf(CARTPOLE)
     chk = compare_with_mujoco(mm, samples=40, seed=2)
@@ -141,7 +141,7 @@ def test_acrobot_form_refuses_elbow_armature():
 def test_mujoco_acrobot_swings_up_and_agrees_with_simulate():
     """Done-when of issue 13: edited suite Acrobot (timestep 1 ms), library controller at the
     MuJoCo timestep: |q| < 1e-2 within 40 s and within 1% of simulate() over the first 5 s."""
-    from idapbc.controllers import make_controller
+    from idapbc.control.controllers import make_controller
     from idapbc.design.acrobot import acrobot_design
 
     mm = as_acrobot(load_mjcf(edited_acrobot(timestep=0.001)))

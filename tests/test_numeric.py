@@ -19,8 +19,8 @@ else:  # pragma: no cover - older layout
 
     jax.config.update("jax_enable_x64", True)
 
-from idapbc.codegen import c_compiler  # noqa: E402
 from idapbc.errors import SimulationInputError  # noqa: E402
+from idapbc.native.codegen import c_compiler  # noqa: E402
 from zoo_controllers import zoo_controller
 
 CASES = [("acrobot", "ida-pbc"), ("acrobot", "adaptive-friction"), ("disk-on-disk", "ida-pbc"),
@@ -61,7 +61,7 @@ def test_momentum_is_M_qdot(backend):
     ctrl = zoo_controller("acrobot", "ida-pbc")
     f = ctrl.numeric(backend)
     s = ctrl.system
-    from idapbc.symbolic import numpy_function
+    from idapbc.core.symbolic import numpy_function
 
     Mf = numpy_function([s.q], s.M.subs(ctrl.subs()))
     rng = np.random.default_rng(3)
@@ -150,7 +150,7 @@ def test_discrete_matches_simulate_as_dt_shrinks(acrobot_plant_fn):
 
 
 def test_auto_backend_falls_back_to_python_without_a_compiler(monkeypatch):
-    from idapbc.stepper import NumericController
+    from idapbc.control.stepper import NumericController
 
     monkeypatch.setenv("PATH", "")
     monkeypatch.delenv("CC", raising=False)
@@ -163,7 +163,7 @@ def test_auto_backend_falls_back_to_python_without_a_compiler(monkeypatch):
 
 
 def test_codegen_refuses_unknown_functions():
-    from idapbc.codegen import CodegenError
+    from idapbc.native.codegen import CodegenError
 
     ctrl = zoo_controller("acrobot", "ida-pbc")
     weird = ctrl.with_laws(u=[sp.Function("blackbox")(ctrl.system.q[0])])
@@ -173,7 +173,7 @@ def test_codegen_refuses_unknown_functions():
 
 @pytest.mark.skipif(c_compiler() is None, reason="no C compiler")
 def test_ctypes_binding_equals_extension():
-    from idapbc.stepper import NumericController
+    from idapbc.control.stepper import NumericController
 
     ctrl = zoo_controller("acrobot", "adaptive-friction")
     ext = ctrl.numeric("c")

@@ -1,4 +1,4 @@
-"""Outcome verdicts (idapbc.outcome) and the certificate monitor (idapbc.monitor)."""
+"""Outcome verdicts (idapbc.analysis.outcome) and the certificate monitor (idapbc.analysis.monitor)."""
 
 import json
 import math
@@ -11,10 +11,11 @@ import idapbc
 if hasattr(idapbc, "configure"):
     idapbc.configure()
 
-from idapbc import Plant, simulate, zoo  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
-from idapbc.defaults import CONVERGENCE_TOL  # noqa: E402
-from idapbc.outcome import VERDICTS, classify, classify_batch, outcome_for, slowest_mode  # noqa: E402
+from idapbc import Plant, simulate
+from idapbc.analysis.outcome import VERDICTS, classify, classify_batch, outcome_for, slowest_mode  # noqa: E402
+from idapbc.control.controllers import make_controller  # noqa: E402
+from idapbc.core.defaults import CONVERGENCE_TOL  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
 
 ANGLES = (True, True)
 QE = (0.0, 0.0)
@@ -142,7 +143,7 @@ def test_failed_and_batch_tally():
 
 def test_disk_ida_pbc_with_friction_diverges_and_monitor_flags_it():
     """issue 10: disk-on-disk, ida-pbc, friction 0.01, t1 = 100 must not be 'converged'."""
-    from idapbc.monitor import monitor_solution
+    from idapbc.analysis.monitor import monitor_solution
 
     e = zoo.get("disk-on-disk")
     ctrl = make_controller("ida-pbc", e.design())
@@ -154,7 +155,7 @@ def test_disk_ida_pbc_with_friction_diverges_and_monitor_flags_it():
     assert not mon["certificate_holds"] and mon["message"].startswith("certificate violated from t =")
     assert mon["storage_max_rise"] > 100 * sol.Hd[0]
     assert any("does not hold" in n for n in mon["notes"])
-    from idapbc.outcome import run_summary
+    from idapbc.analysis.outcome import run_summary
 
     summ = run_summary(sol, ctrl, plant)
     json.dumps(summ, allow_nan=False)
@@ -164,7 +165,7 @@ def test_disk_ida_pbc_with_friction_diverges_and_monitor_flags_it():
 
 @pytest.mark.slow
 def test_disk_ida_pbc_without_friction_is_certified_and_converges():
-    from idapbc.monitor import monitor_solution
+    from idapbc.analysis.monitor import monitor_solution
 
     e = zoo.get("disk-on-disk")
     ctrl = make_controller("ida-pbc", e.design())
@@ -209,7 +210,7 @@ def test_disk_adaptive_friction_with_friction_is_not_diverging():
 @pytest.mark.slow
 def test_prop3_monitor_flags_storage_increase():
     """issue 10: adaptive-potential-st from q = (pi/4, -pi/4): H_z increases."""
-    from idapbc.monitor import monitor_solution
+    from idapbc.analysis.monitor import monitor_solution
 
     e = zoo.get("disk-on-disk")
     ctrl = make_controller("adaptive-potential-st", e.design(), uncertain=e.uncertain,

@@ -8,11 +8,11 @@ import sympy as sp
 
 import idapbc
 from idapbc import DesignError, simulate
-from idapbc import defaults as D
-from idapbc.controllers.classical import IDAPBC
+from idapbc.control.controllers.classical import IDAPBC
+from idapbc.core import defaults as D
+from idapbc.core.symbolic import hessian, simplify_residual
 from idapbc.design import pendubot as P
-from idapbc.symbolic import hessian, simplify_residual
-from idapbc.systems.pendubot import pendubot
+from idapbc.model.systems.pendubot import pendubot
 
 if hasattr(idapbc, "configure"):
     idapbc.configure()
@@ -126,20 +126,20 @@ def test_infeasible_geometry_is_a_one_line_error():
 
 
 def test_adaptive_friction_refuses_md_of_q(design):
-    from idapbc.controllers.adaptive_friction import AdaptiveFriction
+    from idapbc.control.controllers.adaptive_friction import AdaptiveFriction
 
     with pytest.raises(DesignError, match="constant Md"):
         AdaptiveFriction(design)
 
 
 def test_registration_repeats_zoo_info():
-    from idapbc import zoo
+    from idapbc.runs import zoo
 
     entry = zoo.get("pendubot")
     info = P.ZOO_INFO
     assert entry.x0 == tuple(info["x0"]) and entry.t1 == info["t1"] and entry.title == info["title"]
     assert entry.controllers == tuple(info["controllers"]) and entry.doc == info["source"]
-    assert entry.design_factory == "idapbc.systems.pendubot:pendubot_design"
+    assert entry.design_factory == "idapbc.model.systems.pendubot:pendubot_design"
 
 
 # ---------------------------------------------------------------- closed loop

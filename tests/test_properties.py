@@ -9,11 +9,11 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from idapbc import IDAPBCError, MechanicalSystem, Parameter, Plant, SimulationInputError, simulate
-from idapbc.controllers import IDAPBC, AdaptiveFriction, AdaptivePotentialST
+from idapbc.control.controllers import IDAPBC, AdaptiveFriction, AdaptivePotentialST
 from idapbc.design.acrobot import acrobot_design
 from idapbc.design.disk_on_disk import disk_on_disk_design
 from idapbc.design.ida_pbc import IDAPBCDesign
-from idapbc.systems.acrobot import acrobot
+from idapbc.model.systems.acrobot import acrobot
 
 SLOW = settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                     HealthCheck.filter_too_much])
@@ -58,7 +58,7 @@ def test_random_disks_prop3_dissipation_identity(m1, m2, r1, r2, k1s, psi2, gamm
     system = MechanicalSystem("random-disk", base.q, base.M, base.V, base.G, params, base.angles)
     design = disk_on_disk_design(system)
     assume(design.numeric_report.passed)
-    from idapbc.controllers.gains import damping_matched_psi1_gain
+    from idapbc.control.controllers.gains import damping_matched_psi1_gain
 
     k1 = k1s * damping_matched_psi1_gain(design)
     report = AdaptivePotentialST(design, gamma=gamma, psi1_gain=k1, psi2_gain=psi2).certify(samples=40, seed=3)

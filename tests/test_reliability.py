@@ -34,12 +34,12 @@ from idapbc import (  # noqa: E402
     Status,
     simulate,
 )
-from idapbc.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, make_controller  # noqa: E402
-from idapbc.controllers.parametrisation import linear_parametrisation  # noqa: E402
+from idapbc.control.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, make_controller  # noqa: E402
+from idapbc.control.controllers.parametrisation import linear_parametrisation  # noqa: E402
 from idapbc.design.acrobot import acrobot_design  # noqa: E402
 from idapbc.design.disk_on_disk import disk_on_disk_design  # noqa: E402
 from idapbc.design.matching import solve_potential_matching  # noqa: E402
-from idapbc.systems.acrobot import acrobot  # noqa: E402
+from idapbc.model.systems.acrobot import acrobot  # noqa: E402
 
 q1, q2 = sp.symbols("q1 q2", real=True)
 A = Parameter("a", 2.0, "kg", kind="positive")

@@ -1,4 +1,4 @@
-"""Robustness margins (idapbc.robustness): friction destabilises the disk-on-disk's IDA-PBC."""
+"""Robustness margins (idapbc.analysis.robustness): friction destabilises the disk-on-disk's IDA-PBC."""
 
 import json
 
@@ -10,10 +10,11 @@ import idapbc
 if hasattr(idapbc, "configure"):
     idapbc.configure()
 
-from idapbc import Plant, zoo  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
+from idapbc import Plant
+from idapbc.analysis.robustness import linearise, plot_eigenvalues, robustness, spectral_abscissa  # noqa: E402
+from idapbc.control.controllers import make_controller  # noqa: E402
 from idapbc.errors import ParameterError, SimulationInputError  # noqa: E402
-from idapbc.robustness import linearise, plot_eigenvalues, robustness, spectral_abscissa  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import pytest
 
 from cli_helpers import run_json as _simulate_json
 from idapbc import SimulationInputError
-from idapbc.scenario import Scenario
+from idapbc.runs.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "idapbc"
@@ -65,7 +65,7 @@ def test_realise_fills_every_default():
     full = r.scenario
     assert full.t1 == 100.0 and full.x0 == (0.0, 0.1, 0.0, 0.0)
     assert full.xi0 == tuple(np.ravel(r.controller.default_xi0()))
-    from idapbc.controllers.gains import damping_matched_psi1_gain
+    from idapbc.control.controllers.gains import damping_matched_psi1_gain
 
     # the disk-on-disk's registered default for Psi1, evaluated on its design
     assert full.gains["psi1_gain"] == damping_matched_psi1_gain(r.design)
@@ -157,7 +157,7 @@ def _module_imports() -> dict[str, set[str]]:
 
 def test_no_module_outside_cli_imports_cli():
     graph = _module_imports()
-    assert "idapbc.cli" in graph and "idapbc.scenario" in graph
+    assert "idapbc.cli" in graph and "idapbc.runs.scenario" in graph
     offenders = {m: sorted(d for d in deps if d == "idapbc.cli" or d.startswith("idapbc.cli."))
                  for m, deps in graph.items()
                  if not (m == "idapbc.cli" or m.startswith("idapbc.cli.") or m == "idapbc.__main__")}
@@ -197,13 +197,13 @@ def test_import_changes_no_global_state():
 import matplotlib, jax
 backend = dict.__getitem__(matplotlib.rcParams, "backend")
 devices = jax.config.jax_num_cpu_devices
-import idapbc, idapbc.plotting, idapbc.simulate, idapbc.batch, idapbc.experiments.report
+import idapbc, idapbc.analysis.plotting, idapbc.simulate, idapbc.sim.batch, idapbc.experiments.report
 assert not jax.config.jax_enable_x64, "x64 turned on at import"
 assert jax.config.jax_num_cpu_devices == devices, "cpu devices changed at import"
 assert dict.__getitem__(matplotlib.rcParams, "backend") == backend, "backend changed at import"
 assert "matplotlib.pyplot" not in __import__("sys").modules, "pyplot imported"
 from idapbc import simulate  # the function, although the submodule idapbc.simulate is loaded
-assert callable(simulate) and simulate.__module__ == "idapbc.simulate", simulate
+assert callable(simulate) and simulate.__module__ == "idapbc.sim.runner", simulate
 print("ok")
 """
     r = _run_python(code)

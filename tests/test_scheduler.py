@@ -3,7 +3,7 @@
 import pytest
 
 from idapbc.errors import SweepError
-from idapbc.scheduler import map_unordered, parse_scheduler
+from idapbc.runs.scheduler import map_unordered, parse_scheduler
 
 
 @pytest.mark.parametrize("text,kind", [(None, "inprocess"), ("inprocess", "inprocess"), ("local:2", "local"),

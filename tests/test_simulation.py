@@ -6,8 +6,8 @@ import sympy as sp
 from scipy.integrate import solve_ivp
 
 from idapbc import Plant, SimulationInputError, Status, simulate
-from idapbc.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, AdaptivePotentialST
-from idapbc.metrics import max_increase, nonincreasing
+from idapbc.control.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, AdaptivePotentialST
+from idapbc.sim.metrics import max_increase, nonincreasing
 
 X0 = [np.pi, 0.0, 0.0, 0.0]
 
@@ -150,8 +150,8 @@ def test_status_codes_labels_and_advice():
     """Status is an IntEnum whose codes index batch arrays; JSON prints the label."""
     import json
 
-    from idapbc.results import Status as S
-    from idapbc.simulate import SolverOptions
+    from idapbc.sim.results import Status as S
+    from idapbc.sim.runner import SolverOptions
 
     assert [int(s) for s in S] == list(range(len(S)))
     for s in S:
@@ -177,7 +177,7 @@ def test_one_compile_path_and_folding(acrobot_design):
     """simulate's right-hand side is the fused field; folding parameters does not change it."""
     import jax.numpy as jnp
 
-    from idapbc.compile import compile_loop, fused_field
+    from idapbc.control.compile import compile_loop, fused_field
 
     plant = Plant.of(acrobot_design.system, friction=0.7)
     c = AdaptiveFriction(acrobot_design)
@@ -196,7 +196,7 @@ def test_one_compile_path_and_folding(acrobot_design):
 def test_memo_holds_owners_weakly():
     import gc
 
-    from idapbc._memo import Memo
+    from idapbc.core._memo import Memo
 
     class Owner:
         pass
@@ -215,7 +215,7 @@ def test_memo_is_bounded_when_values_reference_their_owners():
     import gc
     import weakref
 
-    from idapbc._memo import Memo
+    from idapbc.core._memo import Memo
 
     class Owner:
         pass

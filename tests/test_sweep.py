@@ -10,11 +10,12 @@ import time
 import numpy as np
 import pytest
 
-from idapbc import Plant, zoo
+from idapbc import Plant
 from idapbc.cli import main
 from idapbc.errors import SweepError
-from idapbc.scenario import Scenario
-from idapbc.sweep import SweepSpec, parse_range, prepare_directory
+from idapbc.runs import zoo
+from idapbc.runs.scenario import Scenario
+from idapbc.runs.sweep import SweepSpec, parse_range, prepare_directory
 
 BASE = ["sweep", "acrobot", "--controller", "ida-pbc", "--t1", "5", "--no-progress", "--no-cache"]
 
@@ -190,7 +191,7 @@ def test_sweep_figure_cells_are_exact_on_a_grid_and_mix_by_count():
     verdict's colour at full opacity; a shared cell mixes the colours by count."""
     from matplotlib.colors import to_rgb
 
-    from idapbc.plotting import category_image, cell_edges
+    from idapbc.analysis.plotting import category_image, cell_edges
 
     colours = ["tab:green", "tab:orange", "tab:red"]
     a = np.linspace(-3, 3, 41)
@@ -210,9 +211,9 @@ def test_sweep_figure_cells_are_exact_on_a_grid_and_mix_by_count():
 
 
 def test_large_sweep_figure_is_written_as_png_and_pdf(tmp_path):
-    from idapbc import plotting
-    from idapbc.outcome import VERDICTS
-    from idapbc.sweep import plot_outcome_vs
+    from idapbc.analysis import plotting
+    from idapbc.analysis.outcome import VERDICTS
+    from idapbc.runs.sweep import plot_outcome_vs
 
     rng = np.random.default_rng(1)
     n = plotting.DENSITY_MIN + 500

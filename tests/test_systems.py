@@ -5,10 +5,10 @@ import pytest
 import sympy as sp
 
 from idapbc import MechanicalSystem, ModelError, Parameter, ParameterError, Plant
+from idapbc.core.symbolic import gradient, jax_function, numpy_function, simplify_residual
 from idapbc.errors import DimensionError, ExpressionTypeError
-from idapbc.symbolic import gradient, jax_function, numpy_function, simplify_residual
-from idapbc.systems.acrobot import acrobot
-from idapbc.systems.disk_on_disk import disk_on_disk, disk_on_disk_inertia_from_lagrangian
+from idapbc.model.systems.acrobot import acrobot
+from idapbc.model.systems.disk_on_disk import disk_on_disk, disk_on_disk_inertia_from_lagrangian
 
 
 def test_kinetic_gradient_matches_direct_differentiation():

@@ -1,13 +1,13 @@
-"""idapbc.torque: gain search for the smallest peak torque, torque-bound and sample-period bisections."""
+"""idapbc.analysis.torque: gain search for the smallest peak torque, torque-bound and sample-period bisections."""
 
 import math
 
 import numpy as np
 import pytest
 
-from idapbc import torque
+from idapbc.analysis import torque
 from idapbc.errors import SimulationInputError
-from idapbc.scenario import Scenario
+from idapbc.runs.scenario import Scenario
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def test_acrobot_candidates_start_at_the_paper_gains():
 def test_search_and_bound_on_the_acrobot_swing_up(acrobot):
     """The search keeps a converged candidate with the smallest peak; the bisection's best bound
     converges with |u| <= bound, and every bound below it that was tried did not converge."""
-    from idapbc.controllers import IDAPBC
+    from idapbc.control.controllers import IDAPBC
 
     r = acrobot
     cands = [{"k0": -350.0, "ku": 10.0, "kv": 12.0}, {"k0": -530.384316713139, "ku": 2.2116980577652336,

@@ -71,7 +71,7 @@ def test_command_help_has_no_working_notes(capsys, command):
 
 @pytest.mark.parametrize("command", ["simulate", "export"])
 def test_command_help_lists_every_registered_system(capsys, command):
-    from idapbc.registry import systems
+    from idapbc.core.registry import systems
 
     # argparse wraps long help at hyphens ("inertia-\n wheel"): undo that before looking
     text = re.sub(r"-\s+", "-", _help(capsys, command))

@@ -21,12 +21,8 @@ import idapbc
 idapbc.configure()
 
 from cli_helpers import main_json  # noqa: E402
-from idapbc import Plant, metrics, simulate, zoo  # noqa: E402
-from idapbc.cli import main  # noqa: E402
-from idapbc.controllers import make_controller  # noqa: E402
-from idapbc.defaults import CONVERGENCE_TOL as TOL  # noqa: E402
-from idapbc.estimation.summary import estimate_verdict, estimation_block  # noqa: E402
-from idapbc.outcome import (  # noqa: E402
+from idapbc import Plant, simulate  # noqa: E402
+from idapbc.analysis.outcome import (  # noqa: E402
     GROWTH_FACTOR,
     VERDICTS,
     classify,
@@ -34,6 +30,12 @@ from idapbc.outcome import (  # noqa: E402
     outcome_for,
     verdicts_batch,
 )
+from idapbc.cli import main  # noqa: E402
+from idapbc.control.controllers import make_controller  # noqa: E402
+from idapbc.control.estimation.summary import estimate_verdict, estimation_block  # noqa: E402
+from idapbc.core.defaults import CONVERGENCE_TOL as TOL  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
+from idapbc.sim import metrics  # noqa: E402
 
 QE, ANGLES = (0.0, 0.0), (True, True)
 
@@ -113,7 +115,7 @@ def _small_starts(q_e, rng, count=5):
     ("disk-on-disk", 0.01, 20.0, False),  # linearly unstable: spectral abscissa +0.092
 ])
 def test_small_starts_never_converge_when_the_error_grew(name, friction, t1, stable):
-    from idapbc.outcome import equilibrium_eigs, slowest_mode, unstable_mode
+    from idapbc.analysis.outcome import equilibrium_eigs, slowest_mode, unstable_mode
 
     design, ctrl, plant = _loop(name, friction)
     assert unstable_mode(slowest_mode(equilibrium_eigs(ctrl, plant))) is (not stable)

@@ -11,13 +11,13 @@ from scipy.integrate import solve_ivp
 
 import idapbc
 from idapbc import DesignError, Plant, simulate
-from idapbc.controllers.adaptive_friction import AdaptiveFriction
-from idapbc.controllers.adaptive_potential import AdaptivePotential
-from idapbc.controllers.adaptive_potential_st import AdaptivePotentialST
-from idapbc.controllers.classical import IDAPBC
+from idapbc.control.controllers.adaptive_friction import AdaptiveFriction
+from idapbc.control.controllers.adaptive_potential import AdaptivePotential
+from idapbc.control.controllers.adaptive_potential_st import AdaptivePotentialST
+from idapbc.control.controllers.classical import IDAPBC
+from idapbc.core.symbolic import gradient, simplify_residual
 from idapbc.design.vtol import ZOO_INFO, vtol_design
-from idapbc.symbolic import gradient, simplify_residual
-from idapbc.systems.vtol import vtol
+from idapbc.model.systems.vtol import vtol
 
 idapbc.configure()
 
@@ -176,7 +176,7 @@ def test_converges_from_zoo_initial_condition_and_agrees_with_scipy(design, cont
 
 
 def test_zoo_registration_repeats_zoo_info(design):
-    from idapbc import zoo
+    from idapbc.runs import zoo
 
     entry = zoo.get("vtol")
     assert entry.x0 == tuple(ZOO_INFO["x0"]) and entry.t1 == ZOO_INFO["t1"] and entry.title == ZOO_INFO["title"]
@@ -198,7 +198,7 @@ def test_adaptive_controllers_refuse_q_dependent_g(design, make):
 
 
 def test_estimated_controller_refuses_q_dependent_g(design):
-    from idapbc.controllers.estimated import EstimatedController
+    from idapbc.control.controllers.estimated import EstimatedController
 
     with pytest.raises(DesignError, match="Assumption 1"):
         EstimatedController(design, base="adaptive-friction")
@@ -276,7 +276,7 @@ def test_vtol_model_file_verifies_like_the_zoo_design(tmp_path, design):
     The file takes c = Md[0, 2] as its parameter and derives f = c k / eps (the zoo takes f and derives
     c): the same design, but written with f as the parameter z1**2 would expand past the model files'
     term limit (derived constants are substituted before the estimate)."""
-    from idapbc.modelfile import load_model
+    from idapbc.model.modelfile import load_model
 
     path = tmp_path / "vtol.toml"
     path.write_text(VTOL_TOML, encoding="utf-8")
@@ -302,7 +302,7 @@ def test_vtol_model_file_verifies_like_the_zoo_design(tmp_path, design):
 def test_model_file_g_of_q_rank_is_checked(tmp_path):
     """A G(q) that loses rank at some q is refused with the input key named."""
     from idapbc.errors import IDAPBCError
-    from idapbc.modelfile import load_model
+    from idapbc.model.modelfile import load_model
 
     text = VTOL_TOML.replace('input = [["-sin(theta)", "eps*cos(theta)"], ["cos(theta)", "eps*sin(theta)"], [0, 1]]',
                              'input = [["sin(theta)", 0], [0, 1], [0, 0]]')

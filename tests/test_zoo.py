@@ -7,15 +7,15 @@ import sympy as sp
 import idapbc
 from cli_helpers import run as _cli
 from idapbc import DesignError, IDAPBCDesign, ModelError, ParameterError, Plant, simulate
-from idapbc.controllers.adaptive_friction import AdaptiveFriction
-from idapbc.controllers.classical import IDAPBC
+from idapbc.control.controllers.adaptive_friction import AdaptiveFriction
+from idapbc.control.controllers.classical import IDAPBC
+from idapbc.core.symbolic import simplify_residual
 from idapbc.design.acrobot import acrobot_design
 from idapbc.design.inertia_wheel import ZOO_INFO as IWP_INFO
 from idapbc.design.inertia_wheel import inertia_wheel_design
-from idapbc.symbolic import simplify_residual
-from idapbc.systems.acrobot import acrobot, acrobot_from_physical, two_link_constants
-from idapbc.systems.inertia_wheel import inertia_wheel
-from idapbc.systems.pendubot import pendubot, pendubot_from_physical
+from idapbc.model.systems.acrobot import acrobot, acrobot_from_physical, two_link_constants
+from idapbc.model.systems.inertia_wheel import inertia_wheel
+from idapbc.model.systems.pendubot import pendubot, pendubot_from_physical
 
 if hasattr(idapbc, "configure"):
     idapbc.configure()
@@ -39,8 +39,8 @@ def test_with_values_keeps_units_and_records_sources():
 
 
 def test_every_zoo_model_takes_values():
-    from idapbc.systems.ball_and_beam import ball_and_beam
-    from idapbc.systems.disk_on_disk import disk_on_disk
+    from idapbc.model.systems.ball_and_beam import ball_and_beam
+    from idapbc.model.systems.disk_on_disk import disk_on_disk
 
     for make, name, value in ((acrobot, "c3", 1.5), (pendubot, "c1", 0.04), (inertia_wheel, "m3", 0.5),
                               (disk_on_disk, "r2", 0.1), (cart_pole, "mc", 2.0), (ball_and_beam, "L", 0.5)):
@@ -218,7 +218,7 @@ def test_pendubot_admits_no_constant_md_design():
     matching equation G_perp grad_q(p^T M^-1 p) = 0 cannot hold, whatever Md (docs/systems/pendubot.md)."""
     s = pendubot()
     a = sp.symbols("a1 a2 a3", real=True)
-    from idapbc.systems.parameters import Parameter
+    from idapbc.model.systems.parameters import Parameter
 
     params = tuple(Parameter(x.name, v) for x, v in zip(a, (2.0, 0.5, 1.0)))
     Md = sp.Matrix([[params[0].symbol, params[1].symbol], [params[1].symbol, params[2].symbol]])
@@ -300,7 +300,7 @@ def test_synthesis_other_systems():
 from idapbc.design.ball_and_beam import ball_and_beam_design  # noqa: E402
 from idapbc.design.cart_pole import ZOO_INFO as CP_INFO  # noqa: E402
 from idapbc.design.cart_pole import cart_pole_design  # noqa: E402
-from idapbc.systems.cart_pole import cart_pole  # noqa: E402
+from idapbc.model.systems.cart_pole import cart_pole  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -398,7 +398,7 @@ def test_zoo_info_of_every_design_module():
 
 
 def bb_system():
-    from idapbc.systems.ball_and_beam import ball_and_beam
+    from idapbc.model.systems.ball_and_beam import ball_and_beam
 
     return ball_and_beam()
 
@@ -406,7 +406,7 @@ def bb_system():
 # ---------------------------------------------------------------- zoo registrations (issue 11)
 import json  # noqa: E402
 
-from idapbc import zoo  # noqa: E402
+from idapbc.runs import zoo  # noqa: E402
 
 
 @pytest.mark.parametrize("info", [IWP_INFO, CP_INFO, BB_INFO], ids=lambda i: i["name"])
@@ -430,7 +430,7 @@ def test_pendubot_is_registered_with_its_md_of_q_design():
     # It has the Md(q2) design now (tests/test_pendubot.py); constant Md stays infeasible (above).
     entry = zoo.get("pendubot")
     assert entry.model().G == sp.Matrix([1, 0]) and entry.controllers == ("ida-pbc",)
-    assert entry.design_factory == "idapbc.systems.pendubot:pendubot_design"
+    assert entry.design_factory == "idapbc.model.systems.pendubot:pendubot_design"
 
 
 def test_adaptive_friction_refused_for_md_of_q_through_the_cli(capsys):
@@ -439,8 +439,8 @@ def test_adaptive_friction_refused_for_md_of_q_through_the_cli(capsys):
 
 
 def _verdict(name, controller):
-    from idapbc.outcome import outcome_for
-    from idapbc.scenario import Scenario
+    from idapbc.analysis.outcome import outcome_for
+    from idapbc.runs.scenario import Scenario
 
     r = Scenario(name, controller=controller).realise()
     sol = r.simulate()
@@ -476,7 +476,7 @@ def test_md_of_q_systems_converge_from_registered_x0(name, capsys):
 @pytest.mark.slow
 def test_cart_pole_design_for_other_parameters():
     # The Md(q1) route is derived symbolically in mc, m, l, g: other values need no new derivation.
-    from idapbc.outcome import outcome_for
+    from idapbc.analysis.outcome import outcome_for
 
     s = cart_pole(mc=2.0, m=0.3, l=0.8)
     d = cart_pole_design(s)

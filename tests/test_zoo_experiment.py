@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import idapbc
-from idapbc import zoo as registry
 from idapbc.experiments import zoo
+from idapbc.runs import zoo as registry
 
 idapbc.configure()
 

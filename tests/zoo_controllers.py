@@ -2,8 +2,8 @@
 
 from functools import cache
 
-from idapbc import zoo
-from idapbc.controllers import make_controller
+from idapbc.control.controllers import make_controller
+from idapbc.runs import zoo
 
 
 @cache

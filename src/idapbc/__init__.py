@@ -12,12 +12,10 @@ first use, so ``import idapbc`` is cheap.
 from __future__ import annotations
 
 import importlib
-import sys
-import types
 from typing import Any
 
-from ._jax import configure, require_x64
-from .errors import (
+from idapbc.core._jax import configure, require_x64
+from idapbc.errors import (
     CertificationError,
     DesignError,
     DimensionError,
@@ -48,48 +46,40 @@ del _installed_version
 
 #: Public names imported on first access: name -> module.
 _LAZY = {
-    "MechanicalSystem": ".systems.mechanical", "Parameter": ".systems.parameters", "Plant": ".systems.plant",
-    "IDAPBCDesign": ".design.ida_pbc", "ClosedLoopPCH": ".controllers.base", "Controller": ".controllers.base",
-    "IDAPBC": ".controllers.classical", "Solution": ".simulate", "Status": ".simulate",
-    "simulate_batch": ".batch", "BatchSolution": ".batch", "Scenario": ".scenario",
-    "register_controller": ".registry", "register_system": ".registry",
+    "MechanicalSystem": "idapbc.model.systems.mechanical", "Parameter": "idapbc.model.systems.parameters",
+    "Plant": "idapbc.model.systems.plant", "IDAPBCDesign": "idapbc.design.ida_pbc",
+    "ClosedLoopPCH": "idapbc.control.controllers.base", "Controller": "idapbc.control.controllers.base",
+    "IDAPBC": "idapbc.control.controllers.classical",
+    "AdaptiveFriction": "idapbc.control.controllers.adaptive_friction",
+    "AdaptiveFrictionCE": "idapbc.control.controllers.adaptive_friction_ce",
+    "AdaptivePotential": "idapbc.control.controllers.adaptive_potential",
+    "AdaptivePotentialCE": "idapbc.control.controllers.adaptive_potential_ce",
+    "AdaptivePotentialST": "idapbc.control.controllers.adaptive_potential_st",
+    "simulate": "idapbc.sim.runner", "Solution": "idapbc.sim.solution", "Status": "idapbc.sim.results",
+    "SolverOptions": "idapbc.sim.solution", "simulate_batch": "idapbc.sim.batch",
+    "BatchSolution": "idapbc.sim.solution", "Scenario": "idapbc.runs.scenario", "run_sweep": "idapbc.runs.sweep", "SweepSpec": "idapbc.runs.sweep",
+    "register_controller": "idapbc.core.registry", "register_system": "idapbc.core.registry",
+    "register_estimator": "idapbc.core.registry",
+    "acrobot_design": "idapbc.design.acrobot", "disk_on_disk_design": "idapbc.design.disk_on_disk",
+    "synthesise": "idapbc.design.synthesis",
 }
 
 
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        value = getattr(importlib.import_module(_LAZY[name]), name)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'idapbc' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
-
-
-class _Package(types.ModuleType):
-    """``idapbc.simulate`` is the function (as it always was), although a submodule of the same
-    name exists: importing that submodule must not rebind the package attribute."""
-
-    @property
-    def simulate(self):
-        from .simulate import simulate
-
-        return simulate
-
-    @simulate.setter
-    def simulate(self, value):  # the import system sets the submodule here; it stays in sys.modules
-        pass
-
-
-sys.modules[__name__].__class__ = _Package
+    return sorted(__all__)
 
 
 __all__ = [
-    "configure", "require_x64", "MechanicalSystem", "Parameter", "Plant", "IDAPBCDesign", "Controller",
-    "ClosedLoopPCH", "IDAPBC", "simulate", "Solution", "Status", "simulate_batch", "BatchSolution", "Scenario",
-    "register_controller", "register_system", "IDAPBCError", "ModelError", "DimensionError",
-    "ExpressionTypeError", "ParameterError", "DesignError", "MatchingError", "ParametrisationError",
-    "CertificationError", "GainError", "SimulationInputError", "ModelFileError", "SweepError",
+    "__version__", "configure", "require_x64", *_LAZY,
+    "IDAPBCError", "ModelError", "DimensionError", "ExpressionTypeError", "ParameterError", "DesignError",
+    "MatchingError", "ParametrisationError", "CertificationError", "GainError", "SimulationInputError",
+    "ModelFileError", "SweepError",
 ]

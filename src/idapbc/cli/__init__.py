@@ -14,17 +14,17 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from ..errors import IDAPBCError
-from . import design, export, reproduce, robustness, simulate, sweep, verify
-from .options import ArgumentParser, HelpFormatter, report_error
+from idapbc.cli import design, export, reproduce, robustness, simulate, sweep, verify
+from idapbc.cli.options import ArgumentParser, HelpFormatter, report_error
+from idapbc.errors import IDAPBCError
 
 COMMANDS = (verify, simulate, reproduce, sweep, robustness, design, export)
 
 
 def build_parser() -> ArgumentParser:
-    from .. import __version__
-    from .._jax import default_cache_dir
-    from ..cache import artefact_dir
+    from idapbc import __version__
+    from idapbc.core._jax import default_cache_dir
+    from idapbc.core.cache import artefact_dir
 
     parser = ArgumentParser(prog="idapbc", description=__doc__.split("\n\n")[0], formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version",
@@ -47,7 +47,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help, --version, argument errors (already printed)
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
     try:
-        from .options import configure_jax
+        from idapbc.cli.options import configure_jax
 
         if getattr(args, "engine", "jax") == "jax":  # the C engine configures JAX only if it falls back
             configure_jax(args)

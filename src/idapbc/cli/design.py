@@ -33,7 +33,7 @@ k_lin is fixed by grad Vd(q_e) = 0.  The defaults are those of
 :func:`idapbc.design.synthesis.synthesise`: the same call gives the same design.
 
 MODEL may be an MJCF file (.xml, needs MuJoCo): a two-link chain actuated at the elbow is
-imported in the paper's Acrobot form (c1..c5 fitted, :func:`idapbc.plants.mujoco.as_acrobot`),
+imported in the paper's Acrobot form (c1..c5 fitted, :func:`idapbc.model.plants.mujoco.as_acrobot`),
 any other planar chain as imported; the written file is a TOML model file.
 
 The written model file adds a ``[design]`` table (explicit Md, Vd, and J2 and box where the
@@ -52,7 +52,7 @@ method's own, the last saying what would make a design possible.
 
 from __future__ import annotations
 
-from .options import HelpFormatter, Option, add_options
+from idapbc.cli.options import HelpFormatter, Option, add_options
 
 GAIN_NAMES = ("k_z", "kv")
 ACOSTA_GAINS = ("kappa", "m0", "k_z", "kv")
@@ -150,8 +150,8 @@ def _constant_md(system, q_e, gains, summary, method, potential):
     """The constant-Md design, or None with ``summary["constant_md"]`` saying why (``auto``; for
     ``constant-md`` the DesignError is raised, and ``run`` prints the refusal, one reason per root
     when the roots were diagnosed)."""
-    from ..design.synthesis import diagnose, gain_rules, synthesise
-    from ..errors import DesignError, SimulationInputError
+    from idapbc.design.synthesis import diagnose, gain_rules, synthesise
+    from idapbc.errors import DesignError, SimulationInputError
 
     try:
         diags = diagnose(system, q_e=q_e)
@@ -163,7 +163,7 @@ def _constant_md(system, q_e, gains, summary, method, potential):
     summary["roots"] = _root_dicts(diags)
     summary["_diags"] = diags
     if not any(d.feasible for d in diags):
-        from ..design.synthesis import _acrobot_hint
+        from idapbc.design.synthesis import _acrobot_hint
 
         reasons = "; ".join(f"root md11 = {d.m1}: {d.reason}" for d in diags)
         summary["constant_md"] = {"feasible": False,
@@ -236,7 +236,7 @@ def refusal_lines(system, q_e, summary: dict, acosta_reason: str | None) -> list
 def _refuse(lines: list[str]) -> int:
     import sys
 
-    from ..fileio import safe_text
+    from idapbc.core.fileio import safe_text
 
     print("idapbc: error: " + safe_text(lines[0]), file=sys.stderr)
     for line in lines[1:]:
@@ -275,14 +275,14 @@ def _mjcf_model(path: str):
     """(model-file text, note) of an MJCF file: the Acrobot form when it has one, else the chain as imported."""
     import os
 
-    from ..errors import ModelError
-    from ..scenario import file_hash, load_mjcf_cached
+    from idapbc.errors import ModelError
+    from idapbc.runs.scenario import file_hash, load_mjcf_cached
 
     try:
         mm = load_mjcf_cached(path, file_hash(path))
-        form = "the paper's Acrobot form (eqs. 55-56; c1..c5 fitted to the MJCF, idapbc.plants.mujoco.as_acrobot)"
+        form = "the paper's Acrobot form (eqs. 55-56; c1..c5 fitted to the MJCF, idapbc.model.plants.mujoco.as_acrobot)"
     except ModelError as exc:
-        from ..plants.mujoco import load_mjcf
+        from idapbc.model.plants.mujoco import load_mjcf
 
         mm = load_mjcf(path)
         form = f"the planar chain as imported (it has no Acrobot form: {exc})"
@@ -307,7 +307,7 @@ def initial_state(design) -> tuple[list[float], str]:
     critical point of Vd but q_e."""
     import numpy as np
 
-    from ..design.critical_points import analyse_vd
+    from idapbc.design.critical_points import analyse_vd
 
     s = design.system
     n = s.n
@@ -355,7 +355,7 @@ def _sublevel_inside(design, box):
     import numpy as np
     from scipy import ndimage
 
-    from ..symbolic import numpy_function
+    from idapbc.core.symbolic import numpy_function
 
     s = design.system
     if s.n != 2:
@@ -380,7 +380,7 @@ def _sublevel_inside(design, box):
 def _vd_function(design):
     import numpy as np
 
-    from ..symbolic import numpy_function
+    from idapbc.core.symbolic import numpy_function
 
     fn = numpy_function([design.system.q], design.numeric(design.Vd))
     return lambda q: float(np.asarray(fn(np.asarray(q, dtype=float)), dtype=float))
@@ -419,13 +419,13 @@ def run(args) -> int:
 
     import numpy as np
 
-    from ..design.acosta import acosta_design
-    from ..design.synthesis import linearised_matrix
-    from ..errors import DesignError, SimulationInputError
-    from ..fileio import atomic_write_text, json_default
-    from ..modelfile import load_model, loads_model
-    from ..scenario import file_hash, is_mjcf
-    from .options import assignments, floats
+    from idapbc.cli.options import assignments, floats
+    from idapbc.core.fileio import atomic_write_text, json_default
+    from idapbc.design.acosta import acosta_design
+    from idapbc.design.synthesis import linearised_matrix
+    from idapbc.errors import DesignError, SimulationInputError
+    from idapbc.model.modelfile import load_model, loads_model
+    from idapbc.runs.scenario import file_hash, is_mjcf
 
     if args.potential not in POTENTIAL_GAINS:
         raise SimulationInputError(f"--potential: unknown family {args.potential!r}; the families are "

@@ -1,12 +1,12 @@
 """``idapbc export SYSTEM --controller C --lang c --out DIR``: write the controller as C99.
 
-The files are :func:`idapbc.codegen.export_c`'s ``controller.h`` and ``controller.c``; their
+The files are :func:`idapbc.native.codegen.export_c`'s ``controller.h`` and ``controller.c``; their
 comment carries the realised scenario (every default filled in) that produced the constants.
 """
 
 from __future__ import annotations
 
-from .options import HelpFormatter, Option, add_options, controller_option, gain_options
+from idapbc.cli.options import HelpFormatter, Option, add_options, controller_option, gain_options
 
 OPTIONS = [
     controller_option(),
@@ -19,7 +19,7 @@ OPTIONS = [
 
 
 def register(sub) -> None:
-    from ..registry import systems
+    from idapbc.core.registry import systems
 
     p = sub.add_parser("export", help="write a controller as C code", description=__doc__,
                        formatter_class=HelpFormatter)
@@ -32,8 +32,8 @@ def run(args) -> int:
     import json
     import sys
 
-    from ..codegen import export_c
-    from .options import scenario_from_args
+    from idapbc.cli.options import scenario_from_args
+    from idapbc.native.codegen import export_c
 
     # the scenario options export does not offer keep their defaults
     for name in ("scenario", "friction", "joint_friction", "param", "x0", "xi0", "theta_hat0", "t1", "solver",

@@ -1,6 +1,6 @@
 """Options shared by the commands, declared once as data.
 
-Each :class:`Option` names the :class:`idapbc.scenario.Scenario` field (or sweep field) it
+Each :class:`Option` names the :class:`idapbc.runs.scenario.Scenario` field (or sweep field) it
 sets, so that the CLI can map a library error naming a field back to its flag, and a test can
 check that every option is documented and honoured.  Controller gains come from the
 controller registry.  Nothing here imports JAX, SymPy or matplotlib.
@@ -17,9 +17,9 @@ from dataclasses import dataclass
 from dataclasses import field as dc_field
 from typing import Any
 
-from .. import defaults as D
-from ..errors import IDAPBCError, SimulationInputError
-from ..fileio import check_memory, safe_text
+from idapbc.core import defaults as D
+from idapbc.core.fileio import check_memory, safe_text
+from idapbc.errors import IDAPBCError, SimulationInputError
 
 # --------------------------------------------------------------------------- parsing helpers
 
@@ -147,7 +147,7 @@ def _solver_options() -> list[Option]:
 
 def gain_options() -> list[Option]:
     """One option per command-line gain flag of the registered controllers."""
-    from ..registry import cli_gains
+    from idapbc.core.registry import cli_gains
 
     out = []
     for flag, users in cli_gains().items():
@@ -163,7 +163,7 @@ def gain_options() -> list[Option]:
 
 def estimator_options() -> list[Option]:
     """--estimator, --estimator-mode and one option per estimator gain (the estimator registry)."""
-    from ..registry import ESTIMATOR_MODES, cli_estimator_gains, estimators
+    from idapbc.core.registry import ESTIMATOR_MODES, cli_estimator_gains, estimators
 
     entries = estimators()
     text = ("parameter estimator driving the adaptive controller (--controller adaptive-friction | "
@@ -191,7 +191,7 @@ def estimator_options() -> list[Option]:
 
 
 def controller_option() -> Option:
-    from ..registry import controllers
+    from idapbc.core.registry import controllers
 
     entries = controllers()
     text = "controller: " + "; ".join(f"{k} ({e.doc})" if e.doc else k for k, e in entries.items())
@@ -269,7 +269,7 @@ ENGINE_CHOICES = ("jax", "c", "auto")
 
 
 def engine_option() -> Option:
-    """``--engine`` of simulate and sweep (:mod:`idapbc.engine_c`; docs/scale.md)."""
+    """``--engine`` of simulate and sweep (:mod:`idapbc.sim.engine_c`; docs/scale.md)."""
     return Option(("--engine",), None, "integration engine: jax (diffrax) | c (the closed loop as generated C, "
                   "compiled once with the system C compiler and kept in the artefact cache; a warm run imports no "
                   "JAX; continuous-time tsit5/dopri5 runs only) | auto (the default: c where it applies and a "
@@ -279,10 +279,10 @@ def engine_option() -> Option:
 
 def c_engine(engine: str, build):
     """``--engine c|auto`` of simulate and sweep: ``(build(), None)`` where the C engine runs
-    (``build`` makes the plan, :func:`idapbc.engine_c.cli_plan`), else ``(None, reason)``: JAX runs
+    (``build`` makes the plan, :func:`idapbc.sim.engine_c.cli_plan`), else ``(None, reason)``: JAX runs
     instead, with the note printed when no compiler works; ``--engine c`` on a run the C engine
     does not implement raises its one-line error (auto falls back silently)."""
-    from .. import engine_c
+    from idapbc.sim import engine_c
 
     if not engine_c.available():
         exc = engine_c.CEngineUnavailable(engine_c.compiler_problem())
@@ -304,7 +304,8 @@ def configure_jax(args) -> None:
     """The JAX set-up every command runs first (the C engine's warm path skips it)."""
     import os
 
-    from .. import cache, configure
+    from idapbc import configure
+    from idapbc.core import cache
 
     # Equinox's default runtime checks add host callbacks, and JAX never writes a program with
     # host callbacks to its persistent cache: every warm simulate would recompile (seconds).
@@ -327,8 +328,8 @@ def add_options(parser: argparse.ArgumentParser, options: Sequence[Option]) -> N
 
 def scenario_from_args(args, *, sweep: bool = False):
     """The :class:`Scenario` the parsed arguments describe (``--scenario`` then the flags)."""
-    from ..registry import controller as controller_entry
-    from ..scenario import Scenario, file_hash, is_model_file
+    from idapbc.core.registry import controller as controller_entry
+    from idapbc.runs.scenario import Scenario, file_hash, is_model_file
 
     base = Scenario.from_file(args.scenario) if getattr(args, "scenario", None) else None
     if base is None and not args.system:
@@ -352,11 +353,11 @@ def scenario_from_args(args, *, sweep: bool = False):
             continue
         gains[g.name] = parse_gain(g, raw)
     # a flag given for a gain this controller does not take is an error, as in the library
-    from ..registry import cli_gains
+    from idapbc.core.registry import cli_gains
 
     for flag, users in cli_gains().items():
         if getattr(args, flag[2:].replace("-", "_"), None) is not None and key not in [k for k, _ in users]:
-            from ..errors import GainError
+            from idapbc.errors import GainError
 
             raise GainError(f"controller {key!r} does not take {users[0][1].name} ({flag}); it takes "
                             f"{', '.join(g.name for g in entry.gains) or 'no options'}")
@@ -394,8 +395,8 @@ def scenario_from_args(args, *, sweep: bool = False):
 
 def _estimator_changes(args, base, changes: dict, sweep: bool) -> None:
     """--estimator, --estimator-mode and the --est-* gains into ``changes``."""
-    from ..errors import GainError
-    from ..registry import cli_estimator_gains
+    from idapbc.core.registry import cli_estimator_gains
+    from idapbc.errors import GainError
 
     est = getattr(args, "estimator", None)
     if est is not None and est.lower() in ("none", "off"):
@@ -449,14 +450,14 @@ _PREFIX = re.compile(r"^([A-Za-z0-9_./]+): ")
 
 def flag_of(name: str) -> str | None:
     if name.startswith("estimator_gains."):
-        from ..registry import cli_estimator_gains
+        from idapbc.core.registry import cli_estimator_gains
 
         for flag, users in cli_estimator_gains().items():
             if any(g.name == name[16:] for _, g in users):
                 return flag
         return None
     if name.startswith("gains."):
-        from ..registry import cli_gains
+        from idapbc.core.registry import cli_gains
 
         for flag, users in cli_gains().items():
             if any(g.name == name[6:] for _, g in users):
@@ -467,7 +468,7 @@ def flag_of(name: str) -> str | None:
 
 def format_error(exc: BaseException) -> str:
     """One line: every line of the message joined, control characters escaped
-    (:func:`idapbc.fileio.safe_text`); a leading ``field:`` shown as its flag."""
+    (:func:`idapbc.core.fileio.safe_text`); a leading ``field:`` shown as its flag."""
     msg = " ".join(safe_text(exc).split())
     m = _PREFIX.match(msg)
     if m:

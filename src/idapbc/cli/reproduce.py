@@ -10,7 +10,7 @@ and the filter order over 8 seeds (about 20 more minutes on 2 cores).
 
 from __future__ import annotations
 
-from .options import HelpFormatter, Option, add_options
+from idapbc.cli.options import HelpFormatter, Option, add_options
 
 OPTIONS = [
     Option(("--out",), "out", "output directory", "results", {"default": "results"}),
@@ -45,7 +45,7 @@ def register(sub) -> None:
 def _check_out(out: str) -> None:
     import os
 
-    from ..errors import OutputError
+    from idapbc.errors import OutputError
 
     if os.path.lexists(out) and not os.path.isdir(out):
         raise OutputError(f"--out {out} exists and is not a directory; give a folder for the figures and the report")
@@ -54,25 +54,25 @@ def _check_out(out: str) -> None:
 def run(args) -> int:
     import os
 
-    from ..experiments.common import Progress
+    from idapbc.experiments.common import Progress
 
     _check_out(args.out)
     if args.noise_levels and args.experiment not in ("estimation", "all"):
-        from ..errors import OptionError
+        from idapbc.errors import OptionError
 
         raise OptionError(f"--noise-levels applies to reproduce estimation and reproduce all, not {args.experiment}")
     if args.jobs is not None and (args.experiment != "all" or not 1 <= args.jobs <= 16):
-        from ..errors import OptionError
+        from idapbc.errors import OptionError
 
         raise OptionError("--jobs applies to reproduce all and takes 1 to 16 processes" if args.experiment == "all"
                           else f"--jobs applies to reproduce all, not {args.experiment}")
     if args.no_resume and args.experiment != "all":
-        from ..errors import OptionError
+        from idapbc.errors import OptionError
 
         raise OptionError("--no-resume applies to reproduce all (single experiments always run afresh)")
     show = not args.no_progress
     if args.experiment == "all":
-        from ..experiments.report import claim_lines, run_all
+        from idapbc.experiments.report import claim_lines, run_all
 
         summary = run_all(args.out, quick=args.quick, reading=args.reading, progress=show,
                           resume=not args.no_resume, noise_levels=args.noise_levels, jobs=args.jobs)
@@ -81,22 +81,22 @@ def run(args) -> int:
         print("\n".join(claim_lines(summary)))
         return 0
     if args.experiment == "acrobot":
-        from ..experiments import acrobot
+        from idapbc.experiments import acrobot
 
         bar = Progress([("acrobot", 1.0)] * acrobot.STAGES, enabled=show)
         payload = acrobot.run(args.out, reading=args.reading, quick=args.quick, progress=bar)
     elif args.experiment == "disk-on-disk":
-        from ..experiments import disk_on_disk
+        from idapbc.experiments import disk_on_disk
 
         bar = Progress([("disk-on-disk", 1.0)] * disk_on_disk.STAGES, enabled=show)
         payload = disk_on_disk.run(args.out, quick=args.quick, progress=bar)
     elif args.experiment == "zoo":
-        from ..experiments import zoo
+        from idapbc.experiments import zoo
 
         bar = Progress([("zoo", 1.0)] * zoo.STAGES, enabled=show)
         payload = zoo.run(args.out, quick=args.quick, progress=bar)
     else:
-        from ..experiments import estimation
+        from idapbc.experiments import estimation
 
         bar = Progress([("estimation", 1.0)] * estimation.STAGES + [("estimation", 12.0)] * args.noise_levels,
                        enabled=show)

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import math
 
-from ..errors import SimulationInputError
-from .options import HelpFormatter, Option, add_options, controller_option, gain_options
+from idapbc.cli.options import HelpFormatter, Option, add_options, controller_option, gain_options
+from idapbc.errors import SimulationInputError
 
 
 def options() -> list[Option]:
@@ -44,7 +44,7 @@ def options() -> list[Option]:
 
 
 def register(sub) -> None:
-    from ..registry import systems
+    from idapbc.core.registry import systems
 
     p = sub.add_parser("robustness", help="stability margin of a plant parameter (linearisation, bisection)",
                        description=__doc__, formatter_class=HelpFormatter)
@@ -76,7 +76,7 @@ def _scenario(args):
     """The realised scenario of the controller options (shared parsing with simulate)."""
     from types import SimpleNamespace
 
-    from .options import scenario_from_args
+    from idapbc.cli.options import scenario_from_args
 
     ns = SimpleNamespace(**vars(args))
     for name in ("scenario", "joint_friction", "x0", "xi0", "theta_hat0", "t1", "solver", "rtol", "atol",
@@ -91,9 +91,9 @@ def run(args) -> int:
     import os
     import sys
 
-    from ..errors import ParameterError
-    from ..fileio import atomic_write_text, json_default
-    from ..robustness import format_robustness, plot_eigenvalues, robustness
+    from idapbc.analysis.robustness import format_robustness, plot_eigenvalues, robustness
+    from idapbc.core.fileio import atomic_write_text, json_default
+    from idapbc.errors import ParameterError
 
     realised = _scenario(args)
     plant, ctrl = realised.plant, realised.controller
@@ -111,7 +111,7 @@ def run(args) -> int:
     result["text"] = format_robustness(result)
     files = []
     if args.out:
-        from ..plotting import save_figure
+        from idapbc.analysis.plotting import save_figure
 
         os.makedirs(args.out, exist_ok=True)
         files.append(save_figure(plot_eigenvalues(result), os.path.join(args.out, "eigenvalues.png")))

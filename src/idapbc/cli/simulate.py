@@ -12,7 +12,7 @@ the certificate is violated.
 
 from __future__ import annotations
 
-from .options import (
+from idapbc.cli.options import (
     HelpFormatter,
     Option,
     add_options,
@@ -40,7 +40,7 @@ def options() -> list[Option]:
 
 
 def register(sub) -> None:
-    from ..registry import systems
+    from idapbc.core.registry import systems
 
     p = sub.add_parser("simulate", help="simulate a closed loop", description=__doc__, formatter_class=HelpFormatter)
     p.add_argument("system", nargs="?", default=None,
@@ -60,9 +60,9 @@ def run(args) -> int:
             return code
         configure_jax(args)  # the C engine does not apply (auto) or cannot build: JAX, as without --engine
     if getattr(args, "plant", "model") == "model":
-        from .. import exported
+        from idapbc.sim import exported
 
-        ran = exported.run_cli(scenario)  # the exported programs (idapbc.exported); warm: no tracing, no SymPy
+        ran = exported.run_cli(scenario)  # the exported programs (idapbc.sim.exported); warm: no tracing, no SymPy
         if ran is not None:
             plan, sol, summary = ran
             warn_at_rest_at_target(plan.scenario.get("x0"), plan.q_e)
@@ -72,7 +72,7 @@ def run(args) -> int:
     if getattr(args, "plant", "model") == "mujoco":
         return run_mujoco(args, realised)
     sol = realised.simulate()
-    from ..outcome import run_summary
+    from idapbc.analysis.outcome import run_summary
 
     summary = run_summary(sol, realised.controller, realised.plant)
     return emit(args, sol, summary, realised.scenario.to_dict(), lambda: realised,
@@ -100,7 +100,7 @@ def run_c(args, scenario, engine: str) -> tuple[int | None, str | None]:
     """``--engine c|auto``: ``(exit status, None)`` of the run on the cached generated C (no JAX on
     a warm cache), or ``(None, reason)`` when JAX should run it instead (auto and unsupported, or no
     working C compiler: with a note; :func:`idapbc.cli.options.c_engine`)."""
-    from .. import engine_c
+    from idapbc.sim import engine_c
 
     if getattr(args, "plant", "model") == "mujoco":
         if engine == "c":
@@ -128,12 +128,12 @@ def emit(args, sol, summary, scenario: dict, realised, estimation, engine=("jax"
 
     import numpy as np
 
-    from ..fileio import atomic_write_text, json_default, safe_text
+    from idapbc.core.fileio import atomic_write_text, json_default, safe_text
 
     outcome, certificate = summary["outcome"], summary["certificate"]
     files = []
     if args.out:
-        from ..plotting import plot_solution
+        from idapbc.analysis.plotting import plot_solution
 
         _out_dir(args.out)
         csv_path = os.path.join(args.out, "trajectory.csv")
@@ -150,7 +150,7 @@ def emit(args, sol, summary, scenario: dict, realised, estimation, engine=("jax"
         out["scenario"] = scenario
         out.update(recorded)
         if estimation is not None:
-            from ..estimation.summary import estimation_block
+            from idapbc.control.estimation.summary import estimation_block
 
             out["estimation"] = estimation_block(estimation, sol.t)
         out["files"] = files
@@ -187,7 +187,7 @@ def _out_dir(path: str) -> None:
     """Create ``--out`` (or refuse it in one line: a file, a dangling symlink or a device in the way)."""
     import os
 
-    from ..errors import OutputError
+    from idapbc.errors import OutputError
 
     try:
         os.makedirs(path, exist_ok=True)
@@ -204,17 +204,17 @@ def _verdict_first(d: dict, outcome: dict) -> dict:
 
 
 def run_mujoco(args, realised) -> int:
-    """``--plant mujoco``: MuJoCo steps the MJCF plant (:func:`idapbc.plants.mujoco.simulate_mujoco`)."""
+    """``--plant mujoco``: MuJoCo steps the MJCF plant (:func:`idapbc.model.plants.mujoco.simulate_mujoco`)."""
     import json
     import sys
 
     import numpy as np
 
-    from ..errors import SimulationInputError
-    from ..fileio import json_default, jsonable
-    from ..outcome import classify
-    from ..results import input_metrics
-    from ..scenario import file_hash, is_mjcf, load_mjcf_cached
+    from idapbc.analysis.outcome import classify
+    from idapbc.core.fileio import json_default, jsonable
+    from idapbc.errors import SimulationInputError
+    from idapbc.runs.scenario import file_hash, is_mjcf, load_mjcf_cached
+    from idapbc.sim.results import input_metrics
 
     sc = realised.scenario
     if not is_mjcf(sc.system):
@@ -222,7 +222,7 @@ def run_mujoco(args, realised) -> int:
     if sc.noise_std > 0 or sc.params or any(sc.friction or ()):
         raise SimulationInputError("--plant: the MuJoCo plant takes its values from the MJCF; drop --param, "
                                    "--friction and --noise-std")
-    from ..plants.mujoco import simulate_mujoco
+    from idapbc.model.plants.mujoco import simulate_mujoco
 
     mm = load_mjcf_cached(sc.system, file_hash(sc.system))
     if sc.u_max is not None:  # MuJoCo clamps the input itself: a limit it does not apply is refused, not recorded
@@ -266,8 +266,8 @@ def _write_mujoco_run(out_dir: str, res: dict) -> list[str]:
 
     import numpy as np
 
-    from ..errors import OutputError
-    from ..fileio import atomic_write_text, json_default, jsonable
+    from idapbc.core.fileio import atomic_write_text, json_default, jsonable
+    from idapbc.errors import OutputError
 
     _out_dir(out_dir)
     u = np.asarray(res["u"], float).reshape(len(res["t"]), -1)

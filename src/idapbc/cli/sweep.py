@@ -18,7 +18,7 @@ refused resume (``idapbc: error: ...``).
 
 from __future__ import annotations
 
-from .options import (
+from idapbc.cli.options import (
     HelpFormatter,
     add_options,
     c_engine,
@@ -35,7 +35,7 @@ def options():
 
 
 def register(sub) -> None:
-    from ..registry import systems
+    from idapbc.core.registry import systems
 
     p = sub.add_parser("sweep", help="Monte-Carlo or grid robustness sweep (resumable, chunked)",
                        description=__doc__, formatter_class=HelpFormatter)
@@ -49,7 +49,7 @@ def register(sub) -> None:
 
 
 def _ranges(args):
-    from ..sweep import parse_range
+    from idapbc.runs.sweep import parse_range
 
     params = tuple(parse_range(t, "params") for t in (args.param or []))
     x0_ranges = tuple(parse_range(t, "x0_ranges") for t in (args.x0_range or []))
@@ -59,7 +59,7 @@ def _ranges(args):
 def _spec(args, scenario: dict, params, x0_ranges):
     from dataclasses import replace
 
-    from ..sweep import SweepSpec
+    from idapbc.runs.sweep import SweepSpec
 
     spec = SweepSpec(scenario, n=args.n if args.n is not None else 1000,
                      seed=args.seed if args.seed is not None else 0, grid=args.grid,
@@ -71,7 +71,7 @@ def _spec(args, scenario: dict, params, x0_ranges):
 
 def build_spec(args):
     """(SweepSpec, SweepContext) from parsed arguments: the realised scenario plus ranges."""
-    from ..sweep import SweepContext
+    from idapbc.runs.sweep import SweepContext
 
     realised = scenario_from_args(args, sweep=True).realise()
     params, x0_ranges = _ranges(args)
@@ -82,7 +82,7 @@ def build_spec_c(args, engine: str):
     """``--engine c|auto``: ``((SweepSpec, SweepContext, compute), None)`` from the C engine's
     cached plan (no JAX, no SymPy when warm), or ``(None, reason)`` when JAX should run the sweep
     (:func:`idapbc.cli.options.c_engine`)."""
-    from .. import engine_c
+    from idapbc.sim import engine_c
 
     params, x0_ranges = _ranges(args)
     plan, why = c_engine(engine, lambda: engine_c.cli_plan(scenario_from_args(args, sweep=True),
@@ -116,8 +116,8 @@ def run(args) -> int:
     import os
     import sys
 
-    from ..fileio import json_default, safe_text
-    from ..scheduler import parse_scheduler
+    from idapbc.core.fileio import json_default, safe_text
+    from idapbc.runs.scheduler import parse_scheduler
 
     scheduler = parse_scheduler(args.scheduler)  # a bad string fails before any heavy work
     engine = getattr(args, "engine", "jax")
@@ -130,10 +130,10 @@ def run(args) -> int:
             configure_jax(args)
     jax_cache = None
     if built is None and not args.no_cache:
-        from .._jax import enable_persistent_cache
+        from idapbc.core._jax import enable_persistent_cache
 
         jax_cache = enable_persistent_cache()
-    from ..sweep import format_summary, run_sweep
+    from idapbc.runs.sweep import format_summary, run_sweep
 
     spec, ctx, compute = built if built is not None else (*build_spec(args), None)
     summary = run_sweep(args.out, spec, ctx, resume=args.resume, progress=not args.no_progress,

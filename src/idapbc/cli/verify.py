@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import math
 
-from .. import defaults as D
-from ..errors import SimulationInputError
-from .options import HelpFormatter, Option, add_options
+from idapbc.cli.options import HelpFormatter, Option, add_options
+from idapbc.core import defaults as D
+from idapbc.errors import SimulationInputError
 
 #: Check of design.verify whose line the global analysis qualifies.
 LOCAL_MIN_CHECK = "Vd strict minimum at q_e"
@@ -38,7 +38,7 @@ OPTIONS = [
 
 def parse_box(design, text: str | None, scale: float | None) -> tuple:
     """The search box from --box / --box-scale (default :func:`default_box`)."""
-    from ..design.critical_points import ANGLE_HALF_WIDTH, LINEAR_HALF_WIDTH, default_box
+    from idapbc.design.critical_points import ANGLE_HALF_WIDTH, LINEAR_HALF_WIDTH, default_box
 
     s = design.system
     scale = 1.0 if scale is None else float(scale)
@@ -69,7 +69,7 @@ def qualify_local_minimum(report, analysis):
     minimum (or is lower on the box boundary), that q_e is only a local minimum."""
     from dataclasses import replace
 
-    from ..design.verification import VerificationReport
+    from idapbc.design.verification import VerificationReport
 
     if analysis is None or analysis.global_minimum_at_target:
         return report
@@ -97,7 +97,7 @@ def mjcf_note(path: str, design, passed: bool) -> str:
 
 
 def register(sub) -> None:
-    from ..registry import systems
+    from idapbc.core.registry import systems
 
     p = sub.add_parser("verify", help="verify an IDA-PBC design (matching equations, equilibrium)",
                        description=__doc__, formatter_class=HelpFormatter)
@@ -112,11 +112,11 @@ def run(args) -> int:
 
     import sympy as sp
 
-    from ..fileio import json_default, safe_text
-    from ..scenario import Scenario, is_mjcf, is_model_file
+    from idapbc.core.fileio import json_default, safe_text
+    from idapbc.runs.scenario import Scenario, is_mjcf, is_model_file
 
     scenario = Scenario.from_model_file(args.system) if is_model_file(args.system) else Scenario(args.system)
-    from .. import cache
+    from idapbc.core import cache
 
     name, _, design, sysdef = scenario.load_system()
 
@@ -125,7 +125,7 @@ def run(args) -> int:
             raise SimulationInputError(f"--seed: must be a non-negative integer, got {args.seed}")
         report = design.verify(samples=args.samples, seed=args.seed)
         single = design.system.m == 1
-        from ..symbolic import printable  # bounded: a dense 4x4 M gives a law of 120 000 operations
+        from idapbc.core.symbolic import printable  # bounded: a dense 4x4 M gives a law of 120 000 operations
 
         law = {"u_es": printable(design.numeric(design.u_es)[0] if single else design.numeric(design.u_es)),
                "u_di": printable(design.numeric(design.u_di)[0] if single else design.numeric(design.u_di)),
@@ -139,7 +139,7 @@ def run(args) -> int:
     report, constants, printed, law, values = cache.cached("verify-result", parts, build)
     analysis = None
     if not args.no_vd_analysis:
-        from ..design.critical_points import analyse_vd
+        from idapbc.design.critical_points import analyse_vd
 
         starts = 1024 if args.starts is None else args.starts
         if not 1 <= starts <= 1_000_000:

@@ -51,11 +51,11 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-from ..errors import DesignError, NoClosedForm  # noqa: F401  (NoClosedForm re-exported)
-from ..symbolic import Matrix, gradient, hessian, numeric_zero_certificate, simplify_residual
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import Parameter
-from .ida_pbc import IDAPBCDesign
+from idapbc.core.symbolic import Matrix, gradient, hessian, numeric_zero_certificate, simplify_residual
+from idapbc.design.ida_pbc import IDAPBCDesign
+from idapbc.errors import DesignError, NoClosedForm  # noqa: F401  (NoClosedForm re-exported)
+from idapbc.model.systems.mechanical import MechanicalSystem
+from idapbc.model.systems.parameters import Parameter
 
 #: Values of lambda in u = lambda M_rr / M_ra tried in order (the first feasible is used).
 RATIOS = (-3, -2, -5, sp.Rational(-3, 2), -10, 2, sp.Rational(1, 2))
@@ -220,7 +220,7 @@ def _real_logs(expr: sp.Expr, at: Mapping) -> sp.Expr:
 
 def _antiderivative(expr: sp.Expr, var: sp.Symbol, sub: Mapping, at: Mapping, what: str,
                     budget: float | None = None) -> sp.Expr:
-    from .acosta_numeric import DSOLVE_TIMEOUT_S, time_budget
+    from idapbc.design.acosta_numeric import DSOLVE_TIMEOUT_S, time_budget
 
     try:
         with time_budget(DSOLVE_TIMEOUT_S if budget is None else budget):
@@ -252,7 +252,7 @@ TIDY_TIMEOUT_S = 60.0
 
 def _tidy_bounded(e: sp.Expr) -> sp.Expr:
     """:func:`_tidy` within :data:`TIDY_TIMEOUT_S`, else ``together(e)`` (the same function)."""
-    from .acosta_numeric import time_budget
+    from idapbc.design.acosta_numeric import time_budget
 
     try:
         with time_budget(TIDY_TIMEOUT_S):
@@ -363,7 +363,7 @@ def _derive_once(system: MechanicalSystem, q_e: tuple, ratio: str, numeric: str 
     sigma = 1 if md_rr_sign > 0 else -1
     if numeric is not None:
         return _derive_numeric(system, qe_exact, lam, r, a, ode, f, u, u_e, sigma, numeric)
-    from .acosta_numeric import DSOLVE_TIMEOUT_S, time_budget
+    from idapbc.design.acosta_numeric import DSOLVE_TIMEOUT_S, time_budget
 
     try:
         with time_budget(DSOLVE_TIMEOUT_S):
@@ -442,7 +442,7 @@ def _derive_numeric(system: MechanicalSystem, qe_exact: tuple, lam: sp.Expr, r: 
     the fitted n_r.  Everything numeric is at the nominal parameter values."""
     from scipy.integrate import solve_ivp
 
-    from .acosta_numeric import fit_integral
+    from idapbc.design.acosta_numeric import fit_integral
 
     q = system.q
     qr, qa = q[r], q[a]
@@ -807,7 +807,7 @@ def acosta_design(system: MechanicalSystem, *, q_e: Sequence[float] | None = Non
               ("alpha_a(q_e)", sp.simplify(d.alpha[d.a].subs(at))),
               ("k_lin", d.k_lin), ("k_z_min", sp.Float(kmin)))
     if d.numeric:
-        from .acosta_numeric import NumericDesign
+        from idapbc.design.acosta_numeric import NumericDesign
 
         design: BoxedDesign = NumericDesign(
             system, d.Md, Vd, sp.Matrix([[kv.symbol]]), d.J2, qe, params, consts,

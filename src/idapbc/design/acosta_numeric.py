@@ -30,9 +30,9 @@ from functools import cached_property
 import numpy as np
 import sympy as sp
 
-from ..symbolic import Matrix
-from .acosta import BoxedDesign
-from .verification import VerificationReport, residual_check
+from idapbc.core.symbolic import Matrix
+from idapbc.design.acosta import BoxedDesign
+from idapbc.design.verification import VerificationReport, residual_check
 
 #: Wall-clock budget of ``sympy.dsolve`` on the KE ODE before the numeric path is taken (main thread only).
 DSOLVE_TIMEOUT_S = 30.0
@@ -152,7 +152,7 @@ class NumericDesign(BoxedDesign):
 
     def __post_init__(self):
         super().__post_init__()
-        from ..errors import DesignError
+        from idapbc.errors import DesignError
 
         if not self.box:
             raise DesignError("a numeric design needs its box (where its fits hold)")
@@ -188,7 +188,7 @@ class NumericDesign(BoxedDesign):
         sub = self.subs(overrides)
         names = [v.name for v in s.x]
         p = Matrix(s.p)
-        from ..symbolic import gradient
+        from idapbc.core.symbolic import gradient
 
         ke = gradient((p.T * s.Minv * p)[0, 0], s.q)
         ked = gradient((p.T * self.Md_inv * p)[0, 0], s.q)

@@ -15,12 +15,12 @@ from functools import cache
 
 import sympy as sp
 
-from ..errors import DesignError
-from ..systems.acrobot import acrobot
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import Parameter
-from .ida_pbc import IDAPBCDesign
-from .matching import harmonic_coefficients, solve_direction_conditions, solve_potential_matching
+from idapbc.design.ida_pbc import IDAPBCDesign
+from idapbc.design.matching import harmonic_coefficients, solve_direction_conditions, solve_potential_matching
+from idapbc.errors import DesignError
+from idapbc.model.systems.acrobot import acrobot
+from idapbc.model.systems.mechanical import MechanicalSystem
+from idapbc.model.systems.parameters import Parameter
 
 _SRC = "paper §6.2"
 

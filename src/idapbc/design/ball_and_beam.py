@@ -18,12 +18,12 @@ from functools import cache
 
 import sympy as sp
 
-from ..errors import DesignError
-from ..systems.ball_and_beam import ball_and_beam
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import Parameter
-from .ida_pbc import IDAPBCDesign
-from .synthesis import j2_from_kinetic_matching
+from idapbc.design.ida_pbc import IDAPBCDesign
+from idapbc.design.synthesis import j2_from_kinetic_matching
+from idapbc.errors import DesignError
+from idapbc.model.systems.ball_and_beam import ball_and_beam
+from idapbc.model.systems.mechanical import MechanicalSystem
+from idapbc.model.systems.parameters import Parameter
 
 _SRC = "derived here (docs/systems/ball-and-beam.md)"
 

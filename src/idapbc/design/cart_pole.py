@@ -30,11 +30,11 @@ from typing import ClassVar
 
 import sympy as sp
 
-from ..errors import DesignError
-from ..systems.cart_pole import cart_pole
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import Parameter
-from .local import LocalDesign, zoo_info
+from idapbc.design.local import LocalDesign, zoo_info
+from idapbc.errors import DesignError
+from idapbc.model.systems.cart_pole import cart_pole
+from idapbc.model.systems.mechanical import MechanicalSystem
+from idapbc.model.systems.parameters import Parameter
 
 _SRC = "derived here (docs/systems/cart-pole.md)"
 

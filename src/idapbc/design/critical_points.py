@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
-from ..errors import DesignError
-from ..rest_points import EIG_TOL, classify_hessian
-from ..symbolic import gradient, hessian, numpy_function
+from idapbc.core.symbolic import gradient, hessian, numpy_function
+from idapbc.design.rest_points import EIG_TOL, classify_hessian
+from idapbc.errors import DesignError
 
 #: Default half-widths of the search box: angles and other coordinates.
 ANGLE_HALF_WIDTH = 4 * math.pi
@@ -162,7 +162,7 @@ def vd_functions(design, overrides: Mapping[str, float] | None = None):
     odd = sorted({type(a).__name__ for e in list(grad) + list(hess) for a in e.atoms(sp.Function)
                   if isinstance(a, (sp.DiracDelta, sp.Heaviside, sp.sign))})
     if odd:
-        from ..errors import DesignError
+        from idapbc.errors import DesignError
 
         raise DesignError(f"Vd is not twice differentiable everywhere (its derivatives contain {', '.join(odd)}, "
                           "from abs or sign): the critical-point analysis needs a smooth Vd; use a smooth one "

@@ -15,11 +15,11 @@ from functools import cache
 
 import sympy as sp
 
-from ..systems.disk_on_disk import disk_on_disk
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import Parameter
-from .ida_pbc import IDAPBCDesign
-from .matching import solve_potential_matching
+from idapbc.design.ida_pbc import IDAPBCDesign
+from idapbc.design.matching import solve_potential_matching
+from idapbc.model.systems.disk_on_disk import disk_on_disk
+from idapbc.model.systems.mechanical import MechanicalSystem
+from idapbc.model.systems.parameters import Parameter
 
 _SRC = "paper §7.2 (modified from ref. [22])"
 

@@ -9,11 +9,11 @@ from functools import cached_property
 import numpy as np
 import sympy as sp
 
-from ..errors import DesignError, DimensionError, ExpressionTypeError, MatchingError, OptionError, ParameterError
-from ..symbolic import Matrix, as_expr, as_matrix, gradient, hessian, jax_function, numpy_function
-from ..systems.mechanical import MechanicalSystem, _derived_pairs
-from ..systems.parameters import Parameter, check_reserved, resolve_values
-from .verification import Check, VerificationReport, property_check, residual_check
+from idapbc.core.symbolic import Matrix, as_expr, as_matrix, gradient, hessian, jax_function, numpy_function
+from idapbc.design.verification import Check, VerificationReport, property_check, residual_check
+from idapbc.errors import DesignError, DimensionError, ExpressionTypeError, MatchingError, OptionError, ParameterError
+from idapbc.model.systems.mechanical import MechanicalSystem, _derived_pairs
+from idapbc.model.systems.parameters import Parameter, check_reserved, resolve_values
 
 
 def _numbers(values, what: str) -> tuple:
@@ -24,7 +24,7 @@ def _numbers(values, what: str) -> tuple:
         items = list(np.ravel(np.asarray(values, dtype=object)))
     except TypeError:
         raise ExpressionTypeError(f"{what}: expected a sequence of numbers, got {type(values).__name__}") from None
-    from ..symbolic import NumericBudget, numeric_value
+    from idapbc.core.symbolic import NumericBudget, numeric_value
 
     out = []
     for v in items:
@@ -51,7 +51,7 @@ def _count(value, what: str, low: int = 1, high: int = 10**7) -> int:
 
 def _real_values(mat) -> np.ndarray | None:
     """Entries of a numeric SymPy matrix as floats, or None if any is not a finite real number."""
-    from ..symbolic import NumericBudget, numeric_value
+    from idapbc.core.symbolic import NumericBudget, numeric_value
 
     out = []
     for e in Matrix(mat):
@@ -168,7 +168,7 @@ class IDAPBCDesign:
 
     def constant_values(self, overrides: Mapping[str, float] | None = None) -> dict[str, float]:
         """Derived constants (``constants``) evaluated at the parameter values."""
-        from ..symbolic import NumericBudget, numeric_value
+        from idapbc.core.symbolic import NumericBudget, numeric_value
 
         sub = self.subs(overrides)
         out = {}
@@ -360,7 +360,7 @@ class IDAPBCDesign:
         """Positive definiteness over the whole coordinate box (``box``, default the system's), not
         only at the samples ``qs``: proven by bounded leading minors where cheap, else a dense
         search plus local minimisation (systems.definiteness)."""
-        from ..systems.definiteness import check_definite
+        from idapbc.model.systems.definiteness import check_definite
 
         s = self.system
         lo, hi = s.coordinate_box() if box is None else box

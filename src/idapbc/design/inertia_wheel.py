@@ -21,12 +21,12 @@ from functools import cache
 
 import sympy as sp
 
-from ..errors import DesignError
-from ..systems.inertia_wheel import inertia_wheel
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import Parameter
-from .ida_pbc import IDAPBCDesign
-from .matching import solve_potential_matching
+from idapbc.design.ida_pbc import IDAPBCDesign
+from idapbc.design.matching import solve_potential_matching
+from idapbc.errors import DesignError
+from idapbc.model.systems.inertia_wheel import inertia_wheel
+from idapbc.model.systems.mechanical import MechanicalSystem
+from idapbc.model.systems.parameters import Parameter
 
 _SRC = "derived here (docs/systems/inertia-wheel.md)"
 

@@ -14,10 +14,10 @@ model uses the relative wheel angle, where this is exactly the family of
 
 from __future__ import annotations
 
-from ..errors import DesignError
-from ..systems.inertia_wheel import inertia_wheel
-from .ida_pbc import IDAPBCDesign
-from .inertia_wheel import inertia_wheel_design
+from idapbc.design.ida_pbc import IDAPBCDesign
+from idapbc.design.inertia_wheel import inertia_wheel_design
+from idapbc.errors import DesignError
+from idapbc.model.systems.inertia_wheel import inertia_wheel
 
 
 def inertia_wheel_design_published(*, I1: float = 0.1, I2: float = 0.2, m3: float = 10.0, b1: float = 1.0,

@@ -8,14 +8,14 @@ from typing import ClassVar
 
 import numpy as np
 
-from .ida_pbc import IDAPBCDesign
+from idapbc.design.ida_pbc import IDAPBCDesign
 
 #: Keys every ``ZOO_INFO`` has (tests/test_zoo.py checks the registry repeats them).
 ZOO_KEYS = ("name", "title", "x0", "t1", "controllers", "source")
 
 
 def zoo_info(name: str, title: str, x0: tuple, t1: float, controllers: tuple, source: str, **extra) -> dict:
-    """A design module's ``ZOO_INFO``: what :mod:`idapbc.zoo` registers for it (``extra``:
+    """A design module's ``ZOO_INFO``: what :mod:`idapbc.runs.zoo` registers for it (``extra``:
     ``uncertain``, ``controller_defaults``)."""
     if "ida-pbc" not in controllers or t1 <= 0:
         raise ValueError(f"zoo_info({name!r}): controllers must include ida-pbc and t1 must be > 0")

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import sympy as sp
 from sympy.simplify.fu import TR8
 
-from ..errors import DesignError
-from ..symbolic import Matrix, _positive_sqrt_aux, _trig_reduce, gradient, simplify_residual
-from ..systems.mechanical import MechanicalSystem
+from idapbc.core.symbolic import Matrix, _positive_sqrt_aux, _trig_reduce, gradient, simplify_residual
+from idapbc.errors import DesignError
+from idapbc.model.systems.mechanical import MechanicalSystem
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ Then ``md22 = gamma (c3 (sqrt2 h + 1)^2 - c2)``, ``md21 = n1 M11 + n2 M12``,
 design is local: it is declared on |q2| <= Q2_LIMIT (:meth:`PendubotDesign.coordinate_box`).
 Every equation is re-checked by :meth:`verify` (symbolically, J2 included).  The expressions
 are written in ``R = sqrt(1 + cos q2) = sqrt2 cos(q2/2)`` (:func:`root`), one square root of
-cos q2, so that :func:`idapbc.symbolic.simplify_residual` can prove the residuals zero.
+cos q2, so that :func:`idapbc.core.symbolic.simplify_residual` can prove the residuals zero.
 """
 
 from __future__ import annotations
@@ -40,11 +40,11 @@ from typing import ClassVar
 import numpy as np
 import sympy as sp
 
-from ..errors import DesignError
-from ..symbolic import simplify_residual
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import Parameter
-from .local import LocalDesign, zoo_info
+from idapbc.core.symbolic import simplify_residual
+from idapbc.design.local import LocalDesign, zoo_info
+from idapbc.errors import DesignError
+from idapbc.model.systems.mechanical import MechanicalSystem
+from idapbc.model.systems.parameters import Parameter
 
 _SRC = "derived here (docs/systems/pendubot.md)"
 
@@ -75,7 +75,7 @@ class PendubotDesign(LocalDesign):
 # ---------------------------------------------------------------- derivation steps
 def root(q2) -> sp.Expr:
     """R = sqrt(1 + cos q2) = sqrt2 cos(q2/2) for |q2| < pi.  The design is written in R, one
-    square root of cos q2, because :func:`idapbc.symbolic.simplify_residual` treats cos(q2/2)
+    square root of cos q2, because :func:`idapbc.core.symbolic.simplify_residual` treats cos(q2/2)
     and cos q2 (and square roots of different bases) as independent generators."""
     return sp.sqrt(1 + sp.cos(q2))
 
@@ -111,7 +111,7 @@ def _check_class(system: MechanicalSystem) -> None:
     q1, q2 = system.q
     if system.G != sp.Matrix([1, 0]) or system.M.has(q1) or not system.M.has(q2):
         raise DesignError("the Pendubot design needs G = [1, 0]^T and M depending on q2 only (the "
-                          "two-link arm actuated at the shoulder); use idapbc.systems.pendubot.pendubot")
+                          "two-link arm actuated at the shoulder); use idapbc.model.systems.pendubot.pendubot")
 
 
 def md_from_row(system: MechanicalSystem, n1, n2, md11=None) -> sp.Matrix:
@@ -216,7 +216,7 @@ def md_feasible(system: MechanicalSystem) -> float:
 def pendubot_design(system: MechanicalSystem | None = None, *, gamma: float = 0.2, m0: float = 0.01,
                     kp: float = 1.0, kv: float = 0.1) -> PendubotDesign:
     """Md(q2), J2(q, p) IDA-PBC of the Pendubot (module docstring)."""
-    from ..systems.pendubot import pendubot
+    from idapbc.model.systems.pendubot import pendubot
 
     system = system or pendubot()
     _check_class(system)

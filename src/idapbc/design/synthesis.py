@@ -37,12 +37,12 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from ..errors import DesignError
-from ..symbolic import Matrix, gradient, hessian, simplify_residual
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import Parameter
-from .ida_pbc import IDAPBCDesign
-from .matching import solve_direction_conditions, solve_potential_matching
+from idapbc.core.symbolic import Matrix, gradient, hessian, simplify_residual
+from idapbc.design.ida_pbc import IDAPBCDesign
+from idapbc.design.matching import solve_direction_conditions, solve_potential_matching
+from idapbc.errors import DesignError
+from idapbc.model.systems.mechanical import MechanicalSystem
+from idapbc.model.systems.parameters import Parameter
 
 #: Values tried for each free entry of Md after the direction condition.
 GRID = (1.0, -1.0, 2.0, -2.0, 0.5, -0.5, 5.0, -5.0, 10.0, -10.0, 0.1, -0.1)
@@ -240,7 +240,7 @@ def synthesise_auto(system: MechanicalSystem, *, q_e: Sequence[float] | None = N
     """``(design, method_used, constant_md_reason, acosta_report)`` for ``method`` "auto" or
     "acosta2005" (parameters as :func:`synthesise`); ``constant_md_reason`` is why constant Md was
     not used (None when it was, or when acosta2005 was asked for)."""
-    from .acosta import acosta_design
+    from idapbc.design.acosta import acosta_design
 
     if potential not in POTENTIALS:
         raise DesignError(f"unknown potential family {potential!r}; the families are {', '.join(POTENTIALS)}")

@@ -8,8 +8,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import sympy as sp
 
-from ..errors import DesignError
-from ..symbolic import as_expr, numpy_function, simplify_residual
+from idapbc.core.symbolic import as_expr, numpy_function, simplify_residual
+from idapbc.errors import DesignError
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 Acosta, Ortega, Astolfi & Mahindrakar (IEEE TAC 50(12), 2005, §VI) design the VTOL with their
 constructive method; this module derives a design independently, not transcribed from the printed
-one (docs/systems/vtol.md).  With M = I and V = g y (:func:`idapbc.systems.vtol.vtol`):
+one (docs/systems/vtol.md).  With M = I and V = g y (:func:`idapbc.model.systems.vtol.vtol`):
 
 * G_perp(theta) = [cos theta, sin theta, -eps] (up to a factor), and the kinetic-energy matching
   ``G_perp {grad_q(p^T M^-1 p) - Md M^-1 grad_q(p^T Md^-1 p)} = 0`` holds for every constant Md
@@ -43,11 +43,11 @@ from typing import ClassVar
 
 import sympy as sp
 
-from ..errors import DesignError
-from ..systems.mechanical import MechanicalSystem
-from ..systems.parameters import Parameter
-from ..systems.vtol import vtol
-from .local import LocalDesign, zoo_info
+from idapbc.design.local import LocalDesign, zoo_info
+from idapbc.errors import DesignError
+from idapbc.model.systems.mechanical import MechanicalSystem
+from idapbc.model.systems.parameters import Parameter
+from idapbc.model.systems.vtol import vtol
 
 _SRC = "derived here (docs/systems/vtol.md)"
 

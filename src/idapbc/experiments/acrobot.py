@@ -13,7 +13,7 @@ Scenario (the paper gives r = 2 and the initial condition; the rest is ours and 
   r/2* (``reading="fixed-estimate"``), is offered; (3) the adaptive controller of Prop. 1
   with friction r, Gamma = 1 (the paper's identity), Psi1 = 0 (admissible, see
   docs/adaptive-friction.md), r_hat(0) = 0;
-* solver: the library defaults (:mod:`idapbc.defaults`: Tsit5, rtol 1e-8, atol 1e-10); the
+* solver: the library defaults (:mod:`idapbc.core.defaults`: Tsit5, rtol 1e-8, atol 1e-10); the
   report prints the settings that ran.
 """
 
@@ -25,11 +25,10 @@ import time
 import numpy as np
 import sympy as sp
 
-from ..controllers import IDAPBC, AdaptiveFriction
-from ..design.acrobot import acrobot_design
-from ..plotting import plot_series, reference_line, save_figure, style, subplots
-from ..systems.plant import Plant
-from .common import (
+from idapbc.analysis.plotting import plot_series, reference_line, save_figure, style, subplots
+from idapbc.control.controllers import IDAPBC, AdaptiveFriction
+from idapbc.design.acrobot import acrobot_design
+from idapbc.experiments.common import (
     CONVERGED_TOL,
     ENGINE,
     SETTLING_DEFINITION,
@@ -48,6 +47,7 @@ from .common import (
     solver_settings,
     write_outputs,
 )
+from idapbc.model.systems.plant import Plant
 
 R_TRUE = 2.0
 X0 = (np.pi, 0.0, 0.0, 0.0)
@@ -144,8 +144,8 @@ FRICTION_RANGE = (0.0, 10.0)
 
 
 def friction_margin(design, *, quick: bool) -> dict:
-    """Critical matched friction of classical IDA-PBC (:func:`idapbc.robustness.robustness`)."""
-    from ..robustness import robustness
+    """Critical matched friction of classical IDA-PBC (:func:`idapbc.analysis.robustness.robustness`)."""
+    from idapbc.analysis.robustness import robustness
 
     res = robustness(IDAPBC(design), Plant.of(design.system), "friction", *FRICTION_RANGE,
                      points=6 if quick else 41, confirm=not quick)
@@ -156,7 +156,7 @@ def friction_margin(design, *, quick: bool) -> dict:
 
 def gamma_large_case(design, *, samples: int) -> dict:
     """Prop. 1 with Gamma = 20, friction r = 2, from the hanging position (docs/outcomes.md)."""
-    from ..monitor import monitor_solution
+    from idapbc.analysis.monitor import monitor_solution
 
     c = AdaptiveFriction(design, gamma=GAMMA_LARGE, psi1_gain=0.0)
     plant = Plant.of(design.system, friction=R_TRUE)
@@ -179,12 +179,12 @@ TORQUE_T1 = 40.0
 
 def torque_limit_study(design, *, quick: bool) -> dict:
     """Torque limits (docs/machines.md): the swing-up's peak torque with the paper's gains, a gain search for a smaller
-    peak (``idapbc.torque.search_gains`` over ``acrobot_candidates(seed=0, count=8)``; ``quick``
+    peak (``idapbc.analysis.torque.search_gains`` over ``acrobot_candidates(seed=0, count=8)``; ``quick``
     runs only the paper's gains and the set the full search picks, index 5), and both gain sets
     under ``|u| <= TORQUE_BOUND`` (saturation in the plant)."""
-    from ..outcome import outcome_for
-    from ..simulate import simulate
-    from ..torque import acrobot_candidates, search_gains
+    from idapbc.analysis.outcome import outcome_for
+    from idapbc.analysis.torque import acrobot_candidates, search_gains
+    from idapbc.sim.runner import simulate
 
     s = design.system
     cands = acrobot_candidates(0, 8)
@@ -212,7 +212,7 @@ def run(out_dir: str, *, reading: str = "plant-half", t1: float = 20.0, long_t1:
 
     ``progress``: a tqdm bar advanced by one per stage (:data:`STAGES` stages).
     """
-    from ..monitor import monitor_solution
+    from idapbc.analysis.monitor import monitor_solution
 
     started = time.time()
     os.makedirs(out_dir, exist_ok=True)
@@ -309,7 +309,7 @@ def make_claims(metrics: dict, study: dict, gamma20: dict, margin: dict, *, t1: 
          f"(largest real part of the linearisation {margin['max_real_part_max']:.3g}, {margin['points']} scan "
          "points + bisection)"),
         "reproduced" if crit is not None else "not reproduced",
-        "linearisation of classical IDA-PBC at (q_e, 0) with matched friction on the elbow (idapbc.robustness); "
+        "linearisation of classical IDA-PBC at (q_e, 0) with matched friction on the elbow (idapbc.analysis.robustness); "
         "for this design the friction only adds damping", id="acrobot.friction-destabilises",
         short="friction can destabilise IDA-PBC"))
     claims.append(Claim(
@@ -394,7 +394,7 @@ def make_claims(metrics: dict, study: dict, gamma20: dict, margin: dict, *, t1: 
         f"monitor on the {long_t1:g} s run: {cert['message']}; measured vs claimed dH/dt mismatch "
         f"{cert['claim_mismatch']:.2g}; storage max rise {cert['storage_max_rise']:.2g}",
         "reproduced" if cert["certificate_holds"] else "not reproduced",
-        "measured dH_z/dt from the actual closed-loop field with the true friction (idapbc.monitor)",
+        "measured dH_z/dt from the actual closed-loop field with the true friction (idapbc.analysis.monitor)",
         id="acrobot.prop1.certificate", short="Prop. 1 certificate dH_z/dt <= 0", horizon=long_t1))
     return claims
 
@@ -413,7 +413,7 @@ def report_markdown(payload: dict) -> str:
              "![control and estimate](fig4_control_estimate.png)", "", "## Metrics", "",
              f"Converged: final |q - q_e| (angles modulo 2 pi) and |p| both at most {payload['convergence_tol']:g} "
              "(the library's `CONVERGENCE_TOL`) and the storage settled; every run's verdict is the outcome of "
-             "`idapbc.outcome` (converged / settled_elsewhere / diverging / oscillating / not_settled). Asymptotic "
+             "`idapbc.analysis.outcome` (converged / settled_elsewhere / diverging / oscillating / not_settled). Asymptotic "
              f"claims are judged on the {payload['long_t1']:g} s runs; the figures show the first {payload['t1']:g} s. "
              f"The {payload['settling_definition']}. Overshoot is not reported: the swing-up starts at q1 = pi, where "
              "the side of the initial offset (and so \"past the target\") is undefined.", ""]
@@ -437,7 +437,7 @@ def report_markdown(payload: dict) -> str:
               "## Does friction destabilise classical IDA-PBC?", "",
               f"Linearisation of classical IDA-PBC at (q_e, 0) with matched elbow friction r in "
               f"[{mg['range'][0]:g}, {mg['range'][1]:g}] ({mg['points']} scan points, bisection on the largest real "
-              "part of the eigenvalues, `idapbc.robustness`): "
+              "part of the eigenvalues, `idapbc.analysis.robustness`): "
               + (f"stability is lost at r = {mg['critical']:.6g}." if mg["critical"] is not None else
                  f"never destabilised; the largest real part stays at or below {mg['max_real_part_max']:.3g}."), "",
               f"## Prop. 1 with Gamma = {g['gamma']:g}", "",
@@ -474,7 +474,7 @@ def report_markdown(payload: dict) -> str:
         lines += ["", "## Torque limits (not in the paper)", "",
                   f"The paper prints no torques. Its §6.2 swing-up (k0 = -350, ku = 10, kv = 12), re-run here "
                   f"unsaturated for {tq['t1']:g} s with 4001 output samples, peaks at |u| = {paper_peak:.4g} N m. "
-                  "`idapbc.torque.search_gains` looks for gains with a smaller peak among "
+                  "`idapbc.analysis.torque.search_gains` looks for gains with a smaller peak among "
                   + ("the paper's and candidate 5 of `acrobot_candidates(seed=0, count=8)` (--quick; the full report "
                      "searches all 8)" if tq["quick"] else "`acrobot_candidates(seed=0, count=8)`")
                   + ", keeping only runs whose outcome verdict is converged; then both gain sets run with the "

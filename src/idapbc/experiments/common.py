@@ -13,14 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from .. import defaults as D
-from .. import metrics as M
-from ..fileio import atomic_write_text, json_default
-from ..simulate import Solution, simulate
+from idapbc.core import defaults as D
+from idapbc.core.fileio import atomic_write_text, json_default
+from idapbc.sim import metrics as M
+from idapbc.sim.runner import Solution, simulate
 
 #: The one convergence tolerance (the library's): final |q - q_e| (angles wrapped) and |p| below
 #: it.  Asymptotic claims are judged on the long-horizon runs with the outcome verdict
-#: (:func:`idapbc.outcome.outcome_for`), which uses the same tolerance.
+#: (:func:`idapbc.analysis.outcome.outcome_for`), which uses the same tolerance.
 CONVERGED_TOL = D.CONVERGENCE_TOL
 
 #: How the reports define the settling time (printed in them).
@@ -38,7 +38,7 @@ STORAGE_NAMES = {"ida-pbc": "Hd (eq. 4)", "adaptive-friction": "H_z (eq. 22)", "
 class Case:
     """One simulated scenario of an experiment: the built objects, with a label.
 
-    :meth:`scenario` describes it as a serialisable :class:`idapbc.scenario.Scenario` when
+    :meth:`scenario` describes it as a serialisable :class:`idapbc.runs.scenario.Scenario` when
     it is one (a registered system and design, a registered controller with its gains); a
     case with modified laws or another model has none.
     """
@@ -52,7 +52,7 @@ class Case:
     xi0: Sequence[float] | None = None
     theta_true: Sequence[float] | None = None
     note: str = ""
-    #: Line role of :data:`idapbc.plotting.ROLE_STYLES` (the same style in every figure).
+    #: Line role of :data:`idapbc.analysis.plotting.ROLE_STYLES` (the same style in every figure).
     role: str = "adaptive"
 
     @classmethod
@@ -63,8 +63,8 @@ class Case:
 
     def scenario(self, samples: int = D.SAMPLES):
         """This case as a :class:`Scenario` (with the default solver settings), or None."""
-        from .. import registry
-        from ..scenario import Scenario
+        from idapbc.core import registry
+        from idapbc.runs.scenario import Scenario
 
         ctrl, system = self.controller, self.controller.design.system
         try:
@@ -138,7 +138,7 @@ def case_metrics(sol: Solution, q_e, angles, *, theta_true=None,
     """The per-case metrics: outcome verdict, final error, settling time
     (:data:`SETTLING_DEFINITION`), int u^2, max |u|, final estimate and the storage check.
 
-    With ``controller`` the run's outcome verdict (:func:`idapbc.outcome.outcome_for`) is added.
+    With ``controller`` the run's outcome verdict (:func:`idapbc.analysis.outcome.outcome_for`) is added.
     No overshoot: for a swing-up that starts at q1 = pi the side of the initial offset is
     undefined (wrapping makes it +-pi), so "past the target" has no meaning there.
     """
@@ -164,7 +164,7 @@ def case_metrics(sol: Solution, q_e, angles, *, theta_true=None,
         "steps": sol.steps,
     }
     if controller is not None:
-        from ..outcome import outcome_for
+        from idapbc.analysis.outcome import outcome_for
 
         o = outcome_for(sol, controller, plant=plant)
         out["verdict"] = o.verdict

@@ -14,7 +14,7 @@ Scenario (the paper gives the model, the gains and theta; the rest is ours and d
 * initial condition (not given in the paper): q(0) = (0, 0.1 rad), p(0) = 0, the upper disk
   tilted 5.7 degrees; a grid of other initial conditions is run too;
 * horizon t1 = 60 s for the figures, 300 s to tell a steady state from a slow transient;
-  the library's default solver settings (:mod:`idapbc.defaults`), printed in the report.
+  the library's default solver settings (:mod:`idapbc.core.defaults`), printed in the report.
 """
 
 from __future__ import annotations
@@ -25,12 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from ..controllers import IDAPBC, AdaptivePotential, AdaptivePotentialST
-from ..controllers.gains import damping_matched_psi1_gain
-from ..design.disk_on_disk import disk_on_disk_design, uncertain_disk_on_disk
-from ..plotting import plot_series, reference_line, save_figure, style, subplots
-from ..systems.plant import Plant
-from .common import (
+from idapbc.analysis.plotting import plot_series, reference_line, save_figure, style, subplots
+from idapbc.control.controllers import IDAPBC, AdaptivePotential, AdaptivePotentialST
+from idapbc.control.controllers.gains import damping_matched_psi1_gain
+from idapbc.design.disk_on_disk import disk_on_disk_design, uncertain_disk_on_disk
+from idapbc.experiments.common import (
     CONVERGED_TOL,
     SETTLING_DEFINITION,
     Case,
@@ -47,6 +46,7 @@ from .common import (
     solver_settings,
     write_outputs,
 )
+from idapbc.model.systems.plant import Plant
 
 X0 = (0.0, 0.1, 0.0, 0.0)
 #: A second initial condition for the certificate monitor of Prop. 3 (q0 = (pi/4, -pi/4), p0 = 0).
@@ -67,7 +67,7 @@ def controllers(design, *, psi1_gain: float | None = None, psi2_gain: float = 0.
     }
 
 
-#: Line roles (idapbc.plotting.ROLE_STYLES) of the cases, the same in every figure.
+#: Line roles (idapbc.analysis.plotting.ROLE_STYLES) of the cases, the same in every figure.
 ROLES = {"exact": "exact", "fixed": "fixed", "prop3": "adaptive", "prop2": "other"}
 
 
@@ -117,14 +117,14 @@ FRICTION_T1 = 100.0
 def friction_study(design, *, quick: bool, samples: int) -> dict:
     """Does friction destabilise classical IDA-PBC, and does Prop. 1 recover it above the margin?
 
-    The critical friction by :func:`idapbc.robustness.robustness`; then classical IDA-PBC and the
+    The critical friction by :func:`idapbc.analysis.robustness.robustness`; then classical IDA-PBC and the
     adaptive friction controller (Prop. 1, Gamma = 1, Psi1 = 0, r_hat(0) = 0) at friction
     :data:`FRICTION_HIGH`: the classical run over :data:`FRICTION_T1`, the adaptive one over
     FRICTION_T1 (quick) or 3 FRICTION_T1 (full report), each with its outcome verdict.
     """
-    from ..controllers import AdaptiveFriction
-    from ..monitor import monitor_solution
-    from ..robustness import plot_eigenvalues, robustness
+    from idapbc.analysis.monitor import monitor_solution
+    from idapbc.analysis.robustness import plot_eigenvalues, robustness
+    from idapbc.control.controllers import AdaptiveFriction
 
     s = design.system
     ida = IDAPBC(design)
@@ -184,7 +184,7 @@ def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int 
 
     ``progress``: a tqdm bar advanced by one per stage (:data:`STAGES` stages).
     """
-    from ..monitor import monitor_solution
+    from idapbc.analysis.monitor import monitor_solution
 
     started = time.time()
     os.makedirs(out_dir, exist_ok=True)
@@ -364,7 +364,7 @@ def make_claims(metrics, ic_rows, gain_rows, friction, *, theta, t1, long_t1) ->
          f"no loss of stability for r in [{friction['range'][0]:g}, {friction['range'][1]:g}]"),
         "reproduced" if crit is not None else "not reproduced",
         "linearisation of classical IDA-PBC at (q_e, 0) with matched friction on the actuated disk "
-        "(idapbc.robustness): the friction term of dHd/dt is not sign-definite because Md != M",
+        "(idapbc.analysis.robustness): the friction term of dHd/dt is not sign-definite because Md != M",
         id="disk.friction-destabilises", short="friction can destabilise IDA-PBC"))
     cl, ad = friction["runs"]["classical"], friction["runs"]["adaptive"]
     recovered = cl["verdict"] == "diverging" and ad["verdict"] in ("converged", "not_settled")
@@ -458,7 +458,7 @@ def make_claims(metrics, ic_rows, gain_rows, friction, *, theta, t1, long_t1) ->
             + ("" if far is None else
                f"; from q0 = (pi/4, -pi/4), {far['t1']:g} s: {far['message']}"),
             "reproduced" if holds else "not reproduced",
-            "measured dH/dt from the actual closed-loop field (idapbc.monitor)"
+            "measured dH/dt from the actual closed-loop field (idapbc.analysis.monitor)"
             + ("; Prop. 3's z3 block Gamma Psi4 Gamma is indefinite" if key == "prop3" else ""),
             id=f"disk.{key}.certificate", short=f"{prop} certificate dH/dt <= 0", horizon=long_t1))
     mon = p3["psi4"]
@@ -502,7 +502,7 @@ def report_markdown(payload: dict) -> str:
         f"{c['name']} = {c['formula']} = {c['value']:.5f} (printed {c['printed']}: "
         f"{'matches' if c['matches'] else 'differs'}; {c['note']})" for c in pc), "", "## Metrics", "",
         f"Converged: final |q - q_e| (angles modulo 2 pi) and |p| both at most {payload['convergence_tol']:g} (the "
-        "library's `CONVERGENCE_TOL`) and the storage settled; every run's verdict is the outcome of `idapbc.outcome`. "
+        "library's `CONVERGENCE_TOL`) and the storage settled; every run's verdict is the outcome of `idapbc.analysis.outcome`. "
         f"Asymptotic claims are judged on the {payload['long_t1']:g} s runs; the figures show the first "
         f"{payload['t1']:g} s. The {payload['settling_definition']}.", ""]
     T, TL = payload["t1"], payload["long_t1"]
@@ -523,7 +523,7 @@ def report_markdown(payload: dict) -> str:
     cl, ad = fs["runs"]["classical"], fs["runs"]["adaptive"]
     lines += ["", "## Friction: the margin of classical IDA-PBC and Prop. 1 above it", "",
               f"Matched friction r on the actuated disk, r in [{fs['range'][0]:g}, {fs['range'][1]:g}] N m s/rad "
-              f"({fs['points']} scan points and bisection, `idapbc.robustness`): "
+              f"({fs['points']} scan points and bisection, `idapbc.analysis.robustness`): "
               + (f"classical IDA-PBC loses stability at r = **{fs['critical']:.6g}**." if fs["critical"] is not None
                  else "no loss of stability."), "",
               "![friction margin](friction_margin.png)", "",

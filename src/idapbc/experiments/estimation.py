@@ -17,17 +17,17 @@ import time
 
 import numpy as np
 
-from .. import metrics as M
-from ..controllers.estimated import EstimatedController
-from ..design.acrobot import acrobot_design
-from ..design.disk_on_disk import disk_on_disk_design
-from ..errors import GainError
-from ..estimation.noise import NoiseModel, regressor_noise_floor
-from ..estimation.stack import simulate_with_stack
-from ..fileio import atomic_write_text
-from ..simulate import simulate
-from ..systems.plant import Plant
-from .common import CONVERGED_TOL, md_table, progress_step, sanitize, write_json
+from idapbc.control.controllers.estimated import EstimatedController
+from idapbc.control.estimation.noise import NoiseModel, regressor_noise_floor
+from idapbc.control.estimation.stack import simulate_with_stack
+from idapbc.core.fileio import atomic_write_text
+from idapbc.design.acrobot import acrobot_design
+from idapbc.design.disk_on_disk import disk_on_disk_design
+from idapbc.errors import GainError
+from idapbc.experiments.common import CONVERGED_TOL, md_table, progress_step, sanitize, write_json
+from idapbc.model.systems.plant import Plant
+from idapbc.sim import metrics as M
+from idapbc.sim.runner import simulate
 
 R_TRUE = 2.0
 ACROBOT_X0 = (np.pi, 0.0, 0.0, 0.0)
@@ -72,7 +72,7 @@ def _settle(sol, q_e, angles, tol=CONVERGED_TOL):
 
 
 def _row(label, sol, est, exc, true, q_e, angles):
-    from ..outcome import classify
+    from idapbc.analysis.outcome import classify
 
     err = float(M.error_norm(sol.q[-1:], q_e, angles)[0]) if sol.success else float("nan")
     verdict = classify(sol.t, sol.x, sol.Hd, q_e, angles, status=sol.status).verdict
@@ -86,7 +86,7 @@ def _row(label, sol, est, exc, true, q_e, angles):
 
 
 #: Axis label (mathtext, with its unit) of each estimator's excitation signal.  The estimators use the
-#: normalised regressor Phi_f / m, m^2 = eps + |Phi_f|^2 (idapbc.estimation.estimators), which is
+#: normalised regressor Phi_f / m, m^2 = eps + |Phi_f|^2 (idapbc.control.estimation.estimators), which is
 #: dimensionless: det(Phi_f^T Phi_f) and lambda_min(S) are pure numbers, Delta = Phi_e, the filtered
 #: integral of phi phi^T, is in seconds.
 EXCITATION_LABELS = {"Delta": r"DREM $|\Delta|$ [s]",
@@ -97,7 +97,7 @@ _LINES = ("-", "--", "-.", (0, (1, 1)), (0, (5, 1, 1, 1)))
 
 def _estimate_axis(design, base, name: str) -> tuple[str, str]:
     """(mathtext symbol, unit) of the estimated parameter: the friction r (eq. 13) or a potential parameter."""
-    from ..plotting import math_label, quantity_units
+    from idapbc.analysis.plotting import math_label, quantity_units
 
     if base == "adaptive-friction":
         return r"$\hat r$", quantity_units(design.system)["friction"][0]
@@ -110,7 +110,7 @@ def _figure(title, curves, true, path, exc_label="excitation", *, symbol="estima
     beneath one log-scale panel per kind of excitation signal (:data:`EXCITATION_LABELS`); one
     legend below the panels.  ``curves``: (label, t, estimate, excitation[, excitation name]).
     Writes ``path + ".png"`` and the vector copy ``path + ".pdf"``; returns both names."""
-    from ..plotting import legend_below, reference_line, save_figure, subplots
+    from idapbc.analysis.plotting import legend_below, reference_line, save_figure, subplots
 
     kinds = list(dict.fromkeys(c[4] if len(c) > 4 else exc_label for c in curves))
     fig, axes = subplots(1 + len(kinds), 1, figsize=(7.5, 3.0 + 1.7 * len(kinds)), sharex=True, squeeze=False,
@@ -158,7 +158,7 @@ def _filter_label(order: int, q_momentum: bool) -> str:
 
 def _q_momentum_ok(design):
     """Whether this design's regression admits ``q_momentum`` (constant M, p-free regression)."""
-    from ..errors import ParametrisationError
+    from idapbc.errors import ParametrisationError
 
     try:
         EstimatedController(design, base="adaptive-potential", filter_order=2, q_momentum=True)
@@ -238,11 +238,11 @@ def noise_levels(sigmas=(3e-4, 1e-3, 3e-3), seeds=tuple(range(8)), lams=(5.0, 1.
 def _paper_law(design, base, plant, x0, t1, true, q_e, angles, samples, theta_hat0=None):
     """The paper's own adaptive law (Prop. 1 / Prop. 2) from the same start: its final estimate."""
     if base == "adaptive-friction":
-        from ..controllers.adaptive_friction import AdaptiveFriction
+        from idapbc.control.controllers.adaptive_friction import AdaptiveFriction
 
         ctrl = AdaptiveFriction(design)
     else:
-        from ..controllers.adaptive_potential import AdaptivePotential
+        from idapbc.control.controllers.adaptive_potential import AdaptivePotential
 
         ctrl = AdaptivePotential(design, theta_hat0=theta_hat0)
     sol = simulate(plant, ctrl, x0, t1, samples=samples)
@@ -255,7 +255,7 @@ def _references(design, plant, x0, t1, true, q_e, angles, samples):
     """The same start with the friction known (docs/estimation.md §8.1): the CE law of
     Prop. 1 with its estimate clamped at the true value from t = 0 (the DREM-FT controller started
     at r_hat = r, whose estimate then never moves), and plain IDA-PBC, which ignores the friction."""
-    from ..controllers.classical import IDAPBC
+    from idapbc.control.controllers.classical import IDAPBC
 
     out = []
     ctrl = EstimatedController(design, base="adaptive-friction", estimator="drem", theta_hat0=[true])
@@ -273,8 +273,8 @@ def _long_horizon(design, plant, x0, t1, true, q_e, angles, samples, ctrl=None, 
     t = 0), the state error at 20 s / t1 and the time from which it stays <= tol; plus the slowest
     eigenvalue of the known-friction loop (= frictionless IDA-PBC with the paper's gains, linearised at
     q_e: ``robustness.linearise``) and the time ``20 + ln(err(20) / tol) / |lambda|`` that mode predicts."""
-    from ..controllers.classical import IDAPBC
-    from ..robustness import linearise
+    from idapbc.analysis.robustness import linearise
+    from idapbc.control.controllers.classical import IDAPBC
 
     if ctrl is None:
         ctrl = EstimatedController(design, base="adaptive-friction", estimator="drem", finite_time=True)
@@ -423,7 +423,7 @@ def claims(res: dict) -> list[dict]:
                 "statement": statement,
                 "where": ("paper Prop. 1, eq. 21 (r_hat -> r)" if sysname == "acrobot" else
                           "paper Prop. 2, eq. 36 (theta_hat -> theta)") if paper else
-                         "idapbc.estimation (docs/estimation.md §3)",
+                         "idapbc.control.estimation (docs/estimation.md §3)",
                 "estimator": row["estimator"],
                 "measured": f"{row['estimator']}: final {row['final_estimate']:.6g} (true {true:.6g}, rel. error "
                             f"{row['relative_error']:.2e}), within 1% from t = {_fmt_t(row['within_1pct_from'])}, "

@@ -10,10 +10,19 @@ import re
 import time
 from typing import Any
 
-from ..errors import ReproduceError
-from ..fileio import atomic_write_text
-from . import acrobot, disk_on_disk, zoo
-from .common import Progress, claims_table, progress_step, run_metadata, sanitize, solver_prose, tally, write_json
+from idapbc.core.fileio import atomic_write_text
+from idapbc.errors import ReproduceError
+from idapbc.experiments import acrobot, disk_on_disk, zoo
+from idapbc.experiments.common import (
+    Progress,
+    claims_table,
+    progress_step,
+    run_metadata,
+    sanitize,
+    solver_prose,
+    tally,
+    write_json,
+)
 
 
 def paper_notes() -> str:
@@ -43,7 +52,7 @@ _STAMP = ".complete.json"
 
 
 def _stamp(quick: bool, reading: str, noise_levels: bool = False) -> dict:
-    from ..cache import version
+    from idapbc.core.cache import version
 
     return {"quick": quick, "reading": reading, "noise_levels": noise_levels, "version": version()}
 
@@ -78,7 +87,7 @@ def _run_one(name: str, directory: str, quick: bool, reading: str, noise_levels:
         return disk_on_disk.run(directory, quick=quick, progress=progress)
     if name == "zoo":
         return zoo.run(directory, quick=quick, progress=progress)
-    from . import estimation
+    from idapbc.experiments import estimation
 
     res = estimation.run(directory, quick=quick, noise_levels_study=noise_levels, progress=progress)
     return {"claims": res["claims"], "report_markdown": res["markdown"], "metadata": {}}
@@ -89,7 +98,7 @@ def _worker(name: str, directory: str, quick: bool, reading: str, noise_levels: 
     import idapbc
 
     idapbc.configure()
-    from .common import QueueProgress
+    from idapbc.experiments.common import QueueProgress
 
     queue.put((name, None))  # started
     return _run_one(name, directory, quick, reading, noise_levels, QueueProgress(queue, name))
@@ -120,7 +129,7 @@ def run_all(out_dir: str, *, quick: bool = False, reading: str = "plant-half", p
     started = time.time()
     os.makedirs(out_dir, exist_ok=True)
     jobs = _default_jobs() if jobs is None else max(1, int(jobs))
-    from . import estimation
+    from idapbc.experiments import estimation
 
     k = 1 if quick else 0
     plan = [("acrobot", acrobot.STAGES), ("disk-on-disk", disk_on_disk.STAGES), ("zoo", zoo.STAGES),
@@ -293,7 +302,7 @@ def combined_markdown(acro: dict | None, disk: dict | None, meta: dict, *, estim
     if estimation is not None:  # the estimation experiment's own report section
         est_md = estimation.get("report_markdown") or ""
         if not est_md:
-            from . import estimation as _est  # type: ignore[attr-defined]
+            from idapbc.experiments import estimation as _est  # type: ignore[attr-defined]
 
             est_md = _est.report_markdown(estimation) if hasattr(_est, "report_markdown") else ""
         est_md = re.sub(r"^# ", "## ", est_md, count=1, flags=re.M)

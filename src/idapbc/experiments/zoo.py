@@ -4,14 +4,14 @@ with classical IDA-PBC and Prop. 1, one figure per system.
 Scenario (every choice is ours, not the publications'; see the "Comparison with the publication" section of each docs/systems/<sys>.md):
 
 * the system's registered design, initial state x0 and horizon t1 (``ZOO_INFO`` of its design
-  module, registered in :mod:`idapbc.zoo`), the library's default solver settings;
+  module, registered in :mod:`idapbc.runs.zoo`), the library's default solver settings;
 * ``ida-pbc`` without friction (the design as derived);
 * ``adaptive-friction-ce`` (Prop. 1 with Psi1 = 0, docs/adaptive-general.md) where the system
   registers it, with matched viscous friction :data:`FRICTION` on every input (eq. 13), the
   system's default gains and r_hat(0) = 0;
 * full report only: ``ida-pbc`` with the same friction (what Prop. 1 is meant to repair).
 
-Each run is judged by its outcome verdict (:func:`idapbc.outcome.outcome_for`); a claim
+Each run is judged by its outcome verdict (:func:`idapbc.analysis.outcome.outcome_for`); a claim
 "stabilises from the stated x0" is *reproduced* only when that verdict is ``converged``.
 """
 
@@ -22,9 +22,8 @@ import time
 
 import numpy as np
 
-from .. import zoo
-from ..plotting import math_label, save_figure, subplots
-from .common import (
+from idapbc.analysis.plotting import math_label, save_figure, subplots
+from idapbc.experiments.common import (
     CONVERGED_TOL,
     Claim,
     case_metrics,
@@ -37,6 +36,7 @@ from .common import (
     solver_settings,
     write_outputs,
 )
+from idapbc.runs import zoo
 
 #: The zoo systems beyond the paper (the paper's own acrobot and disk-on-disk have their experiments).
 SYSTEMS = ("cart-pole", "inertia-wheel", "ball-and-beam", "vtol", "pendubot")
@@ -60,7 +60,7 @@ def _label(controller: str, friction: bool) -> str:
 
 def system_runs(name: str, *, quick: bool, samples: int) -> list[dict]:
     """The runs of one zoo system: scenario, solution, metrics (with the outcome verdict)."""
-    from ..scenario import Scenario
+    from idapbc.runs.scenario import Scenario
 
     entry = zoo.get(name)
     out = []
@@ -96,7 +96,7 @@ _CONTROLLER_TEXT = {"ida-pbc": "IDA-PBC", "adaptive-friction-ce": "Prop. 1 (CE, 
 
 def _run_label(m: dict, system) -> str:
     """A run's legend entry: controller, friction with its unit, verdict."""
-    from ..plotting import friction_text
+    from idapbc.analysis.plotting import friction_text
 
     ctrl = _CONTROLLER_TEXT.get(m["controller"], m["controller"])
     fr = f"friction {friction_text(m['friction'], system)}" if m["friction"] else "no friction"
@@ -107,10 +107,10 @@ def draw(name: str, runs: list[dict]):
     """The figure of one zoo system (a :class:`~matplotlib.figure.Figure`; :func:`figure` saves it):
     one panel per quantity with its unit (each q_i beside its p_i, then each input u_j and each
     storage, H_d and H_z apart), the runs overlaid in the line styles of
-    :data:`idapbc.plotting.ROLE_STYLES`, q_e dotted, one legend below the panels."""
+    :data:`idapbc.analysis.plotting.ROLE_STYLES`, q_e dotted, one legend below the panels."""
     import math
 
-    from ..plotting import legend_below, quantity_units, reference_line, storage_label, style
+    from idapbc.analysis.plotting import legend_below, quantity_units, reference_line, storage_label, style
 
     s = runs[0]["system"]
     units = quantity_units(s)
@@ -198,7 +198,7 @@ def run(out_dir: str, *, quick: bool = False, samples: int | None = None, system
     samples = samples or (401 if quick else 1201)
     unknown = [s for s in systems if s not in SYSTEMS]
     if unknown:
-        from ..errors import OptionError
+        from idapbc.errors import OptionError
 
         raise OptionError(f"zoo experiment: unknown system(s) {', '.join(unknown)}; choose from {', '.join(SYSTEMS)}")
     per_system, claims, figs, solver = {}, [], {}, None
@@ -236,7 +236,7 @@ def report_markdown(payload: dict) -> str:
              f"friction {payload['friction']:g} on every input (eq. 13) and r_hat(0) = 0"
              + ("" if payload["quick"] else "; `ida-pbc` with the same friction for contrast") + ". "
              f"**The {payload['x0_note']}.** "
-             f"Verdicts are the outcome of `idapbc.outcome` (tolerance {payload['convergence_tol']:g}). "
+             f"Verdicts are the outcome of `idapbc.analysis.outcome` (tolerance {payload['convergence_tol']:g}). "
              f"Solver: {solver_prose(payload['metadata']['solver'])}.", ""]
     rows = []
     for name, d in payload["systems"].items():

@@ -1,0 +1,593 @@
+"""Serialised compiled programs (``jax.export``): a warm ``idapbc simulate`` without tracing.
+
+The JAX engine's ``idapbc simulate`` spends most of a warm run deriving nothing: it loads the
+design (SymPy), lambdifies the closed loop, traces the diffrax program and the monitor's
+functions, and only then finds the compiled code in JAX's persistent compilation cache.  A
+:class:`JaxPlan` holds what the run needs instead, as plain data in the artefact cache
+(:mod:`idapbc.core.cache`, kind ``jplan``):
+
+* the simulate program of :func:`idapbc.sim.runner.make_solver` and the monitor's storage,
+  dH/dt and theta programs (:func:`idapbc.analysis.monitor._jax_parts`), each exported with
+  ``jax.export`` from the very jitted functions the traced path calls, so XLA compiles the same
+  StableHLO and the results are bit-identical;
+* the monitor's claimed dissipation and R as the NumPy code SymPy generated for them
+  (:class:`NumpyCode`), re-checked bit for bit against a fresh lambdification when stored;
+* the scenario with every default filled in, the solution's names and values, q_e and the
+  certificate's blocks.  A verdict that needs the design (a rest point away from q_e, or the
+  linearisation of a run that did not settle) realises the scenario then (SymPy), as the traced
+  path does; a classical controller's linearisation (at q_e, whatever the run) is then kept
+  beside the plan (kind ``jlin``), so later runs do not need SymPy for it.
+
+A warm run imports JAX but neither SymPy, diffrax nor equinox: it deserialises the programs and
+calls them (XLA's executable still comes from JAX's persistent cache).
+
+The entry's key covers the scenario without x0, xi0 and t1 (arguments of the programs), the
+solver options and sample count (baked into the program), and the versions of idapbc (with its
+source digest), jax, jaxlib, diffrax and equinox, the backend, x64 and ``EQX_ON_ERROR``.  A
+damaged entry (checksum), a foreign one (key), one whose stored key parts or argument shapes
+differ from this run's, or one whose programs do not deserialise is rebuilt with a warning,
+never used.  Runs the plan does not cover (estimators, sampled-data loops, noise, MuJoCo) take
+the traced path; ``IDAPBC_NO_EXPORT=1`` (or ``IDAPBC_NO_CACHE=1``) turns the plan off.
+
+In process, :func:`idapbc.sim.runner` uses :func:`solver_program`: the integration program alone
+(kind ``jsolve``), keyed by the expressions it is printed from (:func:`loop_digest`).  Nothing is
+exported in Equinox's ``raise`` mode (host callbacks; :func:`exportable`).
+"""
+
+from __future__ import annotations
+
+import builtins
+import contextlib
+import hashlib
+import json
+import os
+import types
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from idapbc.core import cache
+from idapbc.core import defaults as D
+from idapbc.core._memo import Memo
+from idapbc.errors import ExportUnsupported, IDAPBCError  # noqa: F401  (ExportUnsupported re-exported)
+
+#: Bumped when a :class:`JaxPlan`'s layout or meaning changes.
+FORMAT = 3
+KIND = "jplan"
+LIN_KIND = "jlin"  # a classical controller's linearisation at q_e, beside its plan (same key parts)
+
+
+def enabled() -> bool:
+    return cache.enabled() and os.environ.get("IDAPBC_NO_EXPORT", "") not in ("1", "true", "yes")
+
+
+# --------------------------------------------------------------------------- the Solution, from plain data
+
+def solution_meta(plant, controller, loop) -> dict:
+    """What :func:`solution_of` needs besides the program's output (names and values only)."""
+    s = plant.system
+    return {"coordinate_names": tuple(v.name for v in s.q), "momentum_names": tuple(v.name for v in s.p),
+            "state_names": tuple(controller.state_names), "system": s.name, "controller": controller.key,
+            "plant_values": plant.value_dict(), "u_max": plant.u_max, "state_names_full": tuple(loop.state_names)}
+
+
+def solution_of(out: dict, meta: dict, opts):
+    """The :class:`idapbc.Solution` of one run of :func:`idapbc.sim.runner.make_solver`'s program
+    (``out`` on the host); the traced and the exported path both build it here."""
+    from idapbc.sim.results import Status, decode, worst_component
+    from idapbc.sim.solution import Solution
+
+    y = np.asarray(out["y"], dtype=float)
+    y_end = np.asarray(out["y_end"], dtype=float)
+    status = Status(int(decode(int(out["code"]), y_end, np.asarray(out["rhs_end"]))))
+    worst = "" if status is Status.SUCCESS else worst_component(y_end, meta["state_names_full"])
+    t_final = float(out["t_end"])
+    return Solution(
+        t=np.asarray(out["t"], dtype=float), y=y,
+        u=np.asarray(out["u"], dtype=float).reshape(y.shape[0], -1), H=np.asarray(out["H"], dtype=float),
+        Hd=np.asarray(out["Hd"], dtype=float), status=status, message=status.advice(t_final, opts, worst),
+        t_final=t_final, steps=int(out["steps"]), coordinate_names=meta["coordinate_names"],
+        momentum_names=meta["momentum_names"], state_names=meta["state_names"], system=meta["system"],
+        controller=meta["controller"], options=opts, plant_values=meta["plant_values"], u_max=meta["u_max"])
+
+
+# --------------------------------------------------------------------------- stored programs
+
+class NumpyCode:
+    """SymPy's generated NumPy code of one expression (:func:`idapbc.core.symbolic.numpy_function`),
+    stored as its source and the globals it names, so that calling it needs no SymPy."""
+
+    def __init__(self, source: str, name: str, names: dict, shape: tuple, nonempty: bool, sizes: list):
+        self.source, self.name, self.names = source, name, names
+        self.shape, self.nonempty, self.sizes = tuple(shape), bool(nonempty), list(sizes)
+        self._call: Callable[..., np.ndarray] | None = None
+
+    @classmethod
+    def of(cls, args, expr) -> NumpyCode:
+        import inspect
+
+        from idapbc.core.symbolic import _lambdify
+
+        fn, shape, nonempty, sizes = _lambdify(args, expr, "numpy")
+        try:
+            source = inspect.getsource(fn)
+        except (OSError, TypeError) as exc:
+            raise ExportUnsupported(f"no source for the generated code ({exc})") from None
+        names = {}
+        for nm in fn.__code__.co_names:
+            if nm in fn.__globals__:
+                names[nm] = _describe(fn.__globals__[nm])
+            elif not hasattr(builtins, nm):
+                raise ExportUnsupported(f"generated code names an unknown global {nm!r}")
+        return cls(source, fn.__name__, names, shape, nonempty, sizes)
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != "_call"}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._call = None
+
+    def __call__(self, *arrays) -> np.ndarray:
+        if self._call is None:
+            from idapbc.core._npcall import numpy_call
+
+            ns: dict = {"__builtins__": builtins}
+            ns.update({nm: _resolve(desc) for nm, desc in self.names.items()})
+            exec(compile(self.source, f"<idapbc generated {self.name}>", "exec"), ns)  # noqa: S102 - our cached code
+            self._call = numpy_call(ns[self.name], self.shape, self.nonempty, self.sizes)
+        return self._call(*arrays)
+
+
+def _describe(value) -> tuple:
+    """A picklable, SymPy-free description of a global of generated NumPy code."""
+    if isinstance(value, types.ModuleType):
+        if value.__name__.split(".")[0] not in ("numpy", "math", "cmath", "builtins"):
+            raise ExportUnsupported(f"generated code uses module {value.__name__}")
+        return ("module", value.__name__)
+    if isinstance(value, (int, float, complex)) and not isinstance(value, bool):
+        return ("value", value)
+    for mod in (np, __import__("math")):
+        name = getattr(value, "__name__", None)
+        if name is not None and getattr(mod, name, None) is value:
+            return ("attr", mod.__name__, name)
+    raise ExportUnsupported(f"generated code uses {value!r}, which cannot be stored")
+
+
+def _resolve(desc: tuple):
+    import importlib
+
+    if desc[0] == "module":
+        return importlib.import_module(desc[1])
+    if desc[0] == "value":
+        return desc[1]
+    return getattr(importlib.import_module(desc[1]), desc[2])
+
+
+@dataclass
+class Program:
+    """One ``jax.export``-ed program: its serialised bytes and the argument shapes it takes."""
+
+    blob: bytes
+    shapes: tuple  # ((shape, dtype name), ...) of the arguments
+    lapack: bool  # whether the program calls LAPACK (custom calls jaxlib registers on demand)
+    sha256: str  # of ``blob``, checked before it is deserialised
+    _exported: Any = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def export(cls, jitted, *examples) -> Program:
+        import jax
+        from jax import export
+
+        specs = tuple(jax.ShapeDtypeStruct(np.shape(a), np.asarray(a).dtype) for a in examples)
+        exp = export.export(jitted)(*specs)
+        blob = bytes(exp.serialize())
+        return cls(blob, tuple((tuple(s.shape), str(s.dtype)) for s in specs), "lapack" in exp.mlir_module(),
+                   hashlib.sha256(blob).hexdigest())
+
+    def __getstate__(self):
+        return {"blob": self.blob, "shapes": self.shapes, "lapack": self.lapack, "sha256": self.sha256}
+
+    def __setstate__(self, state):
+        self.blob, self.shapes, self.lapack, self.sha256 = state["blob"], state["shapes"], state["lapack"], state["sha256"]
+        self._exported = None
+
+    def load(self):
+        """Deserialise (once); raises on a damaged program or one for other argument shapes."""
+        if self._exported is None:
+            from jax import export
+
+            if hashlib.sha256(self.blob).hexdigest() != self.sha256:
+                raise ValueError("a serialised program does not match its checksum")
+            exp = export.deserialize(bytearray(self.blob))
+            got = tuple((tuple(a.shape), str(a.dtype)) for a in exp.in_avals)
+            if got != self.shapes:
+                raise ValueError(f"program takes {got}, entry says {self.shapes}")
+            self._exported = exp
+        return self._exported
+
+    def __call__(self, *args):
+        for a, (shape, _dtype) in zip(args, self.shapes):
+            if np.shape(a) != shape:
+                raise ValueError(f"argument of shape {np.shape(a)} for a program of {shape}")
+        exp = self.load()
+        with _no_lapack_init(not self.lapack):
+            return exp.call(*args)
+
+
+@contextlib.contextmanager
+def _no_lapack_init(skip: bool):
+    """Calling an exported CPU program first registers jaxlib's LAPACK kernels, which imports SciPy
+    (0.2-0.3 s of a 2 s warm run); a program without LAPACK calls (checked when it was exported)
+    does not need them.  Relies on a private JAX function: when it is absent, nothing is skipped."""
+    try:
+        from jax._src.export import _export as impl
+    except ImportError:  # pragma: no cover - another JAX layout
+        skip = False
+    if not skip or not hasattr(impl, "_ensure_backends_initialized"):
+        yield
+        return
+    saved = impl._ensure_backends_initialized
+    impl._ensure_backends_initialized = lambda platforms: None
+    try:
+        yield
+    finally:
+        impl._ensure_backends_initialized = saved
+
+
+@dataclass
+class JaxPlan:
+    """Everything a warm JAX-engine ``idapbc simulate`` needs, without SymPy, diffrax or tracing."""
+
+    parts: dict  # the key parts it was built for (checked again on load)
+    scenario: dict  # the realised scenario (every default filled in)
+    start: np.ndarray
+    t1: float
+    options: dict
+    meta: dict  # solution_meta
+    params: np.ndarray  # the plant parameter vector
+    dims: tuple  # (2n, controller states)
+    q_e: tuple
+    angles: tuple
+    monitor: dict  # controller key, equation, blocks, notes
+    programs: dict  # simulate, storage, hdot, theta: Program
+    claimed: tuple  # (dissipation, R): NumpyCode
+
+
+# --------------------------------------------------------------------------- key, build, load
+
+def _normal(obj) -> str:
+    return json.dumps(obj, sort_keys=True, default=repr)
+
+
+def runtime_parts() -> dict:
+    """The key parts every stored program depends on besides its own content: the versions of
+    jax, jaxlib, diffrax and equinox, the backend, x64 and Equinox's error mode (idapbc's
+    version and source digest are added by :func:`idapbc.core.cache.key_of`)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import jax
+
+    def ver(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "absent"
+
+    return {"format": FORMAT, "jax": jax.__version__, "jaxlib": ver("jaxlib"), "diffrax": ver("diffrax"),
+            "equinox": ver("equinox"), "backend": jax.default_backend(),
+            "x64": bool(jax.config.jax_enable_x64),  # type: ignore[attr-defined]
+            "eqx_on_error": eqx_on_error()}
+
+
+def plan_parts(generic: dict) -> dict:
+    """The key parts of a plan: the scenario without x0, xi0 and t1 (arguments of the programs)
+    and :func:`runtime_parts`."""
+    return {"scenario": generic, **runtime_parts()}
+
+
+def eqx_on_error() -> str:
+    """Equinox's error mode in effect (``EQX_ON_ERROR``, read when equinox is imported): it changes
+    what equinox puts into a traced program."""
+    import sys
+
+    errors = sys.modules.get("equinox._errors")
+    return str(getattr(errors, "EQX_ON_ERROR", None) or os.environ.get("EQX_ON_ERROR", "raise"))
+
+
+def exportable() -> bool:
+    """Whether traced programs can be exported: Equinox's ``raise`` and ``breakpoint`` modes add
+    host callbacks, which ``jax.export`` cannot serialise (nor JAX's persistent cache store; the
+    CLI sets ``EQX_ON_ERROR=nan`` unless you set it)."""
+    return eqx_on_error() in ("nan", "off")
+
+
+def _generic(scenario):
+    if scenario.estimator is not None:
+        raise ExportUnsupported("estimator")
+    if scenario.sample_period is not None or scenario.noise_std > 0:
+        raise ExportUnsupported("sampled-data loop")
+    return scenario.replace(x0=None, xi0=None, t1=None)
+
+
+def build_plan(generic, parts: dict) -> JaxPlan:
+    """Realise ``generic`` (SymPy), export its programs and check the stored NumPy code."""
+    from idapbc.analysis.monitor import _claimed_functions, _jax_parts, _notes
+    from idapbc.control.compile import compile_loop
+    from idapbc.runs.scenario import Scenario
+    from idapbc.sim.runner import jitted_solver
+    from idapbc.sim.solution import solver_options
+
+    if not exportable():
+        raise ExportUnsupported(f"EQX_ON_ERROR={eqx_on_error()} adds host callbacks, which jax.export cannot store")
+    r = Scenario.from_dict(generic.to_dict()).realise()
+    plant, ctrl = r.plant, r.controller
+    o = dict(r.options)
+    opts = solver_options(0.0, r.t1, **{k: o[k] for k in ("solver", "rtol", "atol", "max_steps", "divergence",
+                                                           "samples")})
+    loop = compile_loop(plant, ctrl)
+    start = np.concatenate([np.ravel(r.x0), np.ravel(r.xi0)]).astype(float)
+    params = np.asarray(plant.parameter_vector(), dtype=float)
+    xs = np.zeros((opts.samples, start.size))
+    S_fn, hdot_fn, th_fn = _jax_parts(loop)
+    try:
+        programs = {"simulate": Program.export(jitted_solver(loop, opts), start, np.float64(0.0),
+                                               np.float64(r.t1), params),
+                    "storage": Program.export(S_fn, xs, params), "hdot": Program.export(hdot_fn, xs, params),
+                    "theta": Program.export(th_fn, params)}
+    except Exception as exc:  # noqa: BLE001 - e.g. host callbacks (EQX_ON_ERROR=raise) cannot be exported
+        err = ExportUnsupported(f"jax.export: {exc}")
+        # host callbacks although Equinox's mode says nan/off: programs this process traced before the
+        # mode changed (JAX's trace caches); a fresh process exports them, so nothing is stored
+        err.persistent = "host_callback" not in str(exc)
+        raise err from None
+    pch, diss_fn, R_fn = _claimed_functions(ctrl)
+    sub = ctrl.subs()
+    groups = [pch.x, pch.theta]
+    claimed = (NumpyCode.of(groups, pch.dissipation.subs(sub)), NumpyCode.of(groups, pch.R.subs(sub)))
+    # the stored code must compute what the fresh lambdification computes, bit for bit
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(7, len(pch.x)))
+    TH = rng.normal(size=(7, len(pch.theta)))
+    for stored, fresh in zip(claimed, (diss_fn, R_fn)):
+        if not np.array_equal(np.asarray(stored(X, TH)), np.asarray(fresh(X, TH)), equal_nan=True):
+            raise ExportUnsupported("stored NumPy code differs from the lambdified code")
+    design = ctrl.design
+    return JaxPlan(parts, r.scenario.to_dict(), start, float(r.t1), o, solution_meta(plant, ctrl, loop), params,
+                   (2 * plant.system.n, ctrl.n_states), tuple(float(v) for v in design.q_e),
+                   tuple(bool(a) for a in design.system.angles),
+                   {"controller": ctrl.key, "equation": pch.equation, "blocks": pch.blocks,
+                    "notes": _notes(ctrl, plant)}, programs, claimed)
+
+
+def _check(plan, parts: dict) -> JaxPlan:
+    """``plan`` when it is an intact plan for ``parts`` (programs deserialise), else raise."""
+    if isinstance(plan, dict) and plan.get("unsupported") and _normal(plan.get("parts")) == _normal(parts):
+        raise ExportUnsupported(plan["unsupported"])
+    if not isinstance(plan, JaxPlan):
+        raise ValueError(f"not a plan ({type(plan).__name__})")
+    if _normal(plan.parts) != _normal(parts):
+        raise ValueError("the entry was built for other key parts")
+    for prog in plan.programs.values():
+        prog.load()
+    return plan
+
+
+def cli_plan(scenario) -> JaxPlan | None:
+    """The plan of ``scenario`` (specialised to its x0, xi0, t1), from the artefact cache when warm
+    and intact, else built and stored; None when the run takes the traced path."""
+    if not enabled():
+        return None
+    try:
+        generic = _generic(scenario)
+    except ExportUnsupported:
+        return None
+    parts = plan_parts(generic.to_dict())
+    key = cache.key_of(KIND, parts)
+    hit, plan = cache.load(KIND, key)
+    if hit:
+        try:
+            return specialise(_check(plan, parts), scenario)
+        except ExportUnsupported:
+            return None
+        except Exception as exc:  # noqa: BLE001 - whatever is wrong with an entry, it is rebuilt, never used
+            warnings.warn(f"idapbc cache: ignoring unusable exported plan {cache._path(KIND, key)} ({exc}); "
+                          "rebuilding it", RuntimeWarning, stacklevel=2)
+    try:
+        plan = build_plan(generic, parts)
+    except ExportUnsupported as exc:
+        if exc.persistent:
+            cache.store(KIND, key, {"unsupported": str(exc), "parts": parts})
+        return None
+    except IDAPBCError:  # the traced path reports the scenario's error itself
+        return None
+    except Exception as exc:  # noqa: BLE001 - exporting is an optimisation: the traced path still runs
+        warnings.warn(f"idapbc: could not export the programs of this run ({type(exc).__name__}: {exc}); "
+                      "running them traced", RuntimeWarning, stacklevel=2)
+        return None
+    cache.store(KIND, key, plan)
+    return specialise(plan, scenario)
+
+
+def run_cli(scenario):
+    """``(plan, Solution, summary)`` of ``idapbc simulate``'s run from its exported plan, or None
+    when the traced path runs it.  A plan whose programs fail to run is dropped with a warning (the
+    traced path then runs and reports any error of the run itself)."""
+    plan = cli_plan(scenario)
+    if plan is None:
+        return None
+    try:
+        ran = run_plan(plan)
+    except IDAPBCError:
+        return None
+    except Exception as exc:  # noqa: BLE001 - a broken artefact: never trusted again
+        key = cache.key_of(KIND, plan.parts)
+        warnings.warn(f"idapbc cache: the exported plan {cache._path(KIND, key)} failed ({exc}); removing it",
+                      RuntimeWarning, stacklevel=2)
+        with contextlib.suppress(OSError):
+            os.unlink(cache._path(KIND, key))
+        return None
+    return None if ran is None else (plan, *ran)
+
+
+def specialise(plan: JaxPlan, scenario) -> JaxPlan | None:
+    """The plan with this run's x0, xi0 and t1 (as :meth:`idapbc.runs.scenario.Scenario.realise` fills
+    them in); None when they do not fit (the traced path then reports the error)."""
+    import dataclasses
+
+    from idapbc.runs.scenario import Scenario
+
+    n2, k = plan.dims
+    full = Scenario.from_dict(plan.scenario)
+    x0 = scenario.x0 if scenario.x0 is not None else full.x0
+    xi0 = scenario.xi0 if scenario.xi0 is not None else full.xi0
+    t1 = scenario.t1 if scenario.t1 is not None else full.t1
+    if x0 is None or xi0 is None or t1 is None or len(x0) != n2 or len(xi0) != k:
+        return None
+    full = full.replace(x0=x0, xi0=xi0, t1=t1)
+    start = np.concatenate([np.asarray(x0, dtype=float), np.asarray(xi0, dtype=float)])
+    return dataclasses.replace(plan, scenario=full.to_dict(), start=start, t1=float(t1))
+
+
+# --------------------------------------------------------------------------- simulate() in process
+
+SOLVER_KIND = "jsolve"
+
+
+def loop_digest(plant, controller) -> str | None:
+    """SHA-256 of every expression :func:`idapbc.sim.runner.make_solver`'s program is printed from
+    (the closed-loop field, the applied input, H, the storage and theta, with their argument
+    symbols) and the SymPy version that prints them; None when they contain dummy symbols, whose
+    names differ from process to process."""
+    import sympy as sp
+
+    from idapbc.control.compile import _uncertain_in_plant, closed_loop_expressions
+
+    system, model = plant.system, controller.system
+    args, exprs = closed_loop_expressions(plant, controller)
+    u_num, _ = controller.numeric_laws()
+    parts = [args, exprs, list(model.q), list(model.p), list(controller.state_symbols),
+             plant.saturate(list(u_num)), list(system.q), list(system.p), list(plant.parameter_symbols), system.H,
+             list(controller.uncertain_symbols), controller.numeric_storage(), _uncertain_in_plant(plant, controller)]
+    text = sp.srepr(parts)
+    if "Dummy(" in text:
+        return None
+    head = repr((sp.__version__, system.n, system.m, controller.n_states, tuple(plant.parameter_names), plant.u_max))
+    return __import__("hashlib").sha256((head + text).encode()).hexdigest()
+
+
+def solver_program(plant, controller, loop, opts, jitted):
+    """``jitted`` (the traced solver of ``loop`` and ``opts``) or, when the artefact cache is on,
+    its exported program: loaded when an intact entry exists (no tracing), else exported from
+    ``jitted`` and stored.  The results are bit-identical either way (the same StableHLO)."""
+    if not enabled() or not exportable():
+        return jitted
+    try:
+        digest = loop_digest(plant, controller)
+    except Exception:  # noqa: BLE001 - an expression srepr cannot print: no stored program
+        digest = None
+    if digest is None:
+        return jitted
+    dim = 2 * plant.system.n + controller.n_states
+    P = len(plant.parameter_names)
+    parts = {"loop": digest, "options": repr(opts), "dim": dim, "params": P, **runtime_parts()}
+    key = cache.key_of(SOLVER_KIND, parts)
+    hit, prog = cache.load(SOLVER_KIND, key)
+    if hit:
+        try:
+            if not isinstance(prog, Program) or prog.shapes != (((dim,), "float64"), ((), "float64"),
+                                                                ((), "float64"), ((P,), "float64")):
+                raise ValueError("not a program for these shapes")
+            prog.load()
+            return prog
+        except Exception as exc:  # noqa: BLE001 - never trusted: rebuilt
+            warnings.warn(f"idapbc cache: ignoring unusable exported program {cache._path(SOLVER_KIND, key)} "
+                          f"({exc}); rebuilding it", RuntimeWarning, stacklevel=3)
+    try:
+        prog = Program.export(jitted, np.zeros(dim), np.float64(0.0), np.float64(1.0), np.zeros(P))
+        prog.load()
+    except Exception:  # noqa: BLE001 - e.g. host callbacks (EQX_ON_ERROR=raise): the traced program
+        return jitted
+    cache.store(SOLVER_KIND, key, prog)
+    return prog
+
+
+# --------------------------------------------------------------------------- the warm run
+
+_REALISED = Memo()
+
+
+def realise(plan: JaxPlan):
+    """The plan's scenario realised (SymPy): for --out's figures and the rare outcome that needs it."""
+    from idapbc.runs.scenario import Scenario
+
+    return _REALISED.get(plan, "realised", lambda: Scenario.from_dict(plan.scenario).realise())
+
+
+def run_plan(plan: JaxPlan):
+    """``(Solution, summary)`` of the plan's run, as :func:`idapbc.sim.runner.simulate` and
+    :func:`idapbc.analysis.outcome.run_summary` give them on the traced path; None when the traced path
+    should run instead (an initial state beyond the divergence bound: it raises the error)."""
+    import jax
+
+    from idapbc.sim.solution import solver_options
+
+    o = plan.options
+    opts = solver_options(0.0, plan.t1, solver=o["solver"], rtol=o["rtol"], atol=o["atol"],
+                          max_steps=o["max_steps"], divergence=o["divergence"], samples=o["samples"])
+    if np.abs(plan.start).max(initial=0.0) > opts.divergence:
+        return None
+    out = jax.device_get(plan.programs["simulate"](plan.start, 0.0, float(plan.t1), plan.params))
+    sol = solution_of(out, plan.meta, opts)
+    return sol, summary(plan, sol)
+
+
+def _linearisation(plan: JaxPlan, xi_e):
+    """outcome_for's linearisation eigenvalues (None where it fails); realises the scenario (SymPy)."""
+    try:
+        from idapbc.analysis.robustness import linearise
+
+        r = realise(plan)
+        return linearise(r.controller, r.plant, xi_e=xi_e)["eigenvalues"]
+    except Exception:  # noqa: BLE001 - as outcome_for: the equilibrium may not exist for this plant
+        return None
+
+
+def summary(plan: JaxPlan, sol, tol: float = D.CONVERGENCE_TOL) -> dict:
+    """:func:`idapbc.analysis.outcome.run_summary` from the plan (same functions, same order)."""
+    from idapbc.analysis.monitor import report
+    from idapbc.analysis.outcome import classify
+    from idapbc.sim.engine_c import LazyDesign
+
+    design = LazyDesign(plan, realise)  # q_e from the plan; anything else realises it (SymPy)
+    out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design, tol=tol)
+    if out.verdict in ("not_settled", "oscillating"):  # as outcome_for: the slowest time constant
+        if plan.dims[1]:  # adaptive: linearised at the estimate the run ended with (SymPy)
+            eigs = _linearisation(plan, sol.xi[-1])
+        else:  # classical: at q_e whatever the run, so computed once and kept beside the plan
+            eigs = cache.cached(LIN_KIND, plan.parts, lambda: _linearisation(plan, None))
+        out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design, tol=tol,
+                       jacobian_eigs=eigs)
+    try:  # as monitor.monitor
+        t = np.asarray(sol.t, dtype=float)
+        x = np.asarray(sol.x, dtype=float)
+        prm = plan.params
+        fin = np.all(np.isfinite(x), axis=1)
+        xs = np.where(fin[:, None], x, 0.0)
+        P = plan.programs
+        S = np.where(fin, np.asarray(P["storage"](xs, prm)), np.nan)
+        measured = np.where(fin, np.asarray(P["hdot"](xs, prm)), np.nan)
+        theta = np.asarray(P["theta"](prm), dtype=float)
+        th_rows = np.broadcast_to(theta, (x.shape[0], theta.size))
+        diss, R = plan.claimed
+        claimed = np.where(fin, np.asarray(diss(xs, th_rows), dtype=float), np.nan)
+        Rm = np.asarray(R(xs, th_rows), dtype=float)
+        m = plan.monitor
+        cert = report(m["controller"], m["equation"], m["blocks"], list(m["notes"]), t, fin, S, measured, claimed,
+                      Rm, series=False)
+    except Exception as exc:  # noqa: BLE001 - as run_summary
+        cert = {"certificate_holds": None, "message": f"monitor unavailable: {exc}"}
+    return {"outcome": out.to_dict(), "certificate": cert, "text": out.format()}
