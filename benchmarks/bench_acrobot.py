@@ -235,9 +235,10 @@ def main(argv=None) -> int:
     row(f"idapbc lane engine only, N = {N_max}", N_max, t_eng, f"{ndev} device(s), default lanes")
 
     # (e) the C engine (idapbc.sim.engine_c): the same closed loop printed as C, diffrax's step control
+    from idapbc.native import toolchain
     from idapbc.sim import engine_c
 
-    if engine_c.available():
+    if toolchain.available():
         t0 = time.perf_counter()
         simulate(plant, ctrl, x0s[0], T1, solver="dopri5", rtol=RTOL, atol=ATOL, samples=SAMPLES, engine="c")
         build_c_engine = time.perf_counter() - t0

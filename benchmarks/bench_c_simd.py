@@ -32,6 +32,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), "src"))
 
+from idapbc.native import toolchain  # noqa: E402
 from idapbc.sim import engine_c  # noqa: E402
 from idapbc.sim.solution import solver_options  # noqa: E402
 
@@ -147,7 +148,7 @@ def main(argv=None) -> int:
             decl = "double dtv[W] __attribute__((aligned(64)));"
             assert call in v.simd_tail and decl in v.simd_tail
             twice.simd_tail = v.simd_tail.replace(call, call + extra).replace(decl, decl + " double f1x[DIM][W];")
-            src, target = f"{twice.source}\n#define W {w}\n{twice.simd_tail}", engine_c._SIMD_TARGETS[w][0]
+            src, target = f"{twice.source}\n#define W {w}\n{twice.simd_tail}", toolchain._SIMD_TARGETS[w][0]
         else:
             call = "rhs(yi, prm, f1);"
             decl = "double y[DIM], y1[DIM],"
@@ -157,7 +158,7 @@ def main(argv=None) -> int:
             twice.source = v.source.replace(call, call + extra).replace(
                 decl, "double f1x[DIM]; " + decl)
             src, target = twice.source, ()
-        twice._lib, twice._lanes = engine_c.load_library(src, target), w
+        twice._lib, twice._lanes = toolchain.load_library(src, target), w
         base = dbl = few_s = np.inf
         for _ in range(args.repeats):  # interleaved: the same load for the three
             base = min(base, time_run(v, x0, None, opts, 1)[0])

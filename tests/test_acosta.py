@@ -138,13 +138,13 @@ def test_designed_cart_pole_verifies_exactly_and_stabilises(designed):
 
 
 def report_box(path):
-    from idapbc.model.modelfile import load_model
+    from idapbc.design.modelfile import load_model
 
     return load_model(str(path)).design.box
 
 
 def test_box_schema_refusals_are_one_line(designed, tmp_path):
-    from idapbc.model.modelfile import loads_model
+    from idapbc.design.modelfile import loads_model
 
     _, _, out = designed
     text = out.read_text()

@@ -86,7 +86,7 @@ def test_numeric_design_verifies_numerically_and_says_so(both):
 
 
 def test_numeric_table_schema_refusals(tmp_path):
-    from idapbc.model.modelfile import loads_model
+    from idapbc.design.modelfile import loads_model
 
     base = HEAVY.read_text() + (
         '\n[design]\nMd = [["1", "0"], ["0", "1"]]\nVd = "q2^2"\nKv = [["1"]]\n'
@@ -106,7 +106,7 @@ def test_dsolve_really_fails_on_the_elliptic_model_and_auto_falls_back():
     """sp.dsolve leaves an integral in the KE ODE's solution (or runs past its budget): auto takes
     the numeric path and says why."""
     from idapbc.design.acosta import derive
-    from idapbc.model.modelfile import load_model
+    from idapbc.design.modelfile import load_model
 
     s = load_model(str(ELLIPTIC)).system
     d = derive(s, (0.0, 0.0), -3, "auto")

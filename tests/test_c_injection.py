@@ -130,7 +130,7 @@ def test_hostile_model_text_runs_no_code_in_the_c_engine_or_the_export(where, tm
 @needs_cc
 @pytest.mark.parametrize("where", WHERE)
 def test_hostile_text_through_the_python_api_compiled_controller(where, tmp_path, monkeypatch):
-    from idapbc.model.modelfile import load_model
+    from idapbc.design.modelfile import load_model
 
     marker = tmp_path / "MARKER"
     monkeypatch.setenv("IDAPBC_CACHE_DIR", str(tmp_path / "cache"))
@@ -151,7 +151,7 @@ def test_integers_beyond_int64_give_one_law_in_every_engine(tmp_path, monkeypatc
     compiled law and the Python law agree."""
     from idapbc import simulate
     from idapbc.control.controllers import IDAPBC
-    from idapbc.model.modelfile import load_model
+    from idapbc.design.modelfile import load_model
 
     monkeypatch.setenv("IDAPBC_CACHE_DIR", str(tmp_path / "cache"))
     path = tmp_path / "big.toml"
@@ -172,9 +172,9 @@ def test_integers_beyond_int64_give_one_law_in_every_engine(tmp_path, monkeypatc
 @needs_cc
 def test_exported_zoo_controllers_are_strict_c99(tmp_path):
     """sympy prints sqrt(2) as M_SQRT2, which strict C99 <math.h> does not define: the export defines it."""
+    from idapbc.control.compiled_law import export_c
     from idapbc.control.controllers import IDAPBC
     from idapbc.core import registry
-    from idapbc.native.codegen import export_c
 
     design = registry.system("pendubot").design()
     _, c = export_c(IDAPBC(design), tmp_path)

@@ -102,7 +102,7 @@ def test_pickle_payloads_still_round_trip(root):
 
 
 def _c_compiler():
-    from idapbc.sim.engine_c import compiler
+    from idapbc.native.toolchain import compiler
 
     return compiler()
 
@@ -117,9 +117,10 @@ def test_a_planted_or_truncated_library_is_rebuilt_not_loaded(root, tmp_path, da
     from idapbc import simulate
     from idapbc.control.controllers import IDAPBC
     from idapbc.design.acrobot import acrobot_design
+    from idapbc.native import toolchain
     from idapbc.sim import engine_c
 
-    engine_c._LIBS.clear()
+    toolchain._LIBS.clear()
     engine_c._loops.clear()
     ctrl = IDAPBC(acrobot_design())
     x0 = [0.3, 0.0, 0.0, 0.0]
@@ -138,7 +139,7 @@ def test_a_planted_or_truncated_library_is_rebuilt_not_loaded(root, tmp_path, da
         else:
             with open(lib, "wb") as fh:
                 fh.write(b"\x7fELF" + b"\0" * 60)
-    engine_c._LIBS.clear()
+    toolchain._LIBS.clear()
     engine_c._loops.clear()
     again = simulate(ctrl.system, ctrl, x0, 1.0, engine="c")
     assert not marker.exists()
@@ -152,12 +153,13 @@ def test_no_cache_leaves_no_temporary_directory(tmp_path, monkeypatch):
     from idapbc import simulate
     from idapbc.control.controllers import IDAPBC
     from idapbc.design.acrobot import acrobot_design
+    from idapbc.native import toolchain
     from idapbc.sim import engine_c
 
     monkeypatch.setenv("IDAPBC_NO_CACHE", "1")
     monkeypatch.setenv("TMPDIR", str(tmp_path))
     monkeypatch.setattr(tempfile, "tempdir", None)
-    engine_c._LIBS.clear()
+    toolchain._LIBS.clear()
     engine_c._loops.clear()
     ctrl = IDAPBC(acrobot_design())
     simulate(ctrl.system, ctrl, [0.3, 0, 0, 0], 0.5, engine="c")

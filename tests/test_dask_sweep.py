@@ -67,9 +67,9 @@ def test_bad_scheduler_is_one_line_error(tmp_path, capsys):
 def test_c_engine_on_a_local_cluster_is_bit_identical_to_in_process(tmp_path):
     """--engine c with --scheduler local:2: each task carries the C plan; the workers' chunks are
     byte-identical to the in-process C sweep's."""
-    from idapbc.sim import engine_c
+    from idapbc.native import toolchain
 
-    if engine_c.compiler() is None:
+    if toolchain.compiler() is None:
         pytest.skip("no C compiler")
     b = _in_process_and_on_a_cluster(tmp_path, [a for a in ARGS if a != "--no-cache"] + ["--engine", "c"])
     import json

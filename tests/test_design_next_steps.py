@@ -176,8 +176,8 @@ def test_design_help_documents_the_families(capsys):
 def test_synthesise_has_the_commands_defaults(designed):
     import inspect
 
+    from idapbc.design.modelfile import load_model
     from idapbc.design.synthesis import synthesise
-    from idapbc.model.modelfile import load_model
 
     summary, _, src = designed
     design = synthesise(load_model(str(src)).system)
@@ -189,8 +189,8 @@ def test_synthesise_has_the_commands_defaults(designed):
 
 
 def test_synthesise_swing_up_matches_the_command(tmp_path):
+    from idapbc.design.modelfile import load_model
     from idapbc.design.synthesis import synthesise
-    from idapbc.model.modelfile import load_model
 
     src = model_only(tmp_path, "paper.toml")
     rc, stdout, _ = run_cli(["design", str(src), "--potential", "swing-up", "--json"])

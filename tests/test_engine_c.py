@@ -16,9 +16,11 @@ import numpy as np
 import pytest
 
 from cli_helpers import cache_dir_env
+from idapbc.native import toolchain
+from idapbc.runs import c_plan, c_sweep
 from idapbc.sim import engine_c
 
-pytestmark = pytest.mark.skipif(engine_c.compiler() is None, reason="no C compiler")
+pytestmark = pytest.mark.skipif(toolchain.compiler() is None, reason="no C compiler")
 
 SRC = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "src")
 CMD = ["simulate", "acrobot", "--controller", "ida-pbc", "--x0", "3.14159,0,0,0", "--t1", "20", "--json"]
@@ -126,7 +128,7 @@ def test_no_compiler_falls_back_with_a_note(acrobot, monkeypatch, capsys):
 def test_damaged_library_is_rebuilt(acrobot, monkeypatch):
     monkeypatch.setenv("IDAPBC_C_SIMD", "0")  # the scalar library's index (the SIMD one's: the same code)
     loop = engine_c.generate(acrobot.plant, acrobot.controller)
-    engine_c._LIBS.clear()
+    toolchain._LIBS.clear()
     loop.library()
     index = engine_c.cache.load("clib-index", engine_c.cache.key_of(
         "clib-index", engine_c.hashlib.sha256(loop.source.encode()).hexdigest()))
@@ -138,7 +140,7 @@ def test_damaged_library_is_rebuilt(acrobot, monkeypatch):
         fh.write(data)
     os.replace(path + ".new", path)
     assert engine_c.cache.file_sha256(path) != index[1]["sha256"]
-    engine_c._LIBS.clear()
+    toolchain._LIBS.clear()
     fresh = engine_c.CLoop(**{k: v for k, v in loop.__dict__.items() if k != "_lib"})
     out = fresh.rhs(np.array([[0.3, 0.1, 0.0, 0.0]]))
     assert np.all(np.isfinite(out))
@@ -174,7 +176,7 @@ def test_warm_cli_imports_no_jax_and_matches_jax_engine(cache_dir):
     with contextlib.redirect_stdout(buf):
         assert main([*CMD, *other, "--engine", "jax"]) == 0
     a, b = json.loads(buf.getvalue()), json.loads(out_warm)
-    label = engine_c.cli_plan(__import__("idapbc.runs.scenario").scenario.Scenario("acrobot", controller="ida-pbc")).loop.engine_label
+    label = c_plan.cli_plan(__import__("idapbc.runs.scenario").scenario.Scenario("acrobot", controller="ida-pbc")).loop.engine_label
     assert label in ("c", "c-simd4", "c-simd8")
     assert (a.pop("engine"), b.pop("engine")) == ("jax", label)  # the engine that ran is recorded (c-simdW: SIMD)
     assert "engine_fallback" not in a and "engine_fallback" not in b
@@ -266,14 +268,14 @@ def test_pipelined_chunks_equal_one_at_a_time(cache_dir, block_rows):
     from idapbc.runs.scenario import Scenario
     from idapbc.runs.sweep import SweepSpec, parse_range, sample_inputs
 
-    plan = engine_c.cli_plan(Scenario("acrobot", controller="ida-pbc", t1=4.0, samples=21), varying=["friction"])
+    plan = c_plan.cli_plan(Scenario("acrobot", controller="ida-pbc", t1=4.0, samples=21), varying=["friction"])
     spec = SweepSpec(plan.scenario, n=20, chunk_size=7, params=(parse_range("friction=0:4", "p"),), engine="c")
-    ctx = engine_c.sweep_context(plan)
+    ctx = c_sweep.sweep_context(plan)
     inputs = sample_inputs(spec, ctx)
-    piped = dict(engine_c.iterate_chunks(plan, spec, ctx, [2, 0, 1], *inputs, block_rows=block_rows))
+    piped = dict(c_sweep.iterate_chunks(plan, spec, ctx, [2, 0, 1], *inputs, block_rows=block_rows))
     assert sorted(piped) == [0, 1, 2]
     for i in range(3):
-        alone = engine_c.compute_chunk(plan, spec, ctx, i, *inputs)
+        alone = c_sweep.compute_chunk(plan, spec, ctx, i, *inputs)
         assert piped[i].keys() == alone.keys()
         for k in alone:
             assert piped[i][k].dtype == alone[k].dtype and piped[i][k].shape == alone[k].shape, k
@@ -310,7 +312,7 @@ def test_sweep_records_engine_and_never_mixes_engines(cache_dir, tmp_path, capsy
     if label != "c":  # the scalar C engine must not resume a SIMD sweep either (their results differ in rounding)
         os.environ["IDAPBC_C_SIMD"] = "0"
         try:
-            engine_c._LIBS.clear()
+            toolchain._LIBS.clear()
             assert main([*base, "--engine", "c", "--resume"]) == 2
         finally:
             del os.environ["IDAPBC_C_SIMD"]

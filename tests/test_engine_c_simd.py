@@ -20,9 +20,10 @@ import numpy as np
 import pytest
 
 from cli_helpers import cache_dir_env
-from idapbc.sim import engine_c
+from idapbc.native import toolchain
+from idapbc.sim import c_source, engine_c
 
-pytestmark = pytest.mark.skipif(engine_c.compiler() is None, reason="no C compiler")
+pytestmark = pytest.mark.skipif(toolchain.compiler() is None, reason="no C compiler")
 
 
 @pytest.fixture(scope="module")
@@ -111,11 +112,11 @@ def test_agrees_with_scalar_engine_to_the_tolerance(friction_loop):
 
 def _asm(loop, name):
     w = loop.lanes
-    source, target = f"{loop.source}\n#define W {w}\n{loop.simd_tail}", engine_c._SIMD_TARGETS[w][0]
-    index = engine_c.cache.load("clib-index", engine_c.index_key(source, target))
+    source, target = f"{loop.source}\n#define W {w}\n{loop.simd_tail}", toolchain._SIMD_TARGETS[w][0]
+    index = engine_c.cache.load("clib-index", toolchain.index_key(source, target))
     # the library may have been loaded in this process under another cache directory (an earlier
     # test's): then build it here, with the same source and flags
-    path = index[1]["path"] if index[0] else engine_c.build(source, target)
+    path = index[1]["path"] if index[0] else toolchain.build(source, target)
     asm = subprocess.run(["objdump", "-d", path], capture_output=True, text=True).stdout
     import re
 
@@ -182,12 +183,12 @@ def test_no_vector_form_falls_back_to_scalar():
     import sympy as sp
 
     x = sp.IndexedBase("y", shape=(1,))[0]  # the generator's state array: any other name is refused
-    tail, reason = engine_c._simd_tail("tsit5", [], [sp.gamma(x) + sp.sin(x)])  # tgamma: not in libmvec
+    tail, reason = c_source._simd_tail("tsit5", [], [sp.gamma(x) + sp.sin(x)])  # tgamma: not in libmvec
     assert tail == "" and "tgamma" in reason
-    tail, reason = engine_c._simd_tail("tsit5", [], [sp.sin(x) ** 2 + sp.atan2(x, 2)])
+    tail, reason = c_source._simd_tail("tsit5", [], [sp.sin(x) ** 2 + sp.atan2(x, 2)])
     assert reason == "" and "idapbc_v_atan2(" in tail and "(idapbc_v_sin(y[0][l]) * idapbc_v_sin(y[0][l]))" in tail
     with pytest.raises(engine_c.IDAPBCError, match="not a generated variable"):
-        engine_c._simd_tail("tsit5", [], [sp.sin(sp.Symbol("x"))])
+        c_source._simd_tail("tsit5", [], [sp.sin(sp.Symbol("x"))])
     w, flags, note = engine_c.simd_choice("")
     assert w == 0 and note
 
@@ -240,15 +241,15 @@ def test_target_in_cache_keys_and_cpu_check(friction_loop, monkeypatch):
     features gets the scalar engine, never the other machine's library."""
     _, loop = friction_loop
     src = loop.source
-    keys = {engine_c.index_key(src)} | {engine_c.index_key(src, engine_c._SIMD_TARGETS[w][0]) for w in (4, 8)}
+    keys = {toolchain.index_key(src)} | {toolchain.index_key(src, toolchain._SIMD_TARGETS[w][0]) for w in (4, 8)}
     assert len(keys) == 3
-    assert engine_c.library_key(src, "cc", ("-O3",)) != engine_c.library_key(src, "cc", ("-O3", "-mavx2"))
-    monkeypatch.setitem(engine_c._CPU, "flags", frozenset({"sse2", "avx"}))
+    assert toolchain.library_key(src, "cc", ("-O3",)) != toolchain.library_key(src, "cc", ("-O3", "-mavx2"))
+    monkeypatch.setitem(toolchain._CPU, "flags", frozenset({"sse2", "avx"}))
     w, flags, note = engine_c.simd_choice(loop.simd_tail)
     assert w == 0 and flags == () and "AVX" in note
-    monkeypatch.setitem(engine_c._CPU, "flags", frozenset({"sse2", "avx", "avx2", "fma"}))
+    monkeypatch.setitem(toolchain._CPU, "flags", frozenset({"sse2", "avx", "avx2", "fma"}))
     w, flags, note = engine_c.simd_choice(loop.simd_tail)
-    if engine_c._libmvec() is not None:
+    if toolchain._libmvec() is not None:
         assert w == 4 and "-mavx2" in flags and not any("512" in f for f in flags)
     fresh = engine_c.CLoop(**{k: v for k, v in loop.__dict__.items() if not k.startswith("_")})
     assert fresh.engine_label in ("c", "c-simd4")

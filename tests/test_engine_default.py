@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from idapbc.sim.engine_c import compiler
+from idapbc.native.toolchain import compiler
 
 
 def _simulate(env_extra):
@@ -33,9 +33,9 @@ def test_default_engine_is_c_with_a_compiler_and_jax_without():
 
 
 def test_cc_that_is_not_an_executable_is_never_replaced_silently(monkeypatch):
-    from idapbc.sim import engine_c
+    from idapbc.native import toolchain
 
     monkeypatch.setenv("CC", "gcc -O2")
-    assert engine_c.compiler() is None and "without flags" in engine_c.compiler_problem()
+    assert toolchain.compiler() is None and "without flags" in toolchain.compiler_problem()
     monkeypatch.setenv("CC", "/nonexistent/cc")
-    assert engine_c.compiler() is None and "/nonexistent/cc" in engine_c.compiler_problem()
+    assert toolchain.compiler() is None and "/nonexistent/cc" in toolchain.compiler_problem()

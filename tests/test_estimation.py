@@ -16,13 +16,13 @@ jax.config.update("jax_enable_x64", True)
 
 from idapbc.control.controllers.estimated import ESTIMATOR_GAINS, EstimatedController, make_estimated_controller  # noqa: E402
 from idapbc.control.estimation import NoiseModel, build_regression  # noqa: E402
-from idapbc.control.estimation.stack import keep_point, simulate_with_stack  # noqa: E402
 from idapbc.core.symbolic import Matrix, numpy_function  # noqa: E402
 from idapbc.design.acrobot import acrobot_design  # noqa: E402
 from idapbc.design.disk_on_disk import disk_on_disk_design  # noqa: E402
 from idapbc.errors import CertificationError, GainError, ParameterError  # noqa: E402
 from idapbc.model.systems.plant import Plant  # noqa: E402
 from idapbc.sim.runner import simulate  # noqa: E402
+from idapbc.sim.stack import keep_point, simulate_with_stack  # noqa: E402
 
 X0_ACRO = [np.pi, 0.0, 0.0, 0.0]
 X0_DISK = [0.0, 0.1, 0.0, 0.0]

@@ -14,6 +14,7 @@ import pytest
 
 from cli_helpers import main_json
 from idapbc.core import cache
+from idapbc.runs import jax_plan
 from idapbc.sim import exported
 
 CLEARS_JAX_CACHES = True  # tests/conftest.py runs this module after the others (see equinox_nan_mode)
@@ -57,7 +58,7 @@ def _run(argv=ARGV):
 
 def _plan_files():
     d = cache.artefact_dir()
-    return [os.path.join(d, n) for n in os.listdir(d) if n.startswith(exported.KIND + "-")]
+    return [os.path.join(d, n) for n in os.listdir(d) if n.startswith(jax_plan.KIND + "-")]
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +78,7 @@ def _stored_entries() -> list:
     for path in _plan_files():
         with open(path, "rb") as fh:
             key = json.loads(fh.read()[len(cache._MAGIC):].partition(b"\n")[0])["key"]
-        ok, plan = cache.load(exported.KIND, key)
+        ok, plan = cache.load(jax_plan.KIND, key)
         assert ok
         out.append(plan)
     return out
@@ -99,7 +100,7 @@ def test_cold_and_warm_runs_are_bit_identical_to_the_traced_path(traced, monkeyp
     for path in _plan_files():
         os.unlink(path)
     cold = _run()
-    assert isinstance(_stored_plan(), exported.JaxPlan)  # a plan, not an "unsupported" marker
+    assert isinstance(_stored_plan(), jax_plan.JaxPlan)  # a plan, not an "unsupported" marker
     _forbid_build(monkeypatch)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # an intact entry loads without a word
@@ -115,7 +116,7 @@ def _rewrite(path, mutate):
         data = fh.read()
     head = json.loads(data[len(cache._MAGIC):].partition(b"\n")[0])
     plan = pickle.loads(data[len(cache._MAGIC):].partition(b"\n")[2])
-    assert cache.store(exported.KIND, head["key"], mutate(plan))
+    assert cache.store(jax_plan.KIND, head["key"], mutate(plan))
 
 
 def _write(path, data):
@@ -176,8 +177,8 @@ def test_damaged_or_wrong_plan_is_rebuilt_never_loaded(traced, damage):
         warnings.simplefilter("error")
         with open(path, "rb") as fh:
             key = json.loads(fh.read()[len(cache._MAGIC):].partition(b"\n")[0])["key"]
-        ok, plan = cache.load(exported.KIND, key)
-    assert ok and isinstance(plan, exported.JaxPlan)
+        ok, plan = cache.load(jax_plan.KIND, key)
+    assert ok and isinstance(plan, jax_plan.JaxPlan)
 
 
 def test_key_covers_options_and_versions_but_not_the_initial_state(monkeypatch):
@@ -185,7 +186,7 @@ def test_key_covers_options_and_versions_but_not_the_initial_state(monkeypatch):
 
     def key(**kw):
         sc = Scenario("acrobot", controller="ida-pbc", **kw)
-        return cache.key_of(exported.KIND, exported.plan_parts(exported._generic(sc).to_dict()))
+        return cache.key_of(jax_plan.KIND, jax_plan.plan_parts(jax_plan._generic(sc).to_dict()))
 
     base = key(x0=(3.0, 0.1, 0, 0), t1=3.0)
     assert key(x0=(1.0, 0, 0, 0), t1=7.0) == base  # arguments of the programs
@@ -209,7 +210,7 @@ def test_raise_mode_is_not_exported(monkeypatch):
 
     monkeypatch.setattr(errors, "EQX_ON_ERROR", "raise")
     assert not exported.exportable()
-    assert exported.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
+    assert jax_plan.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
 
 
 def test_programs_traced_in_raise_mode_leave_no_marker(traced, monkeypatch, tmp_path):
@@ -233,24 +234,24 @@ def test_programs_traced_in_raise_mode_leave_no_marker(traced, monkeypatch, tmp_
     assert isinstance(marker, dict) and marker["parts"]["eqx_on_error"] == "raise"
     jax.clear_caches()
     assert _run() == traced
-    plans = [p for p in _stored_entries() if isinstance(p, exported.JaxPlan)]
+    plans = [p for p in _stored_entries() if isinstance(p, jax_plan.JaxPlan)]
     assert len(plans) == 1 and plans[0].parts["eqx_on_error"] == "nan"
 
 
 def test_sampled_and_estimated_runs_take_the_traced_path():
     from idapbc.runs.scenario import Scenario
 
-    assert exported.cli_plan(Scenario("acrobot", controller="ida-pbc", sample_period=0.01)) is None
+    assert jax_plan.cli_plan(Scenario("acrobot", controller="ida-pbc", sample_period=0.01)) is None
 
 
 def test_disabled_by_environment(monkeypatch):
     from idapbc.runs.scenario import Scenario
 
     monkeypatch.setenv("IDAPBC_NO_EXPORT", "1")
-    assert exported.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
+    assert jax_plan.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
     monkeypatch.delenv("IDAPBC_NO_EXPORT")
     monkeypatch.setenv("IDAPBC_NO_CACHE", "1")
-    assert exported.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
+    assert jax_plan.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
 
 
 def test_stored_numpy_code_computes_what_lambdify_computes(acrobot_design):

@@ -285,8 +285,8 @@ def test_exp_tower_constant_is_refused_not_evaluated_for_ever():
     import sympy as sp
 
     from idapbc.core.symbolic import NumericBudget, numeric_value
+    from idapbc.design.modelfile import loads_model
     from idapbc.errors import ModelFileError
-    from idapbc.model.modelfile import loads_model
 
     with pytest.raises(ModelFileError, match=r"q_e, entry 1: .*does not evaluate to a finite real number.*exp\(exp") as info:
         loads_model(TWO_QE)  # sp.N of it never returned
@@ -310,8 +310,8 @@ def test_exp_tower_through_the_python_api_is_an_error_not_a_hang():
     import sympy as sp
 
     from idapbc import IDAPBCDesign
+    from idapbc.design.modelfile import loads_model
     from idapbc.errors import DesignError
-    from idapbc.model.modelfile import loads_model
 
     system = loads_model(TWO).system
     q1, q2 = system.q
@@ -325,7 +325,7 @@ def test_exp_tower_through_the_python_api_is_an_error_not_a_hang():
 
 
 def test_exp_tower_vd_fails_verification_instead_of_hanging():
-    from idapbc.model.modelfile import loads_model
+    from idapbc.design.modelfile import loads_model
 
     text = TWO.replace(
         'Vd = "k*(q1**2 + q2**2)/2"', 'Vd = "k*(q1**2+q2**2)/2 + exp(exp(exp(exp(exp(exp(q1))))))"')

@@ -26,8 +26,10 @@ import idapbc.model.modelfile as modelfile
 from idapbc import cli
 from idapbc.core.symbolic import numpy_function
 from idapbc.design.acrobot import acrobot_design
+from idapbc.design.modelfile import load_model, loads_model
 from idapbc.errors import DimensionError, ModelFileError
-from idapbc.model.modelfile import ModelBundle, load_model, loads_model, parse_expression
+from idapbc.model.expressions import parse_expression
+from idapbc.model.modelfile import ModelBundle
 
 DATA = importlib.resources.files("idapbc") / "data"
 ACROBOT_TOML = str(DATA / "acrobot.toml")

@@ -139,7 +139,7 @@ def test_registration_repeats_zoo_info():
     info = P.ZOO_INFO
     assert entry.x0 == tuple(info["x0"]) and entry.t1 == info["t1"] and entry.title == info["title"]
     assert entry.controllers == tuple(info["controllers"]) and entry.doc == info["source"]
-    assert entry.design_factory == "idapbc.model.systems.pendubot:pendubot_design"
+    assert entry.design_factory == "idapbc.design.pendubot:pendubot_design"
 
 
 # ---------------------------------------------------------------- closed loop

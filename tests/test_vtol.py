@@ -276,7 +276,7 @@ def test_vtol_model_file_verifies_like_the_zoo_design(tmp_path, design):
     The file takes c = Md[0, 2] as its parameter and derives f = c k / eps (the zoo takes f and derives
     c): the same design, but written with f as the parameter z1**2 would expand past the model files'
     term limit (derived constants are substituted before the estimate)."""
-    from idapbc.model.modelfile import load_model
+    from idapbc.design.modelfile import load_model
 
     path = tmp_path / "vtol.toml"
     path.write_text(VTOL_TOML, encoding="utf-8")
@@ -301,8 +301,8 @@ def test_vtol_model_file_verifies_like_the_zoo_design(tmp_path, design):
 
 def test_model_file_g_of_q_rank_is_checked(tmp_path):
     """A G(q) that loses rank at some q is refused with the input key named."""
+    from idapbc.design.modelfile import load_model
     from idapbc.errors import IDAPBCError
-    from idapbc.model.modelfile import load_model
 
     text = VTOL_TOML.replace('input = [["-sin(theta)", "eps*cos(theta)"], ["cos(theta)", "eps*sin(theta)"], [0, 1]]',
                              'input = [["sin(theta)", 0], [0, 1], [0, 0]]')

@@ -430,7 +430,7 @@ def test_pendubot_is_registered_with_its_md_of_q_design():
     # It has the Md(q2) design now (tests/test_pendubot.py); constant Md stays infeasible (above).
     entry = zoo.get("pendubot")
     assert entry.model().G == sp.Matrix([1, 0]) and entry.controllers == ("ida-pbc",)
-    assert entry.design_factory == "idapbc.model.systems.pendubot:pendubot_design"
+    assert entry.design_factory == "idapbc.design.pendubot:pendubot_design"
 
 
 def test_adaptive_friction_refused_for_md_of_q_through_the_cli(capsys):

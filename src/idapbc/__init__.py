@@ -15,6 +15,7 @@ import importlib
 from typing import Any
 
 from idapbc.core._jax import configure, require_x64
+from idapbc.core._version import __version__
 from idapbc.errors import (
     CertificationError,
     DesignError,
@@ -30,19 +31,6 @@ from idapbc.errors import (
     SimulationInputError,
     SweepError,
 )
-
-
-def _installed_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("idapbc")
-    except PackageNotFoundError:  # a source tree on sys.path without an install
-        return "0+unknown"
-
-
-__version__ = _installed_version()
-del _installed_version
 
 #: Public names imported on first access: name -> module.
 _LAZY = {

@@ -200,23 +200,10 @@ def _plan_eigs(design):
     plan = getattr(design, "_plan", None) if "_plan" in getattr(design, "__dict__", {}) else None
     if plan is None:
         return None
-    import sys
-
-    # the plan's own module is loaded already; importing the other one could load JAX into a
-    # warm C-engine process, which must not need it
-    engine_c, exported = sys.modules.get(f"{__package__}.engine_c"), sys.modules.get(f"{__package__}.exported")
     try:
-        if engine_c is not None and isinstance(plan, engine_c.Plan):
-            return plan.eigs if plan.loop.k == 0 else None
-        if exported is not None and isinstance(plan, exported.JaxPlan):
-            if plan.dims[1]:
-                return None
-            from idapbc.core import cache
-
-            return cache.cached(exported.LIN_KIND, plan.parts, lambda: exported._linearisation(plan, None))
+        return plan.classical_eigs()  # each plan kind keeps its own (no engine imported here)
     except Exception:  # noqa: BLE001 - no linearisation: the verdict rests on the trajectory
         return None
-    return None
 
 
 _vd_cache = Memo()

@@ -22,8 +22,8 @@ COMMANDS = (verify, simulate, reproduce, sweep, robustness, design, export)
 
 
 def build_parser() -> ArgumentParser:
-    from idapbc import __version__
     from idapbc.core._jax import default_cache_dir
+    from idapbc.core._version import __version__
     from idapbc.core.cache import artefact_dir
 
     parser = ArgumentParser(prog="idapbc", description=__doc__.split("\n\n")[0], formatter_class=HelpFormatter)

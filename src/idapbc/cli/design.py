@@ -422,9 +422,9 @@ def run(args) -> int:
     from idapbc.cli.options import assignments, floats
     from idapbc.core.fileio import atomic_write_text, json_default
     from idapbc.design.acosta import acosta_design
+    from idapbc.design.modelfile import load_model, loads_model
     from idapbc.design.synthesis import linearised_matrix
     from idapbc.errors import DesignError, SimulationInputError
-    from idapbc.model.modelfile import load_model, loads_model
     from idapbc.runs.scenario import file_hash, is_mjcf
 
     if args.potential not in POTENTIAL_GAINS:

@@ -1,6 +1,6 @@
 """``idapbc export SYSTEM --controller C --lang c --out DIR``: write the controller as C99.
 
-The files are :func:`idapbc.native.codegen.export_c`'s ``controller.h`` and ``controller.c``; their
+The files are :func:`idapbc.control.compiled_law.export_c`'s ``controller.h`` and ``controller.c``; their
 comment carries the realised scenario (every default filled in) that produced the constants.
 """
 
@@ -33,7 +33,7 @@ def run(args) -> int:
     import sys
 
     from idapbc.cli.options import scenario_from_args
-    from idapbc.native.codegen import export_c
+    from idapbc.control.compiled_law import export_c
 
     # the scenario options export does not offer keep their defaults
     for name in ("scenario", "friction", "joint_friction", "param", "x0", "xi0", "theta_hat0", "t1", "solver",

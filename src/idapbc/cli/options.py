@@ -279,13 +279,14 @@ def engine_option() -> Option:
 
 def c_engine(engine: str, build):
     """``--engine c|auto`` of simulate and sweep: ``(build(), None)`` where the C engine runs
-    (``build`` makes the plan, :func:`idapbc.sim.engine_c.cli_plan`), else ``(None, reason)``: JAX runs
+    (``build`` makes the plan, :func:`idapbc.runs.c_plan.cli_plan`), else ``(None, reason)``: JAX runs
     instead, with the note printed when no compiler works; ``--engine c`` on a run the C engine
     does not implement raises its one-line error (auto falls back silently)."""
+    from idapbc.native import toolchain
     from idapbc.sim import engine_c
 
-    if not engine_c.available():
-        exc = engine_c.CEngineUnavailable(engine_c.compiler_problem())
+    if not toolchain.available():
+        exc = engine_c.CEngineUnavailable(toolchain.compiler_problem())
         if engine == "c":  # asked for by name: say so; auto records the reason in the output only
             engine_c.note_fallback(exc)
         return None, str(exc)
@@ -304,8 +305,8 @@ def configure_jax(args) -> None:
     """The JAX set-up every command runs first (the C engine's warm path skips it)."""
     import os
 
-    from idapbc import configure
     from idapbc.core import cache
+    from idapbc.core._jax import configure
 
     # Equinox's default runtime checks add host callbacks, and JAX never writes a program with
     # host callbacks to its persistent cache: every warm simulate would recompile (seconds).

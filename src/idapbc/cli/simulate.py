@@ -60,13 +60,13 @@ def run(args) -> int:
             return code
         configure_jax(args)  # the C engine does not apply (auto) or cannot build: JAX, as without --engine
     if getattr(args, "plant", "model") == "model":
-        from idapbc.sim import exported
+        from idapbc.runs import jax_plan
 
-        ran = exported.run_cli(scenario)  # the exported programs (idapbc.sim.exported); warm: no tracing, no SymPy
+        ran = jax_plan.run_cli(scenario)  # the exported programs (idapbc.sim.exported); warm: no tracing, no SymPy
         if ran is not None:
             plan, sol, summary = ran
             warn_at_rest_at_target(plan.scenario.get("x0"), plan.q_e)
-            return emit(args, sol, summary, plan.scenario, lambda: exported.realise(plan), None, engine=("jax", note))
+            return emit(args, sol, summary, plan.scenario, lambda: jax_plan.realise(plan), None, engine=("jax", note))
     realised = scenario.realise()
     warn_at_rest_at_target(realised.x0, realised.controller.design.q_e)
     if getattr(args, "plant", "model") == "mujoco":
@@ -100,18 +100,19 @@ def run_c(args, scenario, engine: str) -> tuple[int | None, str | None]:
     """``--engine c|auto``: ``(exit status, None)`` of the run on the cached generated C (no JAX on
     a warm cache), or ``(None, reason)`` when JAX should run it instead (auto and unsupported, or no
     working C compiler: with a note; :func:`idapbc.cli.options.c_engine`)."""
+    from idapbc.runs import c_plan
     from idapbc.sim import engine_c
 
     if getattr(args, "plant", "model") == "mujoco":
         if engine == "c":
             raise engine_c.CEngineUnsupported(f"plant: {engine_c._SUPPORTS}; use --engine jax")
         return None, "--plant mujoco: MuJoCo steps the plant"
-    plan, why = c_engine(engine, lambda: engine_c.cli_plan(scenario))
+    plan, why = c_engine(engine, lambda: c_plan.cli_plan(scenario))
     if plan is None:
         return None, why
-    sol, summary = engine_c.run_plan(plan)
+    sol, summary = c_plan.run_plan(plan)
     warn_at_rest_at_target(plan.scenario.get("x0"), plan.q_e)
-    return emit(args, sol, summary, plan.scenario, lambda: engine_c._realise(plan), None, engine=(plan.loop.engine_label, None)), \
+    return emit(args, sol, summary, plan.scenario, lambda: c_plan._realise(plan), None, engine=(plan.loop.engine_label, None)), \
         None
 
 

@@ -82,15 +82,15 @@ def build_spec_c(args, engine: str):
     """``--engine c|auto``: ``((SweepSpec, SweepContext, compute), None)`` from the C engine's
     cached plan (no JAX, no SymPy when warm), or ``(None, reason)`` when JAX should run the sweep
     (:func:`idapbc.cli.options.c_engine`)."""
-    from idapbc.sim import engine_c
+    from idapbc.runs import c_plan, c_sweep
 
     params, x0_ranges = _ranges(args)
-    plan, why = c_engine(engine, lambda: engine_c.cli_plan(scenario_from_args(args, sweep=True),
+    plan, why = c_engine(engine, lambda: c_plan.cli_plan(scenario_from_args(args, sweep=True),
                                                             varying=[r.name for r in params]))
     if plan is None:
         return None, why
-    return (_spec(args, plan.scenario, params, x0_ranges), engine_c.sweep_context(plan),
-            engine_c.ChunkEngine(plan)), None
+    return (_spec(args, plan.scenario, params, x0_ranges), c_sweep.sweep_context(plan),
+            c_sweep.ChunkEngine(plan)), None
 
 
 def _fast_exit() -> None:

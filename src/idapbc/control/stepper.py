@@ -17,16 +17,9 @@ import weakref
 
 import numpy as np
 
+from idapbc.control.compiled_law import c_source, law_code, python_source
 from idapbc.errors import SimulationInputError
-from idapbc.native.codegen import (
-    CodegenError,
-    c_compiler,
-    c_source,
-    compile_extension,
-    compile_shared,
-    law_code,
-    python_source,
-)
+from idapbc.native.codegen import CodegenError, c_compiler, compile_extension, compile_shared
 
 _lock = threading.Lock()
 _cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -137,7 +137,7 @@ def source_digest() -> str:
     """
     global _SOURCE_DIGEST
     if _SOURCE_DIGEST is None:
-        root = os.path.dirname(os.path.abspath(__file__))
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the idapbc package, not core/
         h = hashlib.sha256()
         for base, dirs, files in os.walk(root):
             dirs[:] = sorted(d for d in dirs if d != "__pycache__")
@@ -153,7 +153,7 @@ def source_digest() -> str:
 
 def version() -> str:
     """The library version and its source digest (see :func:`source_digest`)."""
-    from idapbc import __version__
+    from idapbc.core._version import __version__
 
     return f"{__version__}+src.{source_digest()}"
 

@@ -31,7 +31,7 @@ import numpy as np
 import sympy as sp
 
 from idapbc.core.symbolic import Matrix
-from idapbc.design.acosta import BoxedDesign
+from idapbc.design.boxed import BoxedDesign
 from idapbc.design.verification import VerificationReport, residual_check
 
 #: Wall-clock budget of ``sympy.dsolve`` on the KE ODE before the numeric path is taken (main thread only).

@@ -19,7 +19,6 @@ import numpy as np
 
 from idapbc.control.controllers.estimated import EstimatedController
 from idapbc.control.estimation.noise import NoiseModel, regressor_noise_floor
-from idapbc.control.estimation.stack import simulate_with_stack
 from idapbc.core.fileio import atomic_write_text
 from idapbc.design.acrobot import acrobot_design
 from idapbc.design.disk_on_disk import disk_on_disk_design
@@ -28,6 +27,7 @@ from idapbc.experiments.common import CONVERGED_TOL, md_table, progress_step, sa
 from idapbc.model.systems.plant import Plant
 from idapbc.sim import metrics as M
 from idapbc.sim.runner import simulate
+from idapbc.sim.stack import simulate_with_stack
 
 R_TRUE = 2.0
 ACROBOT_X0 = (np.pi, 0.0, 0.0, 0.0)

@@ -95,9 +95,9 @@ def _run_one(name: str, directory: str, quick: bool, reading: str, noise_levels:
 
 def _worker(name: str, directory: str, quick: bool, reading: str, noise_levels: bool, queue) -> dict:
     """Entry point of a worker process: a fresh interpreter, configured as the CLI configures it."""
-    import idapbc
+    from idapbc.core._jax import configure
 
-    idapbc.configure()
+    configure()
     from idapbc.experiments.common import QueueProgress
 
     queue.put((name, None))  # started

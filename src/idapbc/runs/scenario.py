@@ -295,7 +295,7 @@ class Scenario:
         if is_mjcf(self.system):
             return self._load_mjcf()
         if self.is_model_file:
-            from idapbc.model.modelfile import load_model
+            from idapbc.design.modelfile import load_model
 
             now = file_hash(self.system)
             if self.system_hash is not None and now != self.system_hash:
@@ -474,7 +474,7 @@ class Realised:
 
         if getattr(self.controller, "estimator", None) == "concurrent":
             # a recorded stack is a sampled memory: integrate between recording instants
-            from idapbc.control.estimation.stack import simulate_with_stack
+            from idapbc.sim.stack import simulate_with_stack
 
             opts = {k: v for k, v in self.options.items() if k != "samples"}
             return simulate_with_stack(self.plant, self.controller, self.x0, self.t1, xi0=self.xi0, **opts)[0]

@@ -259,7 +259,7 @@ def chunk_path(directory: str, index: int) -> str:
 
 
 def _package_version() -> str:
-    from idapbc import __version__
+    from idapbc.core._version import __version__
 
     return __version__
 
@@ -618,7 +618,7 @@ def compute_chunk_task(index: int, spec_dict: Mapping[str, Any], jax_cache: str 
     if entry is None:
         import sys
 
-        from idapbc import configure
+        from idapbc.core._jax import configure
 
         if "equinox" not in sys.modules:  # as the CLI: programs the persistent cache can store
             os.environ.setdefault("EQX_ON_ERROR", "nan")
@@ -667,7 +667,7 @@ def run_sweep(directory: str, spec: SweepSpec, ctx: SweepContext | None = None, 
     (:func:`compute_chunk_task`); this process still writes every chunk file.  ``jax_cache``
     is the persistent compilation cache directory the workers should use.  ``compute``
     replaces :func:`compute_chunk` in process (same signature and arrays: the C engine's
-    :func:`idapbc.sim.engine_c.compute_chunk`, which needs no JAX); its ``engine`` attribute (default
+    :func:`idapbc.runs.c_sweep.compute_chunk`, which needs no JAX); its ``engine`` attribute (default
     ``jax``) becomes the spec's ``engine``, recorded in the manifest and the summary with
     ``engine_note`` (why ``--engine auto`` fell back to JAX, if it did).  ``plots=False`` writes no
     figures (``summary["files"]`` is then empty) and never imports matplotlib.

@@ -57,7 +57,7 @@ register_system(
         "idapbc.design.vtol")
 register_system(
     "pendubot", title="Pendubot with Md(q2) and J2 (Acosta et al. 2005 route, derived)",
-    model="idapbc.model.systems.pendubot:pendubot", design="idapbc.model.systems.pendubot:pendubot_design",
+    model="idapbc.model.systems.pendubot:pendubot", design="idapbc.design.pendubot:pendubot_design",
     x0=(0.1, 0.0, 0.0, 0.0), t1=20.0, controllers=("ida-pbc",),
     doc="Acosta, Ortega, Astolfi, Mahindrakar, IEEE TAC 50(12) 2005 route; design derived in "
         "idapbc.design.pendubot")

@@ -67,6 +67,11 @@ DOPRI5_EXACT = {
 }
 
 
+#: Step-size control of both C and lane integrators: diffrax's ``PIDController`` defaults (pure integral
+#: control with the RMS norm), as data; ``tests/test_butcher.py`` checks them against diffrax's public class.
+STEP_CONTROL = {"safety": 0.9, "factormin": 0.2, "factormax": 10.0, "icoeff": 1.0}
+
+
 def _square(rows) -> np.ndarray:
     a = np.zeros((6, 7))
     for i, row in enumerate(rows):

@@ -66,7 +66,7 @@ class EstimatedController(Controller):
     psi1_gain: K1 of ``Psi1 = G K1 G^T M^-1`` (Props. 1 and 3; default 0).
     theta_hat0: initial estimate (friction: 0; potential: half the nominal value).
     noise: :class:`NoiseModel` on the estimator's measured q, p (None: noise-free).
-    stack_size, record_every: concurrent learning stack (see estimation.stack).
+    stack_size, record_every: concurrent learning stack (see idapbc.sim.stack).
     """
 
     if TYPE_CHECKING:  # set in __post_init__ (not dataclass fields)
@@ -473,7 +473,7 @@ ESTIMATOR_GAINS: dict = {
     },
     "concurrent": dict(_COMMON) | {
         "stack_size": (int, 20, ">= number of unknowns", "recorded points kept (lambda_min-maximising rule)"),
-        "record_every": (float, 0.1, "> 0", "stack sampling period [s] (estimation.stack.simulate_with_stack)"),
+        "record_every": (float, 0.1, "> 0", "stack sampling period [s] (idapbc.sim.stack.simulate_with_stack)"),
     },
     "controller": {
         "composite_gain": (float, 1.0, ">= 0", "k of the composite update (composite mode)"),

@@ -13,7 +13,7 @@ All of them use the normalised pair ``y / m``, ``Phi_f / m`` with ``m^2 = eps + 
   ``w(0) = 1``, used once ``w <= 1 - mu`` (Ortega et al., interval excitation);
 * :class:`ConcurrentEstimator`: ``theta' = gamma [Phi_f^T (y - Phi_f theta) + S_y - S theta]`` with the
   recorded stack sums ``S = sum_j phi_j phi_j^T``, ``S_y = sum_j phi_j y_j``; the stack is kept by
-  :func:`idapbc.control.estimation.stack.simulate_with_stack` (a point is recorded when it raises the
+  :func:`idapbc.sim.stack.simulate_with_stack` (a point is recorded when it raises the
   smallest eigenvalue of S, see there).
 
 Each estimator is a set of states with symbolic rates (so that it runs inside
@@ -296,7 +296,7 @@ class DREMEstimator(Estimator):
 @dataclass(frozen=True, eq=False)
 class ConcurrentEstimator(Estimator):
     """Concurrent learning; the stack sums S, S_y are states with zero rate that the stack
-    driver (:mod:`idapbc.control.estimation.stack`) sets at recording instants."""
+    driver (:mod:`idapbc.sim.stack`) sets at recording instants."""
 
     stack_size: int = 20
     record_every: float = 0.1

@@ -51,15 +51,3 @@ def pendubot_from_physical(m1: float, m2: float, l1: float, lc1: float, lc2: flo
     link inertias about the centres of mass (see :func:`two_link_constants`)."""
     values, source = physical_values(m1, m2, l1, lc1, lc2, I1, I2, g)
     return pendubot().with_values(source=source, **values)
-
-
-def pendubot_design(system: MechanicalSystem | None = None, **gains: float):
-    """The Md(q2), J2(q, p) IDA-PBC of :func:`idapbc.design.pendubot.pendubot_design`
-    (docs/systems/pendubot.md); ``gains`` are its gamma, m0, kp, kv.
-
-    No constant-Md design exists: M depends on the unactuated q2, so with a constant Md the
-    kinetic-energy matching equation ``G_perp grad_q(p^T M^-1 p) = 0`` fails whatever Md.
-    """
-    from idapbc.design.pendubot import pendubot_design as _design
-
-    return _design(system, **gains)

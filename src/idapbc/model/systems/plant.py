@@ -99,7 +99,7 @@ class Plant:
         be passed in ``values`` under their names (``friction``, ``friction_q1``...).
         """
         if not isinstance(system, MechanicalSystem):
-            hint = {"str": "; get one with idapbc.runs.zoo.get(name).model() or idapbc.model.modelfile.load_model(path)",
+            hint = {"str": "; get one with idapbc.runs.zoo.get(name).model() or idapbc.design.modelfile.load_model(path)",
                     "IDAPBCDesign": "; pass design.system"}.get(type(system).__name__, "")
             shown = f" {system!r:.40}" if isinstance(system, str) else ""
             raise ExpressionTypeError(f"Plant.of needs a MechanicalSystem, got {type(system).__name__}{shown}{hint}")
