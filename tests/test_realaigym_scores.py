@@ -23,6 +23,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from idapbc.errors import DimensionError, ParameterError
+from idapbc.runs.realaigym import harness as Hn
 from idapbc.runs.realaigym import protocol as P
 from idapbc.runs.realaigym import scores as S
 
@@ -30,7 +31,7 @@ DATA = Path(__file__).parent / "data" / "realaigym"
 L1, L2 = 0.2, 0.3
 
 
-def make_plant(p: P.PendulumParameters, calls: list | None = None):
+def make_plant(p: Hn.PendulumParameters, calls: list | None = None):
     """``dx/dt`` of the double pendulum (dynamics.rst: mass, Coriolis, gravity, friction, motor inertia)."""
 
     def f(x, u):
@@ -310,8 +311,8 @@ def test_rk4_harness_converges_with_order_four():
     x0, u = (0.3, -0.7, 0.5, 0.2), np.array([0.5, -0.3])
     errors = []
     for dt in (0.08, 0.04, 0.02, 0.01):
-        st_ = P.SimulatorSettings(dt=dt, t_final=2.0, x0=x0, torque_limit=(1.0, 1.0))
-        res = P.simulate(_oscillator, lambda x, t: u, st_)
+        st_ = Hn.SimulatorSettings(dt=dt, t_final=2.0, x0=x0, torque_limit=(1.0, 1.0))
+        res = Hn.simulate(_oscillator, lambda x, t: u, st_)
         n = res.U.shape[0]
         errors.append(np.max(np.abs(res.X[-1] - _oscillator_exact(x0, u, n * dt))))
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
@@ -321,11 +322,11 @@ def test_rk4_harness_converges_with_order_four():
 def test_rk4_harness_agrees_with_solve_ivp_on_the_free_pendulum():
     from scipy.integrate import solve_ivp
 
-    f = make_plant(P.benchmark_parameters("acrobot"))
+    f = make_plant(Hn.benchmark_parameters("acrobot"))
     x0 = (2.5, -1.0, 0.0, 3.0)  # a fast free swing (up to 20 rad/s)
     errors = []
     for dt in (0.002, 0.001):
-        res = P.simulate(f, zero_controller, P.SimulatorSettings(dt=dt, t_final=2.0, x0=x0, torque_limit=(6.0, 6.0)))
+        res = Hn.simulate(f, zero_controller, Hn.SimulatorSettings(dt=dt, t_final=2.0, x0=x0, torque_limit=(6.0, 6.0)))
         # while t < 2 with t accumulated: 1000 steps of 2 ms, but 2001 of 1 ms (t = 1.99999... after 2000)
         assert res.U.shape[0] == {0.002: 1000, 0.001: 2001}[dt]
         ref = solve_ivp(lambda t, x: f(x, np.zeros(2)), (0.0, res.T[-1]), x0, method="DOP853",
@@ -341,8 +342,8 @@ def test_rk4_harness_agrees_with_solve_ivp_on_the_free_pendulum():
 def test_harness_reproduces_the_first_step_of_a_published_run():
     # real_ai_gym_leaderboard data/acrobot/simulation_v2/ilqr_tvlqr/sim_swingup.csv, rows t = 0 and t = 0.002
     proto = P.NominalV2("acrobot")
-    res = P.simulate(make_plant(proto.parameters), lambda x, t: [0.0, -1.090207556052498195],
-                     P.SimulatorSettings(t_final=0.002, torque_limit=(0.0, 6.0)))
+    res = Hn.simulate(make_plant(proto.parameters), lambda x, t: [0.0, -1.090207556052498195],
+                     Hn.SimulatorSettings(t_final=0.002, torque_limit=(0.0, 6.0)))
     np.testing.assert_allclose(res.X[1], [9.652986505312278575e-05, -2.000964303147821557e-04,
                                           9.652696601510503405e-02, -2.000906426488316681e-01], rtol=1e-13, atol=0)
     assert res.T[1] == 0.002
@@ -351,13 +352,13 @@ def test_harness_reproduces_the_first_step_of_a_published_run():
 def test_controller_runs_at_500_hz_and_the_torque_is_held_over_each_step():
     calls = []
     times = []
-    f = make_plant(P.benchmark_parameters("acrobot"), calls)
+    f = make_plant(Hn.benchmark_parameters("acrobot"), calls)
 
     def controller(x, t):
         times.append(t)
         return [0.0, math.sin(7 * t)]
 
-    res = P.simulate(f, controller, P.NominalV2("acrobot").settings())
+    res = Hn.simulate(f, controller, P.NominalV2("acrobot").settings())
     assert res.controller_calls == 5000 == len(times)  # 10 s at dt = 0.002
     assert np.array_equal(times, res.T[:-1])
     assert np.allclose(np.diff(times), 0.002, atol=1e-12)
@@ -367,39 +368,39 @@ def test_controller_runs_at_500_hz_and_the_torque_is_held_over_each_step():
     # applied = last + 1.0 * (u - last): the command up to rounding
     np.testing.assert_allclose(res.U[:, 1], np.sin(7 * res.T[:-1]), rtol=0, atol=1e-15)
     # the benchmark has no separate controller rate: controller_dt = dt is the same run
-    same = P.simulate(f, lambda x, t: [0.0, math.sin(7 * t)],
-                      P.SimulatorSettings(torque_limit=(0.0, 6.0), controller_dt=0.002))
+    same = Hn.simulate(f, lambda x, t: [0.0, math.sin(7 * t)],
+                      Hn.SimulatorSettings(torque_limit=(0.0, 6.0), controller_dt=0.002))
     assert np.array_equal(same.X, res.X)
 
 
 def test_a_slower_controller_is_held_between_its_samples():
-    res = P.simulate(_oscillator, lambda x, t: [0.0, math.cos(t)],
-                     P.SimulatorSettings(t_final=1.0, torque_limit=(1.0, 1.0), controller_dt=0.01))
+    res = Hn.simulate(_oscillator, lambda x, t: [0.0, math.cos(t)],
+                     Hn.SimulatorSettings(t_final=1.0, torque_limit=(1.0, 1.0), controller_dt=0.01))
     assert res.controller_calls == 100
     blocks = res.U[:, 1].reshape(100, 5)
     assert np.all(blocks == blocks[:, :1])
     with pytest.raises(ParameterError):
-        P.SimulatorSettings(controller_dt=0.003)
+        Hn.SimulatorSettings(controller_dt=0.003)
 
 
 def test_measurement_delay_and_noise_follow_the_simulator():
     f = _oscillator
     ctl = lambda x, t: [0.3 * math.sin(t), 0.1]  # noqa: E731
     x0 = (0.1, 0.2, 0.3, 0.4)
-    base = P.SimulatorSettings(t_final=0.2, x0=x0, torque_limit=(1.0, 1.0))
-    res = P.simulate(f, ctl, base)
+    base = Hn.SimulatorSettings(t_final=0.2, x0=x0, torque_limit=(1.0, 1.0))
+    res = Hn.simulate(f, ctl, base)
     assert np.array_equal(res.X_meas, res.X[:-1])
     # 4 ms: int(0.004 / 0.002) + 1 = 3 recorded states back, i.e. the state two steps ago
-    pv = P.simulate(f, ctl, P.SimulatorSettings(t_final=0.2, x0=x0, torque_limit=(1.0, 1.0), delay=0.004,
+    pv = Hn.simulate(f, ctl, Hn.SimulatorSettings(t_final=0.2, x0=x0, torque_limit=(1.0, 1.0), delay=0.004,
                                                  delay_mode="posvel"))
     idx = np.maximum(np.arange(pv.X_meas.shape[0]) - 2, 0)
     assert np.array_equal(pv.X_meas, pv.X[idx])
-    v = P.simulate(f, ctl, P.SimulatorSettings(t_final=0.2, x0=x0, torque_limit=(1.0, 1.0), delay=0.004,
+    v = Hn.simulate(f, ctl, Hn.SimulatorSettings(t_final=0.2, x0=x0, torque_limit=(1.0, 1.0), delay=0.004,
                                                 delay_mode="vel"))
     assert np.array_equal(v.X_meas[:, :2], v.X[:-1, :2]) and np.array_equal(v.X_meas[:, 2:], v.X[idx, 2:])
     # the random draws per step: 4 for the measurement, 2 for the torque, 4 for the process noise
     sig = (0.0, 0.0, 0.5, 0.5)
-    noisy = P.simulate(f, ctl, P.SimulatorSettings(t_final=0.01, x0=x0, torque_limit=(1.0, 1.0), meas_noise_sigmas=sig),
+    noisy = Hn.simulate(f, ctl, Hn.SimulatorSettings(t_final=0.01, x0=x0, torque_limit=(1.0, 1.0), meas_noise_sigmas=sig),
                        rng=np.random.RandomState(7))
     draws = np.random.RandomState(7).normal(size=(5, 10))
     np.testing.assert_allclose(noisy.X_meas - noisy.X[:-1], draws[:, :4] * np.array(sig), rtol=0, atol=1e-15)
@@ -410,8 +411,8 @@ def test_motor_response_clip_perturbation_and_passive_joint():
     rec = lambda x, u: (calls.append(np.array(u)), _oscillator(x, u))[1]  # noqa: E731
     pert = np.zeros((2, 100))
     pert[:, 3] = [0.7, 2.0]
-    st_ = P.SimulatorSettings(t_final=0.02, torque_limit=(0.0, 6.0), plant_input_mask=(0.0, 1.0), u_responsiveness=0.5)
-    res = P.simulate(rec, lambda x, t: [5.0, 10.0], st_, perturbation=pert)
+    st_ = Hn.SimulatorSettings(t_final=0.02, torque_limit=(0.0, 6.0), plant_input_mask=(0.0, 1.0), u_responsiveness=0.5)
+    res = Hn.simulate(rec, lambda x, t: [5.0, 10.0], st_, perturbation=pert)
     # u_k = u_{k-1} + 0.5 (10 - u_{k-1}), clipped at 6; the perturbation is added after the clip
     assert res.U[0, 1] == 5.0 and res.U[1, 1] == 6.0 and res.U[2, 1] == 6.0
     assert res.U[3, 1] == 6.0 + 2.0 and res.U[4, 1] == 6.0
@@ -421,10 +422,10 @@ def test_motor_response_clip_perturbation_and_passive_joint():
 
 
 def test_perturbation_profiles_have_the_benchmark_ranges():
-    spec = P.PerturbationSpec()
+    spec = Hn.PerturbationSpec()
     rs = np.random.RandomState(3)
     for _ in range(20):
-        arr, mu, sigma, amp = P.gaussian_perturbations(10.0, 0.002, spec, rng=rs)
+        arr, mu, sigma, amp = Hn.gaussian_perturbations(10.0, 0.002, spec, rng=rs)
         assert arr.shape == (2, 5000)
         assert np.all((sigma >= 0.05) & (sigma <= 0.1))
         assert np.all((np.abs(amp) >= 0.5) & (np.abs(amp) <= 5.0))
@@ -437,7 +438,7 @@ def test_perturbation_profiles_have_the_benchmark_ranges():
 
 def test_protocol_settings_of_the_leaderboards():
     for robot, tl in (("acrobot", (0.0, 6.0)), ("pendubot", (6.0, 0.0))):
-        p = P.benchmark_parameters(robot)
+        p = Hn.benchmark_parameters(robot)
         assert p.torque_limit == tl and p.Ir == p.b1 == p.b2 == p.cf1 == p.cf2 == 0.0
         nom = P.NominalV2(robot)
         s = nom.settings()
@@ -485,7 +486,7 @@ def test_robustness_grids_have_the_benchmark_counts_and_values():
 
 
 def test_robustness_runner_scores_all_or_nothing():
-    spec = P.PerturbationSpec(repetitions=2, per_joint=1, min_t_dist=0.005)
+    spec = Hn.PerturbationSpec(repetitions=2, per_joint=1, min_t_dist=0.005)
     rob = P.RobustnessV2("pendubot", t_final=0.02, n_var=3, repetitions=2, perturbation=spec)
     still = lambda p: (lambda x, u: np.zeros(4))  # noqa: E731 - nothing moves
     at_goal = P.run_robustness_v2(still, lambda: zero_controller, replace(rob, x0=(np.pi, 0.0, 0.0, 0.0)),

@@ -7,7 +7,7 @@ simulation code:
 * :mod:`idapbc.runs.realaigym.scores`: the criteria and the v1, v2, v3 and robustness scores of a
   recorded trajectory (NumPy only);
 * :mod:`idapbc.runs.realaigym.protocol`: the nominal v2, robustness v2 and v3 protocols as frozen
-  dataclasses, and a fixed-step RK4 harness with the benchmark simulator's zero-order hold,
+  dataclasses, run on :mod:`idapbc.runs.realaigym.harness`, a fixed-step RK4 harness with the benchmark simulator's zero-order hold,
   noise, delay, motor-response and perturbation steps, for any ``controller(x, t) -> u`` and
   plant ``f(x, u) -> dx/dt``.
 
