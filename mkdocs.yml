@@ -48,6 +48,7 @@ nav:
   - Guides:
       - Model files: model-files.md
       - Extending idapbc: extending.md
+      - How the package is laid out: architecture.md
       - Did it work? Outcomes: outcomes.md
       - Real machines: machines.md
       - "Scale: caches and Dask": scale.md

@@ -9,10 +9,11 @@ Measured in one run, on this machine:
 
 (a) SciPy ``solve_ivp(method="RK45")`` with a NumPy right-hand side (``sympy.lambdify`` of
     the closed-loop expression), one trajectory at a time: the baseline a user writes today;
-(b) idapbc, one trajectory: ``simulate()`` (diffrax) and ``simulate_batch`` with N = 1, after
-    compilation (the first call, which compiles, is reported separately);
-(c) idapbc batched, ``simulate_batch`` (all outputs: samples, u, H, Hd, statuses) for
-    N = 100, 1 000, 10 000, plus the bare integration program for the largest N;
+(b) idapbc, one trajectory: ``simulate(engine="jax")`` (diffrax) and ``simulate_batch(engine="jax")``
+    with N = 1, after compilation (the first call, which compiles, is reported separately);
+(c) idapbc batched, ``simulate_batch(engine="jax")`` (``jax.vmap`` of diffrax; all outputs: samples,
+    u, H, Hd, statuses) for N = 100, 1 000, 10 000, plus its bare integration program for the
+    largest N;
 (d) benchmarks/dopri5_ref.c, built here with ``gcc -O3 -march=native -fopenmp``, its RHS
     generated from the same SymPy expression (``sympy.cse`` + ``sympy.ccode``, parameters as
     numeric constants), 1 thread and one thread per core: the practical speed limit.
@@ -187,37 +188,39 @@ def main(argv=None) -> int:
     # (b) one trajectory
     n_single = min(N_max, max(n_scipy, 20))
     t0 = time.perf_counter()
-    simulate(plant, ctrl, x0s[0], T1, solver="dopri5", rtol=RTOL, atol=ATOL, samples=SAMPLES)
+    simulate(plant, ctrl, x0s[0], T1, solver="dopri5", rtol=RTOL, atol=ATOL, samples=SAMPLES, engine="jax")
     compile_sim = time.perf_counter() - t0
 
     def sims():
         return np.array([simulate(plant, ctrl, x, T1, solver="dopri5", rtol=RTOL, atol=ATOL,
-                                  samples=SAMPLES).x[-1] for x in x0s[:n_single]])
+                                  samples=SAMPLES, engine="jax").x[-1] for x in x0s[:n_single]])
 
     t_sim, y_sim = best_of(sims, repeats)
     row("idapbc simulate() (diffrax), 1 traj at a time", n_single, t_sim, f"compile {compile_sim:.2f} s")
     finals["simulate"] = y_sim
     t0 = time.perf_counter()
-    batch.simulate_batch(plant, ctrl, x0s[:1], T1, solver="dopri5", rtol=RTOL, atol=ATOL, samples=SAMPLES)
+    batch.simulate_batch(plant, ctrl, x0s[:1], T1, solver="dopri5", rtol=RTOL, atol=ATOL, samples=SAMPLES,
+                         engine="jax")
     compile_b1 = time.perf_counter() - t0
 
     def singles():
         return np.array([batch.simulate_batch(plant, ctrl, x[None], T1, solver="dopri5", rtol=RTOL, atol=ATOL,
-                                              samples=SAMPLES).y[0, -1] for x in x0s[:n_single]])
+                                              samples=SAMPLES, engine="jax").y[0, -1] for x in x0s[:n_single]])
 
     t_b1, y_b1 = best_of(singles, repeats)
-    row("idapbc simulate_batch, N = 1, 1 traj at a time", n_single, t_b1, f"compile {compile_b1:.2f} s")
+    row("idapbc simulate_batch(engine='jax'), N = 1, 1 traj at a time", n_single, t_b1, f"compile {compile_b1:.2f} s")
     finals["batch N=1"] = y_b1
 
     # (c) batches
     batch_rows = {}
     for n in ns:
         t0 = time.perf_counter()
-        batch.simulate_batch(plant, ctrl, x0s[:n], T1, solver="dopri5", rtol=RTOL, atol=ATOL, samples=SAMPLES)
+        batch.simulate_batch(plant, ctrl, x0s[:n], T1, solver="dopri5", rtol=RTOL, atol=ATOL, samples=SAMPLES,
+                             engine="jax")
         comp = time.perf_counter() - t0
         t_b, sol = best_of(lambda n=n: batch.simulate_batch(plant, ctrl, x0s[:n], T1, solver="dopri5", rtol=RTOL,
-                                                            atol=ATOL, samples=SAMPLES), repeats)
-        row(f"idapbc simulate_batch, N = {n}", n, t_b, f"first call {comp:.2f} s; {int(sol.success.sum())}/{n} ok")
+                                                            atol=ATOL, samples=SAMPLES, engine="jax"), repeats)
+        row(f"idapbc simulate_batch(engine='jax'), N = {n}", n, t_b, f"first call {comp:.2f} s; {int(sol.success.sum())}/{n} ok")
         batch_rows[n] = len(rows) - 1
         finals[f"batch N={n}"] = sol.y[:, -1]
     # bare integration program (no u/H/Hd, no host copies) for the largest N
@@ -226,13 +229,13 @@ def main(argv=None) -> int:
     devs = jax.local_devices()
     ndev = min(len(devs), N_max)
     chunk = -(-N_max // ndev) * ndev
-    prog, sharding = batch._program(fused, opts, "lanes", chunk, devs[:ndev], None)
+    prog, sharding = batch._program(fused, opts, chunk, devs[:ndev])
     y0d = jax.device_put(np.concatenate([x0s, np.repeat(x0s[-1:], chunk - N_max, 0)]), sharding)
     pd = jax.device_put(np.zeros((chunk, 0)), sharding)
     nv = jax.device_put(np.array([(N_max - d + ndev - 1) // ndev for d in range(ndev)]), sharding)
     jax.block_until_ready(prog(y0d, pd, 0.0, T1, nv))
     t_eng, _ = best_of(lambda: jax.block_until_ready(prog(y0d, pd, 0.0, T1, nv)), repeats)
-    row(f"idapbc lane engine only, N = {N_max}", N_max, t_eng, f"{ndev} device(s), default lanes")
+    row(f"idapbc JAX engine integration only, N = {N_max}", N_max, t_eng, f"{ndev} device(s), vmapped diffrax")
 
     # (e) the C engine (idapbc.sim.engine_c): the same closed loop printed as C, diffrax's step control
     from idapbc.native import toolchain

@@ -1,11 +1,14 @@
 #!/usr/bin/env python
-"""GPU check of the batch engine (run by gpu_check.sh; a few minutes on one GPU).
+"""GPU check of the JAX batch engine (run by gpu_check.sh; a few minutes on one GPU).
+
+Every call names ``engine="jax"``: the default, ``auto``, runs the C engine on the host CPU
+wherever a compiler is found, which is not what this script measures.
 
 1. the devices JAX sees (a GPU is expected; on CPU the script still runs and says so);
 2. agreement: simulate_batch on the GPU against simulate() for a few Acrobot samples
    (friction varying), worst difference of the sampled states, same step counts;
 3. throughput of simulate_batch (dopri5, rtol 1e-8, 20 s, 201 samples, full outputs) and of
-   the bare lane program for N = 1 000, 10 000, 100 000, 1 000 000 (best of 2, compilation
+   its bare integration program (``jax.vmap`` of diffrax) for N = 1 000, 10 000, 100 000, 1 000 000 (best of 2, compilation
    separate), each checked against simulate() on its first, middle and last trajectory; a size
    that fails (e.g. out of GPU memory) is reported with its error and the next one still runs;
 4. a failure is data: one diverging sample among succeeding ones.
@@ -42,22 +45,22 @@ def save(out, report) -> None:
 
 
 def throughput(plant, ctrl, entry, fused, opts, xs) -> dict:
-    """Time simulate_batch and the bare lane program on ``xs``; check three rows against simulate()."""
+    """Time simulate_batch and its bare integration program on ``xs``; check three rows against simulate()."""
     n = len(xs)
     t = time.perf_counter()
-    batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5")
+    batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5", engine="jax")
     first = time.perf_counter() - t
-    t_full, sol = best(lambda xs=xs: batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5"))
+    t_full, sol = best(lambda xs=xs: batch.simulate_batch(plant, ctrl, xs, 20.0, solver="dopri5", engine="jax"))
     rows = sorted({0, n // 2, n - 1})
     worst = 0.0
     for i in rows:
-        ref = simulate(Plant.of(entry.model()), ctrl, xs[i], 20.0, solver="dopri5")
+        ref = simulate(Plant.of(entry.model()), ctrl, xs[i], 20.0, solver="dopri5", engine="jax")
         worst = max(worst, float(np.nanmax(np.abs(ref.x - sol.y[i]))))
     succeeded = int(sol.success.sum())
     del sol
     devs = jax.local_devices()
     m = -(-n // len(devs)) * len(devs)
-    prog, _ = batch._program(fused, opts, "lanes", m, devs, None)
+    prog, _ = batch._program(fused, opts, m, devs)
     ys = np.concatenate([xs, np.repeat(xs[-1:], m - n, 0)])
     nv = np.array([(n - k + len(devs) - 1) // len(devs) for k in range(len(devs))])
     jax.block_until_ready(prog(ys, np.zeros((m, 0)), np.float64(0), np.float64(20), nv))
@@ -105,10 +108,10 @@ def main(argv=None) -> int:
     x0 = np.zeros((6, 4))
     x0[:, 0] = rng.uniform(-1, 1, 6)
     fr = np.linspace(0.0, 3.0, 6)
-    b = batch.simulate_batch(plant, ctrl, x0, 20.0, param_values={"friction": fr}, solver="dopri5")
+    b = batch.simulate_batch(plant, ctrl, x0, 20.0, param_values={"friction": fr}, solver="dopri5", engine="jax")
     worst, same_steps = 0.0, True
     for i in range(6):
-        ref = simulate(Plant.of(entry.model(), friction=fr[i]), ctrl, x0[i], 20.0, solver="dopri5")
+        ref = simulate(Plant.of(entry.model(), friction=fr[i]), ctrl, x0[i], 20.0, solver="dopri5", engine="jax")
         worst = max(worst, float(np.nanmax(np.abs(ref.x - b.y[i]))))
         same_steps &= int(ref.steps) == int(b.steps[i])
     report["agreement"] = {"worst_abs_diff": worst, "same_step_counts": bool(same_steps)}
@@ -116,7 +119,7 @@ def main(argv=None) -> int:
 
     # 4. failure is data
     xs = np.array([[0.5, 0, 0, 0], [0.5, 0, 30.0, 0], [0.2, 0, 0, 0]])
-    d = batch.simulate_batch(plant, ctrl, xs, 10.0, divergence=50.0)
+    d = batch.simulate_batch(plant, ctrl, xs, 10.0, divergence=50.0, engine="jax")
     ok = list(d.status) == [Status.SUCCESS, Status.DIVERGED, Status.SUCCESS]
     report["failure_is_data"] = bool(ok)
     print(f"diverging sample reported on its own: {ok} ({[s.label for s in d.status]})")
@@ -131,7 +134,7 @@ def main(argv=None) -> int:
         xs[:, 0] = rng.uniform(-1, 1, n)
         try:
             row = throughput(plant, ctrl, entry, fused, opts, xs)
-        except Exception as exc:  # e.g. RESOURCE_EXHAUSTED at 10^6 lanes: a finding, not a crash
+        except Exception as exc:  # e.g. RESOURCE_EXHAUSTED at 10^6 trajectories: a finding, not a crash
             row = {"n": n, "error": f"{type(exc).__name__}: {str(exc).splitlines()[0][:300]}"}
             print(f"N = {n:6d}: failed: {row['error']}")
         report["throughput"].append(row)

@@ -591,7 +591,7 @@ def api_cases() -> list[Case]:
         "IDAPBC-model_values": f"IDAPBC(toy_design(), model_values={{'kv': {s}}})",
         "AdaptiveFriction-psi1": f"__import__('idapbc.control.controllers', fromlist=['x']).AdaptiveFriction(acro(), psi1=[[{s}, 0], [0, 0]])",
         "AdaptiveFriction-gamma": f"__import__('idapbc.control.controllers', fromlist=['x']).AdaptiveFriction(acro(), gamma={s})",
-        "loads_model-source": f"__import__('idapbc.model.modelfile', fromlist=['x']).loads_model({s})",
+        "loads_model-source": f"__import__('idapbc.design.modelfile', fromlist=['x']).loads_model({s})",
         # a system *name*: never evaluated; loading it must be a clean "unknown system" error
         "Scenario-system": f"Scenario(system={s}).load_system()",
     }
@@ -623,9 +623,9 @@ def api_cases() -> list[Case]:
         "parameters-str": "toy(parameters=('c1',))", "derived-not-pairs": "toy(derived=(1, 2))",
         "q_e-10**400": "toy_design(q_e=(10**400, 0))", "IDAPBCDesign-system-str": "IDAPBCDesign('acrobot', [[1]], 0, [[1]])",
         "indefinite-M": "toy(M=sp.Matrix([[1, 0], [0, sp.cos(Q1)**2 - sp.Rational(1, 2)]]))",
-        "load_model(None)": "__import__('idapbc.model.modelfile', fromlist=['x']).load_model(None)",
-        "load_model(dir)": "__import__('idapbc.model.modelfile', fromlist=['x']).load_model('/tmp')",
-        "loads_model(bytes)": "__import__('idapbc.model.modelfile', fromlist=['x']).loads_model(b'[system]')",
+        "load_model(None)": "__import__('idapbc.design.modelfile', fromlist=['x']).load_model(None)",
+        "load_model(dir)": "__import__('idapbc.design.modelfile', fromlist=['x']).load_model('/tmp')",
+        "loads_model(bytes)": "__import__('idapbc.design.modelfile', fromlist=['x']).loads_model(b'[system]')",
         "reserved-symbol-t": "MechanicalSystem('x', (sp.Symbol('t', real=True),), [[1]], 0, [[1]])",
         "valid-toy-verify": "toy_design().verify(samples=4)",
     }

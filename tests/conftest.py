@@ -6,11 +6,16 @@ import tempfile
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
-# IDAPBC_TEST_CACHE_DIR=fresh: one artefact and compile cache for this test run alone (shared by
-# the subprocesses the tests start, removed at the end). The default keeps the user's cache: a
-# cold cache makes the suite several times slower (every design derived, every program compiled).
+# Hermetic by default: one artefact and compile cache for this test run alone, under pytest's
+# temporary directory (shared by the subprocesses the tests start, removed at the end), so the
+# suite never reads or writes the user's ~/.cache/idapbc.  IDAPBC_TEST_CACHE_DIR=DIR keeps a cache
+# in DIR across runs instead (faster reruns while developing; CI never sets it).
 _CACHE = None
-if os.environ.get("IDAPBC_TEST_CACHE_DIR") == "fresh":
+_KEEP = os.environ.get("IDAPBC_TEST_CACHE_DIR", "")
+if _KEEP and _KEEP != "fresh":
+    os.environ["IDAPBC_CACHE_DIR"] = os.path.abspath(_KEEP)
+    os.environ.pop("IDAPBC_NO_CACHE", None)
+else:  # a provisional private directory until pytest_configure knows pytest's own
     _CACHE = tempfile.mkdtemp(prefix="idapbc-test-cache-")
     os.environ["IDAPBC_CACHE_DIR"] = _CACHE
     os.environ.pop("IDAPBC_NO_CACHE", None)
@@ -25,8 +30,30 @@ import idapbc  # noqa: E402
 idapbc.configure()
 
 
+#: The expensive kinds of test (markers, registered in pyproject.toml).  The default tier (plain
+#: ``pytest``, the README's test command) runs the tests with none of them; ``--tier rest`` runs the
+#: others and ``--tier all`` both (``.ci/run`` runs the default tier, then ``--tier rest --runslow``).
+EXPENSIVE = ("subprocess", "browser", "dask", "cc", "slow")
+
+
 def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run tests marked slow")
+    parser.addoption("--tier", choices=("default", "rest", "all"), default=None,
+                     help=f"default: tests without an expensive marker ({', '.join(EXPENSIVE)}); rest: only those; "
+                     "all: both (default: 'default', or 'all' when -m selects)")
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_configure(config):
+    global _CACHE
+    factory = getattr(config, "_tmp_path_factory", None)
+    if _CACHE is not None and factory is not None and not hasattr(config, "workerinput"):
+        import shutil
+
+        moved = str(factory.mktemp("idapbc-cache", numbered=False))
+        shutil.rmtree(_CACHE, ignore_errors=True)
+        _CACHE = moved
+        os.environ["IDAPBC_CACHE_DIR"] = moved
 
 
 def pytest_collection_modifyitems(config, items):
@@ -40,6 +67,15 @@ def pytest_collection_modifyitems(config, items):
         return 1 if getattr(item.module, "CLEARS_JAX_CACHES", False) else 0
 
     items.sort(key=rank)  # stable: the order within each group is kept
+    tier = config.getoption("--tier") or ("all" if config.getoption("markexpr") else "default")
+    if tier != "all":
+        keep, drop = [], []
+        for item in items:
+            expensive = any(item.get_closest_marker(m) is not None for m in EXPENSIVE)
+            (drop if expensive == (tier == "default") else keep).append(item)
+        if drop:
+            config.hook.pytest_deselected(items=drop)
+            items[:] = keep
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow: run with --runslow")

@@ -10,7 +10,8 @@ import sympy as sp
 import idapbc
 from cli_helpers import main_json as _main_json
 from idapbc.cli import main
-from idapbc.core.symbolic import gradient, simplify_residual
+from idapbc.core.symbolic import gradient
+from idapbc.core.zerotest import simplify_residual
 from idapbc.design.acosta import BoxedDesign, acosta_design, derive
 from idapbc.errors import DesignError, ModelFileError
 from idapbc.model.systems.cart_pole import cart_pole

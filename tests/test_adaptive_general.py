@@ -15,7 +15,8 @@ pytest.importorskip("jax")
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from idapbc.control.controllers import AdaptiveFriction, AdaptiveFrictionCE, AdaptivePotential, make_controller  # noqa: E402
-from idapbc.core.symbolic import gradient, jacobian, simplify_residual  # noqa: E402
+from idapbc.core.symbolic import gradient, jacobian  # noqa: E402
+from idapbc.core.zerotest import simplify_residual  # noqa: E402
 from idapbc.errors import DesignError, GainError  # noqa: E402
 from idapbc.model.systems.plant import Plant  # noqa: E402
 from idapbc.runs import zoo  # noqa: E402

@@ -18,7 +18,8 @@ from scipy.integrate import solve_ivp  # noqa: E402
 
 from idapbc.control.controllers import AdaptivePotential, AdaptivePotentialCE, make_controller  # noqa: E402
 from idapbc.control.controllers.adaptive_potential_ce import require_theta_free  # noqa: E402
-from idapbc.core.symbolic import gradient, simplify_residual  # noqa: E402
+from idapbc.core.symbolic import gradient  # noqa: E402
+from idapbc.core.zerotest import simplify_residual  # noqa: E402
 from idapbc.errors import ParametrisationError  # noqa: E402
 from idapbc.model.systems.plant import Plant  # noqa: E402
 from idapbc.runs import zoo  # noqa: E402

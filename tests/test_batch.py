@@ -1,4 +1,16 @@
-"""simulate_batch: agreement with simulate, per-sample failures, parameter sweeps, inputs."""
+"""simulate_batch: agreement with simulate, per-sample failures, parameter sweeps, inputs.
+
+The reference is always ``simulate(..., engine="jax")``, i.e. diffrax's ``diffeqsolve``: the
+default engine of ``simulate`` is ``auto`` (the C engine where a compiler is found), so the
+reference names its engine.  The batch runs its default engine (``auto``) or, where a test is
+parametrised, both ``jax`` (``jax.vmap`` of the same integrator) and ``c``.
+
+Tolerance: every comparison also asserts identical step counts, so the two results are the same
+Runge-Kutta discretisation computed by two codes, and their difference is rounding (measured
+1e-11 to 1e-13, benchmarks/README.md).  1e-9 is a tenth of the default rtol (1e-8): a different
+step sequence or a different method moves the result by the order of rtol, rounding by orders
+of magnitude less, so 1e-9 separates the two without depending on the machine.
+"""
 
 import numpy as np
 import pytest
@@ -6,8 +18,18 @@ import sympy as sp
 
 from idapbc import ParameterError, Plant, SimulationInputError, Status, simulate
 from idapbc.control.controllers import make_controller
+from idapbc.errors import CEngineUnsupported
+from idapbc.native import toolchain
 from idapbc.runs import zoo
 from idapbc.sim.batch import BatchSolution, fused_loop, simulate_batch
+
+#: Both batch engines; the C one needs a compiler.
+ENGINES = ["jax", pytest.param("c", marks=pytest.mark.skipif(not toolchain.available(), reason="no C compiler"))]
+
+
+def _is(engine: str, label: str) -> bool:
+    """``label`` (BatchSolution.engine) is what ``engine`` runs: ``c`` may run as ``c-simdW``."""
+    return label == engine or (engine == "c" and label.startswith("c-simd"))
 
 
 @pytest.fixture(scope="module")
@@ -20,16 +42,18 @@ def acrobot():
 X0S = np.array([[0.5, 0.0, 0.0, 0.0], [-0.8, 0.3, 0.0, 0.0], [0.2, -0.1, 0.5, -0.2], [1.0, 0.0, 0.0, 0.0]])
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("solver", ["tsit5", "dopri5"])
-def test_batch_equals_simulate(acrobot, solver):
+def test_batch_equals_simulate(acrobot, solver, engine):
     model, _, ctrl = acrobot
     friction = np.array([0.0, 0.5, 1.5, 3.0])
-    b = simulate_batch(Plant.of(model), ctrl, X0S, 10.0, param_values={"friction": friction}, solver=solver)
-    assert isinstance(b, BatchSolution) and len(b) == 4
+    b = simulate_batch(Plant.of(model), ctrl, X0S, 10.0, param_values={"friction": friction}, solver=solver,
+                       engine=engine)
+    assert isinstance(b, BatchSolution) and len(b) == 4 and _is(engine, b.engine)
     assert np.all(b.success)
     np.testing.assert_array_equal(b.param("friction"), friction)
     for i in range(4):
-        ref = simulate(Plant.of(model, friction=friction[i]), ctrl, X0S[i], 10.0, solver=solver)
+        ref = simulate(Plant.of(model, friction=friction[i]), ctrl, X0S[i], 10.0, solver=solver, engine="jax")
         assert b.status[i] is ref.status is Status.SUCCESS
         assert b.steps[i] == ref.steps  # the same step sequence as diffrax
         np.testing.assert_allclose(b.t, ref.t, rtol=0, atol=1e-12)
@@ -49,7 +73,7 @@ def test_friction_changes_the_plant(acrobot):
     b = simulate_batch(Plant.of(model), ctrl, [0.5, 0.0, 0.0, 0.0], 5.0, param_values={"friction": fr})
     assert np.abs(b.y[0, -1] - b.y[1, -1]).max() > 1e-3
     for i in range(2):
-        ref = simulate(Plant.of(model, friction=fr[i]), ctrl, [0.5, 0.0, 0.0, 0.0], 5.0)
+        ref = simulate(Plant.of(model, friction=fr[i]), ctrl, [0.5, 0.0, 0.0, 0.0], 5.0, engine="jax")
         np.testing.assert_allclose(b.y[i], ref.x, atol=1e-9, rtol=0)
 
 
@@ -58,20 +82,21 @@ def test_mass_parameter_sweep(acrobot):
     c2 = np.array([5.0, 5.3333, 6.0])
     b = simulate_batch(Plant.of(model), ctrl, [0.4, 0.0, 0.0, 0.0], 5.0, param_values={"c2": c2})
     for i in range(3):
-        ref = simulate(Plant.of(model, values={"c2": c2[i]}), ctrl, [0.4, 0.0, 0.0, 0.0], 5.0)
+        ref = simulate(Plant.of(model, values={"c2": c2[i]}), ctrl, [0.4, 0.0, 0.0, 0.0], 5.0, engine="jax")
         np.testing.assert_allclose(b.y[i], ref.x, atol=1e-9, rtol=0)
 
 
-def test_one_diverging_sample_does_not_abort(acrobot):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_one_diverging_sample_does_not_abort(acrobot, engine):
     model, _, ctrl = acrobot
     x0s = np.array([[0.5, 0.0, 0.0, 0.0], [0.5, 0.0, 30.0, 0.0], [0.2, 0.0, 0.0, 0.0]])
     # |p| grows past 50 from the fast initial spin: that sample diverges, the others succeed
-    b = simulate_batch(Plant.of(model), ctrl, x0s, 10.0, divergence=50.0)
+    b = simulate_batch(Plant.of(model), ctrl, x0s, 10.0, divergence=50.0, engine=engine)
     assert list(b.status) == [Status.SUCCESS, Status.DIVERGED, Status.SUCCESS]
     assert 0.0 < b.t_final[1] < 10.0 and b.t_final[0] == b.t_final[2] == 10.0
     assert np.all(np.isnan(b.y[1][b.t > b.t_final[1] + 1e-12]))
     assert "exceeded 50" in b.message(1)
-    ref = simulate(Plant.of(model), ctrl, x0s[1], 10.0, divergence=50.0)
+    ref = simulate(Plant.of(model), ctrl, x0s[1], 10.0, divergence=50.0, engine="jax")
     assert ref.status is Status.DIVERGED and ref.steps == b.steps[1]
     assert b.t_final[1] == pytest.approx(ref.t_final, rel=1e-9)
     m = b.metrics()
@@ -79,24 +104,26 @@ def test_one_diverging_sample_does_not_abort(acrobot):
     assert np.isnan(m["settling_time"][1]) and np.isnan(m["max_abs_u"][1])
 
 
-def test_nonfinite_field_is_its_own_status(acrobot):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_nonfinite_field_is_its_own_status(acrobot, engine):
     """A law that is NaN where q1 < -2: the sample starting there is NONFINITE, the other succeeds."""
     model, _, ctrl = acrobot
     q1 = ctrl.system.q[0]
     law = ctrl.with_laws(u=sp.Matrix([ctrl.u[0] + 1e-3 * sp.log(2 + q1)]))
     x0s = np.array([[-2.5, 0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0]])
-    b = simulate_batch(Plant.of(model), law, x0s, 5.0, max_steps=2000)
+    b = simulate_batch(Plant.of(model), law, x0s, 5.0, max_steps=2000, engine=engine)
     assert list(b.status) == [Status.NONFINITE, Status.SUCCESS]
     assert b.t_final[0] == 0.0 and np.all(np.isnan(b.y[0, 1:]))
     for i in range(2):
-        ref = simulate(Plant.of(model), law, x0s[i], 5.0, max_steps=2000)
+        ref = simulate(Plant.of(model), law, x0s[i], 5.0, max_steps=2000, engine="jax")
         assert ref.status is b.status[i] and ref.steps == b.steps[i]
 
 
-def test_max_steps_is_per_sample(acrobot):
+@pytest.mark.parametrize("engine", ENGINES)
+def test_max_steps_is_per_sample(acrobot, engine):
     model, _, ctrl = acrobot
     x0s = np.array([[0.5, 0.0, 0.0, 0.0], [0.5, 0.0, 300.0, 0.0]])  # the fast spin needs many more steps
-    b = simulate_batch(Plant.of(model), ctrl, x0s, 5.0, max_steps=2000)
+    b = simulate_batch(Plant.of(model), ctrl, x0s, 5.0, max_steps=2000, engine=engine)
     assert b.status[0] is Status.SUCCESS and b.status[1] is Status.MAX_STEPS
     assert b.steps[1] == 2000 and b.t_final[1] < 5.0
 
@@ -109,26 +136,55 @@ def test_adaptive_estimate_error(acrobot):
     assert b.uncertain_names == ("friction",)
     np.testing.assert_allclose(b.theta[:, 0], fr)
     np.testing.assert_allclose(b.metrics()["estimate_error"], np.abs(b.xi[:, -1, 0] - fr), rtol=1e-12)
-    ref = simulate(Plant.of(model, friction=2.0), ctrl, [0.5, 0.0, 0.0, 0.0], 5.0)
+    ref = simulate(Plant.of(model, friction=2.0), ctrl, [0.5, 0.0, 0.0, 0.0], 5.0, engine="jax")
     np.testing.assert_allclose(b.y[1], ref.x, atol=1e-9, rtol=0)
 
 
-def test_diffrax_engine_and_chunks_agree(acrobot):
+@pytest.mark.skipif(not toolchain.available(), reason="no C compiler")
+def test_c_and_jax_engines_and_chunks_agree(acrobot):
+    """The C engine against the JAX engine (was: the lane engine against vmapped diffrax): identical
+    steps, states within 1e-9 (a tenth of rtol, see the module docstring).  Chunks: the JAX program
+    is the same op for op on another batch shape and device count (1e-12, as before); the C engine's
+    trajectories do not depend on the call they are in (bit for bit)."""
     model, _, ctrl = acrobot
-    lanes = simulate_batch(Plant.of(model), ctrl, X0S, 5.0)
-    vm = simulate_batch(Plant.of(model), ctrl, X0S, 5.0, engine="diffrax")
-    chunked = simulate_batch(Plant.of(model), ctrl, X0S, 5.0, chunk_size=3, lanes=1, devices=1)
-    assert lanes.engine == "lanes" and vm.engine == "diffrax"
-    np.testing.assert_array_equal(lanes.steps, vm.steps)
-    np.testing.assert_allclose(lanes.y, vm.y, atol=1e-9, rtol=0)
-    np.testing.assert_allclose(lanes.y, chunked.y, atol=1e-12, rtol=0)
+    c = simulate_batch(Plant.of(model), ctrl, X0S, 5.0, engine="c")
+    jx = simulate_batch(Plant.of(model), ctrl, X0S, 5.0, engine="jax")
+    chunked = simulate_batch(Plant.of(model), ctrl, X0S, 5.0, engine="jax", chunk_size=3, devices=1)
+    c_chunked = simulate_batch(Plant.of(model), ctrl, X0S, 5.0, engine="c", chunk_size=3)
+    assert _is("c", c.engine) and jx.engine == chunked.engine == "jax" and c_chunked.engine == c.engine
+    np.testing.assert_array_equal(c.steps, jx.steps)
+    np.testing.assert_array_equal(c.codes, jx.codes)
+    np.testing.assert_allclose(c.y, jx.y, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(jx.y, chunked.y, atol=1e-12, rtol=0)
+    for name in ("y", "u", "H", "Hd", "steps", "t_final", "y_end", "codes"):
+        np.testing.assert_array_equal(getattr(c, name), getattr(c_chunked, name), err_msg=name)
 
 
-def test_specialised_and_generic_programs_agree(acrobot):
+def test_default_engine_is_auto(acrobot, monkeypatch, capsys):
+    """``auto`` (the default): C where a compiler is found and the run is supported, else JAX,
+    quietly; the engine that ran is recorded."""
+    model, _, ctrl = acrobot
+    plant = Plant.of(model)
+    if toolchain.available():
+        assert _is("c", simulate_batch(plant, ctrl, X0S[:2], 1.0, samples=5).engine)
+    assert simulate_batch(plant, ctrl, X0S[:2], 1.0, samples=5, solver="dopri8").engine == "jax"  # no C dopri8
+    assert simulate_batch(plant, ctrl, X0S[:2], 1.0, samples=5, devices=1).engine == "jax"  # JAX devices
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    assert simulate_batch(plant, ctrl, X0S[:2], 1.0, samples=5).engine == "jax"
+    assert "note:" not in capsys.readouterr().err
+    # engine="c" without a compiler: the JAX engine, after a one-line note (as simulate)
+    assert simulate_batch(plant, ctrl, X0S[:2], 1.0, samples=5, engine="c").engine == "jax"
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "C engine unavailable" in err and "/nonexistent/cc" in err
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_specialised_and_generic_programs_agree(acrobot, engine):
     model, _, ctrl = acrobot
     fr = np.array([0.3, 1.0])
-    a = simulate_batch(Plant.of(model), ctrl, X0S[:2], 5.0, param_values={"friction": fr})
-    b = simulate_batch(Plant.of(model), ctrl, X0S[:2], 5.0, param_values={"friction": fr}, specialize=False)
+    a = simulate_batch(Plant.of(model), ctrl, X0S[:2], 5.0, param_values={"friction": fr}, engine=engine)
+    b = simulate_batch(Plant.of(model), ctrl, X0S[:2], 5.0, param_values={"friction": fr}, specialize=False,
+                       engine=engine)
     np.testing.assert_allclose(a.y, b.y, atol=1e-10, rtol=0)
     assert fused_loop(Plant.of(model), ctrl, ("friction",)).varying == ("friction",)
 
@@ -148,8 +204,19 @@ def test_bad_inputs(acrobot):
         simulate_batch(plant, ctrl, X0S, 1.0, param_values={"friction": [0.0, 1.0]})
     with pytest.raises(SimulationInputError, match="t1"):
         simulate_batch(plant, ctrl, X0S, 0.0)
-    with pytest.raises(SimulationInputError, match="lane engine"):
-        simulate_batch(plant, ctrl, X0S, 1.0, solver="kvaerno5", engine="lanes")
+    # the former engine names and the lane engine's option are refused, each in one line
+    for engine, message in (("lanes", "lane engine was removed"), ("diffrax", "now called 'jax'"),
+                            ("vmap", "must be one of")):
+        with pytest.raises(SimulationInputError, match=message) as info:
+            simulate_batch(plant, ctrl, X0S, 1.0, engine=engine)
+        assert "\n" not in str(info.value)
+    with pytest.raises(TypeError, match="lanes"):
+        simulate_batch(plant, ctrl, X0S, 1.0, lanes=4)
+    # options of the JAX engine that the C engine has no use for, and solvers it does not implement
+    with pytest.raises(SimulationInputError, match="devices applies to engine='jax'"):
+        simulate_batch(plant, ctrl, X0S, 1.0, engine="c", devices=1)
+    with pytest.raises(CEngineUnsupported, match="--engine c supports"):
+        simulate_batch(plant, ctrl, X0S, 1.0, solver="kvaerno5", engine="c")
 
 
 def test_explicit_dt0_gives_the_same_steps_in_both_paths(acrobot):
@@ -158,33 +225,11 @@ def test_explicit_dt0_gives_the_same_steps_in_both_paths(acrobot):
     model, _, ctrl = acrobot
     x0 = X0S[2]
     b = simulate_batch(Plant.of(model), ctrl, x0, 2.0, dt0=0.137, samples=11)
-    ref = simulate(Plant.of(model), ctrl, x0, 2.0, dt0=0.137, samples=11)
-    default = simulate(Plant.of(model), ctrl, x0, 2.0, samples=11)
+    ref = simulate(Plant.of(model), ctrl, x0, 2.0, dt0=0.137, samples=11, engine="jax")
+    default = simulate(Plant.of(model), ctrl, x0, 2.0, samples=11, engine="jax")
     assert b.steps[0] == ref.steps and b.options.dt0 == ref.options.dt0 == 0.137
     np.testing.assert_allclose(b.y[0], ref.x, atol=1e-9, rtol=0)
     assert np.any(ref.x[1:] != default.x[1:])
-
-
-def test_lane_constants_are_diffrax_objects():
-    """The lane engine's interpolant, tableau and step control are read from diffrax: Tsit5's dense
-    output at theta = 1 is the step's own solution weights, at 0 the step start."""
-    import diffrax
-    import jax.numpy as jnp
-
-    from idapbc.sim import _lanes
-
-    w = np.asarray(_lanes._tsit5_weights(jnp.array([0.0, 1.0])))
-    np.testing.assert_allclose(w[:, 0], 0.0, atol=1e-15)
-    np.testing.assert_allclose(w[:, 1], np.asarray(diffrax.Tsit5.tableau.b_sol, dtype=float), atol=1e-14)
-    for name, cls in (("tsit5", diffrax.Tsit5), ("dopri5", diffrax.Dopri5)):
-        tab = _lanes.tableau(name)
-        np.testing.assert_array_equal(tab.b_error, np.asarray(cls.tableau.b_error, dtype=float))
-        # row sums of A are the stage times c (consistency of the tableau as read)
-        np.testing.assert_allclose(tab.a.sum(axis=1), np.asarray(cls.tableau.c, dtype=float), atol=1e-14)
-    pid = diffrax.PIDController(rtol=1e-8, atol=1e-10)
-    ctl = _lanes.StepControl.of(1e-8, 1e-10)
-    assert (ctl.safety, ctl.factormin, ctl.factormax, ctl.icoeff) == (pid.safety, pid.factormin, pid.factormax,
-                                                                     pid.icoeff)
 
 
 def test_batch_to_dict_and_status_counts(acrobot):

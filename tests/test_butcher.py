@@ -1,5 +1,6 @@
-"""The engines' Runge-Kutta coefficients are data (idapbc.sim._butcher): checked against diffrax's
-public tableaux, the exact Dormand-Prince rationals and the order conditions."""
+"""The C engine's Runge-Kutta coefficients and step control are data (idapbc.sim._butcher): checked
+against diffrax's public tableaux and ``PIDController`` defaults, the exact Dormand-Prince rationals
+and the order conditions."""
 
 from fractions import Fraction
 
@@ -19,6 +20,28 @@ def test_tableaux_are_diffrax_public_tableaux(name, cls):
         assert not tab.a[i, len(row):].any()
     np.testing.assert_array_equal(tab.b_error, np.asarray(ref.b_error, float))
     assert tab.error_order == cls().error_order(diffrax.ODETerm(lambda t, y, args: y))
+
+
+def test_tableau_rows_sum_to_diffrax_stage_times_and_tsit5_dense_output_ends_on_b_sol():
+    """Row sums of A are diffrax's stage times c; Tsit5's dense output at theta = 1 is the step's
+    own solution weights (diffrax's ``b_sol``), at theta = 0 the step start."""
+    for name, cls in (("tsit5", diffrax.Tsit5), ("dopri5", diffrax.Dopri5)):
+        np.testing.assert_allclose(_butcher.tableau(name).a.sum(axis=1), np.asarray(cls.tableau.c, float), atol=1e-14)
+    w = _butcher.tsit5_weights(np.array([0.0, 1.0]))
+    np.testing.assert_allclose(w[:, 0], 0.0, atol=1e-15)
+    np.testing.assert_allclose(w[:, 1], np.asarray(diffrax.Tsit5.tableau.b_sol, float), atol=1e-14)
+
+
+def test_step_control_is_diffrax_pid_controller_defaults():
+    """STEP_CONTROL (what the generated C integrator uses) is diffrax's public ``PIDController``
+    defaults: pure integral control (pcoeff = dcoeff = 0), no step bounds, the RMS norm."""
+    pid = diffrax.PIDController(rtol=1e-8, atol=1e-10)
+    ctl = _butcher.STEP_CONTROL
+    assert set(ctl) == {"safety", "factormin", "factormax", "icoeff"}
+    assert (ctl["safety"], ctl["factormin"], ctl["factormax"], ctl["icoeff"]) == \
+        (pid.safety, pid.factormin, pid.factormax, pid.icoeff)
+    assert pid.pcoeff == 0 and pid.dcoeff == 0
+    assert pid.dtmin is None and pid.dtmax is None and pid.norm.__name__ == "rms_norm"
 
 
 def test_dopri5_is_dormand_prince():

@@ -190,7 +190,7 @@ def test_every_simulate_option_is_documented_and_honoured(tmp_path):
     """As python-control's kwargs tests: every option has help, and changing it changes the run."""
     from idapbc.cli import build_parser
     from idapbc.cli import simulate as cmd
-    from idapbc.cli.options import scenario_from_args
+    from idapbc.cli.scenario_args import scenario_from_args
 
     parser = build_parser()
     checked = set()

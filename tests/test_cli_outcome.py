@@ -247,12 +247,13 @@ def test_sweep_tallies_verdicts(tmp_path, capsys):
 
 def test_plot_sweep_colours_basin_maps_by_verdict(tmp_path, monkeypatch):
     """With verdicts in the results, plot_sweep's basin map is the verdict map of every sample."""
-    import idapbc.runs.sweep as sw
+    import idapbc.runs.sweep_report as sw
     from idapbc.analysis.outcome import VERDICTS
     from idapbc.runs.scenario import Scenario
+    from idapbc.runs.sweep_spec import SweepSpec, parse_range
 
-    spec = sw.SweepSpec(Scenario("acrobot"), n=9, grid=True,
-                        x0_ranges=(sw.parse_range("q1=-1:1", "x"), sw.parse_range("q2=-1:1", "x")))
+    spec = SweepSpec(Scenario("acrobot"), n=9, grid=True,
+                     x0_ranges=(parse_range("q1=-1:1", "x"), parse_range("q2=-1:1", "x")))
     vals = spec.sample()
     codes = np.array([VERDICTS.index(v) for v in ["converged"] * 5 + ["diverging"] * 3 + ["settled_elsewhere"]])
     results = {"swept_q1": vals["q1"], "swept_q2": vals["q2"], "verdict": codes, "metric_converged": codes == 0}

@@ -15,8 +15,8 @@ import idapbc
 if hasattr(idapbc, "configure"):
     idapbc.configure()
 
-from idapbc.core.symbolic import numpy_function  # noqa: E402
-from idapbc.native.codegen import export_c  # noqa: E402
+from idapbc.control.compiled_law import export_c  # noqa: E402
+from idapbc.core.lambdify import numpy_function  # noqa: E402
 from zoo_controllers import zoo_controller
 
 CC = shutil.which("cc")

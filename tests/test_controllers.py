@@ -7,7 +7,7 @@ import sympy as sp
 from idapbc import CertificationError, GainError, ParametrisationError
 from idapbc.control.controllers import IDAPBC, AdaptiveFriction, AdaptivePotential, AdaptivePotentialST, make_controller
 from idapbc.control.controllers.parametrisation import linear_parametrisation
-from idapbc.core.symbolic import simplify_residual
+from idapbc.core.zerotest import simplify_residual
 
 
 def test_classical_certifies_symbolically(acrobot_design, disk_design):

@@ -44,7 +44,8 @@ def test_worker_task_matches_compute_chunk(tmp_path):
     from idapbc.cli import build_parser
     from idapbc.cli.options import ArgumentParser  # noqa: F401  (the parser below builds the args)
     from idapbc.cli.sweep import build_spec
-    from idapbc.runs.sweep import _WORKER_MEMO, compute_chunk, compute_chunk_task, sample_inputs, spec_from_dict
+    from idapbc.runs.sweep import _WORKER_MEMO, compute_chunk, compute_chunk_task
+    from idapbc.runs.sweep_spec import sample_inputs, spec_from_dict
 
     args = build_parser().parse_args(ARGS[:-2] + ["--out", str(tmp_path)])
     spec, ctx = build_spec(args)

@@ -5,7 +5,7 @@ import pytest
 import sympy as sp
 
 from idapbc import DesignError, IDAPBCDesign, MatchingError
-from idapbc.core.symbolic import simplify_residual
+from idapbc.core.zerotest import simplify_residual
 from idapbc.design.acrobot import PRINTED as ACRO_PRINTED
 from idapbc.design.acrobot import acrobot_design, printed_control_law, printed_grad_Vd
 from idapbc.design.disk_on_disk import printed_control_law as disk_printed_law

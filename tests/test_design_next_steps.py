@@ -326,7 +326,7 @@ def test_zoo_figure_units_one_quantity_per_axis_and_legend_below():
 def test_estimation_figure_units_and_mathtext(tmp_path, monkeypatch):
     import idapbc.analysis.plotting as plotting
     from idapbc.design.acrobot import acrobot_design
-    from idapbc.experiments import estimation
+    from idapbc.experiments import estimation_figures as estimation
 
     t = np.linspace(0, 1, 20)
     curves = [("drem (CE)", t, 2 * (1 - np.exp(-t)), t, "Delta"),

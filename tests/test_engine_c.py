@@ -2,7 +2,11 @@
 
 The C loop prints the same SymPy closed loop the JAX engine integrates and reproduces diffrax's
 step control, so every trajectory must take the same number of steps and agree to rounding
-(1e-9 here; measured ~1e-11).  The warm CLI path must not import JAX or SymPy.
+(1e-9 here, relative to the largest value; measured ~1e-11): with identical steps the two are the
+same discretisation, and 1e-9, a tenth of the default rtol 1e-8, is far above rounding and below
+what a different step sequence would give.  ``simulate``'s default engine is ``auto`` (C where a
+compiler is found, as in this module), so every JAX reference names ``engine="jax"``.  The warm
+CLI path must not import JAX or SymPy.
 """
 
 import contextlib
@@ -16,6 +20,7 @@ import numpy as np
 import pytest
 
 from cli_helpers import cache_dir_env
+from idapbc.core import cache
 from idapbc.native import toolchain
 from idapbc.runs import c_plan, c_sweep
 from idapbc.sim import engine_c
@@ -52,17 +57,18 @@ def test_simulate_matches_jax(acrobot):
 
     r = acrobot
     x0 = (3.14159, 0.0, 0.0, 0.0)
-    a = simulate(r.plant, r.controller, x0, 20.0)
+    a = simulate(r.plant, r.controller, x0, 20.0, engine="jax")  # the reference: diffrax (the default is auto: C)
     b = simulate(r.plant, r.controller, x0, 20.0, engine="c")
+    assert a.engine == "jax" and b.engine in ("c", "c-simd4", "c-simd8")
     assert a.status == b.status and a.steps == b.steps and a.t_final == b.t_final
     for name in ("t", "y", "u", "H", "Hd"):
         _close(getattr(a, name), getattr(b, name))
     assert a.to_dict().keys() == b.to_dict().keys()
 
 
-def test_batch_matches_lanes_adaptive_and_statuses(cache_dir):
+def test_batch_matches_jax_adaptive_and_statuses(cache_dir):
     """An adaptive controller (xi states, theta) with swept friction, plus trajectories stopped by
-    the divergence bound: statuses, steps, end states and outputs as the lane engine."""
+    the divergence bound: statuses, steps, end states and outputs as the JAX engine (vmapped diffrax)."""
     from idapbc.runs.scenario import Scenario
     from idapbc.sim.batch import simulate_batch
 
@@ -72,8 +78,9 @@ def test_batch_matches_lanes_adaptive_and_statuses(cache_dir):
     x0 = np.zeros((N, 4))
     x0[:, 0] = rng.uniform(-2, 2, N)
     kw = dict(param_values={"friction": rng.uniform(0, 3, N)}, solver="dopri5", samples=21, divergence=3.0)
-    a = simulate_batch(r.plant, r.controller, x0, 5.0, **kw)
+    a = simulate_batch(r.plant, r.controller, x0, 5.0, engine="jax", **kw)
     b = simulate_batch(r.plant, r.controller, x0, 5.0, engine="c", **kw)
+    assert a.engine == "jax" and b.engine in ("c", "c-simd4", "c-simd8")
     assert len(set(a.codes.tolist())) > 1  # some diverged (|y| > 3), some did not
     np.testing.assert_array_equal(a.codes, b.codes)
     np.testing.assert_array_equal(a.steps, b.steps)
@@ -115,14 +122,21 @@ def test_unsupported_is_one_line_error(acrobot):
 
 
 def test_no_compiler_falls_back_with_a_note(acrobot, monkeypatch, capsys):
+    """Without a compiler ``engine="c"`` runs JAX after a one-line note, ``auto`` (the default) quietly."""
+    from idapbc.core._memo import Memo
     from idapbc.sim.runner import simulate
 
-    monkeypatch.setattr(engine_c, "compiler", lambda: None)
-    monkeypatch.setattr(engine_c, "_loops", {})
-    a = simulate(acrobot.plant, acrobot.controller, (3.14159, 0, 0, 0), 20.0)
+    monkeypatch.setenv("CC", "/nonexistent/cc")  # toolchain.compiler() finds none
+    monkeypatch.setattr(engine_c, "_loops", Memo())  # no library loaded earlier in this process
+    a = simulate(acrobot.plant, acrobot.controller, (3.14159, 0, 0, 0), 20.0, engine="jax")
+    auto = simulate(acrobot.plant, acrobot.controller, (3.14159, 0, 0, 0), 20.0)
+    assert "note:" not in capsys.readouterr().err
     b = simulate(acrobot.plant, acrobot.controller, (3.14159, 0, 0, 0), 20.0, engine="c")
-    assert "C engine unavailable" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "C engine unavailable" in err
+    assert a.engine == auto.engine == b.engine == "jax"
     np.testing.assert_array_equal(a.y, b.y)  # the JAX engine ran
+    np.testing.assert_array_equal(a.y, auto.y)
 
 
 def test_damaged_library_is_rebuilt(acrobot, monkeypatch):
@@ -130,7 +144,7 @@ def test_damaged_library_is_rebuilt(acrobot, monkeypatch):
     loop = engine_c.generate(acrobot.plant, acrobot.controller)
     toolchain._LIBS.clear()
     loop.library()
-    index = engine_c.cache.load("clib-index", engine_c.cache.key_of(
+    index = cache.load("clib-index", cache.key_of(
         "clib-index", engine_c.hashlib.sha256(loop.source.encode()).hexdigest()))
     assert index[0]
     path = index[1]["path"]
@@ -139,14 +153,14 @@ def test_damaged_library_is_rebuilt(acrobot, monkeypatch):
     with open(path + ".new", "wb") as fh:  # a new file: this process keeps its mapped copy intact
         fh.write(data)
     os.replace(path + ".new", path)
-    assert engine_c.cache.file_sha256(path) != index[1]["sha256"]
+    assert cache.file_sha256(path) != index[1]["sha256"]
     toolchain._LIBS.clear()
     fresh = engine_c.CLoop(**{k: v for k, v in loop.__dict__.items() if k != "_lib"})
     out = fresh.rhs(np.array([[0.3, 0.1, 0.0, 0.0]]))
     assert np.all(np.isfinite(out))
-    index2 = engine_c.cache.load("clib-index", engine_c.cache.key_of(
+    index2 = cache.load("clib-index", cache.key_of(
         "clib-index", engine_c.hashlib.sha256(loop.source.encode()).hexdigest()))
-    assert engine_c.cache.file_sha256(index2[1]["path"]) == index2[1]["sha256"]
+    assert cache.file_sha256(index2[1]["path"]) == index2[1]["sha256"]
 
 
 def _cli(cache_dir, args):
@@ -176,7 +190,7 @@ def test_warm_cli_imports_no_jax_and_matches_jax_engine(cache_dir):
     with contextlib.redirect_stdout(buf):
         assert main([*CMD, *other, "--engine", "jax"]) == 0
     a, b = json.loads(buf.getvalue()), json.loads(out_warm)
-    label = c_plan.cli_plan(__import__("idapbc.runs.scenario").scenario.Scenario("acrobot", controller="ida-pbc")).loop.engine_label
+    label = c_plan.cli_plan(__import__("idapbc.runs.scenario").runs.scenario.Scenario("acrobot", controller="ida-pbc")).loop.engine_label
     assert label in ("c", "c-simd4", "c-simd8")
     assert (a.pop("engine"), b.pop("engine")) == ("jax", label)  # the engine that ran is recorded (c-simdW: SIMD)
     assert "engine_fallback" not in a and "engine_fallback" not in b
@@ -266,7 +280,7 @@ def test_pipelined_chunks_equal_one_at_a_time(cache_dir, block_rows):
     blocks of 3, 3 and 1, finished apart and joined) gives each chunk's arrays bit for bit as
     compute_chunk alone does."""
     from idapbc.runs.scenario import Scenario
-    from idapbc.runs.sweep import SweepSpec, parse_range, sample_inputs
+    from idapbc.runs.sweep_spec import SweepSpec, parse_range, sample_inputs
 
     plan = c_plan.cli_plan(Scenario("acrobot", controller="ida-pbc", t1=4.0, samples=21), varying=["friction"])
     spec = SweepSpec(plan.scenario, n=20, chunk_size=7, params=(parse_range("friction=0:4", "p"),), engine="c")

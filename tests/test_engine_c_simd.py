@@ -226,8 +226,10 @@ def test_zoo_agrees_with_scalar_and_jax(cache_dir):
             tol = 10 * opts.rtol
             assert np.all(np.abs(a["y_end"][ok] - b["y_end"][ok]) <= tol * np.maximum(1, np.abs(b["y_end"][ok]))), \
                 f"{name}/{c}"
+            # diffrax's result: engine="jax" by name (simulate's default, auto, would run the C engine)
             j = simulate(r.plant, r.controller, r.x0, float(r.t1), xi0=r.xi0, solver=solver, rtol=o["rtol"],
-                         atol=o["atol"], samples=51, max_steps=o["max_steps"], divergence=o["divergence"])
+                         atol=o["atol"], samples=51, max_steps=o["max_steps"], divergence=o["divergence"],
+                         engine="jax")
             assert int(a["code"][0]) == 0 or j.status.name != "SUCCESS"
             if int(a["code"][0]) == 0:
                 xj = np.concatenate([np.asarray(j.y)[-1]])

@@ -39,3 +39,34 @@ def test_cc_that_is_not_an_executable_is_never_replaced_silently(monkeypatch):
     assert toolchain.compiler() is None and "without flags" in toolchain.compiler_problem()
     monkeypatch.setenv("CC", "/nonexistent/cc")
     assert toolchain.compiler() is None and "/nonexistent/cc" in toolchain.compiler_problem()
+
+
+def test_one_engine_vocabulary():
+    """simulate, simulate_batch and the CLI's --engine name the same engines, default auto."""
+    import inspect
+
+    from idapbc.cli.options import ENGINE_CHOICES
+    from idapbc.sim.batch import simulate_batch
+    from idapbc.sim.runner import ENGINES, simulate
+
+    assert set(ENGINES) == set(ENGINE_CHOICES) == {"auto", "jax", "c"}
+    for fn in (simulate, simulate_batch):
+        assert inspect.signature(fn).parameters["engine"].default == "auto", fn.__name__
+
+
+def test_library_simulate_default_is_auto(monkeypatch, capsys):
+    """``simulate()`` without ``engine``: C where a compiler is found (recorded in Solution.engine),
+    JAX without one, quietly; the two agree as the CLI's outputs do above."""
+    import numpy as np
+
+    from idapbc.runs.scenario import Scenario
+    from idapbc.sim.runner import simulate
+
+    r = Scenario(system="acrobot", controller="ida-pbc", t1=5.0).realise()
+    with_c = simulate(r.plant, r.controller, r.x0, 5.0) if compiler() is not None else None
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    without = simulate(r.plant, r.controller, r.x0, 5.0)
+    assert without.engine == "jax" and "note:" not in capsys.readouterr().err
+    if with_c is not None:
+        assert with_c.engine in ("c", "c-simd4", "c-simd8") and with_c.status == without.status
+        np.testing.assert_allclose(with_c.x[-1], without.x[-1], rtol=1e-7, atol=1e-9)

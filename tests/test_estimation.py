@@ -14,9 +14,11 @@ if hasattr(idapbc, "configure"):
     idapbc.configure()
 jax.config.update("jax_enable_x64", True)
 
-from idapbc.control.controllers.estimated import ESTIMATOR_GAINS, EstimatedController, make_estimated_controller  # noqa: E402
+from idapbc.control.controllers.estimated import EstimatedController  # noqa: E402
+from idapbc.control.controllers.estimated_gains import ESTIMATOR_GAINS, make_estimated_controller  # noqa: E402
 from idapbc.control.estimation import NoiseModel, build_regression  # noqa: E402
-from idapbc.core.symbolic import Matrix, numpy_function  # noqa: E402
+from idapbc.core.lambdify import numpy_function  # noqa: E402
+from idapbc.core.symbolic import Matrix  # noqa: E402
 from idapbc.design.acrobot import acrobot_design  # noqa: E402
 from idapbc.design.disk_on_disk import disk_on_disk_design  # noqa: E402
 from idapbc.errors import CertificationError, GainError, ParameterError  # noqa: E402
@@ -263,7 +265,7 @@ def test_cli_noise_gains_build_the_noise_model(acro):
 def test_states_claim_is_judged_against_the_known_friction_loop():
     """The Acrobot's 'states converged' claim row: its verdict is the default estimator's outcome,
     and its text carries the known-friction reference (the paper's gains without estimation)."""
-    from idapbc.experiments.estimation import _states_claim
+    from idapbc.experiments.estimation_claims import _states_claim
 
     def row(name, verdict, err):
         return {"estimator": name, "outcome": verdict, "final_state_error": err, "settled_from": None,
@@ -281,7 +283,7 @@ def test_acrobot_known_friction_loop_is_itself_not_settled_at_20s(acro):
     """Issue 12 done-when 1 asks for the outcome 'converged' at t1 = 20 s.  With the friction known
     (Prop. 1's law, r_hat = r from t = 0) the paper's gains leave the Acrobot at |q - q_e| > 0.01 at
     20 s; the DREM-driven loop ends within 10% of that error (the estimator's transient costs little)."""
-    from idapbc.experiments.estimation import R_TRUE, _references, _row, _run
+    from idapbc.experiments.estimation_runs import R_TRUE, _references, _row, _run
 
     plant = Plant.of(acro.system, friction=R_TRUE)
     refs = _references(acro, plant, X0_ACRO, 20.0, R_TRUE, acro.q_e, acro.system.angles, 201)
@@ -299,7 +301,7 @@ def test_acrobot_known_friction_loop_is_itself_not_settled_at_20s(acro):
 def test_noise_level_study_without_noise_is_exact():
     """experiments.estimation.noise_levels: with sigma = 0 the noise signal is identically zero, the
     floor falls back to the default eps, and the finite-time DREM estimate is exact for every seed."""
-    from idapbc.experiments.estimation import noise_levels
+    from idapbc.experiments.estimation_noise import noise_levels
 
     (r,) = noise_levels(sigmas=(0.0,), seeds=(0, 1), lams=(5.0,), t1=4.0, samples=41, extra=())
     assert r["eps"] == 1e-6 and len(r["rel_final"]) == 2
@@ -430,7 +432,7 @@ def test_q_momentum_cuts_the_noise_induced_spread(disk):
 def test_noise_and_longer_horizon_claim_rows_state_their_sizes():
     """The claims rows of the noise settings and noise_levels name the noise RMS (and the filter); the
     longer-horizon row is judged on the settle times against the known-friction loop, not on a typed number."""
-    from idapbc.experiments.estimation import _long_horizon_claim, _noise_level_row, _noise_row
+    from idapbc.experiments.estimation_claims import _long_horizon_claim, _noise_level_row, _noise_row
 
     v = {"sigma_q": 1e-3, "sigma_p": 2e-3, "filter_order": 2, "q_momentum": True, "relative_bias": -0.003,
          "spread_std": 0.0002, "seeds": [0, 1]}

@@ -33,7 +33,7 @@ def _final_state_error(out):
 
 def test_registry_schema_matches_the_estimated_controller():
     """The CLI's schema (registry) and the controller's ESTIMATOR_GAINS agree on names and defaults."""
-    from idapbc.control.controllers.estimated import ESTIMATOR_GAINS
+    from idapbc.control.controllers.estimated_gains import ESTIMATOR_GAINS
     from idapbc.core import registry
 
     entries = registry.estimators()

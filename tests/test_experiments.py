@@ -9,7 +9,8 @@ def test_cases_are_scenarios(acrobot_design, disk_design):
     """Each case built from registered parts is a Scenario that realises to the same run."""
     import sympy as sp
 
-    from idapbc.experiments import acrobot, disk_on_disk
+    from idapbc.experiments import acrobot
+    from idapbc.experiments import disk_on_disk_runs as disk_on_disk
     from idapbc.experiments.common import Case
     from idapbc.model.systems.plant import Plant
 

@@ -93,7 +93,7 @@ def _forbid_build(monkeypatch):
     def refuse(*a, **k):
         raise AssertionError("a warm run rebuilt its plan")
 
-    monkeypatch.setattr(exported, "build_plan", refuse)
+    monkeypatch.setattr(jax_plan, "build_plan", refuse)
 
 
 def test_cold_and_warm_runs_are_bit_identical_to_the_traced_path(traced, monkeypatch):
@@ -198,7 +198,7 @@ def test_key_covers_options_and_versions_but_not_the_initial_state(monkeypatch):
     monkeypatch.setattr(jax, "__version__", "0.0.0")
     assert key(x0=(3.0, 0.1, 0, 0), t1=3.0) != base
     monkeypatch.undo()
-    monkeypatch.setattr(exported, "eqx_on_error", lambda: "off")
+    monkeypatch.setattr(jax_plan, "eqx_on_error", lambda: "off")
     assert key(x0=(3.0, 0.1, 0, 0), t1=3.0) != base
 
 
@@ -258,7 +258,7 @@ def test_stored_numpy_code_computes_what_lambdify_computes(acrobot_design):
     """The monitor's claimed dissipation and R, stored as generated source, pickled and rebuilt
     without SymPy, agree bit for bit with a fresh lambdification on random states."""
     from idapbc.control.controllers import make_controller
-    from idapbc.core.symbolic import numpy_function
+    from idapbc.core.lambdify import numpy_function
 
     ctrl = make_controller("ida-pbc", acrobot_design)
     pch, sub = ctrl.closed_loop(), ctrl.subs()
@@ -296,7 +296,8 @@ def test_warm_process_imports_neither_sympy_nor_diffrax(traced, cache_dir, monke
 def _simulate_all(ctrl, plant, x0s):
     from idapbc.sim.runner import simulate
 
-    return [simulate(plant, ctrl, x0, 2.0) for x0 in x0s]
+    # engine="jax": the exported programs are the JAX engine's (simulate's default, auto, runs C where it can)
+    return [simulate(plant, ctrl, x0, 2.0, engine="jax") for x0 in x0s]
 
 
 def _same(a, b):

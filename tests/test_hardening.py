@@ -60,16 +60,9 @@ def _string_entry_points(acrobot_design):
     """(label, callable taking a payload string) for every string-accepting position."""
     from idapbc.control.controllers import AdaptiveFriction, AdaptivePotential, make_controller
     from idapbc.control.controllers.gains import psi1_matrix
-    from idapbc.core.symbolic import (
-        as_expr,
-        as_matrix,
-        gradient,
-        hessian,
-        jacobian,
-        jax_function,
-        numpy_function,
-        simplify_residual,
-    )
+    from idapbc.core.lambdify import jax_function, numpy_function
+    from idapbc.core.symbolic import as_expr, as_matrix, gradient, hessian, jacobian
+    from idapbc.core.zerotest import simplify_residual
 
     toy = _toy()
     d = acrobot_design
@@ -362,7 +355,7 @@ def test_scalar_friction_applies_to_every_input_of_a_two_input_plant():
 
 
 def test_internal_symbols_cannot_collide():
-    from idapbc.core.symbolic import simplify_residual
+    from idapbc.core.zerotest import simplify_residual
 
     plant = Plant.of(_toy())
     u1 = sp.Symbol("u1", real=True)
@@ -469,7 +462,7 @@ def test_psi1_not_psd_in_a_small_region_is_refused():
 
 def test_certification_refines_the_smallest_eigenvalue_between_samples():
     from idapbc.control.controllers.base import refine_min_eigenvalue
-    from idapbc.core.symbolic import numpy_function
+    from idapbc.core.lambdify import numpy_function
 
     # A 1x1 "R" in (q1, q2; theta) negative only near q = (0.5, -1.1); start from a sample nearby.
     fn = numpy_function([(Q1, Q2), ()], sp.Matrix([[_bump(Q1, Q2)]]))
@@ -495,7 +488,7 @@ def test_adaptive_friction_certification_still_passes(acrobot_design):
 
 def test_zero_test_over_budget_falls_back_to_a_numeric_certificate():
     from idapbc.core import defaults
-    from idapbc.core.symbolic import simplify_residual
+    from idapbc.core.zerotest import simplify_residual
 
     a = sp.Symbol("a", positive=True)
     big = sp.Mul(*[sp.sin(Q1) + sp.cos(Q2) + a * k for k in range(1, 8)])
@@ -528,7 +521,7 @@ def _dense(n):
 
 
 def test_dense_inertia_inverse_is_exact_or_refused_within_budget():
-    from idapbc.core.symbolic import simplify_residual
+    from idapbc.core.zerotest import simplify_residual
     from idapbc.errors import BudgetError
 
     s4 = _dense(4)  # trigsimp of det M is skipped above SYMBOLIC_SIMPLIFY_OPS (it took 47 s)

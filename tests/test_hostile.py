@@ -113,7 +113,8 @@ def test_damaged_chunks_are_recomputed_with_a_warning(base, tmp_path, capsys):
 
 def test_damaged_chunk_is_an_error_not_a_traceback_when_loading(base, tmp_path):
     from idapbc.errors import SweepError
-    from idapbc.runs.sweep import SweepSpec, load_results, parse_range
+    from idapbc.runs.sweep_spec import SweepSpec, parse_range
+    from idapbc.runs.sweep_store import load_results
 
     out = tmp_path / "copy"
     shutil.copytree(base["out"], out)
@@ -130,7 +131,7 @@ def test_damaged_chunk_is_an_error_not_a_traceback_when_loading(base, tmp_path):
 def test_concurrent_sweeps_are_refused(base, tmp_path, capsys):
     out = tmp_path / "busy"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys\nfrom idapbc.runs.sweep import sweep_lock\nwith sweep_lock(sys.argv[1]):\n"
+        [sys.executable, "-c", "import sys\nfrom idapbc.runs.sweep_store import sweep_lock\nwith sweep_lock(sys.argv[1]):\n"
          "    print('locked', flush=True)\n    sys.stdin.read()\n", str(out)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=SRC))
     try:
@@ -142,7 +143,7 @@ def test_concurrent_sweeps_are_refused(base, tmp_path, capsys):
     finally:
         holder.stdin.close()
         holder.wait(timeout=60)
-    from idapbc.runs.sweep import sweep_lock
+    from idapbc.runs.sweep_store import sweep_lock
 
     with sweep_lock(str(out)):  # released when its holder ends
         pass
@@ -284,9 +285,9 @@ TWO_QE = TWO.replace(
 def test_exp_tower_constant_is_refused_not_evaluated_for_ever():
     import sympy as sp
 
-    from idapbc.core.symbolic import NumericBudget, numeric_value
+    from idapbc.core.bounded_eval import numeric_value
     from idapbc.design.modelfile import loads_model
-    from idapbc.errors import ModelFileError
+    from idapbc.errors import ModelFileError, NumericBudget
 
     with pytest.raises(ModelFileError, match=r"q_e, entry 1: .*does not evaluate to a finite real number.*exp\(exp") as info:
         loads_model(TWO_QE)  # sp.N of it never returned

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 import idapbc.model.modelfile as modelfile
 from idapbc import cli
-from idapbc.core.symbolic import numpy_function
+from idapbc.core.lambdify import numpy_function
 from idapbc.design.acrobot import acrobot_design
 from idapbc.design.modelfile import load_model, loads_model
 from idapbc.errors import DimensionError, ModelFileError
@@ -569,27 +569,32 @@ def test_parse_expression_never_runs_code(monkeypatch):
 
 
 def test_module_has_no_code_paths_from_text():
-    """No eval/exec/compile/sympify/parse_expr/S(...) calls in modelfile.py; its only use of
-    the ast module is ast.parse(..., mode="eval"), which builds a tree and runs nothing."""
-    tree = ast.parse(inspect.getsource(modelfile))
+    """No eval/exec/compile/sympify/parse_expr/S(...) calls in the modules that read model files; their
+    only use of the ast module is one ast.parse(..., mode="eval"), which builds a tree and runs nothing."""
+    from idapbc.design import modelfile as design_modelfile
+    from idapbc.model import expressions, tomlfields
+
     banned_calls = {"eval", "exec", "compile", "__import__", "sympify", "parse_expr", "S", "lambdify",
                     "literal_eval", "import_module"}
     parses = 0
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Call):
-            func = node.func
-            name = func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else None
-            owner = func.value.id if isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name) else None
-            if name == "compile" and owner == "re":
-                continue  # regular expressions, compiled from constants
-            assert name not in banned_calls, f"modelfile.py calls {name} at line {node.lineno}"
-            if owner == "ast":
-                assert name == "parse" and [(k.arg, getattr(k.value, "value", None)) for k in node.keywords] == [
-                    ("mode", "eval")], f"modelfile.py calls ast.{name} at line {node.lineno}"
-                parses += 1
-        if isinstance(node, (ast.Import, ast.ImportFrom)):
-            mods = [a.name for a in node.names] + ([node.module] if isinstance(node, ast.ImportFrom) else [])
-            assert not {"sympy.parsing", "sympy.parsing.sympy_parser", "importlib", "builtins"} & set(mods)
+    for module in (modelfile, expressions, tomlfields, design_modelfile):
+        where = module.__name__
+        tree = ast.parse(inspect.getsource(module))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call):
+                func = node.func
+                name = func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else None
+                owner = func.value.id if isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name) else None
+                if name == "compile" and owner == "re":
+                    continue  # regular expressions, compiled from constants
+                assert name not in banned_calls, f"{where} calls {name} at line {node.lineno}"
+                if owner == "ast":
+                    assert name == "parse" and [(k.arg, getattr(k.value, "value", None)) for k in node.keywords] == [
+                        ("mode", "eval")], f"{where} calls ast.{name} at line {node.lineno}"
+                    parses += 1
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                mods = [a.name for a in node.names] + ([node.module] if isinstance(node, ast.ImportFrom) else [])
+                assert not {"sympy.parsing", "sympy.parsing.sympy_parser", "importlib", "builtins"} & set(mods)
     assert parses == 1
 
 

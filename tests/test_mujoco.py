@@ -17,7 +17,8 @@ if hasattr(idapbc, "configure"):
     idapbc.configure()
 
 from idapbc.errors import ModelError  # noqa: E402
-from idapbc.model.plants.mujoco import as_acrobot, compare_with_mujoco, load_mjcf, simulate_mujoco  # noqa: E402
+from idapbc.model.plants.mujoco import as_acrobot, compare_with_mujoco, load_mjcf  # noqa: E402
+from idapbc.model.plants.mujoco_sim import simulate_mujoco  # noqa: E402
 
 SUITE_ACROBOT = os.path.join(os.path.dirname(dm_control.__file__), "suite", "acrobot.xml")
 
@@ -82,7 +83,7 @@ def test_suite_acrobot_matches_mujoco_and_the_lagrangian():
 def test_cartpole_matches_mujoco_and_open_loop_dynamics():
     from scipy.integrate import solve_ivp
 
-    from idapbc.core.symbolic import numpy_function
+    from idapbc.core.lambdify import numpy_function
 
     mm = load_mjcf(CARTPOLE)
     chk = compare_with_mujoco(mm, samples=40, seed=2)

@@ -61,7 +61,7 @@ def test_momentum_is_M_qdot(backend):
     ctrl = zoo_controller("acrobot", "ida-pbc")
     f = ctrl.numeric(backend)
     s = ctrl.system
-    from idapbc.core.symbolic import numpy_function
+    from idapbc.core.lambdify import numpy_function
 
     Mf = numpy_function([s.q], s.M.subs(ctrl.subs()))
     rng = np.random.default_rng(3)

@@ -12,7 +12,8 @@ if hasattr(idapbc, "configure"):
     idapbc.configure()
 
 from idapbc import Plant, simulate
-from idapbc.analysis.outcome import VERDICTS, classify, classify_batch, outcome_for, slowest_mode  # noqa: E402
+from idapbc.analysis.outcome import VERDICTS, classify, classify_batch, outcome_for  # noqa: E402
+from idapbc.analysis.outcome_evidence import slowest_mode  # noqa: E402
 from idapbc.control.controllers import make_controller  # noqa: E402
 from idapbc.core.defaults import CONVERGENCE_TOL  # noqa: E402
 from idapbc.runs import zoo  # noqa: E402
@@ -155,7 +156,7 @@ def test_disk_ida_pbc_with_friction_diverges_and_monitor_flags_it():
     assert not mon["certificate_holds"] and mon["message"].startswith("certificate violated from t =")
     assert mon["storage_max_rise"] > 100 * sol.Hd[0]
     assert any("does not hold" in n for n in mon["notes"])
-    from idapbc.analysis.outcome import run_summary
+    from idapbc.analysis.summary import run_summary
 
     summ = run_summary(sol, ctrl, plant)
     json.dumps(summ, allow_nan=False)

@@ -10,7 +10,8 @@ import idapbc
 from idapbc import DesignError, simulate
 from idapbc.control.controllers.classical import IDAPBC
 from idapbc.core import defaults as D
-from idapbc.core.symbolic import hessian, simplify_residual
+from idapbc.core.symbolic import hessian
+from idapbc.core.zerotest import simplify_residual
 from idapbc.design import pendubot as P
 from idapbc.model.systems.pendubot import pendubot
 

@@ -100,7 +100,7 @@ def test_json_output_reruns_bit_identically(tmp_path, capsys):
     assert a.tobytes() == b.tobytes()
     # a flag overrides a field of the scenario file, the others stay
     from idapbc.cli import build_parser
-    from idapbc.cli.options import scenario_from_args
+    from idapbc.cli.scenario_args import scenario_from_args
 
     args = build_parser().parse_args(["simulate", "--scenario", str(path), "--t1", "1"])
     sc = scenario_from_args(args)
@@ -197,12 +197,12 @@ def test_import_changes_no_global_state():
 import matplotlib, jax
 backend = dict.__getitem__(matplotlib.rcParams, "backend")
 devices = jax.config.jax_num_cpu_devices
-import idapbc, idapbc.analysis.plotting, idapbc.simulate, idapbc.sim.batch, idapbc.experiments.report
+import idapbc, idapbc.analysis.plotting, idapbc.sim.runner, idapbc.sim.batch, idapbc.experiments.report
 assert not jax.config.jax_enable_x64, "x64 turned on at import"
 assert jax.config.jax_num_cpu_devices == devices, "cpu devices changed at import"
 assert dict.__getitem__(matplotlib.rcParams, "backend") == backend, "backend changed at import"
 assert "matplotlib.pyplot" not in __import__("sys").modules, "pyplot imported"
-from idapbc import simulate  # the function, although the submodule idapbc.simulate is loaded
+from idapbc import simulate  # the function
 assert callable(simulate) and simulate.__module__ == "idapbc.sim.runner", simulate
 print("ok")
 """

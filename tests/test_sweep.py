@@ -15,7 +15,8 @@ from idapbc.cli import main
 from idapbc.errors import SweepError
 from idapbc.runs import zoo
 from idapbc.runs.scenario import Scenario
-from idapbc.runs.sweep import SweepSpec, parse_range, prepare_directory
+from idapbc.runs.sweep_spec import SweepSpec, parse_range
+from idapbc.runs.sweep_store import prepare_directory
 
 BASE = ["sweep", "acrobot", "--controller", "ida-pbc", "--t1", "5", "--no-progress", "--no-cache"]
 
@@ -213,7 +214,7 @@ def test_sweep_figure_cells_are_exact_on_a_grid_and_mix_by_count():
 def test_large_sweep_figure_is_written_as_png_and_pdf(tmp_path):
     from idapbc.analysis import plotting
     from idapbc.analysis.outcome import VERDICTS
-    from idapbc.runs.sweep import plot_outcome_vs
+    from idapbc.runs.sweep_report import plot_outcome_vs
 
     rng = np.random.default_rng(1)
     n = plotting.DENSITY_MIN + 500

@@ -5,7 +5,9 @@ import pytest
 import sympy as sp
 
 from idapbc import MechanicalSystem, ModelError, Parameter, ParameterError, Plant
-from idapbc.core.symbolic import gradient, jax_function, numpy_function, simplify_residual
+from idapbc.core.lambdify import jax_function, numpy_function
+from idapbc.core.symbolic import gradient
+from idapbc.core.zerotest import simplify_residual
 from idapbc.errors import DimensionError, ExpressionTypeError
 from idapbc.model.systems.acrobot import acrobot
 from idapbc.model.systems.disk_on_disk import disk_on_disk, disk_on_disk_inertia_from_lagrangian

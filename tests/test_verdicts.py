@@ -115,7 +115,7 @@ def _small_starts(q_e, rng, count=5):
     ("disk-on-disk", 0.01, 20.0, False),  # linearly unstable: spectral abscissa +0.092
 ])
 def test_small_starts_never_converge_when_the_error_grew(name, friction, t1, stable):
-    from idapbc.analysis.outcome import equilibrium_eigs, slowest_mode, unstable_mode
+    from idapbc.analysis.outcome_evidence import equilibrium_eigs, slowest_mode, unstable_mode
 
     design, ctrl, plant = _loop(name, friction)
     assert unstable_mode(slowest_mode(equilibrium_eigs(ctrl, plant))) is (not stable)

@@ -15,7 +15,8 @@ from idapbc.control.controllers.adaptive_friction import AdaptiveFriction
 from idapbc.control.controllers.adaptive_potential import AdaptivePotential
 from idapbc.control.controllers.adaptive_potential_st import AdaptivePotentialST
 from idapbc.control.controllers.classical import IDAPBC
-from idapbc.core.symbolic import gradient, simplify_residual
+from idapbc.core.symbolic import gradient
+from idapbc.core.zerotest import simplify_residual
 from idapbc.design.vtol import ZOO_INFO, vtol_design
 from idapbc.model.systems.vtol import vtol
 

@@ -9,7 +9,7 @@ from cli_helpers import run as _cli
 from idapbc import DesignError, IDAPBCDesign, ModelError, ParameterError, Plant, simulate
 from idapbc.control.controllers.adaptive_friction import AdaptiveFriction
 from idapbc.control.controllers.classical import IDAPBC
-from idapbc.core.symbolic import simplify_residual
+from idapbc.core.zerotest import simplify_residual
 from idapbc.design.acrobot import acrobot_design
 from idapbc.design.inertia_wheel import ZOO_INFO as IWP_INFO
 from idapbc.design.inertia_wheel import inertia_wheel_design

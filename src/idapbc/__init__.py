@@ -45,7 +45,7 @@ _LAZY = {
     "AdaptivePotentialST": "idapbc.control.controllers.adaptive_potential_st",
     "simulate": "idapbc.sim.runner", "Solution": "idapbc.sim.solution", "Status": "idapbc.sim.results",
     "SolverOptions": "idapbc.sim.solution", "simulate_batch": "idapbc.sim.batch",
-    "BatchSolution": "idapbc.sim.solution", "Scenario": "idapbc.runs.scenario", "run_sweep": "idapbc.runs.sweep", "SweepSpec": "idapbc.runs.sweep",
+    "BatchSolution": "idapbc.sim.solution", "Scenario": "idapbc.runs.scenario", "run_sweep": "idapbc.runs.sweep", "SweepSpec": "idapbc.runs.sweep_spec",
     "register_controller": "idapbc.core.registry", "register_system": "idapbc.core.registry",
     "register_estimator": "idapbc.core.registry",
     "acrobot_design": "idapbc.design.acrobot", "disk_on_disk_design": "idapbc.design.disk_on_disk",

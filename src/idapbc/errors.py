@@ -127,3 +127,16 @@ class ReproduceError(IDAPBCError):
 class UntrustedFile(IDAPBCError, OSError):
     """A cache file that is not a regular file owned by this user (or is too long, or sits in a
     directory that other users can write)."""
+
+
+class FileRefused(IDAPBCError, OSError):
+    """:func:`read_regular` refused a file: ``kind`` is ``not_regular``, ``owner`` or ``too_long``
+    (``size``: its length, when known)."""
+
+    def __init__(self, kind: str, size: int | None = None):
+        super().__init__(kind)
+        self.kind, self.size = kind, size
+
+
+class NumericBudget(IDAPBCError):
+    """Internal: :func:`numeric_value` refuses an expression; ``str()`` says why (one line)."""

@@ -8,7 +8,7 @@ hence ``dH_z/dt = -grad H_z^T R grad H_z`` (eqs. 11, 27, 51).  Along a sampled t
   storage (``jax.grad``) and the actual closed-loop field of *this* plant (friction and true
   parameters included), and a finite-difference check from the sampled storage;
 * the claimed dissipation ``-grad H^T R grad H`` (:attr:`ClosedLoopPCH.dissipation`, compiled
-  with :func:`idapbc.core.symbolic.numpy_function`, true theta);
+  with :func:`idapbc.core.lambdify.numpy_function`, true theta);
 * the largest increase of the storage (rise above its running minimum) and the smallest
   eigenvalue of sym(R) along the run, per block (the z3 block of Prop. 3 is
   ``Gamma Psi4 Gamma``);
@@ -51,7 +51,7 @@ def _claimed_functions(controller):
 
 
 def _build_claimed(controller):
-    from idapbc.core.symbolic import numpy_function
+    from idapbc.core.lambdify import numpy_function
 
     pch = controller.closed_loop()
     sub = controller.subs()

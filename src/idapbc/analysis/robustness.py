@@ -6,7 +6,7 @@ or SymPy's symbolic Jacobian, or central finite differences of an independent Nu
 for cross-checks).  ``xi_e`` is the true value of the estimated parameters (the designed
 equilibrium of the adaptive controllers; any estimate at rest is an equilibrium there too, so
 their linearisations have structural zero eigenvalues, which are excluded; see
-:func:`idapbc.analysis.outcome.slowest_mode`).  :func:`robustness` scans a plant parameter over
+:func:`idapbc.analysis.outcome_evidence.slowest_mode`).  :func:`robustness` scans a plant parameter over
 [lo, hi], bisects on the largest real part of the non-structural eigenvalues for the first
 value where it becomes positive (stability lost), and confirms with short simulations on each
 side of it.  Paper §1: "friction can destroy the stability of IDA-PBC".

@@ -1,6 +1,8 @@
 """idapbc: verified IDA-PBC and adaptive IDA-PBC for underactuated mechanical systems.
 
-One module per command; the options they share are declared once in :mod:`.options`.
+One module per command (with a few helper modules: argument parsing, the scenario from the
+arguments, the design command's TOML and simulation table); the options they share are declared
+once in :mod:`.options`.
 ``idapbc --help``, ``--version`` and argument errors import neither JAX, SymPy nor matplotlib
 (commands import them when they run).  Every command calls :func:`idapbc.configure` first.
 

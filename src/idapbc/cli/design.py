@@ -52,6 +52,8 @@ method's own, the last saying what would make a design possible.
 
 from __future__ import annotations
 
+from idapbc.cli.design_simulation import simulation_table
+from idapbc.cli.design_toml import _mjcf_model, _toml_keys, design_table
 from idapbc.cli.options import HelpFormatter, Option, add_options
 
 GAIN_NAMES = ("k_z", "kv")
@@ -59,9 +61,6 @@ ACOSTA_GAINS = ("kappa", "m0", "k_z", "kv")
 #: The Phi families and their gains (idapbc.design.synthesis.POTENTIALS; kept here so that --help
 #: imports no SymPy).
 POTENTIAL_GAINS = {"quadratic": ("k_z",), "swing-up": ("k0", "ku")}
-#: x0 of the written [simulation]: q_e plus the largest of these offsets (rad or m) on the first
-#: coordinate for which the region the closed loop cannot leave passes the checks (:func:`initial_state`).
-X0_OFFSETS = (0.3, 0.2, 0.1, 0.05, 0.02, 0.01, 0.005)
 
 OPTIONS = [
     Option(("--qe",), None, "target equilibrium q_e, comma-separated", "the origin"),
@@ -91,53 +90,6 @@ def register(sub) -> None:
                    "(.xml) file")
     add_options(p, OPTIONS)
     p.set_defaults(func=run)
-
-
-def _toml_str(text: str) -> str:
-    import json
-
-    return json.dumps(text)  # a JSON string of printable text is a TOML basic string
-
-
-def design_table(design, summary: dict) -> str:
-    """The ``[design]`` table of a synthesised design, in the model-file format (docs/model-files.md)."""
-    import sympy as sp
-
-    md11 = design.Md[0, 0]
-    coords = set(design.system.q)
-    # constant Md: md11 is a root of the direction condition (a derived constant), else a free entry
-    derived = not isinstance(md11, sp.Symbol) and not (md11.free_symbols & coords)
-    Md = design.Md
-    rows = [[("md11" if derived and (i, j) == (0, 0) else str(Md[i, j])) for j in range(Md.shape[1])]
-            for i in range(Md.shape[0])]
-    method = summary.get("method", "constant-md")
-    where = "idapbc.design.acosta" if method == "acosta2005" else "idapbc.design.synthesis"
-    lines = ["", f"# Synthesised by `idapbc design` ({method} method, {where}); see its JSON summary.",
-             "[design]", f"name = {_toml_str(design.name)}",
-             "Md = [" + ", ".join("[" + ", ".join(_toml_str(e) for e in r) + "]" for r in rows) + "]",
-             f"Vd = {_toml_str(str(design.Vd))}", f"Kv = [[{_toml_str(str(design.Kv[0, 0]))}]]",
-             "q_e = [" + ", ".join(repr(float(v)) for v in design.q_e) + "]"]
-    if any(e != 0 for e in design.J2):
-        lines.append("J2 = [" + ", ".join("[" + ", ".join(_toml_str(str(e)) for e in design.J2.row(i)) + "]"
-                                         for i in range(design.J2.rows)) + "]")
-    if getattr(design, "box", ()):
-        lines.append("box = [" + ", ".join(f"[{lo!r}, {hi!r}]" for lo, hi in design.box) + "]"
-                     "  # the design holds on this coordinate box")
-    if derived:
-        lines += ["", "[design.derived]", f"md11 = {_toml_str(str(md11))}"]
-    if getattr(design, "tolerance", None) is not None:  # design.acosta_numeric.NumericDesign
-        lines += ["", "# Md and Vd contain polynomial fits of numeric solutions: `idapbc verify` checks the matching",
-                  "# equations on a grid (numeric, not a proof), at these parameter values only.",
-                  "[design.numeric]", f"tolerance = {design.tolerance!r}",
-                  f"note = {_toml_str('fits: ' + ', '.join(design.fits))}"]
-    docs = {p.name: p.description for p in design.parameters}
-    for p in design.parameters:
-        lines += ["", f"[design.parameters.{p.name}]", f"value = {float(p.value)!r}",
-                  f"description = {_toml_str(docs[p.name])}",
-                  f"source = {_toml_str(summary['rules'].get(p.name, p.source))}"]
-        if p.kind == "positive" or p.name in ("k_z", "kv"):
-            lines.append('kind = "positive"')
-    return "\n".join(lines) + "\n"
 
 
 def _root_dicts(diags):
@@ -244,182 +196,13 @@ def _refuse(lines: list[str]) -> int:
     return 2
 
 
-def _toml_list(items) -> str:
-    return "[" + ", ".join(items) + "]"
-
-
-def system_toml(system, comment: str) -> str:
-    """``[system]`` and ``[parameters]`` of ``system`` in the model-file format (docs/model-files.md)."""
-    n, m = system.n, system.m
-    lines = [f"# {line}" for line in comment.splitlines()] + ["", "version = 1", "", "[system]",
-                                                              f"name = {_toml_str(system.name)}"]
-    if system.description:
-        lines.append(f"description = {_toml_str(system.description)}")
-    if system.source:
-        lines.append(f"source = {_toml_str(system.source)}")
-    lines += [f"coordinates = {_toml_list(_toml_str(q.name) for q in system.q)}",
-              f"angles = {_toml_list('true' if a else 'false' for a in system.angles)}",
-              "inertia = [" + ", ".join(_toml_list(_toml_str(str(system.M[i, j])) for j in range(n))
-                                        for i in range(n)) + "]",
-              f"potential = {_toml_str(str(system.V))}",
-              "input = [" + ", ".join(_toml_list(_toml_str(str(system.G[i, j])) for j in range(m))
-                                      for i in range(n)) + "]"]
-    for p in system.parameters:
-        lines += ["", f"[parameters.{p.name}]", f"value = {float(p.value)!r}", f"unit = {_toml_str(p.unit)}",
-                  f"kind = {_toml_str(p.kind)}", f"description = {_toml_str(p.description)}",
-                  f"source = {_toml_str(p.source)}"]
-    return "\n".join(lines) + "\n"
-
-
-def _mjcf_model(path: str):
-    """(model-file text, note) of an MJCF file: the Acrobot form when it has one, else the chain as imported."""
-    import os
-
-    from idapbc.errors import ModelError
-    from idapbc.runs.scenario import file_hash, load_mjcf_cached
-
-    try:
-        mm = load_mjcf_cached(path, file_hash(path))
-        form = "the paper's Acrobot form (eqs. 55-56; c1..c5 fitted to the MJCF, idapbc.model.plants.mujoco.as_acrobot)"
-    except ModelError as exc:
-        from idapbc.model.plants.mujoco import load_mjcf
-
-        mm = load_mjcf(path)
-        form = f"the planar chain as imported (it has no Acrobot form: {exc})"
-    friction = [float(v) for v in mm.plant.joint_friction]
-    comment = (f"Written by `idapbc design` from the MJCF file {os.path.basename(path)}, in {form}.")
-    if any(friction):
-        comment += ("\nThe MJCF's joint damping is a plant property this file does not carry: add it with "
-                    f"`idapbc simulate FILE --joint-friction {','.join(f'{v:g}' for v in friction)}`.")
-    return system_toml(mm.system, comment), form
-
-
-def initial_state(design) -> tuple[list[float], str]:
-    """x0 of the written [simulation] and how it was chosen: q_e displaced on the first coordinate by
-    the largest offset of :data:`X0_OFFSETS` (at most half the way to the edge of the design's box)
-    whose start lies in the region the closed loop cannot leave, at rest.
-
-    Started at rest, Hd(x0) = Vd(q0), and Hd does not increase (eq. 4), so the state stays in the
-    connected part of {Vd <= Vd(q0)} around q_e.  When Vd(q0) is below every other critical value of
-    Vd above Vd(q_e) and below Vd's minimum on the boundary of the box (the global analysis of Vd that
-    ``idapbc verify`` runs, :func:`idapbc.design.critical_points.analyse_vd`, on its default box, or
-    the design's box), that part lies inside the box, where the design's checks hold, and holds no
-    critical point of Vd but q_e."""
-    import numpy as np
-
-    from idapbc.design.critical_points import analyse_vd
-
-    s = design.system
-    n = s.n
-    q_e = np.array(design.q_e, dtype=float)
-    unit = s.coordinate_units[0] if s.coordinate_units else ("rad" if s.angles[0] else "m")
-    an = analyse_vd(design)
-    f = _vd_function(design)
-    v_e = float(an.Vd_qe)
-    others = [float(p.Vd) for p in an.points if not p.is_target and p.Vd > v_e + 1e-9 * max(1.0, abs(v_e))]
-    barrier = min(others, default=np.inf)
-    inside = _sublevel_inside(design, an.box)
-    room = 0.5 * (float(an.box[0][1]) - q_e[0])  # half the way to the box's edge at most
-    chosen = None
-    for delta in sorted({min(d, room) for d in X0_OFFSETS}, reverse=True):
-        q0 = q_e.copy()
-        q0[0] += delta
-        if f(q0) < barrier and inside(f(q0)):
-            chosen = delta
-            break
-    delta = chosen if chosen is not None else min(X0_OFFSETS)
-    x0 = [float(v) for v in q_e] + [0.0] * n
-    x0[0] += delta
-    box = "the design's box" if getattr(design, "box", ()) else "the box of `idapbc verify`'s Vd analysis"
-    start = f"x0 = q_e + {delta:.4g} {unit} on {s.q[0].name} (the first coordinate), at rest"
-    gap = "no other critical value" if not np.isfinite(barrier) else f"{barrier - v_e:.4g}"
-    if chosen is not None:
-        why = (f"{start}, the largest of {', '.join(f'{d:g}' for d in X0_OFFSETS)} with Hd(x0) - Vd(q_e) = "
-               f"{f(np.array(x0[:n])) - v_e:.4g} below the lowest other critical value of Vd ({gap} above "
-               f"Vd(q_e)) and {{Vd <= Hd(x0)}} around q_e inside {box}: Hd, non-increasing, keeps the state "
-               "near q_e (larger starts may converge too: try --x0)")
-    else:
-        why = (f"{start}: even this start has Hd(x0) above the lowest other critical value of Vd ({gap} above "
-               f"Vd(q_e)) or {{Vd <= Hd(x0)}} reaching the edge of {box}, so nothing confines the state near q_e; "
-               "choose x0 yourself")
-    return x0, why
-
-
-#: Points per axis of the grid on which :func:`_sublevel_inside` follows the sublevel set of Vd.
-BASIN_GRID = 241
-
-
-def _sublevel_inside(design, box):
-    """``inside(level)``: whether the connected part of {Vd <= level} around q_e stays off the edge of
-    ``box`` (sampled on a :data:`BASIN_GRID`-per-axis grid; n = 2, else always True)."""
-    import numpy as np
-    from scipy import ndimage
-
-    from idapbc.core.symbolic import numpy_function
-
-    s = design.system
-    if s.n != 2:
-        return lambda level: True
-    axes = [np.linspace(lo, hi, BASIN_GRID) for lo, hi in box]
-    Q = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    with np.errstate(all="ignore"):
-        V = np.broadcast_to(np.asarray(numpy_function([s.q], design.numeric(design.Vd))(Q), dtype=float),
-                            Q.shape[:-1])
-    V = np.where(np.isfinite(V), V, np.inf)
-    ie = tuple(int(np.argmin(np.abs(ax - v))) for ax, v in zip(axes, design.q_e))
-
-    def inside(level: float) -> bool:
-        lab, _ = ndimage.label(V <= level)
-        if lab[ie] == 0:
-            return True  # below the grid's value at q_e: a part smaller than one cell
-        comp = lab == lab[ie]
-        return not (comp[0].any() or comp[-1].any() or comp[:, 0].any() or comp[:, -1].any())
-    return inside
-
-
-def _vd_function(design):
-    import numpy as np
-
-    from idapbc.core.symbolic import numpy_function
-
-    fn = numpy_function([design.system.q], design.numeric(design.Vd))
-    return lambda q: float(np.asarray(fn(np.asarray(q, dtype=float)), dtype=float))
-
-
-def settle_time(decay_rate: float) -> tuple[float, str]:
-    """t1 of the written [simulation]: ten time constants of the slowest linearised mode, rounded up
-    to 5 s, at least 10 s and at most 1000 s; and how it was chosen."""
-    import math
-
-    if not (decay_rate > 0 and math.isfinite(decay_rate)):
-        return 100.0, "t1 = 100 s: the linearised closed loop has no positive decay rate to size it by"
-    tau = 1.0 / decay_rate
-    t1 = min(1000.0, max(10.0, 5.0 * math.ceil(10.0 * tau / 5.0)))
-    why = (f"t1 = {t1:g} s: ten time constants of the slowest mode of the closed loop linearised at (q_e, 0) "
-           f"(decay rate {decay_rate:.4g} 1/s, time constant {tau:.3g} s), rounded up to 5 s"
-           + (" (capped at 1000 s)" if t1 == 1000.0 and 10 * tau > 1000 else ""))
-    return t1, why
-
-
-def simulation_table(design, decay_rate: float) -> tuple[str, dict]:
-    """The ``[simulation]`` table of a designed file (x0 and t1 with a comment saying how they were chosen)."""
-    x0, why_x0 = initial_state(design)
-    t1, why_t1 = settle_time(decay_rate)
-    import textwrap
-
-    comment = textwrap.wrap(f"Chosen by `idapbc design`: {why_x0}; {why_t1}.", width=100)
-    text = "\n".join(["", *(f"# {line}" for line in comment), "[simulation]",
-                      "x0 = [" + ", ".join(repr(v) for v in x0) + "]", f"t1 = {t1!r}"]) + "\n"
-    return text, {"x0": x0, "t1": t1, "x0_rule": why_x0, "t1_rule": why_t1}
-
-
 def run(args) -> int:
     import json
     import sys
 
     import numpy as np
 
-    from idapbc.cli.options import assignments, floats
+    from idapbc.cli.parsing import assignments, floats
     from idapbc.core.fileio import atomic_write_text, json_default
     from idapbc.design.acosta import acosta_design
     from idapbc.design.modelfile import load_model, loads_model
@@ -552,13 +335,3 @@ def run(args) -> int:
         else:
             sys.stdout.write(model_text)
     return 0 if check.passed else 1
-
-
-def _toml_keys(text: str) -> set:
-    """Top-level keys of a TOML text (empty when it does not parse: the model loader then says why)."""
-    import tomllib
-
-    try:
-        return set(tomllib.loads(text))
-    except tomllib.TOMLDecodeError:
-        return set()

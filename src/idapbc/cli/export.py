@@ -32,7 +32,7 @@ def run(args) -> int:
     import json
     import sys
 
-    from idapbc.cli.options import scenario_from_args
+    from idapbc.cli.scenario_args import scenario_from_args
     from idapbc.control.compiled_law import export_c
 
     # the scenario options export does not offer keep their defaults

@@ -3,13 +3,14 @@
 Each :class:`Option` names the :class:`idapbc.runs.scenario.Scenario` field (or sweep field) it
 sets, so that the CLI can map a library error naming a field back to its flag, and a test can
 check that every option is documented and honoured.  Controller gains come from the
-controller registry.  Nothing here imports JAX, SymPy or matplotlib.
+controller registry.  Nothing here imports JAX, SymPy or matplotlib.  The parsers of option
+values are :mod:`idapbc.cli.parsing`; the Scenario the flags describe is built by
+:mod:`idapbc.cli.scenario_args`.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import re
 import sys
 from collections.abc import Sequence
@@ -17,87 +18,10 @@ from dataclasses import dataclass
 from dataclasses import field as dc_field
 from typing import Any
 
+from idapbc.cli.parsing import finite_float
 from idapbc.core import defaults as D
-from idapbc.core.fileio import check_memory, safe_text
-from idapbc.errors import IDAPBCError, SimulationInputError
-
-# --------------------------------------------------------------------------- parsing helpers
-
-def number(text: str, what: str) -> float:
-    """One finite number (``nan``, ``inf`` and digits beyond a float are refused)."""
-    try:
-        value = float(text)
-    except (ValueError, OverflowError):
-        raise SimulationInputError(f"{what}: {text.strip()!r} is not a number") from None
-    if not math.isfinite(value):
-        raise SimulationInputError(f"{what}: must be a finite number, got {text.strip()!r}")
-    return value
-
-
-def floats(text: str, what: str) -> list[float]:
-    """Comma-separated finite numbers; an empty field (``3,,0``) is an error, not skipped.
-
-    An empty or blank text is the empty list (a controller without states)."""
-    if text.strip() == "":
-        return []
-    fields = text.split(",")
-    for k, v in enumerate(fields):
-        if v.strip() == "":
-            raise SimulationInputError(f"{what}: field {k + 1} of {len(fields)} is empty in {text!r}; "
-                                       "give comma-separated numbers such as 3.14,0,0,0")
-    return [number(v, what) for v in fields]
-
-
-def finite_float(text: str) -> float:
-    """argparse ``type`` of the number options: refuses ``nan``, ``inf`` and non-numbers."""
-    try:
-        return number(text, "value")
-    except SimulationInputError:
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}") from None
-
-
-def assignments(items: Sequence[str] | None, what: str) -> dict[str, float]:
-    """``NAME=VALUE`` items as a dict (finite values, non-empty names)."""
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise SimulationInputError(f"{what}: expected NAME=VALUE, got {item!r}")
-        key, val = (s.strip() for s in item.split("=", 1))
-        if not key:
-            raise SimulationInputError(f"{what}: missing name in {item!r}; expected NAME=VALUE")
-        out[key] = number(val, f"{what}: {key}")
-    return out
-
-
-def matrix(text: str, what: str):
-    """A number, or a square matrix given row-major, or a vector."""
-    vals = floats(text, what)
-    if len(vals) == 1:
-        return vals[0]
-    root = int(round(math.sqrt(len(vals))))
-    if root * root == len(vals):
-        return [vals[i * root:(i + 1) * root] for i in range(root)]
-    return vals
-
-
-def parse_gain(gain, raw):
-    """A gain's command-line text (a list for repeatable NAME=VALUE gains) as its value."""
-    what = "gains." + gain.name
-    if gain.type == "mapping":
-        return assignments(raw, what)
-    if gain.type == "matrix":
-        return matrix(raw, what)
-    if gain.type == "names":
-        return [s.strip() for s in raw.split(",") if s.strip()]
-    if gain.type == "bool":
-        return gain.coerce(raw)
-    vals = floats(raw, what)
-    if gain.type == "float":
-        if len(vals) != 1:
-            raise SimulationInputError(f"{what}: expected one number, got {raw!r}")
-        return vals[0]
-    return vals
-
+from idapbc.core.fileio import safe_text
+from idapbc.errors import IDAPBCError
 
 # --------------------------------------------------------------------------- declarations
 
@@ -325,115 +249,7 @@ def add_options(parser: argparse.ArgumentParser, options: Sequence[Option]) -> N
         opt.add_to(parser)
 
 
-# --------------------------------------------------------------------------- from arguments to a Scenario
-
-def scenario_from_args(args, *, sweep: bool = False):
-    """The :class:`Scenario` the parsed arguments describe (``--scenario`` then the flags)."""
-    from idapbc.core.registry import controller as controller_entry
-    from idapbc.runs.scenario import Scenario, file_hash, is_model_file
-
-    base = Scenario.from_file(args.scenario) if getattr(args, "scenario", None) else None
-    if base is None and not args.system:
-        raise SimulationInputError("system: give a system (a registered system such as acrobot, or a .toml model file) or --scenario FILE")
-    changes: dict[str, Any] = {}
-    if args.system and (base is None or args.system != base.system):
-        changes["system"] = args.system
-        changes["system_hash"] = file_hash(args.system) if is_model_file(args.system) else None
-    if args.controller is not None and (base is None or args.controller != base.controller):
-        changes["controller"] = args.controller
-        if base is not None:
-            changes["gains"] = {}
-    key = changes.get("controller") or (base.controller if base else "ida-pbc")
-    entry = controller_entry(key)
-    gains = dict(changes.get("gains", base.gains if base else {}))
-    for g in entry.gains:
-        if not g.cli:
-            continue
-        raw = getattr(args, g.cli_flag[2:].replace("-", "_"), None)
-        if raw is None:
-            continue
-        gains[g.name] = parse_gain(g, raw)
-    # a flag given for a gain this controller does not take is an error, as in the library
-    from idapbc.core.registry import cli_gains
-
-    for flag, users in cli_gains().items():
-        if getattr(args, flag[2:].replace("-", "_"), None) is not None and key not in [k for k, _ in users]:
-            from idapbc.errors import GainError
-
-            raise GainError(f"controller {key!r} does not take {users[0][1].name} ({flag}); it takes "
-                            f"{', '.join(g.name for g in entry.gains) or 'no options'}")
-    changes["gains"] = gains
-    if args.friction is not None:
-        changes["friction"] = floats(args.friction, "friction")
-    if args.joint_friction is not None:
-        changes["joint_friction"] = floats(args.joint_friction, "joint_friction")
-    if not sweep and args.param:
-        changes["params"] = dict(base.params if base else {}, **assignments(args.param, "params"))
-    if getattr(args, "u_max", None) is not None:
-        changes["u_max"] = floats(args.u_max, "u_max")
-    if args.x0 is not None:
-        changes["x0"] = floats(args.x0, "x0")
-    xi0 = args.xi0
-    theta = getattr(args, "theta_hat0", None)
-    if theta is not None:
-        if xi0 is not None:
-            raise SimulationInputError("xi0: give --xi0 or --theta-hat0, not both")
-        xi0 = theta
-    if xi0 is not None:
-        changes["xi0"] = floats(xi0, "xi0")
-    for name in ("t1", "solver", "rtol", "atol", "max_steps", "samples", "sample_period", "noise_std",
-                 "noise_seed"):
-        value = getattr(args, name, None)
-        if value is not None:
-            changes[name] = value
-    _estimator_changes(args, base, changes, sweep)
-    if args.samples is not None:  # one trajectory's output (a sweep also bounds samples x chunk)
-        check_memory("samples", args.samples, SAMPLE_BYTES, "output times")
-    if base is None:
-        return Scenario(**changes)
-    return base.replace(**changes)
-
-
-def _estimator_changes(args, base, changes: dict, sweep: bool) -> None:
-    """--estimator, --estimator-mode and the --est-* gains into ``changes``."""
-    from idapbc.core.registry import cli_estimator_gains
-    from idapbc.errors import GainError
-
-    est = getattr(args, "estimator", None)
-    if est is not None and est.lower() in ("none", "off"):
-        changes.update(estimator=None, estimator_mode=None, estimator_gains={})
-        est = None
-    elif est is not None and (base is None or est != base.estimator):
-        changes.update(estimator=est, estimator_gains={})
-    key = changes["estimator"] if "estimator" in changes else (base.estimator if base else None)
-    if getattr(args, "estimator_mode", None) is not None:
-        changes["estimator_mode"] = args.estimator_mode
-    gains = dict(changes.get("estimator_gains", base.estimator_gains if base else {}))
-    for flag, users in cli_estimator_gains().items():
-        raw = getattr(args, flag[2:].replace("-", "_"), None)
-        if raw is None:
-            continue
-        if key is None:
-            raise SimulationInputError(f"estimator: {flag} is a gain of an estimator; give --estimator too")
-        g = dict(users).get(key)
-        if g is None:
-            raise GainError(f"the {key} estimator does not take {users[0][1].name} ({flag}); it takes "
-                            f"{', '.join(gg.name for k, gg in users if k == key) or 'other gains'} "
-                            f"(see 'idapbc simulate --help')")
-        gains[g.name] = parse_gain(g, raw)
-    if gains != dict(base.estimator_gains if base else {}):
-        changes["estimator_gains"] = gains
-    if sweep and key == "concurrent":
-        raise SimulationInputError("estimator: sweep cannot run the concurrent estimator (its recorded stack is a "
-                                   "sampled memory the batch integrator does not update); use --estimator drem or "
-                                   "gradient, or idapbc simulate per run")
-
-
 # --------------------------------------------------------------------------- errors
-
-#: Bytes one output time of a trajectory may take (states, inputs, storage; 2 * 12 coordinates and
-#: a controller state, with room for the copies the batch and the outputs keep).
-SAMPLE_BYTES = 8 * 4 * 30
 
 #: Library field names -> command-line flags (for error messages).
 FIELD_FLAGS = {"system": "system", "controller": "--controller", "friction": "--friction",

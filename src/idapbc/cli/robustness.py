@@ -76,7 +76,7 @@ def _scenario(args):
     """The realised scenario of the controller options (shared parsing with simulate)."""
     from types import SimpleNamespace
 
-    from idapbc.cli.options import scenario_from_args
+    from idapbc.cli.scenario_args import scenario_from_args
 
     ns = SimpleNamespace(**vars(args))
     for name in ("scenario", "joint_friction", "x0", "xi0", "theta_hat0", "t1", "solver", "rtol", "atol",

@@ -19,9 +19,9 @@ from idapbc.cli.options import (
     c_engine,
     configure_jax,
     engine_option,
-    scenario_from_args,
     system_options,
 )
+from idapbc.cli.scenario_args import scenario_from_args
 
 OUTPUT_OPTIONS = [
     Option(("--out",), None, "directory for figures, trajectory.csv and solution.json", "no files"),
@@ -72,7 +72,7 @@ def run(args) -> int:
     if getattr(args, "plant", "model") == "mujoco":
         return run_mujoco(args, realised)
     sol = realised.simulate()
-    from idapbc.analysis.outcome import run_summary
+    from idapbc.analysis.summary import run_summary
 
     summary = run_summary(sol, realised.controller, realised.plant)
     return emit(args, sol, summary, realised.scenario.to_dict(), lambda: realised,
@@ -205,7 +205,7 @@ def _verdict_first(d: dict, outcome: dict) -> dict:
 
 
 def run_mujoco(args, realised) -> int:
-    """``--plant mujoco``: MuJoCo steps the MJCF plant (:func:`idapbc.model.plants.mujoco.simulate_mujoco`)."""
+    """``--plant mujoco``: MuJoCo steps the MJCF plant (:func:`idapbc.model.plants.mujoco_sim.simulate_mujoco`)."""
     import json
     import sys
 
@@ -223,7 +223,7 @@ def run_mujoco(args, realised) -> int:
     if sc.noise_std > 0 or sc.params or any(sc.friction or ()):
         raise SimulationInputError("--plant: the MuJoCo plant takes its values from the MJCF; drop --param, "
                                    "--friction and --noise-std")
-    from idapbc.model.plants.mujoco import simulate_mujoco
+    from idapbc.model.plants.mujoco_sim import simulate_mujoco
 
     mm = load_mjcf_cached(sc.system, file_hash(sc.system))
     if sc.u_max is not None:  # MuJoCo clamps the input itself: a limit it does not apply is refused, not recorded

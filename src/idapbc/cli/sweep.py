@@ -24,10 +24,10 @@ from idapbc.cli.options import (
     c_engine,
     configure_jax,
     engine_option,
-    scenario_from_args,
     sweep_options,
     system_options,
 )
+from idapbc.cli.scenario_args import scenario_from_args
 
 
 def options():
@@ -49,7 +49,7 @@ def register(sub) -> None:
 
 
 def _ranges(args):
-    from idapbc.runs.sweep import parse_range
+    from idapbc.runs.sweep_spec import parse_range
 
     params = tuple(parse_range(t, "params") for t in (args.param or []))
     x0_ranges = tuple(parse_range(t, "x0_ranges") for t in (args.x0_range or []))
@@ -59,7 +59,7 @@ def _ranges(args):
 def _spec(args, scenario: dict, params, x0_ranges):
     from dataclasses import replace
 
-    from idapbc.runs.sweep import SweepSpec
+    from idapbc.runs.sweep_spec import SweepSpec
 
     spec = SweepSpec(scenario, n=args.n if args.n is not None else 1000,
                      seed=args.seed if args.seed is not None else 0, grid=args.grid,
@@ -71,7 +71,7 @@ def _spec(args, scenario: dict, params, x0_ranges):
 
 def build_spec(args):
     """(SweepSpec, SweepContext) from parsed arguments: the realised scenario plus ranges."""
-    from idapbc.runs.sweep import SweepContext
+    from idapbc.runs.sweep_spec import SweepContext
 
     realised = scenario_from_args(args, sweep=True).realise()
     params, x0_ranges = _ranges(args)
@@ -133,7 +133,8 @@ def run(args) -> int:
         from idapbc.core._jax import enable_persistent_cache
 
         jax_cache = enable_persistent_cache()
-    from idapbc.runs.sweep import format_summary, run_sweep
+    from idapbc.runs.sweep import run_sweep
+    from idapbc.runs.sweep_report import format_summary
 
     spec, ctx, compute = built if built is not None else (*build_spec(args), None)
     summary = run_sweep(args.out, spec, ctx, resume=args.resume, progress=not args.no_progress,

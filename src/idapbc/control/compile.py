@@ -25,7 +25,8 @@ from jax import lax
 from idapbc.control.controllers.base import Controller
 from idapbc.core._ctext import numeric_atoms
 from idapbc.core._memo import Memo
-from idapbc.core.symbolic import Matrix, jax_function
+from idapbc.core.lambdify import jax_function
+from idapbc.core.symbolic import Matrix
 from idapbc.errors import ParameterError, SimulationInputError
 from idapbc.model.systems.mechanical import MechanicalSystem
 from idapbc.model.systems.plant import Plant

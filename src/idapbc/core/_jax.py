@@ -26,13 +26,6 @@ def _request_cpu_devices(count: int | None) -> int | None:
     """
     import jax
 
-    try:
-        from jax._src import xla_bridge  # private, hence guarded
-
-        if xla_bridge.backends_are_initialized():
-            return None
-    except (ImportError, AttributeError):  # pragma: no cover - other JAX versions
-        return None
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return None
     if getattr(jax.config, "jax_num_cpu_devices", -1) not in (-1, None):
@@ -46,7 +39,7 @@ def _request_cpu_devices(count: int | None) -> int | None:
     count = max(1, min(int(count), 64))
     try:
         jax.config.update("jax_num_cpu_devices", count)
-    except Exception:  # pragma: no cover - a JAX without the option
+    except Exception:  # noqa: BLE001 - JAX has started its backends already (or has no such option)
         return None
     return count
 

@@ -1,5 +1,5 @@
 """The vectorised wrapper of lambdified NumPy code (no SymPy here: the warm path of
-:mod:`idapbc.sim.exported` calls stored generated code with it, as :func:`idapbc.core.symbolic.numpy_function`
+:mod:`idapbc.sim.exported` calls stored generated code with it, as :func:`idapbc.core.lambdify.numpy_function`
 calls freshly lambdified code)."""
 
 from __future__ import annotations

@@ -72,7 +72,8 @@ _REFUSED = {"not_regular": "is not a regular file", "owner": "belongs to another
 def read_private(path: str, limit: int = MAX_ENTRY_BYTES) -> bytes:
     """The bytes of ``path`` if it is a regular file owned by this user, at most ``limit`` long, in
     a private directory (:func:`check_private_dir`); never follows a symlink, never blocks on a FIFO."""
-    from idapbc.core.fileio import FileRefused, read_regular
+    from idapbc.core.fileio import read_regular
+    from idapbc.errors import FileRefused
 
     check_private_dir(os.path.dirname(os.path.abspath(path)))
     try:

@@ -41,7 +41,7 @@ def solver_dict() -> dict:
     """The default solver settings as a plain dict (for reports and metadata)."""
     return {"solver": SOLVER, "rtol": RTOL, "atol": ATOL, "max_steps": MAX_STEPS, "divergence": DIVERGENCE}
 
-#: Budget of one symbolic zero test (symbolic.simplify_residual).  SymPy cannot be cancelled and
+#: Budget of one symbolic zero test (zerotest.simplify_residual).  SymPy cannot be cancelled and
 #: a signal.alarm timeout works only in the main thread, so the budget is enforced without
 #: threads or signals: an expression with more than SYMBOLIC_MAX_OPS operations (sympy.count_ops)
 #: is not expanded at all, and the elapsed time is checked between the steps of the reduction

@@ -11,20 +11,11 @@ import math
 import os
 import tempfile
 
-from idapbc.errors import OptionError, OutputError
+from idapbc.errors import FileRefused, OptionError, OutputError
 
 #: Share of the physical memory that one size option (a chunk, a sample count) may claim.
 MEMORY_SHARE = 0.25
 _CONTROL = {c: f"\\x{c:02x}" for c in [*range(0x00, 0x20), *range(0x7F, 0xA0)] if c not in (0x09, 0x0A)}
-
-
-class FileRefused(OSError):
-    """:func:`read_regular` refused a file: ``kind`` is ``not_regular``, ``owner`` or ``too_long``
-    (``size``: its length, when known)."""
-
-    def __init__(self, kind: str, size: int | None = None):
-        super().__init__(kind)
-        self.kind, self.size = kind, size
 
 
 def read_regular(path: str, limit: int, *, follow_symlinks: bool = True, owner: int | None = None) -> bytes:

@@ -58,11 +58,11 @@ from idapbc.design.acosta_derive import (  # noqa: F401  (MARGIN, ODE_MODES, der
     ODE_MODES,
     Attempt,
     Derivation,
-    _exact,
     _gain_parameters,
     check_class,
     derive,
 )
+from idapbc.design.acosta_symbolic import _exact
 from idapbc.design.boxed import BoxedDesign
 from idapbc.errors import DesignError, NoClosedForm  # noqa: F401  (NoClosedForm re-exported)
 from idapbc.model.systems.mechanical import MechanicalSystem

@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
-from idapbc.core.symbolic import gradient, hessian, numpy_function
+from idapbc.core.lambdify import numpy_function
+from idapbc.core.symbolic import gradient, hessian
 from idapbc.design.rest_points import EIG_TOL, classify_hessian
 from idapbc.errors import DesignError
 

@@ -9,7 +9,8 @@ from functools import cached_property
 import numpy as np
 import sympy as sp
 
-from idapbc.core.symbolic import Matrix, as_expr, as_matrix, gradient, hessian, jax_function, numpy_function
+from idapbc.core.lambdify import jax_function, numpy_function
+from idapbc.core.symbolic import Matrix, as_expr, as_matrix, gradient, hessian
 from idapbc.design.verification import Check, VerificationReport, property_check, residual_check
 from idapbc.errors import DesignError, DimensionError, ExpressionTypeError, MatchingError, OptionError, ParameterError
 from idapbc.model.systems.mechanical import MechanicalSystem, _derived_pairs
@@ -24,7 +25,8 @@ def _numbers(values, what: str) -> tuple:
         items = list(np.ravel(np.asarray(values, dtype=object)))
     except TypeError:
         raise ExpressionTypeError(f"{what}: expected a sequence of numbers, got {type(values).__name__}") from None
-    from idapbc.core.symbolic import NumericBudget, numeric_value
+    from idapbc.core.bounded_eval import numeric_value
+    from idapbc.errors import NumericBudget
 
     out = []
     for v in items:
@@ -51,7 +53,8 @@ def _count(value, what: str, low: int = 1, high: int = 10**7) -> int:
 
 def _real_values(mat) -> np.ndarray | None:
     """Entries of a numeric SymPy matrix as floats, or None if any is not a finite real number."""
-    from idapbc.core.symbolic import NumericBudget, numeric_value
+    from idapbc.core.bounded_eval import numeric_value
+    from idapbc.errors import NumericBudget
 
     out = []
     for e in Matrix(mat):
@@ -168,7 +171,8 @@ class IDAPBCDesign:
 
     def constant_values(self, overrides: Mapping[str, float] | None = None) -> dict[str, float]:
         """Derived constants (``constants``) evaluated at the parameter values."""
-        from idapbc.core.symbolic import NumericBudget, numeric_value
+        from idapbc.core.bounded_eval import numeric_value
+        from idapbc.errors import NumericBudget
 
         sub = self.subs(overrides)
         out = {}

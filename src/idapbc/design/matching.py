@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import sympy as sp
 from sympy.simplify.fu import TR8
 
-from idapbc.core.symbolic import Matrix, _positive_sqrt_aux, _trig_reduce, gradient, simplify_residual
+from idapbc.core.symbolic import Matrix, gradient
+from idapbc.core.zerotest import _positive_sqrt_aux, _trig_reduce, simplify_residual
 from idapbc.errors import DesignError
 from idapbc.model.systems.mechanical import MechanicalSystem
 

@@ -9,15 +9,8 @@ import keyword
 import sympy as sp
 
 from idapbc.errors import IDAPBCError
-from idapbc.model.modelfile import (
-    _DESIGN_KEYS,
-    _NAME_RE,
-    _RESERVED,
-    _SOLVE_KEYS,
-    ModelBundle,
-    _Loader,
-    read_model_text,
-)
+from idapbc.model.expressions import _NAME_RE
+from idapbc.model.modelfile import _DESIGN_KEYS, _RESERVED, _SOLVE_KEYS, ModelBundle, _Loader, read_model_text
 from idapbc.model.systems.mechanical import MechanicalSystem
 
 

@@ -28,7 +28,7 @@ Then ``md22 = gamma (c3 (sqrt2 h + 1)^2 - c2)``, ``md21 = n1 M11 + n2 M12``,
 design is local: it is declared on |q2| <= Q2_LIMIT (:meth:`PendubotDesign.coordinate_box`).
 Every equation is re-checked by :meth:`verify` (symbolically, J2 included).  The expressions
 are written in ``R = sqrt(1 + cos q2) = sqrt2 cos(q2/2)`` (:func:`root`), one square root of
-cos q2, so that :func:`idapbc.core.symbolic.simplify_residual` can prove the residuals zero.
+cos q2, so that :func:`idapbc.core.zerotest.simplify_residual` can prove the residuals zero.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from typing import ClassVar
 import numpy as np
 import sympy as sp
 
-from idapbc.core.symbolic import simplify_residual
+from idapbc.core.zerotest import simplify_residual
 from idapbc.design.local import LocalDesign, zoo_info
 from idapbc.errors import DesignError
 from idapbc.model.systems.mechanical import MechanicalSystem
@@ -75,7 +75,7 @@ class PendubotDesign(LocalDesign):
 # ---------------------------------------------------------------- derivation steps
 def root(q2) -> sp.Expr:
     """R = sqrt(1 + cos q2) = sqrt2 cos(q2/2) for |q2| < pi.  The design is written in R, one
-    square root of cos q2, because :func:`idapbc.core.symbolic.simplify_residual` treats cos(q2/2)
+    square root of cos q2, because :func:`idapbc.core.zerotest.simplify_residual` treats cos(q2/2)
     and cos q2 (and square roots of different bases) as independent generators."""
     return sp.sqrt(1 + sp.cos(q2))
 

@@ -37,7 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from idapbc.core.symbolic import Matrix, gradient, hessian, simplify_residual
+from idapbc.core.symbolic import Matrix, gradient, hessian
+from idapbc.core.zerotest import simplify_residual
 from idapbc.design.ida_pbc import IDAPBCDesign
 from idapbc.design.matching import solve_direction_conditions, solve_potential_matching
 from idapbc.errors import DesignError

@@ -8,7 +8,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import sympy as sp
 
-from idapbc.core.symbolic import as_expr, numpy_function, simplify_residual
+from idapbc.core.lambdify import numpy_function
+from idapbc.core.symbolic import as_expr
+from idapbc.core.zerotest import simplify_residual
 from idapbc.errors import DesignError
 
 

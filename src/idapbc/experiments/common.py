@@ -29,11 +29,6 @@ SETTLING_DEFINITION = (
     f"within {100 * D.SETTLING_BAND_FRACTION:g} % of its initial value until the end of the run; "
     "\"> T\" when the run of length T never settles so")
 
-#: How the reports name the storage function of each controller.
-STORAGE_NAMES = {"ida-pbc": "Hd (eq. 4)", "adaptive-friction": "H_z (eq. 22)", "adaptive-potential": "Hd_a (Prop. 2)",
-                 "adaptive-potential-st": "H_z (eq. 47)"}
-
-
 @dataclass
 class Case:
     """One simulated scenario of an experiment: the built objects, with a label.
@@ -107,9 +102,10 @@ class Claim:
     outcome: str | None = None
 
 
-#: The engine of the experiments' runs: the generated C where it applies and a compiler is found
-#: (a new controller costs about half of a JAX compilation), diffrax otherwise.  The two agree to
-#: rounding (tests/test_engine_c.py); the reports name the engine of each run's solver settings.
+#: The engine of the experiments' runs (``simulate``'s default, named here so the reports can say so):
+#: the generated C where it applies and a compiler is found (a new controller costs about half of a
+#: JAX compilation), the JAX engine (diffrax) otherwise.  The two agree to rounding
+#: (tests/test_engine_c.py); the reports name the engine of each run's solver settings.
 ENGINE = "auto"
 
 
@@ -154,7 +150,7 @@ def case_metrics(sol: Solution, q_e, angles, *, theta_true=None,
         "settling_band": band,
         "control_energy": float(M.control_energy(sol.t, sol.u)),
         "max_abs_u": float(M.max_abs_input(sol.u)),
-        "storage_name": STORAGE_NAMES.get(getattr(controller, "key", ""), "closed-loop storage"),
+        "storage_name": getattr(controller, "storage_label", "closed-loop storage"),
         "storage_initial": float(sol.Hd[0]),
         "storage_final": float(sol.Hd[-1]),
         "storage_max_increase": float(M.max_increase(sol.Hd)),

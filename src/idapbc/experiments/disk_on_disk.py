@@ -15,25 +15,26 @@ Scenario (the paper gives the model, the gains and theta; the rest is ours and d
   tilted 5.7 degrees; a grid of other initial conditions is run too;
 * horizon t1 = 60 s for the figures, 300 s to tell a steady state from a slow transient;
   the library's default solver settings (:mod:`idapbc.core.defaults`), printed in the report.
+
+The scenario, the controllers and the side studies (friction margin, initial conditions, Prop. 3
+gains, the printed inertia) are in :mod:`idapbc.experiments.disk_on_disk_runs`, the claims in
+:mod:`idapbc.experiments.disk_on_disk_claims`; this module runs the experiment (:func:`run`), draws
+its figures and writes the report (:func:`report_markdown`).
 """
 
 from __future__ import annotations
 
 import os
 import time
-from typing import Any
 
 import numpy as np
 
 from idapbc.analysis.plotting import plot_series, reference_line, save_figure, style, subplots
-from idapbc.control.controllers import IDAPBC, AdaptivePotential, AdaptivePotentialST
-from idapbc.control.controllers.gains import damping_matched_psi1_gain
-from idapbc.design.disk_on_disk import disk_on_disk_design, uncertain_disk_on_disk
+from idapbc.design.disk_on_disk import disk_on_disk_design
 from idapbc.experiments.common import (
     CONVERGED_TOL,
     SETTLING_DEFINITION,
     Case,
-    Claim,
     case_metrics,
     claims_table,
     md_table,
@@ -46,48 +47,22 @@ from idapbc.experiments.common import (
     solver_settings,
     write_outputs,
 )
+from idapbc.experiments.disk_on_disk_claims import make_claims
+from idapbc.experiments.disk_on_disk_runs import (
+    CERT_X0,
+    FRICTION_HIGH,
+    THETA_PRINTED,
+    X0,
+    _cases,
+    controllers,
+    friction_study,
+    gain_sensitivity,
+    gains_table,
+    initial_condition_set,
+    printed_inertia_variant,
+    psi4_monitor,
+)
 from idapbc.model.systems.plant import Plant
-
-X0 = (0.0, 0.1, 0.0, 0.0)
-#: A second initial condition for the certificate monitor of Prop. 3 (q0 = (pi/4, -pi/4), p0 = 0).
-CERT_X0 = (np.pi / 4, -np.pi / 4, 0.0, 0.0)
-THETA_PRINTED = 0.0477
-
-
-def controllers(design, *, psi1_gain: float | None = None, psi2_gain: float = 0.0):
-    theta = design.values()["theta"]
-    zeta = theta / 2
-    k1 = damping_matched_psi1_gain(design) if psi1_gain is None else psi1_gain
-    return {
-        "exact": (IDAPBC(design), None, "IDA-PBC, exact theta (reference)"),
-        "fixed": (IDAPBC(design, model_values={"theta": zeta}), None, "IDA-PBC, fixed estimate zeta = theta/2"),
-        "prop3": (AdaptivePotentialST(design, gamma=1.0, psi1_gain=k1, psi2_gain=psi2_gain), [zeta],
-                  "adaptive, Prop. 3 (state transformation)"),
-        "prop2": (AdaptivePotential(design, gamma=1.0), [zeta], "adaptive, Prop. 2 (no transformation)"),
-    }
-
-
-#: Line roles (idapbc.analysis.plotting.ROLE_STYLES) of the cases, the same in every figure.
-ROLES = {"exact": "exact", "fixed": "fixed", "prop3": "adaptive", "prop2": "other"}
-
-
-def _cases(design, plant, x0, t1, ctrls) -> list[Case]:
-    theta = [design.values()["theta"]]
-    return [Case(key, label, plant, c, x0, t1, xi0=xi0, theta_true=theta if xi0 is not None else None,
-                 role=ROLES.get(key, "adaptive"))
-            for key, (c, xi0, label) in ctrls.items()]
-
-
-def psi4_monitor(controller, sol) -> dict:
-    """Where Prop. 3's condition Psi4 > 0 fails along a trajectory."""
-    f = controller.psi4_function()
-    vals = f(sol.q, sol.p)[:, 0, 0]
-    neg = vals < 0
-    q_e = np.asarray(controller.design.q_e, float)
-    at_rest = float(np.asarray(f(q_e[None], np.zeros((1, q_e.size))))[0, 0, 0])
-    return {"fraction_negative": float(neg.mean()), "fraction_positive": float((vals > 0).mean()), "min": float(vals.min()), "max": float(vals.max()),
-            "first_negative_t": float(sol.t[np.argmax(neg)]) if neg.any() else None,
-            "at_end": float(vals[-1]), "at_rest": at_rest}
 
 
 def _fig8(results, theta, path):
@@ -106,76 +81,6 @@ def _fig8(results, theta, path):
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
     return save_figure(fig, path)
-
-
-#: Friction study of Prop. 1 on the disk-on-disk (docs/outcomes.md): matched friction on the actuated disk.
-FRICTION_RANGE = (0.0, 0.02)
-FRICTION_HIGH = 0.01
-FRICTION_T1 = 100.0
-
-
-def friction_study(design, *, quick: bool, samples: int) -> dict:
-    """Does friction destabilise classical IDA-PBC, and does Prop. 1 recover it above the margin?
-
-    The critical friction by :func:`idapbc.analysis.robustness.robustness`; then classical IDA-PBC and the
-    adaptive friction controller (Prop. 1, Gamma = 1, Psi1 = 0, r_hat(0) = 0) at friction
-    :data:`FRICTION_HIGH`: the classical run over :data:`FRICTION_T1`, the adaptive one over
-    FRICTION_T1 (quick) or 3 FRICTION_T1 (full report), each with its outcome verdict.
-    """
-    from idapbc.analysis.monitor import monitor_solution
-    from idapbc.analysis.robustness import plot_eigenvalues, robustness
-    from idapbc.control.controllers import AdaptiveFriction
-
-    s = design.system
-    ida = IDAPBC(design)
-    res = robustness(ida, Plant.of(s), "friction", *FRICTION_RANGE, points=6 if quick else 41, confirm=not quick)
-    out = {"range": list(FRICTION_RANGE), "points": len(res["scan"]["values"]), "critical": res["critical"],
-           "crossing": res.get("crossing"), "confirm": res.get("confirm"), "note": res.get("note", ""),
-           "max_real_part_max": float(np.max(res["scan"]["max_real_part"])), "friction": FRICTION_HIGH, "runs": {}}
-    fig = plot_eigenvalues(res)
-    fig.axes[0].set_xlabel("friction $r$ [N m s/rad]")
-    fig.axes[0].set_ylabel(r"Re $\lambda$ [1/s]")
-    out["figure"] = fig
-    plant = Plant.of(s, friction=FRICTION_HIGH)
-    adaptive_t1 = FRICTION_T1 if quick else 3 * FRICTION_T1
-    for key, ctrl, xi0, t_end in (("classical", ida, None, FRICTION_T1),
-                                  ("adaptive", AdaptiveFriction(design, gamma=1.0, psi1_gain=0.0), [0.0], adaptive_t1)):
-        sol = run_case(Case(key, "", plant, ctrl, X0, t_end, xi0=xi0), samples=samples)
-        m = case_metrics(sol, design.q_e, s.angles, controller=ctrl, plant=plant)
-        mon = monitor_solution(sol, ctrl, plant, series=False)
-        o = m["outcome"]
-        out["runs"][key] = {"controller": ctrl.key, "t1": t_end, "verdict": m["verdict"], "outcome_text": m["outcome_text"],
-                            "final_error": m["final_error"], "time_to_converge": o.get("time_to_converge"),
-                            "horizon_needed": o.get("horizon_needed"),
-                            "slowest_time_constant": o.get("slowest_time_constant"),
-                            "final_estimate": (m.get("final_estimate") or [None])[0], "status": m["status"],
-                            "certificate_holds": mon["certificate_holds"], "certificate": mon["message"],
-                            "solution": sol}
-    return out
-
-
-def gains_table(design, ctrls) -> list[dict]:
-    """Name, symbol, value and unit of every gain of the experiment's controllers (eq. 61, Props. 2-3).
-
-    Units follow from the storages being energies [J]: kp (Vd's quadratic term in the shaped
-    coordinate) and the adaptation gain Gamma of theta [J] (theta_tilde^2 / (2 Gamma) is an
-    energy); the others are stated where they were derived and left as "-" otherwise.
-    """
-    v = design.values()
-    rows = [{"controller": "IDA-PBC (61)", "name": "kp", "symbol": "k_p", "value": v["kp"], "unit": "-"},
-            {"controller": "IDA-PBC (61)", "name": "kv", "symbol": "k_v", "value": v["kv"], "unit": "-"}]
-    for k in ("k1", "k2", "k3"):
-        rows.append({"controller": "IDA-PBC (61), Md", "name": k, "symbol": k, "value": v[k], "unit": "-"})
-    for key, what in (("prop3", "Prop. 3"), ("prop2", "Prop. 2")):
-        c = ctrls[key][0]
-        rows.append({"controller": what, "name": "gamma", "symbol": "Gamma", "value": float(np.ravel(c.gamma)[0]),
-                     "unit": "J"})
-        if key == "prop3":
-            rows.append({"controller": what, "name": "psi1_gain", "symbol": "K1 (Psi1 = G K1 G^T M^-1)",
-                         "value": float(c.psi1_gain or 0.0), "unit": "-"})
-            rows.append({"controller": what, "name": "psi2_gain", "symbol": "Xi2 (Psi2 = G Xi2)",
-                         "value": float(np.ravel(c.psi2_gain if c.psi2_gain is not None else [0.0])[0]), "unit": "-"})
-    return rows
 
 
 def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int = 1201,
@@ -283,201 +188,6 @@ def run(out_dir: str, *, t1: float = 60.0, long_t1: float = 300.0, samples: int 
 
 #: Progress stages of :func:`run`.
 STAGES = 5
-
-
-def initial_condition_set(design, plant, ctrls, *, long_t1: float, samples: int, quick: bool) -> list[dict]:
-    q2s = (-0.15, 0.05, 0.15) if quick else (-0.15, -0.05, 0.05, 0.15)
-    q1s = (0.0, 0.5)
-    rows = []
-    for q10 in q1s:
-        for q20 in q2s:
-            x0 = (q10, q20, 0.0, 0.0)
-            for key in ("fixed", "prop3", "prop2"):
-                c, xi0, label = ctrls[key]
-                sol = run_case(Case(key, label, plant, c, x0, long_t1, xi0=xi0), samples=samples)
-                m = case_metrics(sol, design.q_e, design.system.angles,
-                                 theta_true=[design.values()["theta"]] if xi0 else None, controller=c, plant=plant)
-                i20 = int(np.searchsorted(sol.t, 20.0))
-                rows.append({"q1_0": q10, "q2_0": q20, "controller": key, "status": sol.status.label,
-                             "q1_deg_at_20s": float(np.degrees(sol.q[i20, 0])),
-                             "final_error": m["final_error"], "converged": m["verdict"] == "converged",
-                             "verdict": m["verdict"], "settling_time": m["settling_time"],
-                             "final_estimate": (m.get("final_estimate") or [None])[0]})
-    return rows
-
-
-def gain_sensitivity(design, plant, *, long_t1: float, samples: int, quick: bool) -> list[dict]:
-    rule = damping_matched_psi1_gain(design)
-    zeta = design.values()["theta"] / 2
-    k1s = (0.0, rule, 10 * rule) if quick else (0.0, 0.1 * rule, rule, 10 * rule)
-    rows = []
-    for k1 in k1s:
-        for psi2 in (0.0, 0.05):
-            c = AdaptivePotentialST(design, psi1_gain=k1, psi2_gain=psi2)
-            sol = run_case(Case("g", "", plant, c, X0, long_t1, xi0=[zeta]), samples=samples)
-            m = case_metrics(sol, design.q_e, design.system.angles, theta_true=[design.values()["theta"]],
-                             controller=c, plant=plant)
-            mon = psi4_monitor(c, sol)
-            rows.append({"psi1_gain": k1, "psi1_gain_over_rule": k1 / rule, "psi2_gain": psi2,
-                         "status": sol.status.label, "final_error": m["final_error"],
-                         "converged": m["verdict"] == "converged", "verdict": m["verdict"],
-                         "settling_time": m["settling_time"], "final_estimate": m["final_estimate"][0],
-                         "Hz_nonincreasing": m["storage_nonincreasing"], "Hz_max_increase": m["storage_max_increase"],
-                         "psi4_fraction_negative": mon["fraction_negative"],
-                         "psi4_fraction_positive": mon["fraction_positive"], "psi4_min": mon["min"],
-                         "psi4_max": mon["max"]})
-    return rows
-
-
-def printed_inertia_variant(*, t1: float, long_t1: float, samples: int) -> dict:
-    """Key numbers with the literal printed m22 = 2 m2 (r1 + r2) (dimensionally inconsistent)."""
-    design = disk_on_disk_design(uncertain_disk_on_disk(inertia="printed"))
-    plant = Plant.of(design.system)
-    ctrls = controllers(design)
-    out: dict[str, Any] = {"verification_passed": design.verify(samples=50).passed}
-    for key in ("fixed", "prop3"):
-        c, xi0, label = ctrls[key]
-        sol = run_case(Case(key, label, plant, c, X0, long_t1, xi0=xi0), samples=samples)
-        i20, it1 = int(np.searchsorted(sol.t, 20.0)), int(np.searchsorted(sol.t, t1))
-        out[key] = {"q1_deg_at_20s": float(np.degrees(sol.q[i20, 0])), "q1_deg_at_t1": float(np.degrees(sol.q[it1, 0])),
-                    "final_error": float(case_metrics(sol, design.q_e, design.system.angles)["final_error"]),
-                    "final_estimate": float(sol.xi[-1, 0]) if sol.xi.shape[1] else None, "status": sol.status.label}
-    return out
-
-
-def _fmt(x) -> str:
-    return "n/a" if x is None else f"{x:.3g}"
-
-
-def make_claims(metrics, ic_rows, gain_rows, friction, *, theta, t1, long_t1) -> list[Claim]:
-    """The claims of §7.2 and Props. 1-3 on the disk-on-disk; asymptotic claims are judged on
-    the ``long_t1`` runs by their outcome verdict (tolerance :data:`CONVERGED_TOL`)."""
-    fx, p3, p2, ex = metrics["fixed"], metrics["prop3"], metrics["prop2"], metrics["exact"]
-    fxl, p3l, p2l = fx["long_horizon"], p3["long_horizon"], p2["long_horizon"]
-    claims = []
-    crit = friction["critical"]
-    claims.append(Claim(
-        "Friction can destabilise classical IDA-PBC (the paper's motivation)", "§1",
-        (f"critical friction r = {crit:.5g} N m s/rad"
-         + (f" ({friction['crossing']['kind']} at {friction['crossing']['eigenvalue'][1]:+.4g}i)"
-            if friction.get("crossing") else "") if crit is not None else
-         f"no loss of stability for r in [{friction['range'][0]:g}, {friction['range'][1]:g}]"),
-        "reproduced" if crit is not None else "not reproduced",
-        "linearisation of classical IDA-PBC at (q_e, 0) with matched friction on the actuated disk "
-        "(idapbc.analysis.robustness): the friction term of dHd/dt is not sign-definite because Md != M",
-        id="disk.friction-destabilises", short="friction can destabilise IDA-PBC"))
-    cl, ad = friction["runs"]["classical"], friction["runs"]["adaptive"]
-    recovered = cl["verdict"] == "diverging" and ad["verdict"] in ("converged", "not_settled")
-    need = ad.get("horizon_needed")
-    claims.append(Claim(
-        f"Prop. 1 (adaptive friction compensation) keeps the loop stable above the critical friction "
-        f"(friction {friction['friction']:g})", "Prop. 1 (not shown in the paper for this system)",
-        f"classical IDA-PBC, {cl['t1']:g} s: {cl['verdict']}; adaptive, {ad['t1']:g} s: {ad['verdict']}"
-        + (f" (within tol from t = {ad['time_to_converge']:.4g} s)" if ad["verdict"] == "converged" else "")
-        + (f" (slowest time constant {ad['slowest_time_constant']:.3g} s, horizon needed about {need:.3g} s)"
-           if ad["verdict"] == "not_settled" and need is not None else "")
-        + f"; r_hat = {ad['final_estimate']:.4g}",
-        "reproduced" if recovered and ad["verdict"] == "converged" else "partly" if recovered else "not reproduced",
-        "at rest the loop is classical IDA-PBC with friction r - r_hat, so it is stable once r_hat has covered the "
-        "excess over the margin; the decay near the end is slow (lightly damped mode)", id="disk.prop1.friction",
-        short="Prop. 1 above the critical friction", horizon=ad["t1"], outcome=ad["verdict"]))
-    steady = fxl["verdict"] == "settled_elsewhere"
-    claims.append(Claim(
-        "Without adaptation the uncertainty in V(q) gives a relatively large steady-state error in q1 (~10 deg)",
-        "§7.2, Fig. 6",
-        f"q1 = {fx['q1_deg_at_20s']:.1f} deg at 20 s, {fx['q1_deg_at_t1']:.2f} deg at {t1:g} s; {long_t1:g} s run: "
-        f"{fxl['verdict']}, q1 = {fxl['q1_deg']:.1e} deg; with the exact theta: {ex['q1_deg_at_20s']:.1f} deg at 20 s",
-        "reproduced" if steady else "not reproduced",
-        "the offset is a slow transient, not a steady state: with p = 0 the only equilibrium of the closed loop "
-        "is q = 0 whatever the believed theta (F(0) = 0), and the same slow q1 mode (kp = 1e-5) appears with the "
-        "exact theta, so it is not caused by the uncertainty", id="disk.fixed.steady-state-error",
-        short="no adaptation: ~10 deg steady-state error", horizon=long_t1, outcome=fxl["verdict"]))
-    ts_fx, ts_p3 = fxl["settling_time"], p3l["settling_time"]
-    faster = (ts_p3 or np.inf) < 0.7 * (ts_fx or np.inf)
-    claims.append(Claim(
-        "Without adaptation the transients are poor; with adaptation the performance is excellent",
-        "§7.2, Figs. 6-7",
-        f"settling time ({long_t1:g} s runs, band 2% of the initial error): {settling_text(ts_fx, long_t1)} s fixed "
-        f"estimate, {settling_text(ts_p3, long_t1)} s Prop. 3; max |q1| {fx['max_abs_q1_deg']:.0f} vs "
-        f"{p3['max_abs_q1_deg']:.0f} deg",
-        "reproduced" if faster else "not reproduced",
-        "Prop. 3 with these gains behaves like IDA-PBC: the q1 mode set by kp dominates both",
-        id="disk.prop3.transients", short="adaptation improves transients", horizon=long_t1))
-    conv = sum(r["verdict"] == "converged" for r in ic_rows if r["controller"] == "prop3")
-    n3 = sum(1 for r in ic_rows if r["controller"] == "prop3")
-    claims.append(Claim(
-        "With the adaptation law (Prop. 3) the trajectories converge to the desired states",
-        "§7.2, Figs. 6-7",
-        f"{long_t1:g} s run: {p3l['verdict']}, |q - q_e| = {p3l['final_error']:.2g}; converged from {conv}/{n3} "
-        "initial conditions of the grid",
-        "reproduced" if p3l["verdict"] == "converged" and conv == n3 else
-        "partly" if p3l["verdict"] == "converged" else "not reproduced",
-        "(q, p) converge; so do they without adaptation", id="disk.prop3.states-converge",
-        short="Prop. 3: states converge", horizon=long_t1, outcome=p3l["verdict"]))
-    est = p3l["final_estimate"][0]
-    ests = [r["final_estimate"] for r in gain_rows] + [r["final_estimate"] for r in ic_rows
-                                                       if r["controller"] == "prop3"]
-    close = abs(est - theta) <= 0.1 * theta
-    claims.append(Claim(
-        f"The estimate theta_hat converges to the true theta = {THETA_PRINTED}",
-        "§7.2, Fig. 8",
-        f"theta_hat({long_t1:g} s) = {est:.4g} (true {theta:.4g}); over the gain and initial-condition sets it "
-        f"settles between {min(ests):.3g} and {max(ests):.3g}",
-        "reproduced" if close else "not reproduced",
-        "(q_e, 0, theta_hat) is an equilibrium for every theta_hat (F(q_e) = 0, so theta is not identifiable at rest): "
-        "the estimate stops where the transient leaves it", id="disk.prop3.estimate-converges",
-        short="theta_hat converges to theta", horizon=long_t1))
-    qp = p3l["verdict"] == "converged"
-    claims.append(Claim(
-        "Prop. 3: (q_e, 0, theta) is an asymptotically stable equilibrium of the adaptive closed loop",
-        "Prop. 3",
-        f"{long_t1:g} s run: (q, p) {p3l['verdict']}; theta_hat = {est:.4g} (true {theta:.4g}); "
-        f"certificate: {p3['certificate']['message']}",
-        "reproduced" if qp and close else "partly" if qp else "not reproduced",
-        "attractivity holds for (q, p) but not for theta_hat (a line of equilibria); the stability argument needs "
-        "Psi4 > 0, which fails near the equilibrium", id="disk.prop3.asymptotic-stability",
-        short="Prop. 3: (q_e, 0, theta) asymptotically stable", horizon=long_t1, outcome=p3l["verdict"]))
-    claims.append(Claim(
-        "Prop. 2 (no state transformation) guarantees stability only, not asymptotic stability",
-        "§5.1",
-        f"{long_t1:g} s run: {p2l['verdict']}; Hd non-increasing {p2l['storage_nonincreasing']}; |q1| still up to "
-        f"{p2l['max_abs_q1_deg_last_quarter']:.0f} deg in the last quarter",
-        "reproduced" if p2l["verdict"] != "converged" and p2l["storage_nonincreasing"] else "partly",
-        "a sustained oscillation on which the damping output G^T Md^-1 p vanishes: detectability fails",
-        id="disk.prop2.stable-not-asymptotic", short="Prop. 2: stable, not asymptotically stable",
-        horizon=long_t1, outcome=p2l["verdict"]))
-    for key, prop in (("prop2", "Prop. 2"), ("prop3", "Prop. 3")):
-        cert = metrics[key]["certificate"]
-        far = metrics[key].get("certificate_far")
-        holds = bool(cert["certificate_holds"]) and (far is None or bool(far["certificate_holds"]))
-        claims.append(Claim(
-            f"{prop}: the storage does not increase along the adaptive closed loop (its certificate)",
-            f"{prop}, {cert.get('equation') or ''}",
-            f"monitor on the {long_t1:g} s run from x0: {cert['message']}; measured vs claimed dH/dt mismatch "
-            f"{cert['claim_mismatch']:.2g}; smallest eigenvalue of sym(R) {cert['R_sym_min_eigenvalue']:.3g}"
-            + ("" if far is None else
-               f"; from q0 = (pi/4, -pi/4), {far['t1']:g} s: {far['message']}"),
-            "reproduced" if holds else "not reproduced",
-            "measured dH/dt from the actual closed-loop field (idapbc.analysis.monitor)"
-            + ("; Prop. 3's z3 block Gamma Psi4 Gamma is indefinite" if key == "prop3" else ""),
-            id=f"disk.{key}.certificate", short=f"{prop} certificate dH/dt <= 0", horizon=long_t1))
-    mon = p3["psi4"]
-    best = max(r["psi4_fraction_positive"] for r in gain_rows)
-    achieved = mon["fraction_negative"] == 0.0 or best == 1.0  # Psi4 > 0 along a whole run, by some gain of the set
-    rest = mon.get("at_rest")
-    claims.append(Claim(
-        "Psi1, Psi2 can be chosen such that Psi4 > 0 (condition of Prop. 3)",
-        "Prop. 3, eq. 48",
-        f"Psi4 < 0 on {100 * mon['fraction_negative']:.1f}% of the trajectory (min {mon['min']:.3g}, max "
-        f"{mon['max']:.3g}); at rest Psi4(q_e, 0) = {'n/a' if rest is None else f'{rest:.3g}'} "
-        f"(= -Xi2^2 kv (G^T Md^-1 G)^2, <= 0 for every gain); largest fraction of a run with Psi4 > 0 over the "
-        f"gain set {best:.2f}",
-        "reproduced" if achieved else "not reproduced",
-        ("a gain of the set keeps Psi4 > 0 along its whole run" if achieved else
-         "Psi4 depends on the state and cannot be positive near the equilibrium; dH_z/dt <= 0 is not guaranteed "
-         "(measured H_z increases are listed in the gain table)"), id="disk.prop3.psi4-positive",
-        short="Psi4 > 0 achievable", horizon=long_t1))
-    return claims
 
 
 def report_markdown(payload: dict) -> str:

@@ -75,7 +75,6 @@ def system_runs(name: str, *, quick: bool, samples: int) -> list[dict]:
         m.update(key=key, controller=ctrl, friction=FRICTION if with_friction else 0.0, label=_label(ctrl, with_friction),
                  role=role, scenario=r.scenario.to_dict(), x0=list(map(float, r.x0)), t1=float(r.t1))
         if ctrl == "adaptive-friction-ce":
-            m["storage_name"] = "H_z (Prop. 1, Psi1 = 0)"
             # What Prop. 1 certifies: H_z non-increasing, so Hd(t) <= H_z(0) = Hd(x0) + (r - r_hat(0))^2 / (2 Gamma)
             # along the run; the state is confined to that sublevel set of Hd and no further.
             hz0 = np.asarray(sol.Hd, dtype=float)[0]

@@ -185,7 +185,7 @@ def _realise(plan: Plan):
 
 def run_plan(plan: Plan):
     """``(Solution, summary)`` of a plan: the run, its outcome verdict and certificate monitor,
-    as :func:`idapbc.analysis.outcome.run_summary` computes them for the JAX engine."""
+    as :func:`idapbc.analysis.summary.run_summary` computes them for the JAX engine."""
     from idapbc.sim.solution import solver_options
 
     o = plan.options
@@ -202,33 +202,43 @@ def run_plan(plan: Plan):
     return sol, summary(plan, sol)
 
 
-def summary(plan: Plan, sol) -> dict:
-    from idapbc.analysis.monitor import report
-    from idapbc.analysis.outcome import classify
+class PlanEvaluator:
+    """What :func:`idapbc.analysis.summary.summarise` needs, from a C plan: q_e, the linearisation
+    computed with the plan, and the monitor's series from the compiled library."""
 
-    design = _lazy_design(plan)
-    out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design)
-    if out.verdict in ("not_settled", "oscillating"):
-        eigs = plan.eigs
-        if plan.loop.k:  # adaptive: linearised at the estimate the run ended with (outcome_for)
-            try:
-                from idapbc.analysis.robustness import linearise
+    def __init__(self, plan: Plan):
+        self.plan = plan
+        self.q_e, self.angles = plan.q_e, plan.angles
+        self.design = _lazy_design(plan)
 
-                r = _realise(plan)
-                eigs = linearise(r.controller, r.plant, xi_e=sol.xi[-1])["eigenvalues"]
-            except Exception:  # noqa: BLE001 - as outcome_for
-                eigs = None
-        out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design,
-                       jacobian_eigs=eigs)
-    try:
+    def equilibrium_eigs(self, sol):
+        return None  # classify reads the plan's own linearisation (Plan.classical_eigs)
+
+    def eigenvalues_at_end(self, sol):
+        plan = self.plan
+        if not plan.loop.k:
+            return plan.eigs
+        from idapbc.analysis.robustness import linearise
+
+        r = _realise(plan)  # adaptive: linearised at the estimate the run ended with
+        return linearise(r.controller, r.plant, xi_e=sol.xi[-1])["eigenvalues"]
+
+    def certificate(self, sol) -> dict:
+        from idapbc.analysis.monitor import report
+
+        plan = self.plan
         x = np.asarray(sol.x, dtype=float)
         fin = np.all(np.isfinite(x), axis=1)
         mo = plan.loop.monitor(np.where(fin[:, None], x, 0.0))
         dz = plan.loop.dz
-        cert = report(plan.monitor["controller"], plan.monitor["equation"], plan.monitor["blocks"],
+        return report(plan.monitor["controller"], plan.monitor["equation"], plan.monitor["blocks"],
                       list(plan.monitor["notes"]), sol.t, fin, np.where(fin, sol.Hd, np.nan),
                       np.where(fin, mo[:, 0], np.nan), np.where(fin, mo[:, 1], np.nan),
                       mo[:, 2:].reshape(-1, dz, dz), series=False)
-    except Exception as exc:  # noqa: BLE001 - as run_summary
-        cert = {"certificate_holds": None, "message": f"monitor unavailable: {exc}"}
-    return {"outcome": out.to_dict(), "certificate": cert, "text": out.format()}
+
+
+def summary(plan: Plan, sol) -> dict:
+    """The run's verdict and certificate (:func:`idapbc.analysis.summary.summarise`) from the plan."""
+    from idapbc.analysis.summary import summarise
+
+    return summarise(sol, PlanEvaluator(plan))

@@ -48,8 +48,8 @@ class _SystemInfo:
 
 
 def sweep_context(plan: Plan):
-    """A :class:`idapbc.runs.sweep.SweepContext` from a plan (no SymPy, no JAX)."""
-    from idapbc.runs.sweep import SweepContext
+    """A :class:`idapbc.runs.sweep_spec.SweepContext` from a plan (no SymPy, no JAX)."""
+    from idapbc.runs.sweep_spec import SweepContext
 
     n2 = 2 * plan.loop.n
     names = tuple(plan.meta["state_names_full"])
@@ -102,7 +102,8 @@ def _finish(plan: Plan, spec, integrated: tuple) -> dict:
         theta=arr["theta"] if plan.uncertain_names else np.zeros((N, 0)), parameter_names=plan.plant_info["names"],
         uncertain_names=plan.uncertain_names, coordinate_names=meta["coordinate_names"],
         momentum_names=meta["momentum_names"], state_names=meta["state_names"], q_e=plan.q_e, angles=plan.angles,
-        system=meta["system"], controller=meta["controller"], options=opts, engine=loop.engine_label, u_max=meta["u_max"])
+        system=meta["system"], controller=meta["controller"], options=opts, engine=loop.engine_label, u_max=meta["u_max"],
+        storage_name=meta["storage_name"])
     # |q - q_e| at every sample, once, in C (the metrics' and the verdicts' costliest NumPy pass)
     err = loop.error_norm(sol.y, plan.q_e, plan.angles)
     m = sol.metrics(tol=spec.tol, band=spec.band, error_norm=err)
@@ -206,7 +207,7 @@ def compute_chunk_task(index: int, spec_dict, plan: Plan) -> dict:
     generated source, not the library), the worker loads or compiles the library (artefact
     cache) and calls the same :func:`compute_chunk` as an in-process sweep, so the arrays are
     bit-identical.  No JAX, no SymPy."""
-    from idapbc.runs.sweep import sample_inputs, spec_from_dict
+    from idapbc.runs.sweep_spec import sample_inputs, spec_from_dict
 
     spec = spec_from_dict(spec_dict)
     plan.loop.use(spec.engine)  # the variant the sweep records (refused where this worker cannot run it)

@@ -225,7 +225,7 @@ def realise(plan: JaxPlan):
 
 def run_plan(plan: JaxPlan):
     """``(Solution, summary)`` of the plan's run, as :func:`idapbc.sim.runner.simulate` and
-    :func:`idapbc.analysis.outcome.run_summary` give them on the traced path; None when the traced path
+    :func:`idapbc.analysis.summary.run_summary` give them on the traced path; None when the traced path
     should run instead (an initial state beyond the divergence bound: it raises the error)."""
     import jax
 
@@ -252,22 +252,31 @@ def _linearisation(plan: JaxPlan, xi_e):
         return None
 
 
-def summary(plan: JaxPlan, sol, tol: float = D.CONVERGENCE_TOL) -> dict:
-    """:func:`idapbc.analysis.outcome.run_summary` from the plan (same functions, same order)."""
-    from idapbc.analysis.monitor import report
-    from idapbc.analysis.outcome import classify
-    from idapbc.runs.c_plan import LazyDesign
+class PlanEvaluator:
+    """What :func:`idapbc.analysis.summary.summarise` needs, from a JAX plan: q_e, the linearisation
+    kept beside the plan (kind ``jlin``), and the monitor's series from the exported programs."""
 
-    design = LazyDesign(plan, realise)  # q_e from the plan; anything else realises it (SymPy)
-    out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design, tol=tol)
-    if out.verdict in ("not_settled", "oscillating"):  # as outcome_for: the slowest time constant
+    def __init__(self, plan: JaxPlan):
+        from idapbc.runs.c_plan import LazyDesign
+
+        self.plan = plan
+        self.q_e, self.angles = plan.q_e, plan.angles
+        self.design = LazyDesign(plan, realise)  # q_e from the plan; anything else realises it (SymPy)
+
+    def equilibrium_eigs(self, sol):
+        return None  # classify reads the plan's own linearisation (JaxPlan.classical_eigs)
+
+    def eigenvalues_at_end(self, sol):
+        plan = self.plan
         if plan.dims[1]:  # adaptive: linearised at the estimate the run ended with (SymPy)
-            eigs = _linearisation(plan, sol.xi[-1])
-        else:  # classical: at q_e whatever the run, so computed once and kept beside the plan
-            eigs = cache.cached(LIN_KIND, plan.parts, lambda: _linearisation(plan, None))
-        out = classify(sol.t, sol.x, sol.Hd, plan.q_e, plan.angles, status=sol.status, design=design, tol=tol,
-                       jacobian_eigs=eigs)
-    try:  # as monitor.monitor
+            return _linearisation(plan, sol.xi[-1])
+        # classical: at q_e whatever the run, so computed once and kept beside the plan
+        return cache.cached(LIN_KIND, plan.parts, lambda: _linearisation(plan, None))
+
+    def certificate(self, sol) -> dict:
+        from idapbc.analysis.monitor import report
+
+        plan = self.plan
         t = np.asarray(sol.t, dtype=float)
         x = np.asarray(sol.x, dtype=float)
         prm = plan.params
@@ -282,8 +291,12 @@ def summary(plan: JaxPlan, sol, tol: float = D.CONVERGENCE_TOL) -> dict:
         claimed = np.where(fin, np.asarray(diss(xs, th_rows), dtype=float), np.nan)
         Rm = np.asarray(R(xs, th_rows), dtype=float)
         m = plan.monitor
-        cert = report(m["controller"], m["equation"], m["blocks"], list(m["notes"]), t, fin, S, measured, claimed,
+        return report(m["controller"], m["equation"], m["blocks"], list(m["notes"]), t, fin, S, measured, claimed,
                       Rm, series=False)
-    except Exception as exc:  # noqa: BLE001 - as run_summary
-        cert = {"certificate_holds": None, "message": f"monitor unavailable: {exc}"}
-    return {"outcome": out.to_dict(), "certificate": cert, "text": out.format()}
+
+
+def summary(plan: JaxPlan, sol, tol: float = D.CONVERGENCE_TOL) -> dict:
+    """The run's verdict and certificate (:func:`idapbc.analysis.summary.summarise`) from the plan."""
+    from idapbc.analysis.summary import summarise
+
+    return summarise(sol, PlanEvaluator(plan), tol=tol)

@@ -425,7 +425,8 @@ class Scenario:
 
     def _estimated(self, design, base_gains: dict):
         """(controller, resolved estimator gains, mode) for a scenario with an estimator."""
-        from idapbc.control.controllers.estimated import BASES, build_estimated
+        from idapbc.control.controllers.estimated import BASES
+        from idapbc.control.controllers.estimated_gains import build_estimated
         from idapbc.core.registry import estimator as estimator_entry
 
         if self.controller not in BASES:

@@ -1,11 +1,13 @@
-"""The explicit Runge-Kutta methods the lane engine and the C engine implement, as data.
+"""The explicit Runge-Kutta methods the C engine implements, as data.
 
-Both engines own their algorithm: the step loop, the error norm, the step-size control and the
-dense output are written here (and in ``_c/erk.c``), and the coefficients are this module's.
-They are the same numbers diffrax uses (``diffrax.Tsit5.tableau``, ``diffrax.Dopri5.tableau``:
-public attributes), so that the engines take the same steps as ``diffeqsolve`` to rounding;
-``tests/test_butcher.py`` checks them against diffrax's public tableaux and, for Dormand-Prince,
-against the exact rationals of Dormand & Prince (1980).
+The C engine owns its algorithm: the step loop, the error norm, the step-size control and the
+dense output are written in ``_c/erk.c`` (and ``_c/erk_simd.c``), and the coefficients and
+step-control constants are this module's.  They are the same numbers diffrax uses
+(``diffrax.Tsit5.tableau``, ``diffrax.Dopri5.tableau``, ``diffrax.PIDController``'s defaults:
+public attributes), so that the C engine takes the same steps as ``diffeqsolve`` (the JAX
+engine) to rounding; ``tests/test_butcher.py`` checks them against diffrax's public tableaux and
+step-control defaults and, for Dormand-Prince, against the exact rationals of Dormand & Prince
+(1980).
 
 * Tsit5: Tsitouras, "Runge-Kutta pairs of order 5(4) satisfying only the first column
   simplifying assumption", Comput. Math. Appl. 62 (2011), Table 1, with its continuous extension
@@ -67,8 +69,9 @@ DOPRI5_EXACT = {
 }
 
 
-#: Step-size control of both C and lane integrators: diffrax's ``PIDController`` defaults (pure integral
-#: control with the RMS norm), as data; ``tests/test_butcher.py`` checks them against diffrax's public class.
+#: Step-size control of the C integrators: diffrax's ``PIDController`` defaults (pure integral control,
+#: pcoeff = dcoeff = 0, with the RMS norm), as data; ``tests/test_butcher.py`` checks them against
+#: diffrax's public class.
 STEP_CONTROL = {"safety": 0.9, "factormin": 0.2, "factormax": 10.0, "icoeff": 1.0}
 
 

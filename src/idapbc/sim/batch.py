@@ -5,20 +5,21 @@ states and plant parameters (friction, masses, theta... by name) differ, and ret
 :class:`BatchSolution` with one status per sample: a sample that diverges, exhausts its step
 budget or hits a singular control law is reported as such and never aborts the batch.
 
-Design (measured in ``benchmarks/README.md``):
+Engines (the vocabulary of :func:`idapbc.sim.runner.simulate`, ``ENGINES``):
 
-* **One fused right-hand side**, the same as :func:`idapbc.sim.runner`'s
-  (:func:`idapbc.control.compile.fused_field`), with the plant parameters that do not vary folded in.
-* **Two engines on it.**  ``lanes`` (:mod:`idapbc.sim._lanes`, tsit5/dopri5): a Runge-Kutta loop in
-  which each lane has its own step size, diffrax's algorithm with its constants read from
-  diffrax, and lane refill (a finished lane takes the next pending sample, so all lanes keep
-  working until the queue is empty).  ``diffrax``: ``jax.vmap`` of :func:`idapbc.sim.runner.integrator`
-  on the same field (any solver).  The lane engine is the default where it applies because it
-  measured faster (benchmarks/README.md, "Engine decision").
-* **One shard per device.**  The batch is split over the local devices with ``shard_map``;
+* ``jax``: ``jax.vmap`` of :func:`idapbc.sim.runner.integrator` (diffrax's ``diffeqsolve``, any
+  solver) on **one fused right-hand side**, the same as :func:`idapbc.sim.runner`'s
+  (:func:`idapbc.control.compile.fused_field`), with the plant parameters that do not vary folded
+  in.  **One shard per device**: the batch is split over the local devices with ``shard_map``;
   on CPU :func:`idapbc.configure` asks XLA for one CPU device per core (``jax_num_cpu_devices``)
-  when called before JAX starts, so the shards run on all cores.  On a GPU the same code
-  runs with one shard and one lane per sample.
+  when called before JAX starts, so the shards run on all cores; on a GPU one shard.
+* ``c``: the closed loop as generated C (:mod:`idapbc.sim.engine_c`; tsit5/dopri5, OpenMP over
+  the samples, SIMD across trajectories where the CPU has it), diffrax's algorithm: the same
+  steps to rounding.
+* ``auto`` (the default): ``c`` where a C compiler is found and the run is supported, else ``jax``.
+
+There was a third, a JAX "lane" engine (per-trajectory step sizes with lane refill); it was
+removed because it never beat the C engine (docs/scale.md, "Batch engines").
 """
 
 from __future__ import annotations
@@ -48,22 +49,19 @@ from idapbc.core._memo import Memo
 from idapbc.errors import SimulationInputError
 from idapbc.model.systems.mechanical import MechanicalSystem
 from idapbc.model.systems.plant import Plant
-from idapbc.sim import _lanes
 from idapbc.sim.results import decode
-from idapbc.sim.runner import Solution, SolverOptions, integrator, solver_options  # noqa: F401  (Solution re-exported)
+from idapbc.sim.runner import ENGINES, Solution, SolverOptions, integrator, solver_options  # noqa: F401  (Solution re-exported)
 from idapbc.sim.solution import BatchSolution, _as_rows, _check_inertia_batch, batch_parameters  # noqa: F401  (re-exported)
 
 __all__ = ["simulate_batch", "BatchSolution", "FusedField", "fused_loop", "closed_loop_expressions",
-           "batch_parameters", "decode_codes", "LANE_SOLVERS"]
-
-LANE_SOLVERS = _lanes.LANE_SOLVERS
+           "batch_parameters", "decode_codes", "ENGINES"]
 
 #: Former name of :func:`idapbc.control.compile.fused_field` (kept for callers of the batch module).
 fused_loop = fused_field
 FusedLoop = FusedField
 
 
-def _diffrax_program(fused: FusedField, opts: SolverOptions):
+def _jax_program(fused: FusedField, opts: SolverOptions):
     """``jax.vmap`` of :func:`idapbc.sim.runner.integrator` on the fused, folded field."""
     one = integrator(fused.rhs, opts)
 
@@ -82,14 +80,6 @@ def _diffrax_program(fused: FusedField, opts: SolverOptions):
 _programs = Memo()
 
 
-def _default_lanes(platform: str, per_shard: int) -> int:
-    # CPU: enough lanes to amortise the per-operation cost of the loop body, few enough that
-    # the tail of the queue (lanes idling at the end) stays short; GPU: one lane per sample.
-    if platform == "cpu":
-        return max(1, min(per_shard, 256))
-    return max(1, per_shard)
-
-
 def _devices(devices) -> list:
     if devices is None:
         return list(jax.local_devices())
@@ -99,27 +89,17 @@ def _devices(devices) -> list:
     return list(devices)
 
 
-def _program(fused: FusedField, opts: SolverOptions, engine: str, chunk: int, devices: list, lanes: int | None):
+def _program(fused: FusedField, opts: SolverOptions, chunk: int, devices: list):
     """Jitted ``(y0s, params, t0, t1, n_valid) -> (ys, fin)`` for ``chunk`` samples split over ``devices``."""
-    key = (opts, engine, chunk, tuple(d.id for d in devices), lanes)
-    return _programs.get(fused, key, lambda: _build_program(fused, opts, engine, chunk, devices, lanes))
+    key = (opts, chunk, tuple(d.id for d in devices))
+    return _programs.get(fused, key, lambda: _build_program(fused, opts, chunk, devices))
 
 
-def _build_program(fused: FusedField, opts: SolverOptions, engine: str, chunk: int, devices: list, lanes):
+def _build_program(fused: FusedField, opts: SolverOptions, chunk: int, devices: list):
     ndev = len(devices)
-    per_shard = chunk // ndev
     in_sharding: Any
     rep: Any
-    if engine == "lanes":
-        W = lanes or _default_lanes(devices[0].platform, per_shard)
-        run = _lanes.lane_program(fused.columns, fused.dim, fused.n_params, _lanes.tableau(opts.solver), opts,
-                                  min(W, per_shard), opts.samples,
-                                  # the cond barrier pays from a few lanes on (measured: 1 lane 0.87 ms without,
-                                  # 1.1 ms with, per Acrobot trajectory); GPUs fuse differently and pay a launch
-                                  # per cond
-                                  barrier=devices[0].platform == "cpu" and min(W, per_shard) >= 8)
-    else:
-        run = _diffrax_program(fused, opts)
+    run = _jax_program(fused, opts)
     if ndev > 1:
         mesh = Mesh(np.array(devices), ("d",))
         spec = PartitionSpec("d")
@@ -175,30 +155,75 @@ def decode_codes(code: np.ndarray, y_end: np.ndarray, rhs_end: np.ndarray) -> np
     return decode(code, y_end, rhs_end)
 
 
-# --------------------------------------------------------------------------- results
+# --------------------------------------------------------------------------- engines
+
+#: Former engine names, refused with what to pass instead.
+_REMOVED = {"lanes": "the JAX lane engine was removed (docs/scale.md, 'Batch engines'); use 'c' or 'jax'",
+            "diffrax": "vmapped diffrax is now called 'jax'"}
 
 
-# --------------------------------------------------------------------------- inputs
+def _engine(engine: str, controller: Controller, solver: str, devices) -> str:
+    """The engine that runs: ``jax`` or ``c`` (``auto``: C where a compiler is found and the run is
+    supported, and no ``devices`` were asked for; else JAX)."""
+    if engine not in ENGINES:
+        why = f" ({_REMOVED[engine]})" if engine in _REMOVED else ""
+        raise SimulationInputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}{why}")
+    if engine == "c" and devices is not None:
+        raise SimulationInputError("devices applies to engine='jax' (JAX devices); the C engine runs one "
+                                   "OpenMP thread per core: drop devices or pass engine='jax'")
+    if engine != "auto":
+        return engine
+    from idapbc.native import toolchain
+    from idapbc.sim import engine_c
+
+    return "c" if devices is None and toolchain.available() and not engine_c.supported(controller, solver=solver) \
+        else "jax"
+
+
+def _bar(progress: bool, N: int, system, controller: Controller):
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=N, unit="sim", desc=f"{system.name}/{controller.key}")
 
 
 # --------------------------------------------------------------------------- entry point
 
 
-def _batch_c(plant: Plant, controller: Controller, Y0, X0, XI, params, t0: float, t1: float, opts, varying):
-    """:func:`simulate_batch` on the C engine (one call, OpenMP over the samples)."""
+def _batch_c(plant: Plant, controller: Controller, Y0, X0, XI, params, t0: float, t1: float, opts, varying,
+             chunk: int, progress: bool):
+    """:func:`simulate_batch` on the C engine: one call per chunk of ``chunk`` samples, OpenMP over
+    its samples (a trajectory's values do not depend on the chunk it is in)."""
     from idapbc.sim import engine_c
 
     reason = engine_c.supported(controller, solver=opts.solver)
     if reason:
         raise engine_c.CEngineUnsupported(reason)
+    if not engine_c.available():
+        raise engine_c.CEngineUnavailable(engine_c.compiler_problem())
     loop = engine_c.c_loop(plant, controller, opts.solver, tuple(varying))
     names = plant.parameter_names
     pv = np.ascontiguousarray(params[:, [names.index(v) for v in loop.varying]])
-    started = time.perf_counter()
-    out = loop.run(Y0, pv, t0, t1, opts)
-    arr = engine_c.batch_arrays(loop, out, pv)
-    wall = time.perf_counter() - started
     N, system = Y0.shape[0], plant.system
+    started = time.perf_counter()
+    parts = []
+    bar = _bar(progress, N, system, controller)
+    try:
+        for lo in range(0, N, chunk):
+            out = loop.run(Y0[lo:lo + chunk], pv[lo:lo + chunk], t0, t1, opts)
+            parts.append((out, engine_c.batch_arrays(loop, out, pv[lo:lo + chunk])))
+            if bar is not None:
+                bar.update(out["ys"].shape[0])
+    finally:
+        if bar is not None:
+            bar.close()
+    if len(parts) == 1:
+        out, arr = parts[0]
+    else:
+        out = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
+        arr = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
+    wall = time.perf_counter() - started
     return BatchSolution(
         t=np.linspace(t0, t1, opts.samples), y=arr["y"], u=arr["u"], H=arr["H"], Hd=arr["Hd"], codes=arr["codes"],
         t_final=out["t_end"].copy(), steps=out["steps"].astype(np.int64), y_end=out["y_end"].copy(),
@@ -207,15 +232,16 @@ def _batch_c(plant: Plant, controller: Controller, Y0, X0, XI, params, t0: float
         uncertain_names=tuple(controller.uncertain_names), coordinate_names=tuple(s.name for s in system.q),
         momentum_names=tuple(s.name for s in system.p), state_names=tuple(controller.state_names),
         q_e=tuple(controller.design.q_e), angles=tuple(system.angles), system=system.name,
-        controller=controller.key, options=opts, engine=loop.engine_label, wall_time=wall, u_max=plant.u_max)
+        controller=controller.key, options=opts, engine=loop.engine_label, wall_time=wall, u_max=plant.u_max,
+        storage_name=controller.storage_name)
 
 
 def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s, t1: float, *,
                    xi0s=None, param_values: Mapping[str, Any] | None = None, t0: float = 0.0,
                    samples: int = D.SAMPLES, solver: str = D.SOLVER, rtol: float = D.RTOL, atol: float = D.ATOL,
                    max_steps: int = D.MAX_STEPS, divergence: float = D.DIVERGENCE, chunk_size: int | None = None,
-                   progress: bool = False, engine: str = "auto", lanes: int | None = None,
-                   devices=None, varying: Sequence[str] | None = None, specialize: bool = True,
+                   progress: bool = False, engine: str = "auto", devices=None,
+                   varying: Sequence[str] | None = None, specialize: bool = True,
                    dt0: float = D.DT0) -> BatchSolution:
     """Simulate ``controller`` on ``plant`` for many initial states and plant parameter sets.
 
@@ -228,16 +254,19 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
     t1: final time (> t0), shared by all samples.
     param_values: plant parameter values by name (``friction``, ``friction_q1``, masses,
         ``theta``...), each a scalar or an array of N values.
-    samples, solver, rtol, atol, max_steps, divergence, dt0: as :func:`idapbc.sim.runner`.
-    chunk_size: samples per compiled call (default: all; every chunk has the same shape, the
-        last one is padded, so one compilation serves all chunks).
+    samples, solver, rtol, atol, max_steps, divergence, dt0: as :func:`idapbc.sim.runner.simulate`.
+    chunk_size: samples per call (default: all).  JAX: every chunk has the same shape, the last
+        one is padded, so one compilation serves all chunks; C: one call per chunk.
     progress: show a tqdm bar over the chunks.
-    engine: ``"lanes"`` (tsit5/dopri5: per-lane adaptive steps with lane refill),
-        ``"diffrax"`` (vmapped diffrax on the same fused field, any solver), ``"auto"`` (lanes
-        where they apply) or ``"c"`` (the closed loop as generated C, :mod:`idapbc.sim.engine_c`,
-        OpenMP over samples; tsit5/dopri5; ``lanes``, ``devices`` and ``chunk_size`` do not apply).
-    lanes: lanes per device for the lane engine (default 256 on CPU, one per sample on GPU).
-    devices: devices to split the batch over (a count, a list, default all local devices).
+    engine: ``"auto"`` (the default: ``"c"`` where a C compiler is found and the run is supported
+        (tsit5/dopri5, no estimator) and ``devices`` is not given, else ``"jax"``), ``"jax"``
+        (``jax.vmap`` of diffrax's ``diffeqsolve`` on the fused field, any solver, sharded over
+        ``devices``) or ``"c"`` (the closed loop as generated C, :mod:`idapbc.sim.engine_c`,
+        OpenMP over samples; tsit5/dopri5; without a compiler the JAX engine runs, after a
+        one-line note).  The engine that ran is :attr:`BatchSolution.engine` (``jax``, ``c`` or
+        ``c-simdW``).  The former ``"lanes"`` and ``"diffrax"`` are refused.
+    devices: JAX devices to split the batch over (a count, a list, default all local devices);
+        refused with ``engine="c"``.
     varying, specialize: both engines fold the plant parameters that do not vary into their
         compiled field; ``varying`` names those that stay arguments (default: the keys of
         ``param_values``; a sweep passes its swept names so that all its chunks share one
@@ -246,21 +275,16 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
 
     Every sample carries its own status and failure time; none aborts the batch.
     """
-    require_x64("simulate_batch()")
     if not isinstance(controller, Controller):
         raise SimulationInputError(f"controller must be a Controller, got {type(controller).__name__}")
+    engine = _engine(engine, controller, solver, devices)
+    if engine == "jax":
+        require_x64("simulate_batch()")
     plant = _as_plant(plant)
     system = plant.system
     n, k = system.n, controller.n_states
     opts = solver_options(t0, t1, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
                           divergence=divergence, samples=samples, dt0=dt0)
-    if engine not in ("auto", "lanes", "diffrax", "c"):
-        raise SimulationInputError(f"engine must be 'auto', 'lanes', 'diffrax' or 'c', got {engine!r}")
-    if engine == "auto":
-        engine = "lanes" if solver in LANE_SOLVERS else "diffrax"
-    if engine == "lanes" and solver not in LANE_SOLVERS:
-        raise SimulationInputError(f"the lane engine implements {', '.join(LANE_SOLVERS)}; use engine='diffrax' "
-                                   f"for {solver!r}")
     X0 = _as_rows("x0s", x0s, 2 * n, None)
     XI = _as_rows("xi0s", controller.default_xi0() if xi0s is None else xi0s, k, None)
     counts = {a.shape[0] for a in (X0, XI) if a.shape[0] != 1}
@@ -276,35 +300,36 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
     Y0 = np.concatenate([X0, XI], axis=1)
     if chunk_size is not None and (not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1):
         raise SimulationInputError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    if lanes is not None and (not isinstance(lanes, (int, np.integer)) or lanes < 1):
-        raise SimulationInputError(f"lanes must be a positive integer, got {lanes!r}")
 
     if not specialize:
         varying = None
     elif varying is None:
         varying = tuple(param_values or ())
     if engine == "c":
-        return _batch_c(plant, controller, Y0, X0, XI, params, float(t0), float(t1), opts,
-                        plant.parameter_names if varying is None else varying)
+        from idapbc.sim import engine_c
+
+        try:
+            return _batch_c(plant, controller, Y0, X0, XI, params, float(t0), float(t1), opts,
+                            plant.parameter_names if varying is None else varying,
+                            int(chunk_size) if chunk_size else max(N, 1), progress)
+        except engine_c.CEngineUnavailable as exc:  # no compiler, or the build failed: JAX, with a note
+            engine_c.note_fallback(exc)
+            engine = "jax"
+            require_x64("simulate_batch()")
     fused = fused_field(plant, controller, varying)
     loop = compile_loop(plant, controller)
     devs = _devices(devices)
-    # With chunk_size every call has that shape (a sweep's chunks share one program); padding
-    # rows are never integrated by the lane engine.
+    # With chunk_size every call has that shape (a sweep's chunks share one program).
     chunk = int(chunk_size) if chunk_size else N
     ndev = max(1, min(len(devs), chunk))
     devs = devs[:ndev]
     chunk = -(-chunk // ndev) * ndev  # equal shards
-    prog, in_sharding = _program(fused, opts, engine, chunk, devs, lanes)
+    prog, in_sharding = _program(fused, opts, chunk, devs)
     post = _post_program(loop, fused)
 
     started = time.perf_counter()
     cat: dict[str, np.ndarray] = {}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=N, unit="sim", desc=f"{system.name}/{controller.key}")
+    bar = _bar(progress, N, system, controller)
 
     per_shard = chunk // ndev
 
@@ -362,4 +387,4 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
         uncertain_names=tuple(controller.uncertain_names), coordinate_names=tuple(s.name for s in system.q),
         momentum_names=tuple(s.name for s in system.p), state_names=tuple(controller.state_names),
         q_e=tuple(design.q_e), angles=tuple(system.angles), system=system.name, controller=controller.key,
-        options=opts, engine=engine, wall_time=wall, u_max=plant.u_max)
+        options=opts, engine=engine, wall_time=wall, u_max=plant.u_max, storage_name=controller.storage_name)

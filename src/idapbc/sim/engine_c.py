@@ -364,7 +364,8 @@ def solution_from(loop: CLoop, out: dict, opts, meta: dict):
                     message=status.advice(t_final, opts, worst), t_final=t_final, steps=int(out["steps"][0]),
                     coordinate_names=meta["coordinate_names"], momentum_names=meta["momentum_names"],
                     state_names=meta["state_names"], system=meta["system"], controller=meta["controller"],
-                    options=opts, plant_values=meta["plant_values"], u_max=meta["u_max"], engine=loop.engine_label)
+                    options=opts, plant_values=meta["plant_values"], u_max=meta["u_max"], engine=loop.engine_label,
+                    storage_name=meta["storage_name"])
 
 
 def batch_arrays(loop: CLoop, out: dict, prm) -> dict:
@@ -393,6 +394,7 @@ def solution_meta(plant, controller, t0: float, t1: float) -> dict:
     s = plant.system
     return {"coordinate_names": tuple(v.name for v in s.q), "momentum_names": tuple(v.name for v in s.p),
             "state_names": tuple(controller.state_names), "system": s.name, "controller": controller.key,
+            "storage_name": controller.storage_name,
             "plant_values": plant.value_dict(), "u_max": plant.u_max, "t0": float(t0), "t1": float(t1),
             "state_names_full": tuple(v.name for v in s.x) + tuple(controller.state_names)}
 

@@ -37,7 +37,6 @@ exported in Equinox's ``raise`` mode (host callbacks; :func:`exportable`).
 from __future__ import annotations
 
 import builtins
-import contextlib
 import hashlib
 import json
 import os
@@ -67,6 +66,7 @@ def solution_meta(plant, controller, loop) -> dict:
     s = plant.system
     return {"coordinate_names": tuple(v.name for v in s.q), "momentum_names": tuple(v.name for v in s.p),
             "state_names": tuple(controller.state_names), "system": s.name, "controller": controller.key,
+            "storage_name": controller.storage_name,
             "plant_values": plant.value_dict(), "u_max": plant.u_max, "state_names_full": tuple(loop.state_names)}
 
 
@@ -87,13 +87,14 @@ def solution_of(out: dict, meta: dict, opts):
         Hd=np.asarray(out["Hd"], dtype=float), status=status, message=status.advice(t_final, opts, worst),
         t_final=t_final, steps=int(out["steps"]), coordinate_names=meta["coordinate_names"],
         momentum_names=meta["momentum_names"], state_names=meta["state_names"], system=meta["system"],
-        controller=meta["controller"], options=opts, plant_values=meta["plant_values"], u_max=meta["u_max"])
+        controller=meta["controller"], options=opts, plant_values=meta["plant_values"], u_max=meta["u_max"],
+        storage_name=meta["storage_name"])
 
 
 # --------------------------------------------------------------------------- stored programs
 
 class NumpyCode:
-    """SymPy's generated NumPy code of one expression (:func:`idapbc.core.symbolic.numpy_function`),
+    """SymPy's generated NumPy code of one expression (:func:`idapbc.core.lambdify.numpy_function`),
     stored as its source and the globals it names, so that calling it needs no SymPy."""
 
     def __init__(self, source: str, name: str, names: dict, shape: tuple, nonempty: bool, sizes: list):
@@ -105,7 +106,7 @@ class NumpyCode:
     def of(cls, args, expr) -> NumpyCode:
         import inspect
 
-        from idapbc.core.symbolic import _lambdify
+        from idapbc.core.lambdify import _lambdify
 
         fn, shape, nonempty, sizes = _lambdify(args, expr, "numpy")
         try:
@@ -209,29 +210,7 @@ class Program:
         for a, (shape, _dtype) in zip(args, self.shapes):
             if np.shape(a) != shape:
                 raise ValueError(f"argument of shape {np.shape(a)} for a program of {shape}")
-        exp = self.load()
-        with _no_lapack_init(not self.lapack):
-            return exp.call(*args)
-
-
-@contextlib.contextmanager
-def _no_lapack_init(skip: bool):
-    """Calling an exported CPU program first registers jaxlib's LAPACK kernels, which imports SciPy
-    (0.2-0.3 s of a 2 s warm run); a program without LAPACK calls (checked when it was exported)
-    does not need them.  Relies on a private JAX function: when it is absent, nothing is skipped."""
-    try:
-        from jax._src.export import _export as impl
-    except ImportError:  # pragma: no cover - another JAX layout
-        skip = False
-    if not skip or not hasattr(impl, "_ensure_backends_initialized"):
-        yield
-        return
-    saved = impl._ensure_backends_initialized
-    impl._ensure_backends_initialized = lambda platforms: None
-    try:
-        yield
-    finally:
-        impl._ensure_backends_initialized = saved
+        return self.load().call(*args)
 
 
 # --------------------------------------------------------------------------- key, build, load

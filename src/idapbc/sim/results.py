@@ -21,15 +21,6 @@ STIFF_SOLVERS = ("kvaerno5",)
 #: The paper's name of each controller's storage function: H_z for the controllers whose storage
 #: includes the estimate error (Prop. 1, eq. 22; Prop. 3, eq. 44; the certainty-equivalence laws'
 #: Hd + theta_tilde^T Gamma^-1 theta_tilde / 2), Hd (eq. 4; Prop. 2) otherwise.
-STORAGE_NAMES = {"adaptive-friction": "H_z", "adaptive-friction-ce": "H_z", "adaptive-potential-ce": "H_z",
-                 "adaptive-potential-st": "H_z"}
-
-
-def storage_name(controller_key: str) -> str:
-    """``"Hd"`` or ``"H_z"``: what the storage field of a run of this controller holds."""
-    return STORAGE_NAMES.get(str(controller_key).split(" (")[0], "Hd")
-
-
 class Status(enum.IntEnum):
     """Outcome of one simulation: ``int(status)`` is its code, ``status.label`` its name in JSON."""
 
@@ -158,6 +149,8 @@ class Result:
     controller: str
     options: Any
     u_max: tuple | None = None  # the plant's torque limits (None: unlimited)
+    #: What ``Hd`` holds: the controller class's ``storage_name``, "Hd" (eq. 4) or "H_z" (Props. 1, 3).
+    storage_name: str = "Hd"
 
     @property
     def n(self) -> int:
@@ -183,11 +176,6 @@ class Result:
     @property
     def columns(self) -> list[str]:
         return list(self.coordinate_names + self.momentum_names + self.state_names)
-
-    @property
-    def storage_name(self) -> str:
-        """What ``Hd`` holds: ``"Hd"`` (eq. 4) or ``"H_z"`` (the adaptive storages of Props. 1, 3)."""
-        return storage_name(self.controller)
 
     def _options_dict(self) -> dict:
         o = self.options

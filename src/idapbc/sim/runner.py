@@ -1,7 +1,10 @@
 """One entry point for closed-loop simulation: :func:`simulate`.
 
-Integration uses diffrax adaptive solvers inside one jitted function per (closed loop,
-solver options); failures never raise from inside JAX: they come back as a
+Two engines (``ENGINES``, the same vocabulary as :func:`idapbc.sim.batch.simulate_batch` and the
+CLI's ``--engine``): ``jax`` integrates with diffrax adaptive solvers inside one jitted function
+per (closed loop, solver options); ``c`` runs the closed loop as generated C
+(:mod:`idapbc.sim.engine_c`); ``auto``, the default, picks C where a compiler is found and the
+run is supported, else JAX.  Failures never raise from inside an engine: they come back as a
 :class:`Status` with the time of failure and advice.  The right-hand side is the fused
 closed-loop field of :mod:`idapbc.control.compile`, the same one the batch integrates.
 """
@@ -136,7 +139,7 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
              xi0: Sequence[float] | None = None, t0: float = 0.0, samples: int = D.SAMPLES,
              solver: str = D.SOLVER, rtol: float = D.RTOL, atol: float = D.ATOL,
              max_steps: int = D.MAX_STEPS, divergence: float = D.DIVERGENCE, dt0: float = D.DT0,
-             sample_period: float | None = None, noise: dict | None = None, engine: str = "jax") -> Solution:
+             sample_period: float | None = None, noise: dict | None = None, engine: str = "auto") -> Solution:
     """Simulate ``controller`` in closed loop with ``plant`` from ``x0 = (q, p)`` over [t0, t1].
 
     Parameters
@@ -157,9 +160,18 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
         :func:`simulate_sampled`); ``None`` (default) is the continuous loop of eq. 4.
     noise: ``dict(std=..., seed=...)``: Gaussian noise of that standard deviation added to the
         measured (q, p) at every sample (needs ``sample_period``).
-    engine: ``jax`` (default: diffrax), ``c`` (the closed loop as generated C, :mod:`idapbc.sim.engine_c`;
-        tsit5/dopri5, continuous time only; same steps, agreement to rounding) or ``auto`` (C when
-        a compiler is found and the run is supported, else JAX).
+    engine: ``auto`` (the default: ``c`` when a C compiler is found and the run is supported,
+        else ``jax``, without a note), ``jax`` (diffrax's ``diffeqsolve``, any solver, sampled-data
+        and noisy runs) or ``c`` (the closed loop as generated C, :mod:`idapbc.sim.engine_c`;
+        tsit5/dopri5, continuous time, no estimator; diffrax's algorithm: the same steps, agreement
+        to rounding, not bit for bit; refused with a one-line error on a run it does not support,
+        and without a compiler the JAX engine runs after a one-line note).  The engine that ran
+        is :attr:`Solution.engine` (``jax``, ``c`` or ``c-simdW``).  Pass ``engine="jax"`` where
+        results must be bit-identical to a traced JAX program (or across machines with and
+        without a compiler).
+
+    Returns a :class:`Solution`; a failed integration is a status (``Solution.status``, with the
+    failure time and advice), never an exception.
     """
     if engine not in ENGINES:
         raise SimulationInputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -183,11 +195,14 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
     if noise is not None and sample_period is None:
         raise SimulationInputError("noise: measurement noise needs a sampled-data loop; pass sample_period=T too")
     if engine != "jax":
+        from idapbc.native import toolchain
         from idapbc.sim import engine_c
 
         why = engine_c.supported(controller, solver=opts.solver, sample_period=sample_period, noise=noise)
         if engine == "c" and why:
             raise engine_c.CEngineUnsupported(why)
+        if engine == "auto" and not toolchain.available():
+            why = "no compiler"  # auto: JAX without a note (engine='c' says why it fell back)
         if not why:
             try:
                 return engine_c.simulate_c(plant, controller, start, float(t0), float(t1), opts)
@@ -236,7 +251,8 @@ def _noise_spec(noise) -> tuple[float, int]:
 
 def _sampled_program(plant: Plant, controller: Controller, loop: CompiledLoop, opts: SolverOptions):
     """Jitted ``(y, code, t, steps, ts, hs, noise, params) -> (carry, rows)`` over one chunk of periods."""
-    from idapbc.core.symbolic import Matrix, jax_function
+    from idapbc.core.lambdify import jax_function
+    from idapbc.core.symbolic import Matrix
 
     def build():
         system, model = plant.system, controller.system
@@ -366,5 +382,5 @@ def simulate_sampled(plant: Plant, controller: Controller, start: np.ndarray, t0
         message=status.advice(t_final, opts, worst) + (f"; sampled at T = {T:g} s" if status is Status.SUCCESS else ""),
         t_final=t_final, steps=int(steps), coordinate_names=tuple(v.name for v in s.q),
         momentum_names=tuple(v.name for v in s.p), state_names=controller.state_names, system=s.name,
-        controller=controller.key, options=opts, plant_values=plant.value_dict(), u_max=plant.u_max,
+        controller=controller.key, storage_name=controller.storage_name, options=opts, plant_values=plant.value_dict(), u_max=plant.u_max,
         sampling={"sample_period": T, "noise_std": std, "noise_seed": seed})

@@ -32,7 +32,7 @@ SOLVER_NAMES = ("tsit5", "dopri5", "dopri8", "kvaerno5")
 class SolverOptions:
     """Integration options (hashable: they key the compilation cache).
 
-    ``dt0`` is the first step size, passed explicitly to diffrax (and used by the lane engine)
+    ``dt0`` is the first step size, passed explicitly to diffrax (and used by the C engine)
     so that both integrators start alike by documented behaviour, not by a library default.
     """
 
@@ -155,7 +155,8 @@ class BatchSolution(Result):
     uncertain_names: tuple
     q_e: tuple
     angles: tuple
-    engine: str = "lanes"
+    #: The engine that integrated the batch: ``jax`` (vmapped diffrax) or ``c`` / ``c-simdW``.
+    engine: str = "jax"
     wall_time: float = float("nan")
 
     def __len__(self) -> int:
@@ -194,7 +195,7 @@ class BatchSolution(Result):
             steps=int(self.steps[i]), coordinate_names=self.coordinate_names, momentum_names=self.momentum_names,
             state_names=self.state_names, system=self.system, controller=self.controller,
             options=self.options, plant_values=dict(zip(self.parameter_names, self.params[i].tolist())),
-            u_max=self.u_max)
+            u_max=self.u_max, storage_name=self.storage_name)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: per-sample status labels, end times, steps and plant parameters, plus
@@ -308,7 +309,7 @@ def _check_inertia_batch(system, values: np.ndarray, samples: int = 32) -> None:
     """Vectorised :meth:`MechanicalSystem.check_inertia` over parameter sets (rows of ``values``)."""
     uniq, inverse = np.unique(values, axis=0, return_inverse=True)
     from idapbc.core._pd import min_eigenvalue, sample_points
-    from idapbc.core.symbolic import numpy_function
+    from idapbc.core.lambdify import numpy_function
 
     qs = sample_points(system.n, samples, seed=D.SEED)
     Mnum = numpy_function([system.q, system.parameter_symbols], system.M)

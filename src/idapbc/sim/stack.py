@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from idapbc.core.symbolic import Matrix, numpy_function
+from idapbc.core.lambdify import numpy_function
+from idapbc.core.symbolic import Matrix
 from idapbc.errors import SimulationInputError
 from idapbc.sim.runner import Solution, simulate
 

@@ -43,7 +43,7 @@ register_controller("adaptive-potential-ce", "idapbc.control.controllers.adaptiv
                     "J2(q, p), G(q) (docs/adaptive-general.md)")
 
 # Estimators of idapbc.control.estimation (docs/estimation.md), driving the adaptive controllers above.
-# The schema mirrors controllers.estimated.ESTIMATOR_GAINS (test_estimation_cli checks they agree);
+# The schema mirrors controllers.estimated_gains.ESTIMATOR_GAINS (test_estimation_cli checks they agree);
 # flags carry "est-" because --gamma is the paper's adaptation gain.
 _ESTIMATED_BASES = ("adaptive-friction", "adaptive-potential", "adaptive-potential-st")
 _EST_COMMON = (

@@ -159,6 +159,8 @@ class AdaptiveFriction(FrictionAdaptation):
     if TYPE_CHECKING:  # set in __post_init__; declared for mypy only, so not dataclass fields at run time
         _psi1: Matrix = field(init=False, repr=False)
     key = "adaptive-friction"
+    storage_name = "H_z"
+    storage_label = "H_z (eq. 22)"
     equations = "Prop. 1, eqs. 19-28"
 
     def __post_init__(self):

@@ -39,6 +39,8 @@ class AdaptiveFrictionCE(FrictionAdaptation):
     """
 
     key = "adaptive-friction-ce"
+    storage_name = "H_z"
+    storage_label = "H_z (Prop. 1, Psi1 = 0)"
     equations = "Prop. 1 with Psi1 = 0, generalised to Md(q), J2(q, p), G(q) (docs/adaptive-general.md)"
 
     # ------------------------------------------------------------------ laws

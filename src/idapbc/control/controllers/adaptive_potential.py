@@ -74,6 +74,8 @@ class AdaptivePotential(Controller):
     if TYPE_CHECKING:  # set in __post_init__; declared for mypy only, so not dataclass fields at run time
         _lp: LinearParametrisation = field(init=False, repr=False)
     key = "adaptive-potential"
+    storage_name = "Hd"
+    storage_label = "Hd_a (Prop. 2)"
     equations = "Prop. 2, eqs. 35-41"
 
     def __post_init__(self):

@@ -75,6 +75,8 @@ class AdaptivePotentialCE(AdaptivePotential):
     gamma: Any = 1.0
     theta_hat0: Any = None
     key = "adaptive-potential-ce"
+    storage_name = "H_z"
+    storage_label = "H_z (Prop. 2, certainty equivalence)"
     equations = "Prop. 2 (eqs. 35-38) generalised to Md(q), J2(q, p), G(q) (docs/adaptive-general.md)"
 
     def __post_init__(self):

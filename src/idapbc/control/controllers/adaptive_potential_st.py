@@ -64,6 +64,8 @@ class AdaptivePotentialST(AdaptivePotential):
         _psi1: Matrix = field(init=False, repr=False)
         _psi2: Matrix = field(init=False, repr=False)
     key = "adaptive-potential-st"
+    storage_name = "H_z"
+    storage_label = "H_z (eq. 47)"
     equations = "Prop. 3, eqs. 42-52"
 
     def __post_init__(self):
@@ -156,6 +158,6 @@ class AdaptivePotentialST(AdaptivePotential):
 
     def psi4_function(self):
         """NumPy function ``Psi4(q, p)`` (k x k) at nominal parameters, for monitoring."""
-        from idapbc.core.symbolic import numpy_function
+        from idapbc.core.lambdify import numpy_function
 
         return numpy_function([self.system.q, self.system.p], self.Psi4.subs(self.subs()))

@@ -14,11 +14,14 @@ import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import ClassVar
 
 import numpy as np
 import sympy as sp
 
-from idapbc.core.symbolic import Matrix, as_matrix, gradient, jacobian, numpy_function, simplify_residual
+from idapbc.core.lambdify import numpy_function
+from idapbc.core.symbolic import Matrix, as_matrix, gradient, jacobian
+from idapbc.core.zerotest import simplify_residual
 from idapbc.design.ida_pbc import IDAPBCDesign
 from idapbc.design.verification import Check, VerificationReport
 from idapbc.errors import CertificationError, DesignError, ExpressionTypeError, GainError
@@ -86,6 +89,10 @@ class Controller(abc.ABC):
 
     key: str = ""
     equations: str = ""
+    #: What a run's storage series holds: "Hd" (eq. 4) or "H_z" (the adaptive storages of Props. 1, 3)
+    #: (``Solution.storage_name``), and how reports name it.
+    storage_name: ClassVar[str] = "Hd"
+    storage_label: ClassVar[str] = "Hd (eq. 4)"
     design: IDAPBCDesign
 
     # ------------------------------------------------------------------ structure
@@ -413,6 +420,14 @@ class CustomLaws(Controller):
     @property
     def key(self):  # type: ignore[override]
         return self.base.key + " (modified laws)"
+
+    @property
+    def storage_name(self):  # type: ignore[override]
+        return self.base.storage_name
+
+    @property
+    def storage_label(self):  # type: ignore[override]
+        return self.base.storage_label
 
     @property
     def equations(self):  # type: ignore[override]

@@ -22,7 +22,8 @@ import numpy as np
 import sympy as sp
 
 from idapbc.control.controllers.base import check_symmetric_pd
-from idapbc.core.symbolic import Matrix, as_matrix, simplify_residual
+from idapbc.core.symbolic import Matrix, as_matrix
+from idapbc.core.zerotest import simplify_residual
 from idapbc.errors import GainError
 from idapbc.model.systems.definiteness import GRID_POINTS, check_definite
 from idapbc.model.systems.mechanical import MechanicalSystem

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from idapbc.core.symbolic import Matrix, simplify_residual
+from idapbc.core.symbolic import Matrix
+from idapbc.core.zerotest import simplify_residual
 from idapbc.design.ida_pbc import IDAPBCDesign
 from idapbc.errors import MatchingError, ParameterError, ParametrisationError
 

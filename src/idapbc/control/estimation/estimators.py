@@ -30,7 +30,8 @@ import sympy as sp
 
 from idapbc.control.estimation.noise import NoiseModel
 from idapbc.control.estimation.regression import FilteredRegression, _positive
-from idapbc.core.symbolic import Matrix, numpy_function
+from idapbc.core.lambdify import numpy_function
+from idapbc.core.symbolic import Matrix
 from idapbc.errors import GainError
 
 

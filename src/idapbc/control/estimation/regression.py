@@ -30,7 +30,8 @@ from functools import cached_property
 
 import sympy as sp
 
-from idapbc.core.symbolic import Matrix, gradient, simplify_residual
+from idapbc.core.symbolic import Matrix, gradient
+from idapbc.core.zerotest import simplify_residual
 from idapbc.errors import GainError, ParameterError, ParametrisationError
 from idapbc.model.systems.mechanical import MechanicalSystem
 from idapbc.model.systems.plant import Plant, friction_parameters

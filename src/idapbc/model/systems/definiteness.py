@@ -22,7 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from idapbc.core.symbolic import Matrix, _OverBudget, _trig_reduce, numpy_function
+from idapbc.core.lambdify import numpy_function
+from idapbc.core.symbolic import Matrix
+from idapbc.core.zerotest import _OverBudget, _trig_reduce
 
 _SINGULAR = -1e300  # the objective where an entry is not finite
 

@@ -15,15 +15,8 @@ from functools import cached_property, lru_cache
 import numpy as np
 import sympy as sp
 
-from idapbc.core.symbolic import (
-    Matrix,
-    as_expr,
-    as_matrix,
-    check_float_range,
-    expanded_ops,
-    gradient,
-    simplify_residual,
-)
+from idapbc.core.symbolic import Matrix, as_expr, as_matrix, check_float_range, expanded_ops, gradient
+from idapbc.core.zerotest import simplify_residual
 from idapbc.errors import DimensionError, ExpressionTypeError, ModelError, ParameterError
 from idapbc.model.systems.parameters import Parameter, check_reserved, resolve_values
 
