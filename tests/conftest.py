@@ -56,6 +56,36 @@ def pytest_configure(config):
         os.environ["IDAPBC_CACHE_DIR"] = moved
 
 
+#: What marks a test as starting a child process: calls in its own source, the module helpers that
+#: spawn one, and the shared ``reproduce all --quick`` run.
+_SPAWNS = ("subprocess.", "Popen(", "sys.executable", "_run_python(", "_subprocess_modules(", "_cli(",
+           "_simulate(", "run_in_browser", "_asm(")
+#: Whole modules by kind (everything in them is that kind of test).
+_MODULE_KINDS = {"test_browser": "browser", "test_dask_sweep": "dask", "test_engine_c_simd": "cc",
+                 "test_gpu_check": "subprocess", "test_reproduce_all": "subprocess", "test_experiments": "subprocess",
+                 "test_zoo_experiment": "subprocess", "test_docs": "subprocess"}
+
+
+def _mark_kinds(item) -> None:
+    """Add the expensive-kind markers a test's content implies (explicit markers stay as they are)."""
+    import inspect
+
+    kind = _MODULE_KINDS.get(getattr(item.module, "__name__", "").rsplit(".", 1)[-1])
+    if kind:
+        item.add_marker(getattr(pytest.mark, kind))
+    if "reproduced" in getattr(item, "fixturenames", ()):
+        item.add_marker(pytest.mark.subprocess)
+    try:
+        src = inspect.getsource(item.function)
+    except (OSError, TypeError, AttributeError):
+        return
+    import re
+
+    # a call, not a test's own name ending in the same letters (def test_x_cli(...))
+    if any(re.search(r"(?<![\w.])" + re.escape(s) if s.startswith("_") else re.escape(s), src) for s in _SPAWNS):
+        item.add_marker(pytest.mark.subprocess)
+
+
 def pytest_collection_modifyitems(config, items):
     # The tests that read the shared `reproduce all --quick` run go last, so that the run (started
     # in the background once collection is done) overlaps with everything else.
@@ -67,6 +97,8 @@ def pytest_collection_modifyitems(config, items):
         return 1 if getattr(item.module, "CLEARS_JAX_CACHES", False) else 0
 
     items.sort(key=rank)  # stable: the order within each group is kept
+    for item in items:
+        _mark_kinds(item)
     tier = config.getoption("--tier") or ("all" if config.getoption("markexpr") else "default")
     if tier != "all":
         keep, drop = [], []

@@ -15,8 +15,9 @@ if hasattr(idapbc, "configure"):
 jax.config.update("jax_enable_x64", True)
 
 from idapbc.control.controllers.estimated import EstimatedController  # noqa: E402
-from idapbc.control.controllers.estimated_gains import ESTIMATOR_GAINS, make_estimated_controller  # noqa: E402
+from idapbc.control.controllers.estimated_gains import make_estimated_controller  # noqa: E402
 from idapbc.control.estimation import NoiseModel, build_regression  # noqa: E402
+from idapbc.core import registry  # noqa: E402
 from idapbc.core.lambdify import numpy_function  # noqa: E402
 from idapbc.core.symbolic import Matrix  # noqa: E402
 from idapbc.design.acrobot import acrobot_design  # noqa: E402
@@ -168,10 +169,16 @@ def test_noise_model_rms_and_registration(acro):
     nq, np_ = nm.values(np.linspace(0, 200, 200001), 2)
     np.testing.assert_allclose(np.sqrt((nq ** 2).mean(axis=1)), 1e-3, rtol=0.1)
     np.testing.assert_allclose(np.sqrt((np_ ** 2).mean(axis=1)), 2e-3, rtol=0.1)
-    assert set(ESTIMATOR_GAINS) >= {"gradient", "drem", "concurrent"}
-    for name, gains in ESTIMATOR_GAINS.items():
-        for g, spec in gains.items():
-            assert len(spec) == 4 and isinstance(spec[3], str), (name, g)
+    assert set(registry.estimators()) >= {"gradient", "drem", "concurrent"}
+    for name in registry.estimators():
+        for g, spec in registry.estimator_schema(name).items():
+            assert len(spec) == 4 and spec[0] in registry.GAIN_TYPES and isinstance(spec[3], str), (name, g)
+    # the noise (a NoiseModel) is a Python-only gain; the integers are "int"
+    assert registry.estimator("drem").gain("noise").cli is False
+    assert {registry.estimator("concurrent").gain(g).type for g in ("filter_order", "stack_size", "noise_seed")} \
+        == {"int"}
+    c = make_estimated_controller("ce", "adaptive-friction", acro, estimator="gradient", noise=nm)
+    assert c.noise is nm and c.estimator_object.noise is nm
     assert make_estimated_controller("ce", "adaptive-friction", acro).finite_time is True
     assert make_estimated_controller("composite", "adaptive-friction", acro).finite_time is False
     c = make_estimated_controller("ce", "adaptive-friction", acro, estimator="gradient", lam=3.0)
@@ -182,6 +189,23 @@ def test_noise_model_rms_and_registration(acro):
         make_estimated_controller("ce", "adaptive-friction", acro, estimator="kalman")
     with pytest.raises(GainError):
         EstimatedController(acro, estimator="drem", lam=-1.0)
+    with pytest.raises(GainError, match="kalman"):
+        EstimatedController(acro, estimator="kalman")
+
+
+def test_int_and_object_gain_types():
+    g = registry.Gain("order", "int", 1, "an order")
+    assert g.coerce(3) == 3 and isinstance(g.coerce(3.0), int) and g.coerce([2.0]) == 2
+    for bad in (2.5, "2", True, float("inf")):
+        with pytest.raises(GainError, match="order") as info:
+            g.coerce(bad)
+        assert "\n" not in str(info.value)
+    with pytest.raises(GainError, match="cli=False"):
+        registry.Gain("noise", "object")
+    obj = registry.Gain("noise", "object", cli=False)
+    assert obj.coerce(None) is None
+    with pytest.raises(GainError, match="noise"):
+        obj.coerce(NoiseModel())
 
 
 @pytest.mark.slow

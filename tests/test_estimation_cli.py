@@ -31,19 +31,18 @@ def _final_state_error(out):
     return float(np.linalg.norm(q)), float(np.linalg.norm(p))
 
 
-def test_registry_schema_matches_the_estimated_controller():
-    """The CLI's schema (registry) and the controller's ESTIMATOR_GAINS agree on names and defaults."""
-    from idapbc.control.controllers.estimated_gains import ESTIMATOR_GAINS
+def test_registered_estimators_own_their_schema():
+    """Each registered estimator names its class and documents its command-line gains (--est-*)."""
+    from idapbc.control.estimation.estimators import ESTIMATORS, Estimator
     from idapbc.core import registry
 
     entries = registry.estimators()
-    assert set(entries) == {"gradient", "drem", "concurrent"}
+    assert {"gradient", "drem", "concurrent"} <= set(entries)
+    assert ESTIMATORS == {k: e.cls for k, e in entries.items()}
     for key, entry in entries.items():
-        declared = dict(ESTIMATOR_GAINS[key]) | {"composite_gain": ESTIMATOR_GAINS["controller"]["composite_gain"]}
-        assert {g.name for g in entry.gains} == set(declared) - {"noise"}, key
+        assert issubclass(entry.cls, Estimator), key
         for g in entry.gains:
-            assert g.doc and g.cli_flag.startswith("--est-"), g
-            assert g.default == declared[g.name][1], (key, g.name)
+            assert g.doc and (not g.cli or g.cli_flag.startswith("--est-")), g
 
 
 def test_acrobot_drem_done_when(capsys):

@@ -1,5 +1,5 @@
-"""docs/extending.md, followed to the letter: its toy controller and toy system modules, taken
-verbatim from the page, registered by IDAPBC_PLUGINS alone, run through the CLI."""
+"""docs/extending.md, followed to the letter: its toy controller, toy system and toy estimator
+modules, taken verbatim from the page, registered by IDAPBC_PLUGINS alone, run through the CLI."""
 
 import re
 import sys
@@ -11,8 +11,11 @@ import pytest
 from cli_helpers import run_json as _json
 from idapbc.cli import main
 from idapbc.core import registry
+from idapbc.errors import GainError
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
+PLUGINS = ("toy_controller", "toy_system", "toy_estimator")
+PI = "3.141592653589793"
 
 
 def _module(name: str) -> str:
@@ -24,18 +27,18 @@ def _module(name: str) -> str:
 
 @pytest.fixture
 def plugins(tmp_path, monkeypatch):
-    for name in ("toy_controller", "toy_system"):
+    for name in PLUGINS:
         (tmp_path / f"{name}.py").write_text(_module(name))
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setenv("IDAPBC_PLUGINS", "toy_system,toy_controller")
+    monkeypatch.setenv("IDAPBC_PLUGINS", "toy_system,toy_controller,toy_estimator")
     yield
-    registry.unregister(controller="toy-damped", system="toy-oscillator")
-    registry._loaded.difference_update({"toy_system", "toy_controller"})
-    for name in ("toy_controller", "toy_system"):
+    registry.unregister(controller="toy-damped", system="toy-oscillator", estimator="toy")
+    registry._loaded.difference_update(PLUGINS)
+    for name in PLUGINS:
         sys.modules.pop(name, None)
 
 
-def test_toy_controller_and_system_through_the_cli(plugins, capsys):
+def test_toy_controller_and_system_on_the_command_line(plugins, capsys):
     assert "toy-oscillator" in registry.systems() and "toy-damped" in registry.controllers()
     # the registry's schema reached the CLI's help, with its default
     assert main(["simulate", "--help"]) == 0
@@ -65,3 +68,53 @@ def test_toy_gain_is_validated_by_its_schema(plugins, capsys):
     code = main(["simulate", "toy-oscillator", "--controller", "toy-damped", "--scale", "abc", "--t1", "1"])
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("idapbc: error:") and "scale" in err and len(err.strip().split("\n")) == 1
+
+
+def test_toy_estimator_on_the_command_line(plugins, capsys):
+    """The page's estimator (a subclass of Estimator registered from outside the package) drives
+    the adaptive-friction controller on the Acrobot; kappa = 0 is the built-in gradient law."""
+    from idapbc.control.estimation.estimators import ESTIMATORS, Estimator
+
+    entry = registry.estimators()["toy"]
+    assert issubclass(entry.cls, Estimator) and ESTIMATORS["toy"] is entry.cls
+    assert registry.estimator_schema("toy")["kappa"][:3] == ("float", 1.0, "nonnegative")
+    assert main(["simulate", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--est-kappa" in text and "extra normalisation weight of the toy gradient law [nonnegative]" in text
+    assert "toy (gradient with extra normalisation (toy))" in text
+
+    common = ["simulate", "acrobot", "--controller", "adaptive-friction", "--friction", "2", "--x0", f"{PI},0,0,0",
+              "--t1", "2", "--samples", "21", "--json"]
+    grad = _json(capsys, common + ["--estimator", "gradient"])
+    same = _json(capsys, common + ["--estimator", "toy", "--est-kappa", "0"])
+    toy = _json(capsys, common + ["--estimator", "toy"])  # the registered default, kappa 1
+    for run in (grad, same, toy):
+        assert run["solver_status"] == "success"
+    assert toy["scenario"]["estimator"] == "toy" and toy["scenario"]["estimator_gains"] == \
+        {"kappa": 1.0, "gamma": 1.0, "lam": 5.0}
+    est = toy["estimation"]
+    assert est["estimator"] == "toy" and est["excitation"] == "det(Phi_f^T Phi_f)"
+    assert est["estimate_initial"] == [0.0] and 0 < est["estimate_final"][0] < grad["estimation"]["estimate_final"][0]
+    np.testing.assert_allclose(same["x"], grad["x"], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(same["estimation"]["estimate_final"], grad["estimation"]["estimate_final"], rtol=1e-9)
+    assert not np.allclose(toy["x"], grad["x"], atol=1e-9)  # x holds the controller states as well
+
+
+def test_toy_estimator_from_python_and_its_errors(plugins, capsys):
+    from idapbc.control.controllers.estimated_gains import make_estimated_controller
+    from idapbc.design.acrobot import acrobot_design
+
+    design = acrobot_design()
+    c = make_estimated_controller("composite", "adaptive-friction", design, estimator="toy", kappa=0.5, gamma=2.0)
+    assert c.estimator_object.kappa == 0.5 and c.estimator_object.gamma == 2.0
+    assert c.gain_values()["estimator_options"] == {"kappa": 0.5}
+    # the composite certificate uses the default error gain -d correction / d theta_hat
+    assert c.certify(samples=10).passed
+    with pytest.raises(GainError, match="does not take mu"):
+        make_estimated_controller("ce", "adaptive-friction", design, estimator="toy", mu=0.1)
+    with pytest.raises(GainError, match="adaptive-potential-st"):
+        make_estimated_controller("ce", "adaptive-potential-st", design, estimator="toy")
+    for argv, needle in ((["--est-kappa", "abc"], "kappa"), (["--est-a", "2"], "does not take a (--est-a)")):
+        code = main(["simulate", "acrobot", "--controller", "adaptive-friction", "--estimator", "toy", *argv])
+        err = capsys.readouterr().err
+        assert code == 2 and needle in err and len(err.strip().split("\n")) == 1, err

@@ -87,8 +87,8 @@ def parse_gain(gain, raw):
     if gain.type == "bool":
         return gain.coerce(raw)
     vals = floats(raw, what)
-    if gain.type == "float":
+    if gain.type in ("float", "int"):
         if len(vals) != 1:
             raise SimulationInputError(f"{what}: expected one number, got {raw!r}")
-        return vals[0]
+        return gain.coerce(vals[0]) if gain.type == "int" else vals[0]
     return vals

@@ -1,9 +1,10 @@
-"""Registries of controllers and systems, each with a schema of its gains or parameters.
+"""Registries of controllers, estimators and systems, each with a schema of its gains or parameters.
 
 A controller registers its key, its class (or ``"module:Class"``, imported only when built)
 and one :class:`Gain` per option: name, type, default, constraint and one line of
 documentation.  A system registers its model and design factories, its run defaults (x0, t1),
-the controllers that apply to it and per-controller gain defaults.  The CLI builds its options
+the controllers that apply to it and per-controller gain defaults.  An estimator registers its key,
+class and gains as a controller does (:func:`register_estimator`).  The CLI builds its options
 and help from these schemas; :class:`idapbc.runs.scenario.Scenario` validates gains against them.
 
 Registration needs no heavy import (SymPy, JAX): targets may be ``"module:attr"`` strings.
@@ -11,6 +12,9 @@ The built-in registrations live in :mod:`idapbc.control.controllers` and :mod:`i
 named in ``$IDAPBC_PLUGINS`` (comma-separated) or :data:`PLUGIN_MODULES` are imported on the
 first lookup, so an out-of-tree controller or system is one module plus one registration
 line.  See docs/extending.md.
+
+Nothing here imports the control layer: classes named ``"module:Class"`` are imported with
+:mod:`importlib` when first used (:func:`resolve`).
 """
 
 from __future__ import annotations
@@ -19,14 +23,16 @@ import importlib
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from idapbc.errors import GainError, ModelError
 
-#: Gain types: ``float`` (a number), ``matrix`` (a number or a row-major matrix, nested lists),
-#: ``floats`` (a vector), ``mapping`` (NAME -> number), ``names`` (a tuple of names), ``bool``.
-GAIN_TYPES = ("float", "matrix", "floats", "mapping", "names", "bool")
+#: Gain types: ``float`` (a number), ``int`` (an integer), ``matrix`` (a number or a row-major matrix,
+#: nested lists), ``floats`` (a vector), ``mapping`` (NAME -> number), ``names`` (a tuple of names),
+#: ``bool``, and ``object`` (a Python value such as a NoiseModel: Python only, ``cli=False``, not in a
+#: scenario).
+GAIN_TYPES = ("float", "int", "matrix", "floats", "mapping", "names", "bool", "object")
 
 #: Modules that register controllers or systems, imported on the first lookup.
 BUILTIN_MODULES = ["idapbc.control.controllers", "idapbc.runs.zoo"]
@@ -50,7 +56,7 @@ class Derived:
 
 @dataclass(frozen=True)
 class Gain:
-    """One controller option: its name (the constructor's keyword), type, default, constraint
+    """One controller or estimator option: its name (the constructor's keyword), type, default, constraint
     (``positive``, ``nonnegative``, ``spd``, ``psd`` or free text) and one line of doc.
 
     ``flag`` is the command-line spelling without dashes (default: the name with ``-``);
@@ -68,6 +74,8 @@ class Gain:
     def __post_init__(self):
         if self.type not in GAIN_TYPES:
             raise GainError(f"gain {self.name}: type must be one of {', '.join(GAIN_TYPES)}, got {self.type!r}")
+        if self.type == "object" and self.cli:
+            raise GainError(f"gain {self.name}: an 'object' gain is Python only; declare it with cli=False")
 
     @property
     def cli_flag(self) -> str:
@@ -78,10 +86,16 @@ class Gain:
         where = f"{who} gain {self.name}" if who else f"gain {self.name}"
         if value is None or isinstance(value, Derived):
             return value
+        if self.type == "object":
+            raise GainError(f"{where}: a Python-only option (a {type(value).__name__}); give it to the "
+                            "constructor, not in a scenario or on the command line")
         out: Any
         try:
             if self.type == "float":
                 out = _number(value)
+            elif self.type == "int":
+                # the command line's number parser gives [x] for types other than float
+                out = _integer(value)
             elif self.type == "floats":
                 out = [_number(v) for v in _seq(value)]
             elif self.type == "matrix":
@@ -107,6 +121,13 @@ def _number(v) -> float:
     if not math.isfinite(x):
         raise ValueError("must be finite")
     return x
+
+
+def _integer(v) -> int:
+    x = _number(v)
+    if not x.is_integer():
+        raise ValueError(f"{v!r} is not an integer")
+    return int(x)
 
 
 def _boolean(v) -> bool:
@@ -305,12 +326,19 @@ ESTIMATOR_MODES = ("ce", "composite")
 
 @dataclass(frozen=True)
 class EstimatorEntry:
-    """A registered estimator: its key, gains (:class:`Gain`), the controllers it can drive."""
+    """A registered estimator: its key, class (or ``"module:Class"``, imported when first used), its
+    gains (:class:`Gain`, the one schema of the estimator) and the controllers it can drive."""
 
     key: str
+    target: Any = None  # the class, or "module:Class"
     gains: tuple[Gain, ...] = ()
     doc: str = ""
     controllers: tuple = ()
+
+    @property
+    def cls(self):
+        """The estimator class (an :class:`idapbc.control.estimation.estimators.Estimator` subclass)."""
+        return resolve(self.target)
 
     def gain(self, name: str) -> Gain:
         for g in self.gains:
@@ -319,18 +347,41 @@ class EstimatorEntry:
         raise GainError(f"the {self.key} estimator does not take {name}; it takes "
                         f"{', '.join(g.name for g in self.gains) or 'no options'}")
 
+    def schema(self) -> dict[str, tuple]:
+        """``{gain: (type, default, constraint, doc)}`` of its registered gains."""
+        return {g.name: (g.type, g.default, g.constraint, g.doc) for g in self.gains}
+
 
 _ESTIMATORS: dict[str, EstimatorEntry] = {}
 
 
-def register_estimator(key: str, *, gains=(), doc: str = "", controllers=()) -> EstimatorEntry:
-    """Register an estimator by key with its gain schema; returns its entry."""
-    names = [g.name for g in gains]
-    if len(set(names)) != len(names):
-        raise GainError(f"estimator {key!r}: each gain may be declared once")
-    entry = EstimatorEntry(key, tuple(gains), doc, tuple(controllers))
-    _ESTIMATORS[key] = entry
-    return entry
+def register_estimator(key: str, cls: Any = None, *, gains=(), doc: str = "", controllers=()) -> Any:
+    """Register an estimator class (or ``"module:Class"``) by key with its gain schema.
+
+    ``gains`` is a sequence of :class:`Gain`; a gain without ``flag`` is ``--est-NAME`` on the command
+    line (``--gamma`` is the paper's adaptation gain).  ``controllers``: the adaptive controllers it can
+    drive (default: all).  Returns the entry; with ``cls`` omitted it is a class decorator (returning the
+    class).
+    """
+    def add(t):
+        if key in _ESTIMATORS and _ESTIMATORS[key].target is not t:
+            old = _ESTIMATORS[key].target
+            if not (isinstance(t, type) and isinstance(old, str) and old.endswith(":" + t.__name__)):
+                raise GainError(f"an estimator named {key!r} is already registered; choose another key")
+        names = [g.name for g in gains]
+        if len(set(names)) != len(names):
+            raise GainError(f"estimator {key!r}: each gain may be declared once")
+        own = tuple(g if g.flag or not g.cli else replace(g, flag="est-" + g.name.replace("_", "-")) for g in gains)
+        entry = EstimatorEntry(key, t, own, doc or _first_line(t), tuple(controllers))
+        _ESTIMATORS[key] = entry
+        return entry
+
+    if cls is None:
+        def decorate(c):
+            add(c)
+            return c
+        return decorate
+    return add(cls)
 
 
 def estimators() -> dict[str, EstimatorEntry]:
@@ -346,6 +397,11 @@ def estimator(key: str) -> EstimatorEntry:
     return found[key]
 
 
+def estimator_schema(key: str) -> dict[str, tuple]:
+    """The registered gains of estimator ``key``: ``{gain: (type, default, constraint, doc)}``."""
+    return estimator(key).schema()
+
+
 def cli_estimator_gains() -> dict[str, list[tuple[str, Gain]]]:
     """Command-line estimator gains by flag: ``{"--est-lambda": [(estimator key, Gain), ...]}``."""
     out: dict[str, list[tuple[str, Gain]]] = {}
@@ -356,10 +412,12 @@ def cli_estimator_gains() -> dict[str, list[tuple[str, Gain]]]:
     return out
 
 
-def unregister(*, controller: str | None = None, system: str | None = None) -> None:
+def unregister(*, controller: str | None = None, system: str | None = None, estimator: str | None = None) -> None:
     """Remove a registration (tests and interactive sessions)."""
     if controller is not None:
         _CONTROLLERS.pop(controller, None)
+    if estimator is not None:
+        _ESTIMATORS.pop(estimator, None)
     if system is not None:
         _SYSTEMS.pop(system, None)
 

@@ -2,7 +2,8 @@
 
 Each registration names the class by ``"module:Class"`` (imported when first built) and
 declares its gains (:class:`idapbc.core.registry.Gain`).  Adding a controller is one module plus one
-``register_controller(...)`` line here (docs/extending.md).
+``register_controller(...)`` line here (docs/extending.md); the estimators of
+:mod:`idapbc.control.estimation` register the same way (``register_estimator``).
 """
 
 from __future__ import annotations
@@ -43,15 +44,16 @@ register_controller("adaptive-potential-ce", "idapbc.control.controllers.adaptiv
                     "J2(q, p), G(q) (docs/adaptive-general.md)")
 
 # Estimators of idapbc.control.estimation (docs/estimation.md), driving the adaptive controllers above.
-# The schema mirrors controllers.estimated_gains.ESTIMATOR_GAINS (test_estimation_cli checks they agree);
-# flags carry "est-" because --gamma is the paper's adaptation gain.
+# Each registration is the estimator's one schema (idapbc.control.controllers.estimated_gains reads it);
+# flags carry "est-" because --gamma is the paper's adaptation gain.  A new estimator: docs/extending.md.
 _ESTIMATED_BASES = ("adaptive-friction", "adaptive-potential", "adaptive-potential-st")
+_EST = "idapbc.control.estimation.estimators:"
 _EST_COMMON = (
     Gain("eps", "float", 1e-6, "regressor normalisation floor: m^2 = eps + |Phi_f|^2 (below it: no excitation)",
          "positive", flag="est-eps"),
     Gain("lam", "float", 5.0, "bandwidth lambda [rad/s] of the filters lambda/(s + lambda) of q, p, u",
          "positive", flag="est-lambda"),
-    Gain("filter_order", "float", 1, "order k of the filters (lambda/(s + lambda))^k; k >= 2 keeps the measured p "
+    Gain("filter_order", "int", 1, "order k of the filters (lambda/(s + lambda))^k; k >= 2 keeps the measured p "
          "out of y (only its filters enter): less p noise in the regression (docs/estimation.md §2.1)",
          "integer in 1..4", flag="est-filter-order"),
     Gain("q_momentum", "bool", False, "take the momentum in y from the measured q (p = d/dt (M q)) instead of the "
@@ -61,24 +63,26 @@ _EST_COMMON = (
          flag="est-gamma"),
     Gain("composite_gain", "float", 1.0, "k of the composite update (--estimator-mode composite)",
          "nonnegative", flag="est-composite-gain"),
+    Gain("noise", "object", None, "measurement noise on the estimator's q, p (a NoiseModel; Python only: the "
+         "command line gives it as --est-noise-q/-p/-seed)", "NoiseModel or None", cli=False),
     Gain("noise_q", "float", None, "RMS [rad] of band-limited (5-50 rad/s) noise on the estimator's measured q "
          "(estimator inputs only; docs/estimation.md §6)", "nonnegative", flag="est-noise-q"),
     Gain("noise_p", "float", None, "RMS of band-limited (5-50 rad/s) noise on the estimator's measured p",
          "nonnegative", flag="est-noise-p"),
-    Gain("noise_seed", "float", None, "seed of the estimator's measurement noise (default 0)", "integer >= 0",
+    Gain("noise_seed", "int", None, "seed of the estimator's measurement noise (default 0)", "integer >= 0",
          flag="est-noise-seed"),
 )
-register_estimator("gradient", gains=_EST_COMMON, controllers=_ESTIMATED_BASES,
+register_estimator("gradient", _EST + "GradientEstimator", gains=_EST_COMMON, controllers=_ESTIMATED_BASES,
                    doc="normalised gradient on the filtered regression (the paper's kind; needs persistent excitation)")
-register_estimator("drem", gains=_EST_COMMON + (
+register_estimator("drem", _EST + "DREMEstimator", gains=_EST_COMMON + (
     Gain("a", "float", 1.0, "forgetting rate of Kreisselmeier's extension Phi_e' = -a Phi_e + phi phi^T",
          "positive", flag="est-a"),
     Gain("mu", "float", 0.05, "finite-time DREM: use theta_FT once w <= 1 - mu", "in (0, 1)", flag="est-mu"),
     Gain("finite_time", "bool", None, "drive the controller with the finite-time estimate (default: on in ce "
          "mode, off in composite)", "ce mode only", flag="est-finite-time"),
 ), controllers=_ESTIMATED_BASES, doc="DREM: Kreisselmeier extension, adjugate mixing, decoupled (finite-time) updates")
-register_estimator("concurrent", gains=_EST_COMMON + (
-    Gain("stack_size", "float", 20, "recorded points kept (lambda_min-maximising rule)", "integer >= unknowns",
+register_estimator("concurrent", _EST + "ConcurrentEstimator", gains=_EST_COMMON + (
+    Gain("stack_size", "int", 20, "recorded points kept (lambda_min-maximising rule)", "integer >= unknowns",
          flag="est-stack-size"),
     Gain("record_every", "float", 0.1, "stack sampling period [s] (a sampled memory: simulate only, not sweep)",
          "positive", flag="est-record-every"),

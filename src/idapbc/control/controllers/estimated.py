@@ -18,8 +18,9 @@ single PCH system on the whole state, and the report says so.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+import inspect
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
@@ -30,9 +31,10 @@ from idapbc.control.controllers.adaptive_friction import AdaptiveFriction
 from idapbc.control.controllers.adaptive_potential import AdaptivePotential
 from idapbc.control.controllers.adaptive_potential_st import AdaptivePotentialST
 from idapbc.control.controllers.base import ClosedLoopPCH, Controller
-from idapbc.control.estimation.estimators import ESTIMATORS, DREMEstimator, Estimator
+from idapbc.control.estimation.estimators import ConcurrentEstimator, DREMEstimator, Estimator
 from idapbc.control.estimation.noise import NoiseModel
 from idapbc.control.estimation.regression import FilteredRegression, build_regression
+from idapbc.core import registry
 from idapbc.core.lambdify import numpy_function
 from idapbc.core.symbolic import Matrix
 from idapbc.design.ida_pbc import IDAPBCDesign
@@ -41,6 +43,8 @@ from idapbc.errors import CertificationError, GainError
 
 BASES = ("adaptive-friction", "adaptive-potential", "adaptive-potential-st")
 MODES = ("ce", "composite")
+#: The command line's flat spelling of a NoiseModel (turned into ``noise`` by make_estimated_controller).
+FLAT_NOISE = ("noise_q", "noise_p", "noise_seed")
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,7 +57,8 @@ class EstimatedController(Controller):
     base: ``adaptive-friction`` (unknown matched friction) or ``adaptive-potential(-st)``
         (unknown potential parameters ``uncertain``).
     mode: ``ce`` or ``composite``.
-    estimator: ``gradient``, ``drem`` or ``concurrent``.
+    estimator: a registered estimator key (:func:`idapbc.core.registry.register_estimator`; built in:
+        ``gradient``, ``drem``, ``concurrent``); its class is looked up in the registry.
     eps: normalisation floor of the regressor (``m^2 = eps + |Phi_f|^2``; None: no normalisation).
     lam: filter bandwidth lambda of ``lambda / (s + lambda)`` (rad/s).
     filter_order: k, filter every signal by ``(lambda / (s + lambda))^k`` (k >= 2: no direct
@@ -68,6 +73,8 @@ class EstimatedController(Controller):
     theta_hat0: initial estimate (friction: 0; potential: half the nominal value).
     noise: :class:`NoiseModel` on the estimator's measured q, p (None: noise-free).
     stack_size, record_every: concurrent learning stack (see idapbc.sim.stack).
+    estimator_options: further registered gains of the estimator that have no field here (a plugin
+        estimator's own gains), passed to its class by name.
     """
 
     if TYPE_CHECKING:  # set in __post_init__ (not dataclass fields)
@@ -94,18 +101,28 @@ class EstimatedController(Controller):
     noise: NoiseModel | None = None
     stack_size: int = 20
     record_every: float = 0.1
+    estimator_options: Mapping[str, Any] = field(default_factory=dict)
     equations = "docs/estimation.md (cascade of Props. 1-3 / IDA-PBC and an estimator)"
+    # named generically in reports: the cascade is certified by a cascade argument, not one PCH storage
+    storage_label = "closed-loop storage"
 
     def __post_init__(self):
         if self.base not in BASES:
             raise GainError(f"base must be one of {', '.join(BASES)}, got {self.base!r}")
         if self.mode not in MODES:
             raise GainError(f"mode must be 'ce' or 'composite', got {self.mode!r}")
-        if self.estimator not in ESTIMATORS:
-            raise GainError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {self.estimator!r}")
+        found = registry.estimators()
+        if self.estimator not in found:
+            raise GainError(f"estimator must be one of {', '.join(found)}, got {self.estimator!r}")
+        entry = found[self.estimator]
+        if entry.controllers and self.base not in entry.controllers:
+            raise GainError(f"the {self.estimator} estimator does not drive {self.base}; it drives "
+                            f"{', '.join(entry.controllers)}")
+        est_cls = entry.cls
+        drem = isinstance(est_cls, type) and issubclass(est_cls, DREMEstimator)
         if self.finite_time is None:
-            object.__setattr__(self, "finite_time", self.estimator == "drem" and self.mode == "ce")
-        if self.finite_time and (self.estimator != "drem" or self.mode != "ce"):
+            object.__setattr__(self, "finite_time", drem and self.mode == "ce")
+        if self.finite_time and (not drem or self.mode != "ce"):
             raise GainError("finite_time=True needs estimator='drem' and mode='ce' (the finite-time "
                             "estimate is built from DREM's own decoupled estimate)")
         object.__setattr__(self, "uncertain", tuple(self.uncertain))
@@ -125,16 +142,15 @@ class EstimatedController(Controller):
             raise GainError("internal: the regression's unknowns differ from the controller's")
         object.__setattr__(self, "_base", base)
         kw = {"gamma": self.gamma, "eps": self.eps, "noise": self.noise, "own_estimate": self.mode == "ce",
-              "theta_symbols": base.state_symbols}
-        if self.estimator == "drem":
-            kw |= {"a": self.a, "mu": self.mu}
-        if self.estimator == "concurrent":
-            kw |= {"stack_size": self.stack_size, "record_every": self.record_every}
+              "theta_symbols": base.state_symbols} | self._estimator_keywords(entry, est_cls)
         if not isinstance(self.q_momentum, (bool, np.bool_)):
             raise GainError(f"q_momentum must be True or False, got {self.q_momentum!r}")
         object.__setattr__(self, "q_momentum", bool(self.q_momentum))
         filt = FilteredRegression(reg, self.lam, order=self.filter_order, momentum="q" if self.q_momentum else "p")
-        est = ESTIMATORS[self.estimator](filt, **kw)
+        est = est_cls(filt, **kw)
+        if not isinstance(est, Estimator):
+            raise GainError(f"the {self.estimator} estimator's class {type(est).__name__} is not an "
+                            "idapbc.control.estimation.estimators.Estimator")
         object.__setattr__(self, "_est", est)
         object.__setattr__(self, "filter_order", est.filtered.order)
         try:
@@ -149,6 +165,31 @@ class EstimatedController(Controller):
             if th0.size != reg.n_theta or not np.all(np.isfinite(th0)):
                 raise GainError(f"theta_hat0 must be {reg.n_theta} finite numbers, got {self.theta_hat0!r}")
             object.__setattr__(self, "theta_hat0", th0)
+
+    def _estimator_keywords(self, entry, est_cls) -> dict:
+        """The registered gains the estimator class takes, by name: a field's value here, else the
+        :attr:`estimator_options` value or the registered default.  A registered gain that neither
+        the class nor this controller takes is an error (a registration mistake)."""
+        takes = set(inspect.signature(est_cls).parameters)
+        own = {f.name for f in fields(self)}
+        names = {g.name for g in entry.gains}
+        opts = dict(self.estimator_options)
+        bad = sorted(set(opts) - (names - own))
+        if bad:
+            raise GainError(f"the {self.estimator} estimator does not take {', '.join(bad)} as an "
+                            f"estimator option; it takes {', '.join(sorted(names - own)) or 'none'}")
+        kw = {}
+        for g in entry.gains:
+            if g.name in ("gamma", "eps", "noise") or g.name in FLAT_NOISE:
+                continue
+            if g.name in takes:
+                value = getattr(self, g.name) if g.name in own else opts.get(g.name, g.default)
+                if g.name in own or value is not None:
+                    kw[g.name] = value
+            elif g.name not in own:
+                raise GainError(f"the {self.estimator} estimator declares the gain {g.name}, which neither "
+                                f"{est_cls.__name__} nor EstimatedController takes")
+        return kw
 
     # ------------------------------------------------------------------ structure
     @property
@@ -203,7 +244,8 @@ class EstimatedController(Controller):
                 "gamma": self._est.gamma,
                 "a": self.a, "mu": self.mu, "finite_time": self.finite_time,
                 "composite_gain": self.composite_gain, "base": self._base.gain_values(),
-                "noise": None if self.noise is None else vars(self.noise)}
+                "noise": None if self.noise is None else vars(self.noise)} | \
+            ({"estimator_options": dict(self.estimator_options)} if self.estimator_options else {})
 
     # ------------------------------------------------------------------ laws
     def u_law(self) -> Matrix:
@@ -236,13 +278,7 @@ class EstimatedController(Controller):
     # ------------------------------------------------------------------ claims
     def _extra_damping(self) -> Matrix:
         """``C`` with ``c(theta_hat) = -C (theta_hat - theta)`` on the invariant manifold."""
-        e = self._est
-        if self.estimator == "drem":
-            return Matrix(e.Delta ** 2 * sp.eye(e.n_theta))
-        C = e.Phi_f.T * e.Phi_f
-        if self.estimator == "concurrent":
-            C = C + e.S
-        return Matrix(C)
+        return Matrix(self._est.error_gain())
 
     def closed_loop(self) -> ClosedLoopPCH:
         """Composite mode: the base form with the extra block ``-k Gamma C Gamma`` (valid on the
@@ -285,16 +321,16 @@ class EstimatedController(Controller):
             af = np.asarray(f(X[:, :len(xs)], th)).reshape(X.shape[0], -1)
             for j, v in enumerate(A):
                 X[:, idx[v]] = af[:, j]
-        if self.estimator in ("drem", "concurrent"):
+        if isinstance(e, (DREMEstimator, ConcurrentEstimator)):
             A = rng.normal(size=(X.shape[0], nt, nt))
             P = np.einsum("kij,klj->kil", A, A)
-            Pm, Ym = (e.Phi_e, e.Y_e) if self.estimator == "drem" else (e.S, e.S_y)
+            Pm, Ym = (e.Phi_e, e.Y_e) if isinstance(e, DREMEstimator) else (e.S, e.S_y)
             for k, v in enumerate(Pm):
                 X[:, idx[v]] = P[:, k // nt, k % nt]
             Yv = np.einsum("kij,kj->ki", P, th)
             for j, v in enumerate(Ym):
                 X[:, idx[v]] = Yv[:, j]
-        if self.estimator == "drem" and self.mode == "ce":
+        if isinstance(e, DREMEstimator) and self.mode == "ce":
             for v in e.w:
                 X[:, idx[v]] = rng.uniform(0.0, 1.0, size=X.shape[0])
         return X
@@ -357,7 +393,7 @@ class EstimatedController(Controller):
             " (per stage: eps_j' = -lambda eps_j + lambda eps_{j-1})"), "estimation.md §2",
             d_eps + lam_f * Matrix.vstack(*eps_stages) - lam_f * Matrix.vstack(*prev),
             Matrix.vstack(d_eps, Matrix.vstack(*eps_stages) * lam_f), X, "relative, at random states")
-        if self.estimator == "drem":
+        if isinstance(e, DREMEstimator):
             E = Matrix(e.Y_e - e.Phi_e * th)
             add("extension error E' = -a E + phi eps", "estimation.md §3",
                 deriv(E) + e.a * E - e.Phi_f.T * eps / sp.sqrt(e.m2), Matrix.vstack(deriv(E), e.a * E), X, "relative, at random states")
@@ -366,7 +402,7 @@ class EstimatedController(Controller):
             err = Matrix(list(self._base.state_symbols)) - th
             rate = deriv(Matrix(list(self._base.state_symbols)))
             add("estimate error autonomous on the manifold: e' = -gamma C e", "estimation.md §4",
-                rate + e.gamma * C * err, rate, Xm, f"C = {'Delta^2' if self.estimator == 'drem' else 'Phi_f^T Phi_f' + (' + S' if self.estimator == 'concurrent' else '')}")
+                rate + e.gamma * C * err, rate, Xm, f"C = {e.error_gain_name}")
             base_rep = self._base.certify(samples=samples, seed=seed, raise_on_failure=False)
             checks.append(Check(f"base {self._base.key} closed loop ({base_rep.checks[0].equation}) with the applied u law",
                                 base_rep.checks[0].equation, base_rep.passed,

@@ -3,7 +3,9 @@
 :func:`build_regression` writes the plant's momentum equation as ``p' = a + Phi vartheta``;
 :class:`FilteredRegression` makes it acceleration-free (``y = Phi_f vartheta``); the estimators
 (gradient, DREM, concurrent learning) run on it.  Controllers using them live in
-:mod:`idapbc.control.controllers.estimated`.
+:mod:`idapbc.control.controllers.estimated`; estimators are registered by key with their class and
+gains (:func:`idapbc.core.registry.register_estimator`), and ``ESTIMATORS`` is the registered classes
+by key (docs/extending.md adds one).
 """
 
 from importlib import import_module

@@ -18,6 +18,11 @@ All of them use the normalised pair ``y / m``, ``Phi_f / m`` with ``m^2 = eps + 
 
 Each estimator is a set of states with symbolic rates (so that it runs inside
 :func:`idapbc.sim.runner` as part of a controller's xi) and exposes its excitation signal.
+
+Estimators are found through the registry (:func:`idapbc.core.registry.register_estimator`, the
+built-in ones in :mod:`idapbc.control.controllers`): a new one subclasses :class:`Estimator`,
+defines :meth:`~Estimator.correction` and :meth:`~Estimator.excitation` and registers its key, class
+and gains (docs/extending.md, "A toy estimator").  :data:`ESTIMATORS` is the registered classes by key.
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ class Estimator:
     theta_symbols: tuple = field(default=())  # names of the estimate states, default "<name>_hat"
     eps: float | None = 1e-6
     name = ""
+    error_gain_name = "-d correction / d theta_hat"  # how reports write error_gain()
 
     def __post_init__(self):
         object.__setattr__(self, "gamma", _positive("gamma (estimator gain)", self.gamma))
@@ -120,6 +126,12 @@ class Estimator:
     def correction(self, theta: Matrix) -> Matrix:
         """The estimation-error term that drives ``theta`` (l x 1)."""
         raise NotImplementedError
+
+    def error_gain(self) -> Matrix:
+        """``C`` with ``correction(theta_hat) = -C (theta_hat - theta)`` on the filters' invariant
+        manifold (l x l; the certificate's extra damping).  Default: ``-d correction / d theta_hat``,
+        exact for a correction affine in ``theta_hat``."""
+        return Matrix(-self.correction(self.theta).jacobian(list(self.theta)))
 
     def extra_states(self) -> tuple:
         """States after the estimate (DREM's w and theta0)."""
@@ -192,12 +204,16 @@ class GradientEstimator(Estimator):
     """``theta' = gamma Phi_f^T (y - Phi_f theta)``."""
 
     name = "gradient"
+    error_gain_name = "Phi_f^T Phi_f"
 
     def correction(self, theta):
         return Matrix(self.Phi_f.T * (self.y - self.Phi_f * theta))
 
     def excitation(self):
         return sp.Matrix(self.Phi_f.T * self.Phi_f).det()
+
+    def error_gain(self):
+        return Matrix(self.Phi_f.T * self.Phi_f)
 
     @property
     def excitation_name(self):
@@ -215,6 +231,7 @@ class DREMEstimator(Estimator):
     mu: float = 0.05
 
     name = "drem"
+    error_gain_name = "Delta^2"
 
     def __post_init__(self):
         super().__post_init__()
@@ -261,6 +278,9 @@ class DREMEstimator(Estimator):
     def correction(self, theta):
         return Matrix(self.Delta * (self.Y - self.Delta * theta))
 
+    def error_gain(self):
+        return Matrix(self.Delta ** 2 * sp.eye(self.n_theta))
+
     def excitation(self):
         return self.Delta
 
@@ -303,6 +323,7 @@ class ConcurrentEstimator(Estimator):
     record_every: float = 0.1
 
     name = "concurrent"
+    error_gain_name = "Phi_f^T Phi_f + S"
 
     def __post_init__(self):
         super().__post_init__()
@@ -330,6 +351,9 @@ class ConcurrentEstimator(Estimator):
     def correction(self, theta):
         return Matrix(self.Phi_f.T * (self.y - self.Phi_f * theta) + self.S_y - self.S * theta)
 
+    def error_gain(self):
+        return Matrix(self.Phi_f.T * self.Phi_f + self.S)
+
     def excitation(self):
         return sp.Matrix(self.S).det() if self.n_theta > 1 else self.S[0, 0]
 
@@ -338,4 +362,9 @@ class ConcurrentEstimator(Estimator):
         return "lambda_min(S)" if self.n_theta == 1 else "det(S)"
 
 
-ESTIMATORS = {"gradient": GradientEstimator, "drem": DREMEstimator, "concurrent": ConcurrentEstimator}
+def __getattr__(name: str):
+    if name == "ESTIMATORS":  # the registered estimator classes by key (built on access)
+        from idapbc.core.registry import estimators
+
+        return {k: e.cls for k, e in estimators().items()}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
