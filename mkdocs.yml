@@ -50,6 +50,7 @@ nav:
       - Extending idapbc: extending.md
       - How the package is laid out: architecture.md
       - Did it work? Outcomes: outcomes.md
+      - Catch basin under a torque bound: basin.md
       - Real machines: machines.md
       - "Scale: caches and Dask": scale.md
       - Input safety: input-safety.md

@@ -35,8 +35,9 @@ import sympy as sp
 from idapbc.core.lambdify import numpy_function
 from idapbc.core.symbolic import Matrix
 
-#: Bisection steps on the dual variable mu (the bound is valid at every step; this is its accuracy).
-DUAL_STEPS = 60
+#: Bisection steps on the dual variable mu.  The bound is valid at every step; phi is convex with
+#: its minimum at the root, so its excess is quadratic in the error of mu: about 2^-(2 steps) relative.
+DUAL_STEPS = 30
 
 
 def quadratic_parts(f: sp.Expr, p) -> tuple:
@@ -114,10 +115,8 @@ def ball_max(a: np.ndarray, bt: np.ndarray, k: np.ndarray, steps: int = DUAL_STE
 
     def terms(t, power):
         # bt_i^2 / (mu - k_i)^power; a zero numerator contributes 0, a zero denominator +inf
-        d = t[..., None] + gap
-        with np.errstate(divide="ignore", invalid="ignore"):
-            q = np.where(d > 0, bt2 / np.where(d > 0, d, 1.0) ** power, np.inf)
-        return np.sum(np.where(bt2 > 0, q, 0.0), axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return np.sum(np.where(bt2 > 0, bt2 / (t[..., None] + gap) ** power, 0.0), axis=-1)
 
     t_lo, t_hi = np.zeros_like(nb), 0.5 * nb  # phi'(t_hi) >= 0: every mu - k_i >= |bt| / 2
     for _ in range(steps):

@@ -29,14 +29,17 @@ import numpy as np
 from idapbc.errors import DesignError
 
 
-def component(mask: np.ndarray, seed: tuple) -> np.ndarray:
-    """The component of ``mask`` holding ``seed``, diagonal neighbours connected (the nearest nodes
-    of a connected set of q form such a set)."""
+def component(mask: np.ndarray, seed: tuple, diagonal: bool = True) -> np.ndarray:
+    """The component of ``mask`` holding ``seed``.  ``diagonal``: diagonal neighbours connect (the
+    nearest nodes of a connected set of q form such a set: the node cover of the set); without,
+    face neighbours only, as :func:`idapbc.analysis.basin.certified_basin` draws the set itself
+    (a diagonal step can cross a saddle between two nodes)."""
     from scipy import ndimage
 
     if not mask[seed]:
         return np.zeros_like(mask)
-    lab, _ = ndimage.label(mask, structure=np.ones((3,) * mask.ndim, bool))
+    structure = np.ones((3,) * mask.ndim, bool) if diagonal else None
+    lab, _ = ndimage.label(mask, structure=structure)
     return lab == lab[seed]
 
 
@@ -125,8 +128,9 @@ class Grid:
         return r * (self.L[k] @ (self.vecs[k][i] @ w_all[k][i]))
 
 
-def build(setup: Setup, R: np.ndarray, box_s, res: int, base_box) -> Grid:
-    """Grid with about ``res`` points per axis over ``box_s`` (in s), shifted so that q_e is a node."""
+def build(setup: Setup, R: np.ndarray, box_s, res: int, base_box, domain=None) -> Grid:
+    """Grid with about ``res`` points per axis over ``box_s`` (in s), shifted so that q_e is a node;
+    nodes outside ``base_box`` or where ``domain(q)`` (bool array) is false are left out."""
     from idapbc.analysis.basin_fibre import ball_parts
 
     n, m = setup.n, setup.m
@@ -140,14 +144,22 @@ def build(setup: Setup, R: np.ndarray, box_s, res: int, base_box) -> Grid:
     q = setup.q_e + S @ R.T
     lo_b, hi_b = np.array(base_box, float).T
     inside = np.all((q >= lo_b) & (q <= hi_b), axis=-1)
-    V = np.where(inside, np.asarray(setup.Vd(q), float), np.inf)
-    a, b, C = (np.where(inside.reshape(inside.shape + (1,) * k), x, 0.0) for k, x in zip((1, 2, 3), setup.coef(q)))
-    Md = np.asarray(setup.Md(q), float).reshape(*V.shape, n, n)
-    Md = np.where(inside[..., None, None], 0.5 * (Md + np.swapaxes(Md, -1, -2)), np.eye(n))
-    try:
-        L = np.linalg.cholesky(Md)
-    except np.linalg.LinAlgError:
-        raise DesignError("Md is not positive definite on the grid of the set") from None
+    if domain is not None:
+        inside &= domain(q)
+    with np.errstate(all="ignore"):  # outside the box the expressions need not be defined
+        V = np.where(inside, np.asarray(setup.Vd(q), float), np.inf)
+        Md = np.asarray(setup.Md(q), float).reshape(*V.shape, n, n)
+    Md = 0.5 * (Md + np.swapaxes(Md, -1, -2))
+    # nodes where Md is not positive definite (the edge of a local design's box) are left out, like
+    # those outside the box: Hd is no storage there
+    pd = inside & np.all(np.isfinite(Md), axis=(-2, -1))
+    pd[pd] = np.linalg.eigvalsh(Md[pd])[..., 0] > 0
+    V = np.where(pd, V, np.inf)
+    Md = np.where(pd[..., None, None], Md, np.eye(n))
+    L = np.linalg.cholesky(Md)
+    with np.errstate(all="ignore"):
+        a, b, C = (np.where(pd.reshape(pd.shape + (1,) * k), np.nan_to_num(x), 0.0)
+                   for k, x in zip((1, 2, 3), setup.coef(q)))
     # derivative families in s: d/ds_j = sum_l R_lj d/dq_l
     for start, count in ((m, m), (m + m * n, 1)):
         blk = slice(start, start + count * n)
@@ -167,30 +179,43 @@ def evaluate(setup: Setup, g: Grid, c: float) -> dict:
     iu, idu, ih = list(range(m)), list(range(m, m + m * n)), list(range(m + m * n, m + m * n + n))
     half = 0.5 * g.h
     delta = np.zeros_like(g.V)
-    for _ in range(40):
+    for _ in range(20):
         D, _lo, _w = g.fibre(ih, c + delta)
-        need = sum(half[j] * neighbour_max(D[..., j]) for j in range(n))
-        if np.all(need <= delta):
+        need = np.sum([half[j] * neighbour_max(D[..., j]) for j in range(n)], axis=0)
+        # only the set and its neighbours use delta (their fibres enter the neighbourhood maxima)
+        near = neighbour_max(component(g.V < c + delta, g.seed))
+        if np.all(need[near] <= delta[near]):
             break
-        delta = 1.02 * need  # over-relaxed: any delta at least its own requirement will do
-    else:
-        return {"ok": False, "touch": [], "why": "the level margin does not settle (grid too coarse)"}
+        if np.max(need[near]) > c:  # the margin outgrows the level: the grid cannot resolve the set
+            break
+        delta = np.where(near, 1.02 * need, np.minimum(need, delta + c))  # over-relaxed: delta >= need will do
+    if not np.all(need[near] <= delta[near]):
+        return {"ok": False, "touch": [], "why": "the level margin between nodes does not settle below the level "
+                "(the set's grid is too coarse, or the dilated set leaks past a saddle)"}
     level = c + delta
     S = component(g.V < level, g.seed)
     touch = [(j, side) for j in range(n) for side, sl in ((0, 0), (1, -1)) if np.take(S, sl, axis=j).any()]
     F, F_lo, _w = g.fibre(iu, level)
     G, _lo, _w = g.fibre(idu, level)
-    margin = np.stack([sum(half[j] * neighbour_max(G[..., i * n + j]) for j in range(n)) for i in range(m)], -1)
+    margin = np.stack([np.sum([half[j] * neighbour_max(G[..., i * n + j]) for j in range(n)], axis=0)
+                       for i in range(m)], -1)
     on = S[..., None]
-    S0 = component(g.V < c, g.seed)
-    _up, A, _w = g.fibre(iu, c)
+    S0 = component(g.V < c, g.seed, diagonal=False)
     return {"ok": True, "touch": touch, "S": S, "S0": S0, "level": level,
             "worst": np.where(on, F + margin, -np.inf).reshape(-1, m).max(axis=0),
             "worst_nodes": np.where(on, F, -np.inf).reshape(-1, m).max(axis=0),
             "margin": np.where(on, margin, -np.inf).reshape(-1, m).max(axis=0),
-            "attained": np.where(S0[..., None], A, 0.0).reshape(-1, m).max(axis=0),
+            "attained": attained(setup, g, c),
             "level_margin": float(np.max(np.where(S, delta, 0.0))),
             "gap": float(np.max(np.where(on, F - F_lo, 0.0)))}
+
+
+def attained(setup: Setup, g: Grid, c: float) -> np.ndarray:
+    """Per input, the largest |u_i| at a state of the set at level c: a node of the grid component
+    of {Vd - Vd(q_e) < c} and the maximiser on its fibre (a lower bound on the worst |u_i|)."""
+    S0 = component(g.V < c, g.seed, diagonal=False)
+    _up, lo, _w = g.fibre(list(range(setup.m)), c)
+    return np.where(S0[..., None], lo, 0.0).reshape(-1, setup.m).max(axis=0)
 
 
 def bbox_s(R: np.ndarray, q_e: np.ndarray, q: np.ndarray, pad) -> list:

@@ -5,6 +5,11 @@ Vd in a box by a multi-start root search on grad Vd and classifies it by its Hes
 another minimum has Vd <= Vd(q_e), or Vd is lower on the box boundary, the report warns that
 q_e is only a local minimum (``vd_analysis`` in --json; docs/outcomes.md).  Default box:
 |q_i - q_e,i| <= 4 pi for angles, <= 10 for other coordinates.
+
+With --u-max U, the catch basin under that torque bound: the largest sublevel set {Hd <= c}
+of the classical IDA-PBC loop (eqs. 4, 7-10) on the nominal plant without friction that holds
+no other critical point of Vd and on which |u_i| <= U_i (``catch_basin`` in --json;
+docs/basin.md).
 """
 
 from __future__ import annotations
@@ -33,6 +38,9 @@ OPTIONS = [
            "grid for n <= 3)", 1024, {"type": int, "metavar": "N"}),
     Option(("--no-vd-analysis",), None, "skip the global analysis of Vd", None,
            {"action": "store_true", "default": False}),
+    Option(("--u-max",), None, "torque bound: report the catch basin, the largest sublevel set of Hd certified "
+           "to hold no other critical point of Vd and to need |u_i| <= U_i (one value, or one per actuated input)",
+           None, {"metavar": "U[,U...]"}),
 ]
 
 
@@ -86,6 +94,33 @@ def qualify_local_minimum(report, analysis):
     return VerificationReport(report.subject, checks)
 
 
+def parse_u_max(text: str, m: int) -> tuple:
+    """--u-max: one positive finite number, or one per actuated input."""
+    from idapbc.cli.parsing import floats
+
+    values = floats(text, "--u-max")
+    if not values or len(values) not in (1, m):
+        want = "one bound" if m == 1 else f"one bound or {m} (one per actuated input)"
+        raise SimulationInputError(f"--u-max: give {want}, got {len(values)} values")
+    if any(v <= 0 for v in values):
+        raise SimulationInputError(f"--u-max: every bound must be positive, got {text!r}")
+    return tuple(values * m if len(values) == 1 else values)
+
+
+def catch_basin_report(design, analysis, u_max: tuple):
+    """The catch basin of classical IDA-PBC on the nominal plant without friction, or the reason
+    there is none (:class:`idapbc.analysis.basin_torque.CatchBasin`)."""
+    from idapbc.analysis.basin_torque import CatchBasin, catch_basin
+    from idapbc.control.controllers import make_controller
+    from idapbc.errors import DesignError
+
+    try:
+        controller = make_controller("ida-pbc", design)
+    except DesignError as exc:
+        return CatchBasin(False, f"the design fails verification ({str(exc).splitlines()[0]})", "ida-pbc", u_max)
+    return catch_basin(controller, u_max=u_max, analysis=analysis)
+
+
 def mjcf_note(path: str, design, passed: bool) -> str:
     """Two lines for an MJCF system: which design ``verify`` applied, and why."""
     gains = ", ".join(f"{p.name} = {float(p.value):g}" for p in design.parameters)
@@ -119,6 +154,9 @@ def run(args) -> int:
     from idapbc.core import cache
 
     name, _, design, sysdef = scenario.load_system()
+    u_max = None if args.u_max is None else parse_u_max(args.u_max, design.system.m)
+    if u_max is not None and args.no_vd_analysis:
+        raise SimulationInputError("--u-max: the catch basin needs the global analysis of Vd; drop --no-vd-analysis")
 
     def build():
         if args.seed < 0:
@@ -146,6 +184,7 @@ def run(args) -> int:
             raise SimulationInputError(f"--starts: must be an integer in [1, 1000000], got {starts}")
         analysis = analyse_vd(design, parse_box(design, args.box, args.box_scale), starts=starts)
         report = qualify_local_minimum(report, analysis)
+    catch = None if u_max is None else catch_basin_report(design, analysis, u_max)
     residuals = {c.name: {"symbolic": c.symbolic, "numeric_worst": c.numeric_worst, "worst_state": c.worst_state,
                           "passed": c.passed} for c in report.checks}
     if args.json:
@@ -154,7 +193,8 @@ def run(args) -> int:
              "samples": args.samples, "seed": args.seed, "constants": constants, "printed": printed,
              "parameters": values, "residuals": residuals, "checks": report.to_dict()["checks"],
              "control_law": law, "vd_analysis": None if analysis is None else analysis.to_dict(),
-             "warnings": [] if analysis is None else list(analysis.warnings)}, allow_nan=False, default=json_default) + "\n")
+             "warnings": [] if analysis is None else list(analysis.warnings),
+             "catch_basin": None if catch is None else catch.to_dict()}, allow_nan=False, default=json_default) + "\n")
         return 0 if report.passed else 1
     if is_mjcf(args.system):
         print(safe_text(mjcf_note(args.system, design, report.passed)))
@@ -162,6 +202,9 @@ def run(args) -> int:
     if analysis is not None:
         print("\nglobal analysis of Vd (eq. 5 asks only for a local minimum at q_e):")
         print(analysis.format())
+    if catch is not None:
+        print("\ncatch basin (the classical IDA-PBC law, eqs. 7-10, on the nominal plant without friction):")
+        print(safe_text(catch.format()))
     if constants:
         print("\nderived constants (printed value in brackets where the paper prints one):")
         for k, v in constants.items():
