@@ -62,6 +62,7 @@ nav:
       - Ball-and-beam: systems/ball-and-beam.md
       - Pendubot: systems/pendubot.md
       - VTOL aircraft: systems/vtol.md
+      - DFKI double pendulum: systems/dfki-double-pendulum.md
   - Theory:
       - Adaptive friction (Prop. 1): adaptive-friction.md
       - Adaptive potential (Props. 2, 3): adaptive-potential.md

@@ -23,9 +23,9 @@ LOG="$DEST/gpu_check.txt"
 status=0
 timeout 480 python benchmarks/gpu_check.py --out "$DEST" 2>&1 | tee -a "$LOG" || status=1
 
-# the same sweep command as on CPU, unchanged (one chunk of 10 000 lanes per call)
+# the same sweep on the JAX engine (vmapped diffrax, one chunk of 10 000 trajectories per call)
 echo "== idapbc sweep on the GPU" | tee -a "$LOG"
 rm -rf "$DEST/sweep"
 ( time timeout 240 idapbc sweep acrobot --controller ida-pbc --param friction=0:4 --n 20000 \
-      --chunk-size 10000 --out "$DEST/sweep" --no-progress ) 2>&1 | tee -a "$LOG" || status=1
+      --chunk-size 10000 --engine jax --out "$DEST/sweep" --no-progress ) 2>&1 | tee -a "$LOG" || status=1
 exit $status

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from cli_helpers import cache_dir_env
+from idapbc.core import cache
 from idapbc.native import toolchain
 from idapbc.sim import c_source, engine_c
 
@@ -113,7 +114,7 @@ def test_agrees_with_scalar_engine_to_the_tolerance(friction_loop):
 def _asm(loop, name):
     w = loop.lanes
     source, target = f"{loop.source}\n#define W {w}\n{loop.simd_tail}", toolchain._SIMD_TARGETS[w][0]
-    index = engine_c.cache.load("clib-index", toolchain.index_key(source, target))
+    index = cache.load("clib-index", toolchain.index_key(source, target))
     # the library may have been loaded in this process under another cache directory (an earlier
     # test's): then build it here, with the same source and flags
     path = index[1]["path"] if index[0] else toolchain.build(source, target)

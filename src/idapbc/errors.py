@@ -87,6 +87,10 @@ class ModelFileError(IDAPBCError, ValueError):
     """A TOML model file is malformed or unsafe; the message names the line."""
 
 
+class ParameterFileError(IDAPBCError, ValueError):
+    """A parameter file to import (a flat ``key: value`` YAML file) is malformed; the message names the line."""
+
+
 class SweepError(IDAPBCError, ValueError):
     """Bad sweep specification, or a resume that does not match the stored sweep."""
 

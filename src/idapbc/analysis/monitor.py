@@ -82,6 +82,10 @@ def _notes(controller, plant) -> list[str]:
         if np.any(np.atleast_1d(plant.joint_friction) != 0):
             notes.append("joint friction on an unactuated coordinate is unmatched; no controller of the paper "
                          "accounts for it")
+    if plant.coulomb and np.any(plant.coulomb_friction != 0):
+        notes.append("the plant has Coulomb friction cf atan(s qdot): dHd/dt gains -p^T Md^-1 F_c(M^-1 p), which "
+                     "has no sign unless Md = M, and on an unactuated coordinate it is unmatched; no controller of "
+                     "the paper accounts for it")
     if plant.u_max is not None:
         notes.append(CLIP_NOTE + f" ({', '.join(f'{v:g}' for v in np.atleast_1d(plant.u_max))}): where the law asks "
                      "for more, the applied input is not the law's and dH/dt departs from the claimed dissipation")

@@ -16,11 +16,11 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from idapbc.cli import design, export, reproduce, robustness, simulate, sweep, verify
+from idapbc.cli import bench, design, export, importer, reproduce, robustness, simulate, sweep, verify
 from idapbc.cli.options import ArgumentParser, HelpFormatter, report_error
 from idapbc.errors import IDAPBCError
 
-COMMANDS = (verify, simulate, reproduce, sweep, robustness, design, export)
+COMMANDS = (verify, simulate, reproduce, sweep, robustness, design, export, importer, bench)
 
 
 def build_parser() -> ArgumentParser:
@@ -35,7 +35,7 @@ def build_parser() -> ArgumentParser:
                         help="print the version and the cache directory, then exit")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
-                                help="verify | simulate | reproduce | sweep | robustness | design | export "
+                                help="verify | simulate | reproduce | sweep | robustness | design | export | import | bench "
                                      "(see 'idapbc COMMAND --help')")
     for module in COMMANDS:
         module.register(sub)

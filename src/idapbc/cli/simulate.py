@@ -71,7 +71,7 @@ def run(args) -> int:
     warn_at_rest_at_target(realised.x0, realised.controller.design.q_e)
     if getattr(args, "plant", "model") == "mujoco":
         return run_mujoco(args, realised)
-    sol = realised.simulate()
+    sol = realised.simulate(engine="jax")  # auto tried the C engine already (run_c); this path is JAX's
     from idapbc.analysis.summary import run_summary
 
     summary = run_summary(sol, realised.controller, realised.plant)

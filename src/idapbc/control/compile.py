@@ -229,7 +229,9 @@ def compile_loop(plant: Plant | MechanicalSystem, controller: Controller) -> Com
     """Compile (memoised) the closed loop of ``controller`` on ``plant``'s structure."""
     plant = _as_plant(plant)
     _check_compatible(plant.system, controller)
-    return _loops.get(controller, (plant.system, plant.u_max), lambda: _build_loop(plant, controller))
+    # the parameter names tell a plant with Coulomb friction from one without (same system and limits)
+    return _loops.get(controller, (plant.system, plant.u_max, plant.parameter_names),
+                      lambda: _build_loop(plant, controller))
 
 
 def _build_loop(plant: Plant, controller: Controller) -> CompiledLoop:

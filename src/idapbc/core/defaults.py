@@ -14,7 +14,7 @@ ATOL = 1e-10
 MAX_STEPS = 200_000
 #: A trajectory stops as diverged once any |state| exceeds this.
 DIVERGENCE = 1e6
-#: First step size of the adaptive solvers (passed to diffrax as ``dt0``; the lane engine uses
+#: First step size of the adaptive solvers (passed to diffrax as ``dt0``; the C engine uses
 #: the same), so both take the same steps without relying on diffrax's own choice.
 DT0 = 0.01
 #: Output samples per trajectory.

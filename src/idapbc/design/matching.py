@@ -126,7 +126,21 @@ def _simplify_rhs(expr: sp.Expr, coords: Sequence[sp.Symbol]) -> sp.Expr:
 
 
 def _integrate_term(term: sp.Expr, w: Matrix, k: int, coords: Sequence[sp.Symbol]) -> sp.Expr:
-    """phi with ``w^T grad phi = term``: integrate along q = y + s w, s = q_k."""
+    """phi with ``w^T grad phi = term``: integrate along q = y + s w, s = q_k.
+
+    A term whose denominator depends on the coordinates is refused, not integrated: along the
+    characteristics it is a quotient such as ``sin(a + b s) / (c + d cos(e + f s))``, in general
+    without an elementary integral, and SymPy's heuristic integrator has no time bound on it (a
+    two-link arm with motor inertia, where det M and the direction row of G_perp Md M^-1 share no
+    factor, did not finish in 15 minutes).
+    """
+    _num, den = sp.fraction(sp.together(term))
+    deps = sorted(s.name for s in den.free_symbols & set(coords))
+    if deps:
+        shown = str(den) if len(str(den)) <= 80 else str(den)[:77] + "..."
+        raise DesignError(f"the right-hand side of the potential-energy matching equation has a term whose "
+                          f"denominator depends on {', '.join(deps)} ({shown}): its integral along the "
+                          "characteristics is in general not elementary and is not attempted; give Vd yourself")
     s = sp.Dummy("s")
     qk = coords[k]
     base = {qi: qi - qk * w[i] for i, qi in enumerate(coords)}

@@ -470,7 +470,8 @@ class Realised:
     t1: float
     options: Mapping[str, Any]
 
-    def simulate(self):
+    def simulate(self, engine: str = "auto"):
+        """The realised run (``engine``: ``auto``, ``jax`` or ``c``, as :func:`idapbc.simulate`)."""
         from idapbc.sim.runner import simulate
 
         if getattr(self.controller, "estimator", None) == "concurrent":
@@ -479,7 +480,7 @@ class Realised:
 
             opts = {k: v for k, v in self.options.items() if k != "samples"}
             return simulate_with_stack(self.plant, self.controller, self.x0, self.t1, xi0=self.xi0, **opts)[0]
-        return simulate(self.plant, self.controller, self.x0, self.t1, xi0=self.xi0, **self.options)
+        return simulate(self.plant, self.controller, self.x0, self.t1, xi0=self.xi0, engine=engine, **self.options)
 
     def estimation_summary(self, sol) -> dict | None:
         """The estimator's outputs along ``sol`` (``EstimatedController.summary``) with the plant's true

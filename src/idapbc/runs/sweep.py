@@ -55,7 +55,7 @@ def compute_chunk(spec: SweepSpec, ctx: SweepContext, index: int, x0s, xi0s, par
         ctx.plant, ctx.controller, x0s[sl], spec.t1, xi0s=xi0s[sl],
         param_values={k: v[sl] for k, v in params.items()}, samples=spec.samples, solver=spec.solver,
         rtol=spec.rtol, atol=spec.atol, max_steps=spec.max_steps, divergence=spec.divergence,
-        chunk_size=spec.chunk_size,
+        chunk_size=spec.chunk_size, engine="jax",  # the C engine's chunks are runs.c_sweep's
         varying=[r.name for r in spec.params])
     m = sol.metrics(tol=spec.tol, band=spec.band)
     from idapbc.analysis.outcome import VERDICTS, outcomes_for_batch

@@ -16,7 +16,7 @@ from idapbc.errors import CEngineUnavailable, SimulationInputError
 ABI = 4
 
 def _tableau_header(solver: str) -> list[str]:
-    """The tableau and dense-output weights (:mod:`idapbc.sim._butcher`, as the lane engine uses them)."""
+    """The tableau and dense-output weights (:mod:`idapbc.sim._butcher`, data checked against diffrax's)."""
     from idapbc.sim._butcher import tableau
 
     tab = tableau(solver)

@@ -9,7 +9,7 @@
  *   static void vdf(const double *q, const double *unused, double *o); Vd, grad Vd, Hessian (NQ, NVD)
  * all printed from the same SymPy expressions the JAX engine integrates (sympy.cse + ccode).
  *
- * The algorithm is the lane engine's (src/idapbc/_lanes.py), i.e. diffrax's: first step dt0
+ * The algorithm is diffrax's (its tableau and step control as data in src/idapbc/sim/_butcher.py): first step dt0
  * (clipped to t1), RMS error norm with atol + rtol max(|y0|, |y1|) (NaN errors count as inf, a
  * NaN y1 is replaced by y0 in the scale), factor = clip(SAFETY err^-EXPONENT, [1, FACMAX] after
  * an accepted and [FACMIN, SAFETY] after a rejected step), diffrax's _clip_to_end with the
