@@ -49,6 +49,8 @@ nav:
       - Model files: model-files.md
       - Extending idapbc: extending.md
       - How the package is laid out: architecture.md
+      - "RealAIGym: swing-up and scores": realaigym.md
+      - RealAIGym rules, with their sources: realaigym-notes.md
       - Did it work? Outcomes: outcomes.md
       - Catch basin under a torque bound: basin.md
       - Real machines: machines.md

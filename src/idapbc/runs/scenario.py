@@ -470,8 +470,7 @@ class Realised:
     t1: float
     options: Mapping[str, Any]
 
-    def simulate(self, engine: str = "auto"):
-        """The realised run (``engine``: ``auto``, ``jax`` or ``c``, as :func:`idapbc.simulate`)."""
+    def simulate(self, engine: str = "auto"):  # engine: auto, jax or c, as idapbc.simulate
         from idapbc.sim.runner import simulate
 
         if getattr(self.controller, "estimator", None) == "concurrent":
