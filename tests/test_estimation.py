@@ -195,8 +195,8 @@ def test_noise_model_rms_and_registration(acro):
 
 def test_int_and_object_gain_types():
     g = registry.Gain("order", "int", 1, "an order")
-    assert g.coerce(3) == 3 and isinstance(g.coerce(3.0), int) and g.coerce([2.0]) == 2
-    for bad in (2.5, "2", True, float("inf")):
+    assert g.coerce(3) == 3 and isinstance(g.coerce(3.0), int)
+    for bad in (2.5, "2", True, float("inf"), [2.0]):
         with pytest.raises(GainError, match="order") as info:
             g.coerce(bad)
         assert "\n" not in str(info.value)

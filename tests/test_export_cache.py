@@ -198,7 +198,7 @@ def test_key_covers_options_and_versions_but_not_the_initial_state(monkeypatch):
     monkeypatch.setattr(jax, "__version__", "0.0.0")
     assert key(x0=(3.0, 0.1, 0, 0), t1=3.0) != base
     monkeypatch.undo()
-    monkeypatch.setattr(jax_plan, "eqx_on_error", lambda: "off")
+    monkeypatch.setattr(exported, "eqx_on_error", lambda: "off")  # read by exported.runtime_parts
     assert key(x0=(3.0, 0.1, 0, 0), t1=3.0) != base
 
 
