@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -67,7 +68,7 @@ class Supervisor:
 
     swing: EnergySwingUp
     catch: IDAPBC
-    region: object
+    region: Any  # a certified region: .c (the level) and .contains(x)
     exit_level: float | None = None
     backend: str = "auto"
     mode: str = SWING_UP
@@ -120,7 +121,7 @@ class Supervisor:
         else:
             p = self.momentum(q, qd)
             hd = self.storage(q, p)
-            if not (hd <= self.exit_level and abs(q[1]) < self._q2_limit):
+            if not (hd <= float(self.exit_level or 0.0) and abs(q[1]) < self._q2_limit):
                 self._switch(t, SWING_UP, q, qd, p, hd)
         if self.mode == CATCH:
             u, _ = self._law(np.asarray(q), p, self._xi)

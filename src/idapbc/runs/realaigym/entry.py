@@ -25,6 +25,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from functools import cache
+from typing import Any
 
 import numpy as np
 
@@ -90,7 +91,7 @@ class CertifiedRegion:
     origin: np.ndarray
     mask: np.ndarray
     summary: dict
-    hd: object = None
+    hd: Any = None
     certified: bool = True
 
     def node(self, q) -> tuple | None:
@@ -115,6 +116,7 @@ def _region_data(controller) -> dict:
     if not cb.certified:
         raise ParameterError(f"no certified catch region for the benchmark Pendubot: {cb.reason}")
     g = cb._grid  # the grid and component of CatchBasin.contains
+    assert cb.c is not None  # certified
     return {"c": float(cb.c), "R": np.asarray(g.R), "axes": tuple(np.asarray(a) for a in g.axes),
             "h": np.asarray(g.h), "origin": np.asarray(g.q[g.seed]), "mask": np.asarray(cb._mask, bool),
             "summary": cb.to_dict(), "format": cb.format()}
