@@ -263,6 +263,14 @@ def classify(t, x, storage, q_e, angles, *, status="success", design=None, jacob
     return Outcome("not_settled", fe, float("nan"), max_rise, base)
 
 
+def plant_of_run(solution, controller):
+    """The plant a run was simulated on, rebuilt from its recorded values (nominal when it has none)."""
+    from idapbc.model.systems.plant import Plant
+
+    values = solution.plant_values
+    return Plant.of(controller.system, values=values) if values else Plant.of(controller.system)
+
+
 def outcome_for(solution, controller=None, *, plant=None, linearise: bool = True,
                 tol: float = defaults.CONVERGENCE_TOL) -> Outcome:
     """:func:`classify` for an :class:`idapbc.Solution`; with the controller, Vd classifies a
@@ -275,22 +283,16 @@ def outcome_for(solution, controller=None, *, plant=None, linearise: bool = True
     if linearise and controller is not None and out.verdict == "converged" and solution.xi.shape[1] == 0:
         # an unstable equilibrium is never converged (classical controllers: one cached
         # linearisation at q_e; the warm paths read the one beside their plan, _plan_eigs)
-        from idapbc.model.systems.plant import Plant
-
         if plant is None:
-            plant = Plant.of(controller.system, values=solution.plant_values) if solution.plant_values else \
-                Plant.of(controller.system)
+            plant = plant_of_run(solution, controller)
         eigs = equilibrium_eigs(controller, plant)
         if eigs is not None:
             out = classify(solution.t, solution.x, solution.Hd, q_e, angles, status=solution.status, design=design,
                            tol=tol, jacobian_eigs=eigs)
     if linearise and controller is not None and out.verdict in ("not_settled", "oscillating"):
         from idapbc.analysis.robustness import linearise as _lin
-        from idapbc.model.systems.plant import Plant
-
         if plant is None:
-            plant = Plant.of(controller.system, values=solution.plant_values) if solution.plant_values else \
-                Plant.of(controller.system)
+            plant = plant_of_run(solution, controller)
         try:
             # At the estimate the run ended with: any estimate at rest is an equilibrium.
             xi_end = solution.xi[-1] if solution.xi.shape[1] else None

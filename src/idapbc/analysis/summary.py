@@ -78,11 +78,10 @@ class TracedEvaluator:
     library's :func:`idapbc.simulate`)."""
 
     def __init__(self, controller, plant, solution):
-        from idapbc.model.systems.plant import Plant
+        from idapbc.analysis.outcome import plant_of_run
 
         if plant is None:
-            plant = Plant.of(controller.system, values=solution.plant_values) if solution.plant_values else \
-                Plant.of(controller.system)
+            plant = plant_of_run(solution, controller)
         self.controller, self.plant = controller, plant
         self.design = controller.design
         self.q_e = tuple(self.design.q_e)
