@@ -12,7 +12,12 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # in DIR across runs instead (faster reruns while developing; CI never sets it).
 _CACHE = None
 _KEEP = os.environ.get("IDAPBC_TEST_CACHE_DIR", "")
-if _KEEP and _KEEP != "fresh":
+#: An xdist worker (``pytest -n N``) shares the cache its controller made for this run (writes are
+#: atomic, so parallel builds of one key are harmless); the controller removes it at the end.
+_WORKER = bool(os.environ.get("PYTEST_XDIST_WORKER")) and bool(os.environ.get("IDAPBC_CACHE_DIR"))
+if _WORKER:
+    os.environ.pop("IDAPBC_NO_CACHE", None)
+elif _KEEP and _KEEP != "fresh":
     os.environ["IDAPBC_CACHE_DIR"] = os.path.abspath(_KEEP)
     os.environ.pop("IDAPBC_NO_CACHE", None)
 else:  # a provisional private directory until pytest_configure knows pytest's own
@@ -75,6 +80,7 @@ def _mark_kinds(item) -> None:
         item.add_marker(getattr(pytest.mark, kind))
     if "reproduced" in getattr(item, "fixturenames", ()):
         item.add_marker(pytest.mark.subprocess)
+        item.add_marker(pytest.mark.xdist_group("reproduce"))  # one run per worker that reads it
     try:
         src = inspect.getsource(item.function)
     except (OSError, TypeError, AttributeError):
@@ -140,8 +146,8 @@ def _start_reproduce(config) -> dict:
 
 
 def pytest_collection_finish(session):
-    if session.config.option.collectonly:
-        return
+    if session.config.option.collectonly or hasattr(session.config, "workerinput"):
+        return  # an xdist worker starts the run when its first reader asks for it
     if any("reproduced" in item.fixturenames and not item.get_closest_marker("skip") for item in session.items):
         _start_reproduce(session.config)
 

@@ -254,7 +254,7 @@ def test_model_file_hash_refuses_fifos_and_devices(tmp_path):
     import pytest as _pytest
 
     from idapbc.errors import IDAPBCError
-    from idapbc.runs.scenario import file_hash
+    from idapbc.model.sources import file_hash
 
     fifo = tmp_path / "m.toml"
     os.mkfifo(fifo)

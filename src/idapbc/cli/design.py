@@ -208,7 +208,7 @@ def run(args) -> int:
     from idapbc.design.modelfile import load_model, loads_model
     from idapbc.design.synthesis import linearised_matrix
     from idapbc.errors import DesignError, SimulationInputError
-    from idapbc.runs.scenario import file_hash, is_mjcf
+    from idapbc.model.sources import file_hash, is_mjcf
 
     if args.potential not in POTENTIAL_GAINS:
         raise SimulationInputError(f"--potential: unknown family {args.potential!r}; the families are "

@@ -90,7 +90,7 @@ def _mjcf_model(path: str):
     import os
 
     from idapbc.errors import ModelError
-    from idapbc.runs.scenario import file_hash, load_mjcf_cached
+    from idapbc.model.sources import file_hash, load_mjcf_cached
 
     try:
         mm = load_mjcf_cached(path, file_hash(path))

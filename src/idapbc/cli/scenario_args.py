@@ -25,7 +25,8 @@ SAMPLE_BYTES = 8 * 4 * 30
 def scenario_from_args(args, *, sweep: bool = False):
     """The :class:`Scenario` the parsed arguments describe (``--scenario`` then the flags)."""
     from idapbc.core.registry import controller as controller_entry
-    from idapbc.runs.scenario import Scenario, file_hash, is_model_file
+    from idapbc.model.sources import file_hash, is_model_file
+    from idapbc.runs.scenario import Scenario
 
     base = Scenario.from_file(args.scenario) if getattr(args, "scenario", None) else None
     if base is None and not args.system:

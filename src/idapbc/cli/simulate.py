@@ -214,7 +214,7 @@ def run_mujoco(args, realised) -> int:
     from idapbc.analysis.outcome import classify
     from idapbc.core.fileio import json_default, jsonable
     from idapbc.errors import SimulationInputError
-    from idapbc.runs.scenario import file_hash, is_mjcf, load_mjcf_cached
+    from idapbc.model.sources import file_hash, is_mjcf, load_mjcf_cached
     from idapbc.sim.results import input_metrics
 
     sc = realised.scenario

@@ -148,7 +148,8 @@ def run(args) -> int:
     import sympy as sp
 
     from idapbc.core.fileio import json_default, safe_text
-    from idapbc.runs.scenario import Scenario, is_mjcf, is_model_file
+    from idapbc.model.sources import is_mjcf, is_model_file
+    from idapbc.runs.scenario import Scenario
 
     scenario = Scenario.from_model_file(args.system) if is_model_file(args.system) else Scenario(args.system)
     from idapbc.core import cache

@@ -43,7 +43,7 @@ _DESIGNS: dict = {}
 
 def _plan_from(realised, varying=()) -> Plan:
     from idapbc.analysis.monitor import _notes
-    from idapbc.sim.solution import solver_options
+    from idapbc.sim.solution import SOLVER_FIELDS, solver_options
 
     opts_d = dict(realised.options)
     reason = supported(realised.controller, solver=opts_d.get("solver", "tsit5"),
@@ -64,8 +64,7 @@ def _plan_from(realised, varying=()) -> Plan:
         except Exception:  # noqa: BLE001 - as outcome_for: no equilibrium, no time constant
             eigs = None
     pch = ctrl.closed_loop()
-    solver_options(0.0, realised.t1, **{k: opts_d[k] for k in ("solver", "rtol", "atol", "max_steps", "divergence",
-                                                                "samples")})
+    solver_options(0.0, realised.t1, **{k: opts_d[k] for k in SOLVER_FIELDS})
     return Plan(loop, realised.scenario.to_dict(), np.concatenate([np.ravel(realised.x0), np.ravel(realised.xi0)]),
                 float(realised.t1), opts_d, solution_meta(realised.plant, ctrl, 0.0, realised.t1),
                 tuple(float(v) for v in design.q_e), tuple(bool(a) for a in design.system.angles), eigs,
@@ -123,7 +122,7 @@ def specialise(plan: Plan, scenario) -> Plan:
         raise SimulationInputError(f"xi0: needs {k} numbers (the controller states "
                                    f"{', '.join(plan.meta['state_names']) or 'none'}), got {len(xi0)}")
     t1 = float(scenario.t1) if scenario.t1 is not None else plan.t1
-    run = {name: getattr(scenario, name) for name in ("samples", "solver", "rtol", "atol", "max_steps", "divergence")}
+    run = {name: getattr(scenario, name) for name in SOLVER_FIELDS}
     full = Scenario.from_dict(plan.scenario).replace(x0=x0, xi0=xi0, t1=t1, **run)
     return dataclasses.replace(plan, scenario=full.to_dict(), start=np.asarray(x0 + xi0, dtype=float), t1=t1,
                                options=dict(plan.options, **run), meta=dict(plan.meta, t1=t1))
@@ -186,11 +185,10 @@ def _realise(plan: Plan):
 def run_plan(plan: Plan):
     """``(Solution, summary)`` of a plan: the run, its outcome verdict and certificate monitor,
     as :func:`idapbc.analysis.summary.run_summary` computes them for the JAX engine."""
-    from idapbc.sim.solution import solver_options
+    from idapbc.sim.solution import SOLVER_FIELDS, solver_options
 
     o = plan.options
-    opts = solver_options(0.0, plan.t1, solver=o["solver"], rtol=o["rtol"], atol=o["atol"],
-                          max_steps=o["max_steps"], divergence=o["divergence"], samples=o["samples"])
+    opts = solver_options(0.0, plan.t1, **{k: o[k] for k in SOLVER_FIELDS})
     if np.abs(plan.start).max(initial=0.0) > opts.divergence:  # as simulate()
         names = plan.meta["state_names_full"]
         j = int(np.argmax(np.abs(plan.start)))

@@ -80,15 +80,14 @@ def build_plan(generic, parts: dict) -> JaxPlan:
     from idapbc.control.compile import compile_loop
     from idapbc.runs.scenario import Scenario
     from idapbc.sim.runner import jitted_solver
-    from idapbc.sim.solution import solver_options
+    from idapbc.sim.solution import SOLVER_FIELDS, solver_options
 
     if not exportable():
         raise ExportUnsupported(f"EQX_ON_ERROR={eqx_on_error()} adds host callbacks, which jax.export cannot store")
     r = Scenario.from_dict(generic.to_dict()).realise()
     plant, ctrl = r.plant, r.controller
     o = dict(r.options)
-    opts = solver_options(0.0, r.t1, **{k: o[k] for k in ("solver", "rtol", "atol", "max_steps", "divergence",
-                                                           "samples")})
+    opts = solver_options(0.0, r.t1, **{k: o[k] for k in SOLVER_FIELDS})
     loop = compile_loop(plant, ctrl)
     start = np.concatenate([np.ravel(r.x0), np.ravel(r.xi0)]).astype(float)
     params = np.asarray(plant.parameter_vector(), dtype=float)

@@ -25,6 +25,7 @@ from typing import Any
 from idapbc.core import defaults as D
 from idapbc.core.checks import finite_positive, integer_at_least
 from idapbc.errors import IDAPBCError, SimulationInputError
+from idapbc.model.sources import file_hash, is_mjcf, is_model_file, load_mjcf_cached
 
 FORMAT = 1
 _ESTIMATOR_FIELDS = ("estimator", "estimator_mode", "estimator_gains")
@@ -69,45 +70,6 @@ def _with_report(bundle):
     return bundle
 
 
-def is_model_file(system: str) -> bool:
-    """Whether ``system`` names a model file (TOML or MJCF) rather than a registered system."""
-    return system.endswith((".toml", ".xml")) or os.path.sep in system
-
-
-def is_mjcf(system: str) -> bool:
-    """Whether ``system`` names a MuJoCo MJCF file (``.xml``)."""
-    return system.endswith(".xml")
-
-
-_MJCF: dict = {}
-
-
-def load_mjcf_cached(path: str, digest: str):
-    """The MuJoCo model of an MJCF file in the paper's Acrobot form (one load per content hash).
-
-    Only two-link chains actuated at the elbow have a design in the library (§6.1,
-    :func:`idapbc.model.plants.mujoco.as_acrobot`); anything else is refused naming what is missing.
-    """
-    key = (os.path.abspath(path), digest)
-    if key not in _MJCF:
-        try:
-            from idapbc.model.plants.mujoco import as_acrobot, load_mjcf
-        except ImportError:  # pragma: no cover - the extra is missing
-            raise SimulationInputError(f"system: {path} is an MJCF file, which needs MuJoCo: "
-                                       "pip install 'idapbc[mujoco]'") from None
-        _MJCF[key] = as_acrobot(load_mjcf(path))
-    return _MJCF[key]
-
-
-def file_hash(path: str) -> str:
-    """sha256 of a file's bytes (hex).  Only a regular file of at most 16 MiB is read: a FIFO, a
-    device (/dev/zero) or a directory is refused before anything is read, so nothing blocks."""
-    from idapbc.core.fileio import read_input_file
-
-    return hashlib.sha256(read_input_file(path, limit=16 * 2 ** 20, what="system", error=SimulationInputError,
-                                          noun="model file")).hexdigest()
-
-
 @dataclass(frozen=True)
 class Scenario:
     """A run: system, design, controller and gains, plant, initial state, horizon, solver.
@@ -138,6 +100,7 @@ class Scenario:
     max_steps: int = D.MAX_STEPS
     samples: int = D.SAMPLES
     divergence: float = D.DIVERGENCE
+    dt0: float = D.DT0  # first step size; written to files only when changed
     # Parameter estimator driving the adaptive controller (docs/estimation.md): None is the
     # paper's law; a registered estimator key (gradient, drem, concurrent) with its mode and gains.
     estimator: str | None = None
@@ -187,7 +150,7 @@ class Scenario:
                     or self.t1 <= 0:
                 raise SimulationInputError(f"t1: must be a finite number > 0, got {self.t1!r}")
             object.__setattr__(self, "t1", float(self.t1))
-        for name in ("rtol", "atol", "divergence"):  # the checks SolverOptions.validate applies (idapbc.core.checks)
+        for name in ("rtol", "atol", "divergence", "dt0"):  # the checks SolverOptions.validate applies (idapbc.core.checks)
             object.__setattr__(self, name, finite_positive(name, getattr(self, name)))
         for name, low in (("max_steps", 1), ("samples", 2)):
             object.__setattr__(self, name, integer_at_least(name, getattr(self, name), low))
@@ -223,6 +186,21 @@ class Scenario:
     def replace(self, **changes) -> Scenario:
         return replace(self, **changes)
 
+    @property
+    def solver_options(self):
+        """The scenario's integration options as one :class:`idapbc.SolverOptions` (validated)."""
+        from idapbc.sim.solution import SOLVER_FIELDS, SolverOptions
+
+        return SolverOptions(**{k: getattr(self, k) for k in SOLVER_FIELDS}).validate()
+
+    def with_options(self, options) -> Scenario:
+        """This scenario with the integration options of ``options`` (a :class:`idapbc.SolverOptions`)."""
+        from idapbc.sim.solution import SOLVER_FIELDS, SolverOptions
+
+        if not isinstance(options, SolverOptions):
+            raise SimulationInputError(f"options: expected an idapbc.SolverOptions, got {type(options).__name__}")
+        return replace(self, **{k: getattr(options.validate(), k) for k in SOLVER_FIELDS})
+
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> dict:
         """Plain JSON types (lists, dicts, numbers, strings, None)."""
@@ -231,6 +209,8 @@ class Scenario:
         if self.estimator is None:  # runs without an estimator keep the files (and digests) they had
             for name in _ESTIMATOR_FIELDS:
                 out.pop(name, None)
+        if self.dt0 == D.DT0:  # likewise runs with the default first step
+            out.pop("dt0")
         return out
 
     def to_json(self, **kw) -> str:
@@ -414,8 +394,9 @@ class Scenario:
                        else sysdef.get("joint_friction"))
         if self.estimator is not None:
             full = replace(full, estimator_mode=est_mode, estimator_gains=est_gains)
-        options = {"samples": self.samples, "solver": self.solver, "rtol": self.rtol, "atol": self.atol,
-                   "max_steps": self.max_steps, "divergence": self.divergence}
+        from idapbc.sim.solution import SOLVER_FIELDS
+
+        options: dict[str, Any] = {k: getattr(self, k) for k in SOLVER_FIELDS}
         if self.sample_period is not None:
             options["sample_period"] = self.sample_period
         if self.noise_std > 0:

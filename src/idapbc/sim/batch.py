@@ -51,7 +51,7 @@ from idapbc.model.systems.mechanical import MechanicalSystem
 from idapbc.model.systems.plant import Plant
 from idapbc.sim.results import decode
 from idapbc.sim.runner import ENGINES, Solution, SolverOptions, integrator, solver_options  # noqa: F401  (Solution re-exported)
-from idapbc.sim.solution import BatchSolution, _as_rows, _check_inertia_batch, batch_parameters  # noqa: F401  (re-exported)
+from idapbc.sim.solution import BatchSolution, _as_rows, _check_inertia_batch, batch_parameters, resolve_options  # noqa: F401  (re-exported)
 
 __all__ = ["simulate_batch", "BatchSolution", "FusedField", "fused_loop", "closed_loop_expressions",
            "batch_parameters", "decode_codes", "ENGINES"]
@@ -242,7 +242,7 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
                    max_steps: int = D.MAX_STEPS, divergence: float = D.DIVERGENCE, chunk_size: int | None = None,
                    progress: bool = False, engine: str = "auto", devices=None,
                    varying: Sequence[str] | None = None, specialize: bool = True,
-                   dt0: float = D.DT0) -> BatchSolution:
+                   dt0: float = D.DT0, options: SolverOptions | None = None) -> BatchSolution:
     """Simulate ``controller`` on ``plant`` for many initial states and plant parameter sets.
 
     Parameters
@@ -254,7 +254,7 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
     t1: final time (> t0), shared by all samples.
     param_values: plant parameter values by name (``friction``, ``friction_q1``, masses,
         ``theta``...), each a scalar or an array of N values.
-    samples, solver, rtol, atol, max_steps, divergence, dt0: as :func:`idapbc.sim.runner.simulate`.
+    samples, solver, rtol, atol, max_steps, divergence, dt0, options: as :func:`idapbc.sim.runner.simulate`.
     chunk_size: samples per call (default: all).  JAX: every chunk has the same shape, the last
         one is padded, so one compilation serves all chunks; C: one call per chunk.
     progress: show a tqdm bar over the chunks.
@@ -277,14 +277,16 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
     """
     if not isinstance(controller, Controller):
         raise SimulationInputError(f"controller must be a Controller, got {type(controller).__name__}")
+    given = resolve_options(options, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
+                            divergence=divergence, samples=samples, dt0=dt0)
+    solver = given["solver"]
     engine = _engine(engine, controller, solver, devices)
     if engine == "jax":
         require_x64("simulate_batch()")
     plant = _as_plant(plant)
     system = plant.system
     n, k = system.n, controller.n_states
-    opts = solver_options(t0, t1, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
-                          divergence=divergence, samples=samples, dt0=dt0)
+    opts = solver_options(t0, t1, **given)
     X0 = _as_rows("x0s", x0s, 2 * n, None)
     XI = _as_rows("xi0s", controller.default_xi0() if xi0s is None else xi0s, k, None)
     counts = {a.shape[0] for a in (X0, XI) if a.shape[0] != 1}

@@ -29,7 +29,7 @@ from idapbc.errors import SimulationInputError
 from idapbc.model.systems.mechanical import MechanicalSystem
 from idapbc.model.systems.plant import Plant
 from idapbc.sim.results import STIFF_SOLVERS, Status, decode, worst_component
-from idapbc.sim.solution import SOLVER_NAMES, Solution, SolverOptions, _vector, solver_options  # noqa: F401  (re-exported)
+from idapbc.sim.solution import SOLVER_NAMES, Solution, SolverOptions, _vector, resolve_options, solver_options  # noqa: F401  (re-exported)
 
 __all__ = ["simulate", "Solution", "Status", "SolverOptions", "SOLVERS", "STIFF_SOLVERS", "make_solver",
            "integrator", "solver_options"]
@@ -139,7 +139,8 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
              xi0: Sequence[float] | None = None, t0: float = 0.0, samples: int = D.SAMPLES,
              solver: str = D.SOLVER, rtol: float = D.RTOL, atol: float = D.ATOL,
              max_steps: int = D.MAX_STEPS, divergence: float = D.DIVERGENCE, dt0: float = D.DT0,
-             sample_period: float | None = None, noise: dict | None = None, engine: str = "auto") -> Solution:
+             sample_period: float | None = None, noise: dict | None = None, engine: str = "auto",
+             options: SolverOptions | None = None) -> Solution:
     """Simulate ``controller`` in closed loop with ``plant`` from ``x0 = (q, p)`` over [t0, t1].
 
     Parameters
@@ -160,6 +161,8 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
         :func:`simulate_sampled`); ``None`` (default) is the continuous loop of eq. 4.
     noise: ``dict(std=..., seed=...)``: Gaussian noise of that standard deviation added to the
         measured (q, p) at every sample (needs ``sample_period``).
+    options: a :class:`SolverOptions` holding solver, rtol, atol, max_steps, divergence, samples
+        and dt0 together (the solver keywords must then stay at their defaults).
     engine: ``auto`` (the default: ``c`` when a C compiler is found and the run is supported,
         else ``jax``, without a note), ``jax`` (diffrax's ``diffeqsolve``, any solver, sampled-data
         and noisy runs) or ``c`` (the closed loop as generated C, :mod:`idapbc.sim.engine_c`;
@@ -183,8 +186,8 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
     n = plant.system.n
     x0v = _vector("x0", x0, 2 * n)
     xi0v = _vector("xi0", controller.default_xi0() if xi0 is None else xi0, controller.n_states)
-    opts = solver_options(t0, t1, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
-                          divergence=divergence, samples=samples, dt0=dt0)
+    opts = solver_options(t0, t1, **resolve_options(options, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
+                                                    divergence=divergence, samples=samples, dt0=dt0))
     start = np.concatenate([x0v, xi0v])
     if np.abs(start).max(initial=0.0) > opts.divergence:
         names = tuple(v.name for v in plant.system.x) + controller.state_names

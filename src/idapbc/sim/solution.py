@@ -12,7 +12,7 @@ import io
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -53,6 +53,29 @@ class SolverOptions:
         integer_at_least("max_steps", self.max_steps, 1, sep=" ", high=MAX_STEPS_LIMIT)
         integer_at_least("samples", self.samples, 2, sep=" ")
         return self
+
+
+#: The solver keywords of :func:`idapbc.simulate` and :func:`idapbc.simulate_batch`, one per field.
+SOLVER_FIELDS = tuple(f.name for f in fields(SolverOptions))
+
+
+def resolve_options(options: SolverOptions | None, **given) -> dict:
+    """The solver keywords a call runs with: its own keywords, or the fields of ``options``.
+
+    ``given`` holds the call's solver keywords (``solver``, ``rtol``... as passed or defaulted).  With
+    ``options`` (a :class:`SolverOptions`) every keyword must be at its default: a keyword given
+    beside ``options=`` is refused, not silently overridden.
+    """
+    if options is None:
+        return given
+    if not isinstance(options, SolverOptions):
+        raise SimulationInputError(f"options must be an idapbc.SolverOptions, got {type(options).__name__}")
+    default = SolverOptions()
+    clash = [k for k, v in given.items() if not (v is getattr(default, k) or v == getattr(default, k))]
+    if clash:
+        raise SimulationInputError(f"options: {', '.join(clash)} given both as keyword(s) and in options=; "
+                                   "set them in the SolverOptions (SolverOptions(..., rtol=...)) or drop options=")
+    return {k: getattr(options, k) for k in given}
 
 
 #: The largest step budget accepted (a run that needs more steps than this is not a practical run).
