@@ -57,7 +57,7 @@ def test_every_scenario_field_has_an_option_or_a_reason():
     assert not missing, f"Scenario fields with neither a flag nor a reason: {sorted(missing)}"
     stale = (set(FILE_ONLY) & set_by_flags) | (set(FILE_ONLY) - names)
     assert not stale, f"FILE_ONLY entries that have a flag or are no field: {sorted(stale)}"
-    unknown = set_by_flags - names - {"x0_ranges"}
+    unknown = set_by_flags - names - {"scenario"}  # --scenario FILE: the whole scenario
     assert not unknown, f"options naming no Scenario field: {sorted(unknown)}"
 
 
