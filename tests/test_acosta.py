@@ -114,6 +114,7 @@ def test_auto_falls_back_to_acosta_with_the_constant_md_diagnosis(designed):
     assert "J2 = [" in text and "box = [" in text
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_designed_cart_pole_verifies_exactly_and_stabilises(designed):
     from idapbc.analysis.outcome import outcome_for
     from idapbc.runs.scenario import Scenario

@@ -42,6 +42,7 @@ def both():
     return sym, num, report
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_numeric_path_agrees_with_the_symbolic_one_on_the_zoo_cart_pole(both):
     """Md, J2 and grad Vd of the two paths agree on a grid over the box to well within the numeric
     design's declared tolerance (Vd up to a constant: grad compared)."""
@@ -69,6 +70,7 @@ def test_numeric_path_agrees_with_the_symbolic_one_on_the_zoo_cart_pole(both):
     assert abs(b - a) / abs(a) < TOLERANCE / 10 < abs(1.001 * b - a) / abs(a)
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_numeric_design_verifies_numerically_and_says_so(both):
     _, num, report = both
     r = num.verify(samples=20)

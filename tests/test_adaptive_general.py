@@ -33,6 +33,7 @@ def cp_ce(cp):
 
 
 # ---------------------------------------------------------------- symbolic claims
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_storage_identity_simplifies_to_zero_on_cart_pole(cp_ce):
     """dH_z/dt + grad_p Hd^T Rd grad_p Hd = 0 for every (q, p, r_hat, r): Md(q1), J2(q, p) ≠ 0."""
     c, d, s = cp_ce, cp_ce.design, cp_ce.system

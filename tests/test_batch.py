@@ -42,6 +42,7 @@ def acrobot():
 X0S = np.array([[0.5, 0.0, 0.0, 0.0], [-0.8, 0.3, 0.0, 0.0], [0.2, -0.1, 0.5, -0.2], [1.0, 0.0, 0.0, 0.0]])
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 @pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("solver", ["tsit5", "dopri5"])
 def test_batch_equals_simulate(acrobot, solver, engine):
@@ -104,6 +105,7 @@ def test_one_diverging_sample_does_not_abort(acrobot, engine):
     assert np.isnan(m["settling_time"][1]) and np.isnan(m["max_abs_u"][1])
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 @pytest.mark.parametrize("engine", ENGINES)
 def test_nonfinite_field_is_its_own_status(acrobot, engine):
     """A law that is NaN where q1 < -2: the sample starting there is NONFINITE, the other succeeds."""
@@ -140,6 +142,7 @@ def test_adaptive_estimate_error(acrobot):
     np.testing.assert_allclose(b.y[1], ref.x, atol=1e-9, rtol=0)
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 @pytest.mark.skipif(not toolchain.available(), reason="no C compiler")
 def test_c_and_jax_engines_and_chunks_agree(acrobot):
     """The C engine against the JAX engine (was: the lane engine against vmapped diffrax): identical
@@ -160,6 +163,7 @@ def test_c_and_jax_engines_and_chunks_agree(acrobot):
         np.testing.assert_array_equal(getattr(c, name), getattr(c_chunked, name), err_msg=name)
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_default_engine_is_auto(acrobot, monkeypatch, capsys):
     """``auto`` (the default): C where a compiler is found and the run is supported, else JAX,
     quietly; the engine that ran is recorded."""
@@ -178,6 +182,7 @@ def test_default_engine_is_auto(acrobot, monkeypatch, capsys):
     assert "\n" not in err and "C engine unavailable" in err and "/nonexistent/cc" in err
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 @pytest.mark.parametrize("engine", ENGINES)
 def test_specialised_and_generic_programs_agree(acrobot, engine):
     model, _, ctrl = acrobot

@@ -82,6 +82,7 @@ def test_nonlinear_potential_is_refused():
 @pytest.mark.parametrize("cls,kw", [(AdaptivePotential, {}),
                                     (AdaptivePotentialST, {"psi1_gain": 1e-3, "psi2_gain": 0.05}),
                                     (AdaptivePotentialST, {"psi1_gain": 0.5})])
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_potential_controllers_certify_and_reject_wrong_update_law(disk_design, cls, kw):
     c = cls(disk_design, **kw)
     report = c.certify()

@@ -70,6 +70,7 @@ def test_designed_model_stabilises(designed):
     assert np.all(np.diff(sol.Hd) <= 1e-9 * max(1.0, sol.Hd[0]))  # no friction: Hd non-increasing
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_gain_override_and_its_bounds(tmp_path, capsys):
     src = model_only(tmp_path, "a.toml", c1=2.0, c2=4.0)
     rc, summary, _ = run_json(capsys, ["design", str(src), "--json", "--gain", "kv=3", "--gain", "k_z=500"])

@@ -63,6 +63,7 @@ def designed(tmp_path_factory):
 
 # ---------------------------------------------------------------- A1: the written [simulation]
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_designed_file_has_a_simulation_table_with_its_reasons(designed):
     summary, out, _ = designed
     text = out.read_text()
@@ -122,6 +123,7 @@ def test_simulate_warns_when_x0_is_q_e_at_rest(designed):
 
 # ---------------------------------------------------------------- A3: --potential
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_swing_up_family_is_the_papers_and_swings_up(tmp_path):
     src = model_only(tmp_path, "paper.toml")  # the paper's own arm
     out = tmp_path / "swing.toml"
@@ -137,6 +139,7 @@ def test_swing_up_family_is_the_papers_and_swings_up(tmp_path):
     assert rc == 0 and json.loads(stdout)["outcome"]["verdict"] == "converged"
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_swing_up_gains_from_flags_and_their_bound(tmp_path):
     src = model_only(tmp_path, "paper.toml")
     rc, stdout, _ = run_cli(["design", str(src), "--potential", "swing-up", "--gain", "k0=-350",
@@ -188,6 +191,7 @@ def test_synthesise_has_the_commands_defaults(designed):
         assert f"{name}:" in doc, f"synthesise's docstring does not describe {name!r}"
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_synthesise_swing_up_matches_the_command(tmp_path):
     from idapbc.design.modelfile import load_model
     from idapbc.design.synthesis import synthesise
@@ -221,6 +225,7 @@ def test_dm_control_refusal_is_a_headline_and_one_reason_per_line():
     assert body[-1].startswith("try: ") and "c1 < c2" in body[-1]
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_design_accepts_an_mjcf_and_writes_a_model_file(tmp_path):
     pytest.importorskip("mujoco")
     xml = tmp_path / "long-arm.xml"

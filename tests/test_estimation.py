@@ -76,6 +76,7 @@ def _scipy_loop(ctrl, plant_value, x0, xi0, t1):
     return sol, lambda y: np.asarray(eps(y, [plant_value])).ravel()
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_regression_residual_vanishes_along_scipy_trajectory(acro):
     """Independent integrator: the residual decays exactly like eps(0) e^{-lambda t}, and simulate agrees."""
     c = EstimatedController(acro, base="adaptive-friction", estimator="drem")
@@ -344,6 +345,7 @@ def test_higher_order_filter_residuals_vanish_symbolically(acro, disk):
         assert not any(f.y.has(p) for p in design.system.p)
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_higher_order_filters_converge_and_follow_the_plant(acro, disk):
     """Noise-free: order 2 (Acrobot, p route) and momentum from q (disk-on-disk) still give the exact
     finite-time estimate, for two different true values the estimator is not told."""

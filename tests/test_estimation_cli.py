@@ -80,6 +80,7 @@ def test_disk_on_disk_drem_done_when(capsys):
     assert len(out["scenario"]["xi0"]) == len(out["columns"]) - 4 > 1
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_estimate_follows_the_plant_not_the_controller(capsys):
     """The estimator never sees the true value: a plant with r = 3 gives an estimate of 3."""
     base = ["simulate", "acrobot", "--controller", "adaptive-friction", "--estimator", "drem",
@@ -93,6 +94,7 @@ def test_estimate_follows_the_plant_not_the_controller(capsys):
         assert abs(v - r) <= 0.01 * r, finals
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_scenario_round_trip_and_rerun(tmp_path, capsys):
     sc = Scenario("acrobot", controller="adaptive-friction", friction=2.0, estimator="gradient",
                   estimator_mode="composite", estimator_gains={"lam": 4.0})

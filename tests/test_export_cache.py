@@ -96,6 +96,7 @@ def _forbid_build(monkeypatch):
     monkeypatch.setattr(jax_plan, "build_plan", refuse)
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_cold_and_warm_runs_are_bit_identical_to_the_traced_path(traced, monkeypatch):
     for path in _plan_files():
         os.unlink(path)
@@ -146,6 +147,7 @@ def _other_shapes(plan):
 
 @pytest.mark.parametrize("damage", ["truncate", "flip", "foreign_key", "other_parts", "damaged_program",
                                     "other_shapes", "not_a_plan"])
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_damaged_or_wrong_plan_is_rebuilt_never_loaded(traced, damage):
     _run()  # make sure an intact entry exists
     (path,) = _plan_files()
@@ -213,6 +215,7 @@ def test_raise_mode_is_not_exported(monkeypatch):
     assert jax_plan.cli_plan(Scenario("acrobot", controller="ida-pbc")) is None
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_programs_traced_in_raise_mode_leave_no_marker(traced, monkeypatch, tmp_path):
     """A process that traced the loop in raise mode, then switched to nan mode, cannot export
     (JAX's trace caches hold the host callbacks): it runs traced and stores nothing, so a fresh

@@ -1,5 +1,5 @@
-"""docs/extending.md, followed to the letter: its toy controller, toy system and toy estimator
-modules, taken verbatim from the page, registered by IDAPBC_PLUGINS alone, run through the CLI."""
+"""docs/extending.md, followed to the letter: its toy controller, toy system, toy estimator and toy
+engine modules, taken verbatim from the page, registered by IDAPBC_PLUGINS alone, run through the CLI."""
 
 import re
 import sys
@@ -14,7 +14,7 @@ from idapbc.core import registry
 from idapbc.errors import GainError
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
-PLUGINS = ("toy_controller", "toy_system", "toy_estimator")
+PLUGINS = ("toy_controller", "toy_system", "toy_estimator", "toy_engine")
 PI = "3.141592653589793"
 
 
@@ -30,9 +30,9 @@ def plugins(tmp_path, monkeypatch):
     for name in PLUGINS:
         (tmp_path / f"{name}.py").write_text(_module(name))
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setenv("IDAPBC_PLUGINS", "toy_system,toy_controller,toy_estimator")
+    monkeypatch.setenv("IDAPBC_PLUGINS", "toy_system,toy_controller,toy_estimator,toy_engine")
     yield
-    registry.unregister(controller="toy-damped", system="toy-oscillator", estimator="toy")
+    registry.unregister(controller="toy-damped", system="toy-oscillator", estimator="toy", engine="toy-rk4")
     registry._loaded.difference_update(PLUGINS)
     for name in PLUGINS:
         sys.modules.pop(name, None)
@@ -70,6 +70,7 @@ def test_toy_gain_is_validated_by_its_schema(plugins, capsys):
     assert code == 2 and err.startswith("idapbc: error:") and "scale" in err and len(err.strip().split("\n")) == 1
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_toy_estimator_on_the_command_line(plugins, capsys):
     """The page's estimator (a subclass of Estimator registered from outside the package) drives
     the adaptive-friction controller on the Acrobot; kappa = 0 is the built-in gradient law."""
@@ -118,3 +119,37 @@ def test_toy_estimator_from_python_and_its_errors(plugins, capsys):
         code = main(["simulate", "acrobot", "--controller", "adaptive-friction", "--estimator", "toy", *argv])
         err = capsys.readouterr().err
         assert code == 2 and needle in err and len(err.strip().split("\n")) == 1, err
+
+
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
+def test_toy_engine_runs_the_loop_as_diffrax_does(plugins, capsys):
+    """The page's RK4 engine, registered from outside the package: the CLI offers it, the run's
+    verdict and storage come from the same assembly, and its trajectory agrees with diffrax's to
+    the accuracy of a fixed step of 5 ms."""
+    import idapbc
+    from idapbc.design.acrobot import acrobot_design
+    from idapbc.errors import SimulationInputError
+
+    assert "toy-rk4" in registry.engine_names()
+    assert main(["simulate", "--help"]) == 0
+    assert "toy-rk4 (fixed-step RK4 in NumPy (toy))" in " ".join(capsys.readouterr().out.split())
+
+    common = ["simulate", "acrobot", "--x0", "0.4,0,0,0", "--t1", "5", "--samples", "51", "--json"]
+    rk4 = _json(capsys, common + ["--engine", "toy-rk4"])
+    ref = _json(capsys, common + ["--engine", "jax"])
+    assert rk4["engine"] == "toy-rk4" and rk4["solver_status"] == "success" and rk4["steps"] == 50 * 20
+    assert rk4["outcome"]["verdict"] == ref["outcome"]["verdict"]
+    np.testing.assert_allclose(rk4["x"], ref["x"], atol=1e-6)
+    np.testing.assert_allclose(rk4["Hd"], ref["Hd"], atol=1e-6)
+    np.testing.assert_allclose(rk4["u"], ref["u"], atol=1e-5)
+
+    design = acrobot_design()
+    ctrl = idapbc.IDAPBC(design)
+    far = idapbc.simulate(design.system, ctrl, [0.4, 0, 0, 0], 5.0, engine="toy-rk4", divergence=0.41, samples=11)
+    assert far.status is idapbc.Status.DIVERGED and 0 < far.t_final < 5.0 and np.isnan(far.y[-1]).all()
+    with pytest.raises(SimulationInputError, match="engine 'toy-rk4' runs continuous-time loops only"):
+        idapbc.simulate(design.system, ctrl, [0.4, 0, 0, 0], 1.0, engine="toy-rk4", sample_period=0.01)
+    with pytest.raises(SimulationInputError, match="registered single-run engine"):
+        idapbc.simulate_batch(design.system, ctrl, [[0.4, 0, 0, 0]], 1.0, engine="toy-rk4")
+    with pytest.raises(GainError, match="built in"):
+        registry.register_engine("c", object)

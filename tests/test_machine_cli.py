@@ -32,6 +32,7 @@ def acrobot():
 
 # --------------------------------------------------------------------------- torque limits
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_cli_u_max_is_honoured(capsys):
     """Done-when: ``idapbc simulate acrobot --controller ida-pbc --u-max U --json`` keeps |u| <= U."""
     U = 150.0
@@ -47,6 +48,7 @@ def test_cli_u_max_is_honoured(capsys):
     assert np.isclose(d["inputs"]["rms_u"], rms)
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_inactive_limit_leaves_the_loop_unchanged_and_active_one_changes_it(acrobot):
     r = acrobot
     free = idapbc.simulate(r.plant, r.controller, r.x0, 3.0, samples=61)
@@ -195,6 +197,7 @@ def test_verify_mjcf(tmp_path, capsys):
     assert d["scenario"]["system_hash"] is not None
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_simulate_mjcf_on_mujoco(tmp_path, capsys, monkeypatch):
     _robot(tmp_path)
     monkeypatch.chdir(tmp_path)

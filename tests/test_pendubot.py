@@ -68,6 +68,7 @@ def test_characteristic_and_particular_solution():
 
 
 # ---------------------------------------------------------------- the design
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_design_verifies_symbolically(design, patient):
     report = design.verify(samples=40)
     assert report.passed, report.format()

@@ -29,6 +29,7 @@ def _random_acrobot(c1, c2, c3, c4, c5, g):
 @SLOW
 @given(c1=st.floats(1.5, 3.5), c2=st.floats(4.0, 7.0), c3=st.floats(0.5, 1.2), c4=st.floats(2.0, 4.0),
        c5=st.floats(1.0, 3.0), kv=st.floats(1.0, 30.0), k1=st.floats(0.0, 3.0), gamma=st.floats(0.1, 10.0))
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_random_acrobots_give_certified_pch_closed_loops(c1, c2, c3, c4, c5, kv, k1, gamma):
     """For random M(q) > 0, the derived designs' closed loops are J - R with J skew, R >= 0, and
     dH/dt from the vector field equals the dissipation formula (eqs. 11 and 27) at random states."""
@@ -47,6 +48,7 @@ def test_random_acrobots_give_certified_pch_closed_loops(c1, c2, c3, c4, c5, kv,
 @SLOW
 @given(m1=st.floats(0.1, 0.5), m2=st.floats(0.01, 0.05), r1=st.floats(0.1, 0.3), r2=st.floats(0.05, 0.15),
        k1s=st.floats(0.0, 20.0), psi2=st.floats(-0.2, 0.2), gamma=st.floats(0.2, 5.0))
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_random_disks_prop3_dissipation_identity(m1, m2, r1, r2, k1s, psi2, gamma):
     """Prop. 3 on random disk-on-disk plants: the closed loop is (45), J skew, the gain-fixed blocks of
     R are PSD, and dH_z/dt equals -grad H^T R grad H (eq. 51) at random states."""

@@ -103,6 +103,7 @@ def test_equilibrium_is_a_fixed_point(acrobot_design, disk_design):
         assert np.abs(sol.x - sol.x[0]).max() == 0.0
 
 
+@pytest.mark.slow  # over 8 s on 2 cores: outside the default tier
 def test_keywords_are_honoured(acrobot_design):
     c = IDAPBC(acrobot_design)
     s = acrobot_design.system

@@ -47,7 +47,8 @@ _LAZY = {
     "SolverOptions": "idapbc.sim.solution", "simulate_batch": "idapbc.sim.batch",
     "BatchSolution": "idapbc.sim.solution", "Scenario": "idapbc.runs.scenario", "run_sweep": "idapbc.runs.sweep", "SweepSpec": "idapbc.runs.sweep_spec",
     "register_controller": "idapbc.core.registry", "register_system": "idapbc.core.registry",
-    "register_estimator": "idapbc.core.registry",
+    "register_estimator": "idapbc.core.registry", "register_engine": "idapbc.core.registry",
+    "Engine": "idapbc.sim.engines", "Trajectory": "idapbc.sim.engines",
     "acrobot_design": "idapbc.design.acrobot", "disk_on_disk_design": "idapbc.design.disk_on_disk",
     "synthesise": "idapbc.design.synthesis",
 }

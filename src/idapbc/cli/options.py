@@ -192,13 +192,22 @@ def sweep_options() -> list[Option]:
 ENGINE_CHOICES = ("jax", "c", "auto")
 
 
-def engine_option() -> Option:
-    """``--engine`` of simulate and sweep (:mod:`idapbc.sim.engine_c`; docs/scale.md)."""
+def engine_option(*, registered: bool = False) -> Option:
+    """``--engine`` of simulate and sweep (:mod:`idapbc.sim.engine_c`; docs/scale.md); ``registered``
+    adds the engines registered with :func:`idapbc.register_engine` (single runs: simulate)."""
+    choices = list(ENGINE_CHOICES)
+    extra = ""
+    if registered:
+        from idapbc.core.registry import engines
+
+        found = engines()
+        choices += [k for k in found if k not in choices]
+        extra = "".join(f" | {k} ({e.doc})" if e.doc else f" | {k}" for k, e in found.items())
     return Option(("--engine",), None, "integration engine: jax (diffrax) | c (the closed loop as generated C, "
                   "compiled once with the system C compiler and kept in the artefact cache; a warm run imports no "
                   "JAX; continuous-time tsit5/dopri5 runs only) | auto (the default: c where it applies and a "
-                  "compiler is found, else jax; the engine used is recorded in every output)", "auto",
-                  {"choices": list(ENGINE_CHOICES), "default": "auto"})
+                  f"compiler is found, else jax; the engine used is recorded in every output){extra}", "auto",
+                  {"choices": choices, "default": "auto"})
 
 
 def c_engine(engine: str, build):

@@ -13,6 +13,7 @@ the certificate is violated.
 from __future__ import annotations
 
 from idapbc.cli.options import (
+    ENGINE_CHOICES,
     HelpFormatter,
     Option,
     add_options,
@@ -22,6 +23,7 @@ from idapbc.cli.options import (
     system_options,
 )
 from idapbc.cli.scenario_args import scenario_from_args
+from idapbc.errors import SimulationInputError
 
 OUTPUT_OPTIONS = [
     Option(("--out",), None, "directory for figures, trajectory.csv and solution.json", "no files"),
@@ -36,7 +38,7 @@ OUTPUT_OPTIONS = [
 
 
 def options() -> list[Option]:
-    return system_options(sweep=False) + OUTPUT_OPTIONS + [engine_option()]
+    return system_options(sweep=False) + OUTPUT_OPTIONS + [engine_option(registered=True)]
 
 
 def register(sub) -> None:
@@ -54,6 +56,8 @@ def run(args) -> int:
     scenario = scenario_from_args(args)
     engine = getattr(args, "engine", "jax")
     note = None
+    if engine not in ENGINE_CHOICES:  # a registered engine: prepare, integrate, assemble, then the same summary
+        return run_registered(args, scenario, engine)
     if engine != "jax":
         code, note = run_c(args, scenario, engine)
         if code is not None:
@@ -77,6 +81,22 @@ def run(args) -> int:
     summary = run_summary(sol, realised.controller, realised.plant)
     return emit(args, sol, summary, realised.scenario.to_dict(), lambda: realised,
                 realised.estimation_summary(sol), engine=("jax", note))  # estimation: None without --estimator
+
+
+def run_registered(args, scenario, engine: str) -> int:
+    """``--engine KEY`` of an engine registered with :func:`idapbc.register_engine`."""
+    from idapbc.analysis.summary import run_summary
+
+    if getattr(args, "plant", "model") != "model":
+        raise SimulationInputError(f"--engine {engine}: a registered engine integrates the model; "
+                                   "drop --plant or use --engine jax")
+    configure_jax(args)
+    realised = scenario.realise()
+    warn_at_rest_at_target(realised.x0, realised.controller.design.q_e)
+    sol = realised.simulate(engine=engine)
+    summary = run_summary(sol, realised.controller, realised.plant)
+    return emit(args, sol, summary, realised.scenario.to_dict(), lambda: realised,
+                realised.estimation_summary(sol), engine=(sol.engine, None))
 
 
 def warn_at_rest_at_target(x0, q_e) -> bool:

@@ -1,4 +1,4 @@
-"""Registries of controllers, estimators and systems, each with a schema of its gains or parameters.
+"""Registries of controllers, estimators, systems and engines, each with a schema of its gains or parameters.
 
 A controller registers its key, its class (or ``"module:Class"``, imported only when built)
 and one :class:`Gain` per option: name, type, default, constraint and one line of
@@ -412,8 +412,71 @@ def cli_estimator_gains() -> dict[str, list[tuple[str, Gain]]]:
     return out
 
 
-def unregister(*, controller: str | None = None, system: str | None = None, estimator: str | None = None) -> None:
+# --------------------------------------------------------------------------- engines
+
+#: The engines built into :func:`idapbc.simulate` (``auto`` picks ``c`` or ``jax``).
+BUILTIN_ENGINES = ("jax", "c", "auto")
+
+
+@dataclass(frozen=True)
+class EngineEntry:
+    """A registered integration engine: key, class (or ``"module:Class"``) and one line of doc."""
+
+    key: str
+    target: Any
+    doc: str = ""
+
+    @property
+    def cls(self):
+        return resolve(self.target)
+
+
+_ENGINES: dict[str, EngineEntry] = {}
+
+
+def register_engine(key: str, cls: Any = None, *, doc: str = "") -> Any:
+    """Register an integration engine (a subclass of :class:`idapbc.sim.engines.Engine`) by key.
+
+    The key becomes a value of ``simulate(engine=...)`` and of ``idapbc simulate --engine``; the
+    built-in keys (jax, c, auto) cannot be taken.  Returns the entry; with ``cls`` omitted it is a
+    class decorator (returning the class).
+    """
+    if not isinstance(key, str) or not key or not all(c.isalnum() or c in "-_" for c in key):
+        raise GainError(f"engine key must be a non-empty name of letters, digits, - and _, got {key!r}")
+    if key in BUILTIN_ENGINES or key.startswith("c-simd"):
+        raise GainError(f"engine {key!r} is built in; register yours under another key")
+
+    def add(t):
+        if key in _ENGINES and _ENGINES[key].target is not t:
+            raise GainError(f"an engine named {key!r} is already registered; choose another key")
+        entry = EngineEntry(key, t, doc or _first_line(t))
+        _ENGINES[key] = entry
+        return entry
+
+    if cls is None:
+        def decorate(c):
+            add(c)
+            return c
+        return decorate
+    return add(cls)
+
+
+def engines() -> dict[str, EngineEntry]:
+    """Every registered (not built-in) engine by key."""
+    load_plugins()
+    return dict(_ENGINES)
+
+
+def engine_names() -> tuple[str, ...]:
+    """The values ``engine=`` accepts: the built-in ones, then the registered ones."""
+    return BUILTIN_ENGINES + tuple(k for k in engines() if k not in BUILTIN_ENGINES)
+
+
+def unregister(*, controller: str | None = None, system: str | None = None, estimator: str | None = None,
+               engine: str | None = None) -> None:
     """Remove a registration (tests and interactive sessions)."""
+    if engine is not None:
+        _ENGINES.pop(engine, None)
     if controller is not None:
         _CONTROLLERS.pop(controller, None)
     if estimator is not None:

@@ -112,6 +112,7 @@ def specialise(plan: Plan, scenario) -> Plan:
     import dataclasses
 
     from idapbc.runs.scenario import Scenario
+    from idapbc.sim.solution import SOLVER_FIELDS
 
     n2, k = 2 * plan.loop.n, plan.loop.k
     x0 = tuple(float(v) for v in scenario.x0) if scenario.x0 is not None else tuple(plan.start[:n2].tolist())

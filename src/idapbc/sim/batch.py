@@ -166,6 +166,12 @@ def _engine(engine: str, controller: Controller, solver: str, devices) -> str:
     """The engine that runs: ``jax`` or ``c`` (``auto``: C where a compiler is found and the run is
     supported, and no ``devices`` were asked for; else JAX)."""
     if engine not in ENGINES:
+        from idapbc.core.registry import engines
+
+        if engine in engines():
+            from idapbc.sim.engines import refuse_in_batch
+
+            refuse_in_batch(engine)
         why = f" ({_REMOVED[engine]})" if engine in _REMOVED else ""
         raise SimulationInputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}{why}")
     if engine == "c" and devices is not None:

@@ -163,7 +163,7 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
         measured (q, p) at every sample (needs ``sample_period``).
     options: a :class:`SolverOptions` holding solver, rtol, atol, max_steps, divergence, samples
         and dt0 together (the solver keywords must then stay at their defaults).
-    engine: ``auto`` (the default: ``c`` when a C compiler is found and the run is supported,
+    engine: a registered engine's key (:func:`idapbc.register_engine`), or ``auto`` (the default: ``c`` when a C compiler is found and the run is supported,
         else ``jax``, without a note), ``jax`` (diffrax's ``diffeqsolve``, any solver, sampled-data
         and noisy runs) or ``c`` (the closed loop as generated C, :mod:`idapbc.sim.engine_c`;
         tsit5/dopri5, continuous time, no estimator; diffrax's algorithm: the same steps, agreement
@@ -176,8 +176,12 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
     Returns a :class:`Solution`; a failed integration is a status (``Solution.status``, with the
     failure time and advice), never an exception.
     """
-    if engine not in ENGINES:
-        raise SimulationInputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    registered = engine not in ENGINES
+    if registered:
+        from idapbc.core.registry import engine_names
+
+        if engine not in engine_names():
+            raise SimulationInputError(f"engine must be one of {', '.join(engine_names())}, got {engine!r}")
     if engine != "c":
         require_x64("simulate()")
     if not isinstance(controller, Controller):
@@ -197,6 +201,11 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
             "pass a larger divergence bound")
     if noise is not None and sample_period is None:
         raise SimulationInputError("noise: measurement noise needs a sampled-data loop; pass sample_period=T too")
+    if registered:
+        from idapbc.sim.engines import run_registered
+
+        return run_registered(engine, plant, controller, start, float(t0), float(t1), opts,
+                              sample_period=sample_period, noise=noise)
     if engine != "jax":
         from idapbc.native import toolchain
         from idapbc.sim import engine_c
