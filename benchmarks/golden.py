@@ -67,6 +67,13 @@ EXCLUDED = {
     "engine": "compared apart: it picks bit for bit or the tolerance, and a change is shown on the result line",
 }
 
+# Differences accepted since the outputs were recorded, each with its reason: (command pattern, path
+# pattern, kind, reason).  kind "new key": an output key added since (the recorded keys still compare);
+# "rounding": a float that moved within RTOL/ATOL where bit for bit was expected; "type": a number
+# written as an int that was a float (or back), same value; "text": a message
+# whose wording changed (its numbers are compared elsewhere in the output).  Any other difference fails.
+ACCEPTED: list[tuple[str, str, str, str]] = []
+
 # Commands of README.md and docs/ that are not here, and why:
 #   sweep ... --scheduler local:2 | tcp://...        needs a Dask cluster (results are bit-identical to in-process)
 #   sweep acrobot ... --n 100000 --chunk-size 5000    minutes; the --n 50 sweep below runs the same path
@@ -438,6 +445,27 @@ def compare(old, new, exact: bool, path: str = "$", out: list | None = None) -> 
     return out
 
 
+def _kind(line: str) -> str:
+    if line.endswith(": new key"):
+        return "new key"
+    if line.endswith("(within the tolerance)"):
+        return "rounding"
+    if "(type " in line:
+        return "type"
+    return "text" if '"' in line.split(": ", 1)[-1] else "value"
+
+
+def accept(name: str, diffs: list[str]) -> tuple[list[str], list[tuple[str, str]]]:
+    """(the differences left, the accepted ones with their reasons), by :data:`ACCEPTED`."""
+    left, taken = [], []
+    for d in diffs:
+        path, kind = d.split(": ", 1)[0], _kind(d)
+        why = next((r for c, p, k, r in ACCEPTED
+                    if fnmatch.fnmatchcase(name, c) and fnmatch.fnmatchcase(path, p) and k == kind), None)
+        (taken.append((d, why)) if why else left.append(d))
+    return left, taken
+
+
 # ---------------------------------------------------------------------------------------------
 # Modes
 
@@ -518,6 +546,7 @@ def check(names: list[str], jobs: int) -> int:
             diffs.append(f"exit status: {want['exit_status']} -> {got['exit_status']}")
         # Both sides again: an exclusion added after recording applies to the stored files too.
         diffs += compare(strip(want["output"]), got["output"], exact)
+        diffs, accepted = accept(name, diffs)
         mode = "bit for bit" if exact else f"rtol {RTOL:g}, atol {ATOL:g} (engine {want['engines']} -> {got['engines']})"
         if diffs:
             bad += 1
@@ -527,7 +556,10 @@ def check(names: list[str], jobs: int) -> int:
             if len(diffs) > 6:
                 print(f"         ... {len(diffs) - 6} more")
         else:
-            print(f"same   {name:34s} {mode}  {run.seconds:6.1f} s", flush=True)
+            print(f"same   {name:34s} {mode}  {run.seconds:6.1f} s"
+                  + (f"  ({len(accepted)} accepted differences)" if accepted else ""), flush=True)
+        for d, why in accepted[:3]:
+            print(f"         accepted: {d}  [{why}]")
 
     start = time.monotonic()
     run_all(with_needs(names or [c.name for c in COMMANDS]), jobs, report)

@@ -32,6 +32,7 @@ class Plan:
     monitor: dict  # equation, blocks, notes, controller key
     plant_info: dict = field(default_factory=dict)  # names, values, kinds, units (the sweep's parameters)
     uncertain_names: tuple = ()
+    inertia: Any = None  # M(q) at the plant's values (NumpyCode): x0 is checked with it
 
     def classical_eigs(self):
         """The linearisation eigenvalues computed with the plan (classical controllers), else None."""
@@ -75,7 +76,17 @@ def _plan_from(realised, varying=()) -> Plan:
                  "parameters": tuple((p.name, p.kind, p.unit) for p in plant.parameters),
                  "system_parameter_names": tuple(plant.system.parameter_names), "u_max": plant.u_max,
                  "system": plant.system.name},
-                tuple(ctrl.uncertain_names))
+                tuple(ctrl.uncertain_names), _inertia(plant))
+
+
+def _inertia(plant):
+    from idapbc.errors import ExportUnsupported
+    from idapbc.sim.exported import inertia_code
+
+    try:
+        return inertia_code(plant)
+    except ExportUnsupported:  # no stored code: the traced path (simulate) checks x0 instead
+        return None
 
 
 def cli_plan(scenario, varying=()) -> Plan:
@@ -118,6 +129,10 @@ def specialise(plan: Plan, scenario) -> Plan:
     x0 = tuple(float(v) for v in scenario.x0) if scenario.x0 is not None else tuple(plan.start[:n2].tolist())
     if len(x0) != n2:
         raise SimulationInputError(f"x0: needs {n2} numbers (q then p), got {len(x0)}")
+    if plan.inertia is not None:
+        from idapbc.sim.exported import check_start_code
+
+        check_start_code(plan.inertia, x0, plan.meta["coordinate_names"])
     xi0 = tuple(float(v) for v in scenario.xi0) if scenario.xi0 is not None else tuple(plan.start[n2:].tolist())
     if len(xi0) != k:
         raise SimulationInputError(f"xi0: needs {k} numbers (the controller states "

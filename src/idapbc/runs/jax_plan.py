@@ -10,6 +10,7 @@ import contextlib
 import os
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from idapbc.sim.exported import (
     enabled,
     eqx_on_error,
     exportable,
+    inertia_code,
     runtime_parts,
     solution_meta,
     solution_of,
@@ -52,6 +54,7 @@ class JaxPlan:
     monitor: dict  # controller key, equation, blocks, notes
     programs: dict  # simulate, storage, hdot, theta: Program
     claimed: tuple  # (dissipation, R): NumpyCode
+    inertia: Any = None  # M(q) at the plant's values (NumpyCode): x0 is checked with it
 
     def classical_eigs(self):
         """A classical controller's linearisation at q_e, kept beside the plan (kind ``jlin``), else None."""
@@ -120,7 +123,7 @@ def build_plan(generic, parts: dict) -> JaxPlan:
                    (2 * plant.system.n, ctrl.n_states), tuple(float(v) for v in design.q_e),
                    tuple(bool(a) for a in design.system.angles),
                    {"controller": ctrl.key, "equation": pch.equation, "blocks": pch.blocks,
-                    "notes": _notes(ctrl, plant)}, programs, claimed)
+                    "notes": _notes(ctrl, plant)}, programs, claimed, inertia_code(plant))
 
 
 def _check(plan, parts: dict) -> JaxPlan:
@@ -207,6 +210,14 @@ def specialise(plan: JaxPlan, scenario) -> JaxPlan | None:
     t1 = scenario.t1 if scenario.t1 is not None else full.t1
     if x0 is None or xi0 is None or t1 is None or len(x0) != n2 or len(xi0) != k:
         return None
+    if plan.inertia is not None:
+        from idapbc.errors import SimulationInputError
+        from idapbc.sim.exported import check_start_code
+
+        try:
+            check_start_code(plan.inertia, x0, plan.meta["coordinate_names"])
+        except SimulationInputError:
+            return None  # the traced path refuses x0 with the same one-line reason
     full = full.replace(x0=x0, xi0=xi0, t1=t1)
     start = np.concatenate([np.asarray(x0, dtype=float), np.asarray(xi0, dtype=float)])
     return dataclasses.replace(plan, scenario=full.to_dict(), start=start, t1=float(t1))

@@ -305,6 +305,9 @@ def simulate_batch(plant: Plant | MechanicalSystem, controller: Controller, x0s,
         params = np.tile(params, (N, 1))
     X0 = np.broadcast_to(X0, (N, 2 * n))
     XI = np.broadcast_to(XI, (N, k))
+    from idapbc.model.systems.definiteness import check_start
+
+    check_start(system, X0[:, :n], params[:, :len(system.parameters)])
     Y0 = np.concatenate([X0, XI], axis=1)
     if chunk_size is not None and (not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1):
         raise SimulationInputError(f"chunk_size must be a positive integer, got {chunk_size!r}")

@@ -70,6 +70,28 @@ def solution_meta(plant, controller, loop) -> dict:
             "plant_values": plant.value_dict(), "u_max": plant.u_max, "state_names_full": tuple(loop.state_names)}
 
 
+def inertia_code(plant) -> NumpyCode:
+    """M(q) at the plant's parameter values as stored NumPy code of q (a warm plan checks x0 with it)."""
+    s = plant.system
+    vals = {k: v for k, v in plant.value_dict().items() if k in s.parameter_names}
+    return NumpyCode.of([s.q], s.M.subs(s.nominal_subs(vals)))
+
+
+def check_start_code(code, x0, names) -> None:
+    """:func:`idapbc.model.systems.definiteness.check_start` with a plan's stored M(q) code."""
+    from idapbc.model.systems.definiteness import start_problem
+
+    n = len(names)
+    q0 = np.asarray(x0, dtype=float)[:n][None, :]
+    with np.errstate(all="ignore"):
+        mats = np.broadcast_to(code(q0), (1, n, n))
+    why = start_problem(mats, q0, names)
+    if why:
+        from idapbc.errors import SimulationInputError
+
+        raise SimulationInputError(why)
+
+
 def solution_of(out: dict, meta: dict, opts):
     """The :class:`idapbc.Solution` of one run of :func:`idapbc.sim.runner.make_solver`'s program
     (``out`` on the host); the traced and the exported path both build it here."""

@@ -193,6 +193,9 @@ def simulate(plant: Plant | MechanicalSystem, controller: Controller, x0: Sequen
     opts = solver_options(t0, t1, **resolve_options(options, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
                                                     divergence=divergence, samples=samples, dt0=dt0))
     start = np.concatenate([x0v, xi0v])
+    from idapbc.model.systems.definiteness import check_start
+
+    check_start(plant.system, x0v[:n], plant.parameter_vector()[:len(plant.system.parameters)])
     if np.abs(start).max(initial=0.0) > opts.divergence:
         names = tuple(v.name for v in plant.system.x) + controller.state_names
         k = int(np.argmax(np.abs(start)))
