@@ -190,7 +190,9 @@ def check_definite(mat, variables: Sequence[sp.Symbol], lows, highs, *, semidefi
                 break
         proven = [b for b in bounds if b is not None and b > 0]
         at0 = np.array(mat.subs({v: 0 for v in sym}).evalf(), dtype=float) if len(proven) == n else None
-        if at0 is not None and min(proven) > tol * max(float(np.abs(at0).max()), 1.0) ** n:
+        with np.errstate(over="ignore"):  # a size beyond 1e308 ** (1/n): the proof's threshold is inf
+            need = tol * np.float64(max(float(np.abs(at0).max()), 1.0)) ** n if at0 is not None else np.inf
+        if at0 is not None and min(proven) > need:
             return Definiteness(True, True, float(min(proven)), float(np.abs(at0).max()), {},
                                 "proven: leading principal minors bounded below with |sin|, |cos| <= 1")
     f = numpy_function([sym], mat)

@@ -8,6 +8,7 @@ open-loop vector field with friction) is derived from these and never typed by h
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
@@ -182,7 +183,7 @@ class MechanicalSystem:
             state = {k: round(v, 4) for k, v in res.point.items()}
             raise ModelError(
                 f"M(q) of {self.name} is not positive definite (singular or indefinite) at q = {state} "
-                f"(smallest eigenvalue {res.min_eig:.3g}); check the inertia entries and parameter values")
+                f"(smallest eigenvalue {res.min_eig:.3g}{_relative(res)}); check the inertia entries and parameter values")
 
     # ------------------------------------------------------------------ basic structure
     @property
@@ -439,6 +440,15 @@ class MechanicalSystem:
         for prm in self.parameters:
             lines.append(f"  {prm.name} = {prm.value} [{prm.unit}]  {prm.description} ({prm.source})")
         return "\n".join(lines)
+
+
+def _relative(res) -> str:
+    """Why a positive smallest eigenvalue is not positive definite: it is below PD_RTOL times the size."""
+    from idapbc.model.systems.definiteness import PD_RTOL
+
+    if res.min_eig > 0 and math.isfinite(res.scale):
+        return f", not above {PD_RTOL:g} times the matrix's size {max(res.scale, 1.0):.3g}"
+    return ""
 
 
 @lru_cache(maxsize=256)
