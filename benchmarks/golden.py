@@ -72,7 +72,35 @@ EXCLUDED = {
 # "rounding": a float that moved within RTOL/ATOL where bit for bit was expected; "type": a number
 # written as an int that was a float (or back), same value; "text": a message
 # whose wording changed (its numbers are compared elsewhere in the output).  Any other difference fails.
-ACCEPTED: list[tuple[str, str, str, str]] = []
+# Paths are matched with list indices written as ".#" ($.runs[3].steps is $.runs.#.steps).  The outputs
+# were recorded on the checking machine from the commit before the restructuring (2846a73); the same
+# commit on another machine differs from them by rounding in LAPACK's eigenvalues, so record again
+# when the machine changes.
+_ENGINE = ("the zoo's runs now take the default engine (C where a compiler is found; JAX before): the same "
+           "tableau and step-size control, agreement to rounding, so step counts move by a few and final errors "
+           "near 1e-10 change in their leading digit")
+ACCEPTED: list[tuple[str, str, str, str]] = [
+    ("verify-*", "$.catch_basin", "new key", "verify now reports the torque-bounded catch basin (an added output)"),
+    ("*", "$.scenario.estimator_gains.filter_order", "type",
+     "an integer gain is now written as an integer (the registry's int type): 1.0 -> 1, the same value"),
+    ("simulate-disk-drem", "*", "rounding",
+     "the estimator's expressions are assembled by its registered class in another operation order: "
+     "112 values move by at most 2.2e-16 relative (one rounding)"),
+    ("sweep-acrobot-drem", "*", "rounding",
+     "the same estimator rounding as simulate-disk-drem, which over a sweep of runs at rtol 1e-8 changes "
+     "accepted steps: outputs move by at most 4e-8 relative (estimate errors near 1e-14 are noise)"),
+    ("robustness-disk-friction", "$.confirm.*", "rounding",
+     "the confirmation runs take the default engine (C where a compiler is found): at most 5.9e-13 relative"),
+    ("reproduce-all-quick", "*.why", "text", "the reasons name the modules where they now live (idapbc.analysis...)"),
+    ("reproduce-all-quick", "*.where", "text", "the reasons name the modules where they now live (idapbc.control...)"),
+    ("reproduce-all-quick", "*.measured", "text",
+     "converged runs also report how far the storage rose (the verdict audit); " + _ENGINE),
+    ("reproduce-all-quick", "*.outcome_text", "text",
+     "converged runs also report how far the storage rose (the verdict audit); " + _ENGINE),
+    ("reproduce-all-quick", "$.metrics.zoo.systems.*.runs.#.steps", "value", _ENGINE),
+]
+
+SHOW_ALL = False  # --all
 
 # Commands of README.md and docs/ that are not here, and why:
 #   sweep ... --scheduler local:2 | tcp://...        needs a Dask cluster (results are bit-identical to in-process)
@@ -459,7 +487,7 @@ def accept(name: str, diffs: list[str]) -> tuple[list[str], list[tuple[str, str]
     """(the differences left, the accepted ones with their reasons), by :data:`ACCEPTED`."""
     left, taken = [], []
     for d in diffs:
-        path, kind = d.split(": ", 1)[0], _kind(d)
+        path, kind = re.sub(r"\[\d+\]", ".#", d.split(": ", 1)[0]), _kind(d)
         why = next((r for c, p, k, r in ACCEPTED
                     if fnmatch.fnmatchcase(name, c) and fnmatch.fnmatchcase(path, p) and k == kind), None)
         (taken.append((d, why)) if why else left.append(d))
@@ -551,14 +579,15 @@ def check(names: list[str], jobs: int) -> int:
         if diffs:
             bad += 1
             print(f"DIFF   {name:34s} {len(diffs)} differences, {mode}", flush=True)
-            for d in diffs[:6]:
+            shown = diffs if SHOW_ALL else diffs[:6]
+            for d in shown:
                 print(f"         {d}")
-            if len(diffs) > 6:
-                print(f"         ... {len(diffs) - 6} more")
+            if len(diffs) > len(shown):
+                print(f"         ... {len(diffs) - len(shown)} more (--all lists them)")
         else:
             print(f"same   {name:34s} {mode}  {run.seconds:6.1f} s"
                   + (f"  ({len(accepted)} accepted differences)" if accepted else ""), flush=True)
-        for d, why in accepted[:3]:
+        for d, why in accepted if SHOW_ALL else accepted[:3]:
             print(f"         accepted: {d}  [{why}]")
 
     start = time.monotonic()
@@ -573,7 +602,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", action="append", default=[], metavar="NAME",
                     help="run this command only (and what it needs); repeatable")
     ap.add_argument("--jobs", type=int, default=1, help="commands run side by side (default: 1)")
+    ap.add_argument("--all", action="store_true", help="check: list every difference, accepted ones too")
     args = ap.parse_args(argv)
+    global SHOW_ALL
+    SHOW_ALL = args.all
     if args.mode == "list":
         for c in COMMANDS:
             print(f"{c.name:34s} idapbc {c.args}")
