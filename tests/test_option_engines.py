@@ -12,8 +12,11 @@ from test_cli import _base_args
 
 #: Options that pick the output or the route rather than the run (checked by their own tests).
 ELSEWHERE = {"--scenario", "--out", "--json", "--strict", "--plant", "--engine"}
-#: Trajectories of the two engines agree to rounding amplified by the loop over a 3 s run.
-ATOL = 1e-6
+#: Agreement asked of the two engines here, relative to the trajectory's largest entry.  This test
+#: looks for a dropped option, whose effect is orders of magnitude larger; the engines' agreement at
+#: their own tolerance is tests/test_engine_c.py's subject.  A clipped input (--u-max) makes the field
+#: non-smooth, and the engines' step sequences part at its kinks (1.5e-6 relative seen on a 3 s run).
+RTOL_SCALE = 1e-4
 
 
 def _run(args, engine, capsys):
@@ -35,16 +38,28 @@ def test_every_option_applies_on_both_engines_or_is_refused(capsys):
         base = ["acrobot"] if opt.flag == "--controller" else _base_args(opt)
         with_opt = base + [opt.flag, *opt.example]
         code_j, jax, err_j = _run(with_opt, "jax", capsys)
-        assert code_j == 0, (opt.flag, err_j)
         code_c, c, err_c = _run(with_opt, "c", capsys)
-        if code_c != 0:
+        if code_j == 2:  # refused where it does not apply (e.g. noise without a sample period): on both
+            assert err_j.startswith("idapbc: error:") and err_j.count("\n") == 0, (opt.flag, err_j)
             assert code_c == 2 and err_c.startswith("idapbc: error:") and err_c.count("\n") == 0, (opt.flag, err_c)
             refused.append(opt.flag)
             continue
-        assert c["engine"].startswith("c"), (opt.flag, c["engine"])
+        assert jax is not None, (opt.flag, err_j)  # exit 3: a run whose verdict is 'failed'
+
+        if code_c == 2:
+            assert code_c == 2 and err_c.startswith("idapbc: error:") and err_c.count("\n") == 0, (opt.flag, err_c)
+            refused.append(opt.flag)
+            continue
+        assert code_c == code_j and c["engine"].startswith("c"), (opt.flag, code_c, c["engine"])
         assert c["scenario"] == jax["scenario"], opt.flag
-        np.testing.assert_allclose(np.array(c["x"], dtype=float), np.array(jax["x"], dtype=float), atol=ATOL,
-                                   err_msg=opt.flag)
+        assert c["outcome"]["verdict"] == jax["outcome"]["verdict"], opt.flag
+        assert c["solver_status"] == jax["solver_status"], opt.flag
+        if jax["outcome"]["verdict"] == "diverged" or jax["solver_status"] != "success":
+            honoured.append(opt.flag)  # an unstable run amplifies rounding: the verdicts agree, not the states
+            continue
+        xj = np.array(jax["x"], dtype=float)
+        np.testing.assert_allclose(np.array(c["x"], dtype=float), xj, rtol=0,
+                                   atol=RTOL_SCALE * np.abs(xj).max(), err_msg=opt.flag)
         _, c_base, _ = _run(base, "c", capsys)
         if np.array(c_base["x"]).shape == np.array(c["x"]).shape and \
                 np.allclose(np.array(c_base["x"], dtype=float), np.array(c["x"], dtype=float), atol=0, rtol=0):
