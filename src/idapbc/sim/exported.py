@@ -79,7 +79,7 @@ def inertia_code(plant) -> NumpyCode:
 
 def check_start_code(code, x0, names) -> None:
     """:func:`idapbc.model.systems.definiteness.check_start` with a plan's stored M(q) code."""
-    from idapbc.model.systems.definiteness import start_problem
+    from idapbc.core._pd import start_problem
 
     n = len(names)
     q0 = np.asarray(x0, dtype=float)[:n][None, :]
