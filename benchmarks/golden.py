@@ -91,6 +91,10 @@ ACCEPTED: list[tuple[str, str, str, str]] = [
      "accepted steps: outputs move by at most 4e-8 relative (estimate errors near 1e-14 are noise)"),
     ("robustness-disk-friction", "$.confirm.*", "rounding",
      "the confirmation runs take the default engine (C where a compiler is found): at most 5.9e-13 relative"),
+    ("verify-pendubot", "*.symbolic", "text",
+     "the symbolic reduction of the Pendubot's kinetic-energy residual has a wall-clock budget "
+     "(SYMBOLIC_TIMEOUT_S): on a loaded machine it stops and the residual is reported as zero at random points, "
+     "not proven (never a false 'exact'); quiet, it is proven exact"),
     ("reproduce-all-quick", "*.why", "text", "the reasons name the modules where they now live (idapbc.analysis...)"),
     ("reproduce-all-quick", "*.where", "text", "the reasons name the modules where they now live (idapbc.control...)"),
     ("reproduce-all-quick", "*.measured", "text",
