@@ -56,3 +56,12 @@ def start_problem(mats, q0s, names: Sequence[str]) -> str | None:
     more = f" (and {bad.size - 1} more start(s))" if bad.size > 1 else ""
     return (f"x0: M(q) is not positive definite at the start {where} ({what}){more}; start where the "
             "inertia matrix is positive definite")
+
+
+def require_definite_start(mats, q0s, names: Sequence[str]) -> None:
+    """Raise :class:`SimulationInputError` with :func:`start_problem`'s reason, if it has one."""
+    why = start_problem(mats, q0s, names)
+    if why:
+        from idapbc.errors import SimulationInputError
+
+        raise SimulationInputError(why)

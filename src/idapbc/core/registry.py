@@ -240,6 +240,17 @@ def load_plugins() -> None:
                                  "and sys.path") from None
 
 
+def _entry_or_decorator(add, cls):
+    """``add(cls)`` (the entry), or with ``cls`` None a class decorator that adds and returns the class."""
+    if cls is not None:
+        return add(cls)
+
+    def decorate(c):
+        add(c)
+        return c
+    return decorate
+
+
 def register_controller(key: str, target: Any = None, *, gains=(), doc: str = "") -> Any:
     """Register a controller; also usable as a class decorator (``target`` omitted).
 
@@ -376,12 +387,7 @@ def register_estimator(key: str, cls: Any = None, *, gains=(), doc: str = "", co
         _ESTIMATORS[key] = entry
         return entry
 
-    if cls is None:
-        def decorate(c):
-            add(c)
-            return c
-        return decorate
-    return add(cls)
+    return _entry_or_decorator(add, cls)
 
 
 def estimators() -> dict[str, EstimatorEntry]:
@@ -453,12 +459,7 @@ def register_engine(key: str, cls: Any = None, *, doc: str = "") -> Any:
         _ENGINES[key] = entry
         return entry
 
-    if cls is None:
-        def decorate(c):
-            add(c)
-            return c
-        return decorate
-    return add(cls)
+    return _entry_or_decorator(add, cls)
 
 
 def engines() -> dict[str, EngineEntry]:

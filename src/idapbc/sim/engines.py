@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from idapbc.errors import SimulationInputError
-from idapbc.sim.results import Status, worst_component
+from idapbc.sim.results import Status
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ def run_registered(key: str, plant, controller, start: np.ndarray, t0: float, t1
 
     from idapbc.control.compile import compile_loop
     from idapbc.core.registry import engines
-    from idapbc.sim.solution import Solution
+    from idapbc.sim.exported import assemble, solution_meta
 
     eng = engines()[key].cls()
     if not isinstance(eng, Engine):
@@ -98,15 +98,9 @@ def run_registered(key: str, plant, controller, start: np.ndarray, t0: float, t1
     Hd = np.array(jax.vmap(lambda r: loop.storage(r, pj))(yj), dtype=float)
     bad = ~np.all(np.isfinite(y), axis=1)  # samples after a failure stay NaN
     u[bad], H[bad], Hd[bad] = np.nan, np.nan, np.nan
-    status = Status(tr.status)
     last = y[~bad][-1] if (~bad).any() else start
-    worst = "" if status is Status.SUCCESS else worst_component(last, tuple(loop.state_names))
-    s = plant.system
-    return Solution(t=t, y=y, u=u, H=H, Hd=Hd, status=status, message=status.advice(float(tr.t_final), opts, worst),
-                    t_final=float(tr.t_final), steps=int(tr.steps), coordinate_names=tuple(v.name for v in s.q),
-                    momentum_names=tuple(v.name for v in s.p), state_names=tuple(controller.state_names),
-                    system=s.name, controller=controller.key, options=opts, plant_values=plant.value_dict(),
-                    u_max=plant.u_max, storage_name=controller.storage_name, engine=key)
+    return assemble(solution_meta(plant, controller, loop), opts, t=t, y=y, u=u, H=H, Hd=Hd,
+                    status=Status(tr.status), t_final=float(tr.t_final), steps=int(tr.steps), y_end=last, engine=key)
 
 
 def refuse_in_batch(engine: Any) -> None:

@@ -79,38 +79,42 @@ def inertia_code(plant) -> NumpyCode:
 
 def check_start_code(code, x0, names) -> None:
     """:func:`idapbc.model.systems.definiteness.check_start` with a plan's stored M(q) code."""
-    from idapbc.core._pd import start_problem
+    from idapbc.core._pd import require_definite_start
 
     n = len(names)
     q0 = np.asarray(x0, dtype=float)[:n][None, :]
     with np.errstate(all="ignore"):
         mats = np.broadcast_to(code(q0), (1, n, n))
-    why = start_problem(mats, q0, names)
-    if why:
-        from idapbc.errors import SimulationInputError
-
-        raise SimulationInputError(why)
+    require_definite_start(mats, q0, names)
 
 
 def solution_of(out: dict, meta: dict, opts):
     """The :class:`idapbc.Solution` of one run of :func:`idapbc.sim.runner.make_solver`'s program
     (``out`` on the host); the traced and the exported path both build it here."""
-    from idapbc.sim.results import Status, decode, worst_component
-    from idapbc.sim.solution import Solution
+    from idapbc.sim.results import Status, decode
 
     y = np.asarray(out["y"], dtype=float)
     y_end = np.asarray(out["y_end"], dtype=float)
     status = Status(int(decode(int(out["code"]), y_end, np.asarray(out["rhs_end"]))))
+    return assemble(meta, opts, t=np.asarray(out["t"], dtype=float), y=y,
+                    u=np.asarray(out["u"], dtype=float).reshape(y.shape[0], -1), H=np.asarray(out["H"], dtype=float),
+                    Hd=np.asarray(out["Hd"], dtype=float), status=status, t_final=float(out["t_end"]),
+                    steps=int(out["steps"]), y_end=y_end)
+
+
+def assemble(meta: dict, opts, *, t, y, u, H, Hd, status, t_final: float, steps: int, y_end, engine: str = "jax"):
+    """The :class:`idapbc.Solution` of a run's sampled arrays and end state, with the names and values
+    of :func:`solution_meta` and the status's advice (naming the largest component of ``y_end``)."""
+    from idapbc.sim.results import Status, worst_component
+    from idapbc.sim.solution import Solution
+
     worst = "" if status is Status.SUCCESS else worst_component(y_end, meta["state_names_full"])
-    t_final = float(out["t_end"])
     return Solution(
-        t=np.asarray(out["t"], dtype=float), y=y,
-        u=np.asarray(out["u"], dtype=float).reshape(y.shape[0], -1), H=np.asarray(out["H"], dtype=float),
-        Hd=np.asarray(out["Hd"], dtype=float), status=status, message=status.advice(t_final, opts, worst),
-        t_final=t_final, steps=int(out["steps"]), coordinate_names=meta["coordinate_names"],
+        t=t, y=y, u=u, H=H, Hd=Hd, status=status, message=status.advice(t_final, opts, worst),
+        t_final=t_final, steps=steps, coordinate_names=meta["coordinate_names"],
         momentum_names=meta["momentum_names"], state_names=meta["state_names"], system=meta["system"],
         controller=meta["controller"], options=opts, plant_values=meta["plant_values"], u_max=meta["u_max"],
-        storage_name=meta["storage_name"])
+        storage_name=meta["storage_name"], engine=engine)
 
 
 # --------------------------------------------------------------------------- stored programs

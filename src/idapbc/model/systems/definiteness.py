@@ -23,11 +23,10 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-from idapbc.core._pd import PD_RTOL, start_problem  # noqa: F401  (defined SymPy-free: the warm plans use them)
+from idapbc.core._pd import PD_RTOL, require_definite_start, start_problem  # noqa: F401  (SymPy-free: the warm plans use them)
 from idapbc.core.lambdify import numpy_function
 from idapbc.core.symbolic import Matrix
 from idapbc.core.zerotest import _OverBudget, _trig_reduce
-from idapbc.errors import SimulationInputError
 
 _SINGULAR = -1e300  # the objective where an entry is not finite
 
@@ -105,9 +104,7 @@ def check_start(system, q0s, values) -> None:
     k = max(q0s.shape[0], vals.shape[0])
     with np.errstate(all="ignore"):
         mats = np.broadcast_to(inertia_function(system)(q0s, vals), (k, system.n, system.n))
-    why = start_problem(mats, np.broadcast_to(q0s, (k, system.n)), [v.name for v in system.q])
-    if why:
-        raise SimulationInputError(why)
+    require_definite_start(mats, np.broadcast_to(q0s, (k, system.n)), [v.name for v in system.q])
 
 
 def check_definite(mat, variables: Sequence[sp.Symbol], lows, highs, *, semidefinite: bool = False,

@@ -444,7 +444,7 @@ class MechanicalSystem:
 
 def _relative(res) -> str:
     """Why a positive smallest eigenvalue is not positive definite: it is below PD_RTOL times the size."""
-    from idapbc.model.systems.definiteness import PD_RTOL
+    from idapbc.core._pd import PD_RTOL
 
     if res.min_eig > 0 and math.isfinite(res.scale):
         return f", not above {PD_RTOL:g} times the matrix's size {max(res.scale, 1.0):.3g}"
